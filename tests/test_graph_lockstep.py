@@ -27,7 +27,7 @@ TOL_RAD = 1e-9
 RECORD_S = 1.5           # graph time recorded after the goal is applied
 
 
-def _graph_move(tmp_path, start, goal, design, executor="events", record_s=RECORD_S):
+def _graph_move(tmp_path, start, goal, design, executor="events", record_s=RECORD_S, answers=None):
     with Graph(tmp_path) as g, GraphProbe(g) as pr:
         clock = pr.record(tp.CLOCK, Clock, tp.CLOCK_QOS)
         start_graph(g, executor, plant=["-p", f"plant.initial_position:=[{start[0]},{start[1]}]"],
@@ -38,6 +38,9 @@ def _graph_move(tmp_path, start, goal, design, executor="events", record_s=RECOR
         started = pr.answer(stamp, "started")
         k_end = int(started["step"]) + int(round(record_s / H))
         pr.wait_step(k_end)
+        if answers is not None:
+            answers.update(designed=pr.answer(stamp, "designed") if design == "refined" else None,
+                           done=pr.answer(stamp, "done"))
         states = {step(m): np.array(m.position) for _, m in list(pr.states)}
         clocks = [c.clock for _, c in list(clock)]
         alive = {p.name: p.alive() for p in g.procs}
@@ -90,3 +93,23 @@ def test_lockstep_move_b_with_single_threaded_executor_matches_offline_runner(tm
     start, goal = (0.6, 1.15), (0.7, 1.15)
     states, started, k_end, _ = _graph_move(tmp_path, start, goal, "mean", executor="single", record_s=0.8)
     _compare(states, started, k_end, start, goal, "mean")
+
+
+def test_lockstep_move_c_refined_matches_offline_runner_and_ends_at_rest(tmp_path):
+    """The default (model-based) design: the node designs on its worker thread while the
+    lockstep loop runs on; the sequence and the trajectory are the offline runner's, and
+    the robot is at rest on the goal when the command ends (PRE <= 1 %)."""
+    start, goal = (0.2, 0.6), (0.5, 1.15)
+    got = {}
+    states, started, k_end, _ = _graph_move(tmp_path, start, goal, "refined", record_s=2.0, answers=got)
+    err = _compare(states, started, k_end, start, goal, "refined")
+    assert err <= TOL_RAD
+    d = got["designed"]
+    assert d["fallback"] is False and d["design"]["status"] in ("refined", "partial"), d
+    assert d["design_ms"] > 0
+    sc = Scenario(start, goal, duration=(k_end + 1) * H, control_rate=1000.0, goal_time=started["t_start"])
+    out = simulate_move(load_preset("paper"), sc, ShaperConfig("zv", "all", "refined"))
+    off = out.reference.designs[-1]
+    np.testing.assert_allclose(d["design"]["times_s"], off["times_s"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(d["design"]["amplitudes"], off["amplitudes"], rtol=0, atol=1e-12)
+    assert out.result["metrics"]["pre_pct"] <= 1.0

@@ -81,7 +81,7 @@ def load_robot(args):
 
 
 def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
-    from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS, OFFLINE_DESIGNS
+    from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS
 
     add_robot_args(p)
     p.add_argument("--duration", type=positive, default=6.0, help="simulated time in s (default 6)")
@@ -105,12 +105,27 @@ def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
         p.add_argument("--modes", choices=MODE_SETS, default="all", help="modes to cancel (default all)")
         p.add_argument(
             "--design",
-            choices=DESIGNS + OFFLINE_DESIGNS,
+            choices=DESIGNS,
             default="mean",
             help="where the poles come from: initial/mean/final configuration of the move, "
             "scheduled from the measured state while it runs, swept along the whole line; "
-            "or refined: the mean design adjusted on the nonlinear model (offline) "
-            "(default mean)",
+            "or refined: the mean design adjusted on the nonlinear model from the measured state "
+            "so that the robot is at rest on the goal when the command ends, as the graph's "
+            "shaper does by default (default mean)",
+        )
+        p.add_argument(
+            "--design-evaluations", type=int, default=None, metavar="N",
+            help="refined design: at most N predictions per goal (default 60, as the shaper node)",
+        )
+        p.add_argument(
+            "--design-lead", type=float, default=None, metavar="S",
+            help="refined design: its first impulse S s after the goal, the time the design has "
+            "(default 0.04, the shaper node's shaper.design_budget_ms)",
+        )
+        p.add_argument(
+            "--plant-params", metavar="FILE", default=None,
+            help="params file of the simulated robot when it differs from the model the shaper "
+            "designs with (--params / --preset)",
         )
         p.add_argument(
             "--profile", default="step", help="unshaped reference: step, multistep:N or ramp:T (default step)"
@@ -179,10 +194,16 @@ def _fmt(v, nd=3):
 def cmd_simulate(args) -> int:
     from bringup_scripts.analysis.simulation import simulate_move, write_trace
 
+    from pkm_msgs_py.robot import load_params_file
+    from pkm_shaper.model_based import RefineSettings
+
     robot = load_robot(args)
+    plant = load_params_file(args.plant_params) if args.plant_params else robot
     sc = scenario_from(args, args.start, args.goal)
     cfg = shaper_config(args)
-    out = simulate_move(robot, sc, cfg)
+    budget = {k: v for k, v in (("max_evaluations", args.design_evaluations),
+                                ("lead_s", args.design_lead)) if v is not None}
+    out = simulate_move(robot, sc, cfg, plant_robot=plant, refine_settings=RefineSettings(**budget))
     r = out.main
     if args.trace:
         write_trace(r, args.trace)

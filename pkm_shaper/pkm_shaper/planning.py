@@ -38,6 +38,7 @@ from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.kinematics import KinematicsError, end_effector, inverse_kinematics, inverse_kinematics_many
 from pkm_plant.singularity import SingularityError, check_configuration
 from pkm_shaper.modal import MODE_LABELS, ModalError, modes, modes_many
+from pkm_shaper.model_based import DesignProblem, DesignResult, RefineSettings, refine
 from pkm_shaper.shapers import SHAPERS, ImpulseSequence, ShaperError
 from pkm_shaper.signals import PiecewiseLinear, shape
 
@@ -49,15 +50,11 @@ __all__ = [
     "ShapedReference",
     "parse_profile",
     "DESIGNS",
-    "OFFLINE_DESIGNS",
     "MODE_SETS",
     "FAMILIES",
 ]
 
-DESIGNS = ("initial", "mean", "final", "scheduled", "swept")
-# Designs made outside this package because they need the plant model (bringup_scripts.analysis.refine);
-# the planner accepts the name and designs such a move like ``mean`` unless given the sequence.
-OFFLINE_DESIGNS = ("refined",)
+DESIGNS = ("initial", "mean", "final", "scheduled", "swept", "refined")
 MODE_SETS = ("low", "high", "all")
 FAMILIES = ("none",) + tuple(SHAPERS)
 
@@ -108,10 +105,11 @@ class ShaperConfig:
             raise PlanningError(f"shaper = {self.family!r}: expected one of {', '.join(FAMILIES)}")
         if self.modes not in MODE_SETS:
             raise PlanningError(f"modes = {self.modes!r}: expected one of {', '.join(MODE_SETS)}")
-        if self.design not in DESIGNS + OFFLINE_DESIGNS:
-            raise PlanningError(
-                f"design = {self.design!r}: expected one of {', '.join(DESIGNS + OFFLINE_DESIGNS)}"
-            )
+        if self.design not in DESIGNS:
+            raise PlanningError(f"design = {self.design!r}: expected one of {', '.join(DESIGNS)}")
+        if self.design == "refined" and parse_profile(self.profile)[0] == "multistep":
+            raise PlanningError(f"profile = {self.profile!r}: the refined design takes a step or a "
+                                "ramp profile")
         parse_profile(self.profile)
 
     @property
@@ -144,6 +142,33 @@ class _Move:
         self.next_t = t0
         self.poles = poles or []
         self.design_q = design_q
+        self.pending: _Pending | None = None
+
+
+class _Pending:
+    """A refined move whose impulses are being designed: applied at ``t_resolve`` at the latest."""
+
+    def __init__(self, t0: float, increment: PiecewiseLinear, t_resolve: float, duration: float, future):
+        self.t0, self.increment, self.t_resolve, self.duration = t0, increment, t_resolve, duration
+        self.future = future
+        self.plan: dict | None = None
+
+
+class _Done:
+    """A future that is already done (the design ran in the caller's thread)."""
+
+    def __init__(self, value):
+        self._value = value
+
+    def result(self, timeout=None):
+        return self._value
+
+    def done(self) -> bool:
+        return True
+
+
+def _run_now(fn, *args):
+    return _Done(fn(*args))
 
 
 class ShapedReference:
@@ -153,9 +178,19 @@ class ShapedReference:
     node (``add_goal``, ``sample``, ``status``), so graph and offline runs agree.
     """
 
-    def __init__(self, robot: RobotDescription, config: ShaperConfig, q_initial, t0: float = 0.0):
+    def __init__(self, robot: RobotDescription, config: ShaperConfig, q_initial, t0: float = 0.0, *,
+                 control_rate: float | None = None, refine_settings: RefineSettings | None = None,
+                 submit=None):
+        """control_rate: the control timing the ``refined`` design predicts (None: continuous
+        PD); refine_settings: its budget; submit(fn, problem) -> a future (``result()``)
+        runs the design elsewhere (the shaper node: a worker thread); default: here, now."""
         self.robot = robot
         self.config = config
+        self.control_rate = control_rate
+        self.refine_settings = refine_settings or RefineSettings()
+        self._submit = submit or _run_now
+        self._pending: list[_Pending] = []  # refined moves whose design is not final yet
+        self.designs: list[dict] = []  # every model-based design made: its report
         self.q_goal = np.asarray(q_initial, float).copy()
         self.point_goal = None
         self._base = PiecewiseLinear.constant(self.q_goal[[0, 2]])
@@ -226,16 +261,21 @@ class ShapedReference:
         return seq, poles
 
     def _design(self, q) -> tuple[ImpulseSequence, list]:
+        factors, poles = self._factors(q)
+        seq = factors[0]
+        for s in factors[1:]:
+            seq = seq.convolve(s)
+        return seq, poles
+
+    def _factors(self, q) -> tuple[list[ImpulseSequence], list]:
+        """One single-mode sequence per selected mode at configuration q, and the poles."""
         try:
             ms = _selected(modes(self.robot, q, shapes=False), self.config.modes)
         except ModalError as exc:
             raise GoalRejected("singular", str(exc)) from None
         fam = SHAPERS[self.config.family]
-        seq = None
-        for m in ms:
-            s = fam.function(m.omega_n, m.zeta, **self.config.options)
-            seq = s if seq is None else seq.convolve(s)
-        return seq, [(m.label, m.f_hz, m.zeta) for m in ms]
+        return ([fam.function(m.omega_n, m.zeta, **self.config.options) for m in ms],
+                [(m.label, m.f_hz, m.zeta) for m in ms])
 
     def add_goal(self, t: float, point, x_measured=None, sequence: ImpulseSequence | None = None) -> dict:
         """Plan a move to ``point`` starting at time t; returns its plan (times, amplitudes, poles).
@@ -276,10 +316,16 @@ class ShapedReference:
                 inc = PiecewiseLinear.step(t, np.zeros(2), (q_goal - q_from)[[0, 2]])
             if sequence is not None:
                 plans = [_Move(t, inc, sequence, design_q=q_from, poles=[[("given", None, None)]])]
+            elif cfg.design == "refined" and cfg.shaped:
+                self._resolve_all()            # the earlier moves' commands must be final first
+                plans = [self._plan_refined(t, inc, q_from, q_goal, p_from, p_goal, x_measured,
+                                            arg if kind == "ramp" else 0.0)]
             else:
                 plans = [self._plan_one(t, inc, q_from, q_goal, p_from, p_goal, x_measured)]
         for mv in plans:
-            if mv.scheduled_n:
+            if mv.pending is not None:
+                self._pending.append(mv.pending)
+            elif mv.scheduled_n:
                 self._moves.append(mv)
             else:
                 self._static = self._static + (shape(mv.u, mv.seq) if mv.seq is not None else mv.u)
@@ -296,9 +342,48 @@ class ShapedReference:
             "moves": [self._describe(m) for m in plans],
         }
         self.history.append(plan)
+        for mv in plans:
+            if mv.pending is not None:
+                mv.pending.plan = plan["moves"][0]
         if x_measured is not None:
             self._advance(t, x_measured)
         return plan
+
+    def _plan_refined(self, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s: float) -> _Move:
+        """The model-based design: seeded with the family's mean design, solved (now or on the
+        submitted worker) from the measured state; its impulses start ``lead_s`` after t."""
+        where = (np.asarray(p_a) + np.asarray(p_b)) / 2
+        factors, poles = self._factors(inverse_kinematics(self.robot, where, near=q_a))
+        seed = factors[0]
+        for f in factors[1:]:
+            seed = seed.convolve(f)
+        x0 = (np.asarray(x_measured, float) if x_measured is not None
+              else np.concatenate([q_a, np.zeros(4)]))
+        problem = DesignProblem(self.robot, x0.copy(), float(t), self._static,
+                                (q_b - q_a)[[0, 2]], q_b[[0, 2]], seed, self.control_rate, ramp_s,
+                                factors)
+        mv = _Move(t, inc, None, design_q=q_a, poles=[poles])
+        lead = self.refine_settings.lead_s
+        mv.pending = _Pending(t, inc, t + lead, seed.duration + lead,
+                              self._submit(refine, problem, self.refine_settings))
+        return mv
+
+    def _resolve(self, pend: _Pending) -> None:
+        result: DesignResult = pend.future.result()
+        seq = result.sequence
+        self._static = self._static + shape(pend.increment, seq)
+        report = result.to_dict()
+        report["t0"] = pend.t0
+        if pend.plan is not None:
+            pend.plan.update(times_s=seq.times.tolist(), amplitudes=seq.amplitudes.tolist(),
+                             design=report)
+            pend.plan.pop("pending", None)
+        self.designs.append(report)
+        self._pending.remove(pend)
+
+    def _resolve_all(self) -> None:
+        for pend in list(self._pending):
+            self._resolve(pend)
 
     def _substep_points(self, p_a, p_b, n: int) -> list[np.ndarray]:
         """N sub-step points on the Cartesian line, equally spaced in actuated-joint distance.
@@ -344,8 +429,10 @@ class ShapedReference:
 
     @staticmethod
     def _describe(mv: _Move) -> dict:
-        if mv.seq is None:
+        if mv.seq is None and mv.pending is None:
             return {"t0": mv.t0, "times_s": [0.0], "amplitudes": [1.0], "poles": []}
+        if mv.pending is not None:
+            return {"t0": mv.t0, "pending": True, "poles": mv.poles}
         if mv.scheduled_n:
             return {"t0": mv.t0, "scheduled": True, "poles": mv.poles}
         return {
@@ -360,6 +447,9 @@ class ShapedReference:
         """Apply queued goals and place every scheduled impulse whose time has come, from x."""
         if self._queued:
             self._apply_queued(t, x)
+        for pend in list(self._pending):
+            if pend.t_resolve <= t + 1e-12:
+                self._resolve(pend)
         done = []
         for mv in self._moves:
             while mv.scheduled_n and mv.next_t <= t + 1e-12:
@@ -390,7 +480,8 @@ class ShapedReference:
             self._moves.remove(mv)
 
     def _next_pending(self) -> float:
-        return min([mv.next_t for mv in self._moves] + [q[0] for q in self._queued], default=math.inf)
+        return min([mv.next_t for mv in self._moves] + [q[0] for q in self._queued]
+                   + [p.t_resolve for p in self._pending], default=math.inf)
 
     # ------------------------------------------------------------------ reference source
     def segment(self, t: float, x):
@@ -409,7 +500,7 @@ class ShapedReference:
     # ------------------------------------------------------------------ status
     @property
     def moving(self) -> bool:
-        return bool(self._moves)
+        return bool(self._moves) or bool(self._pending)
 
     def last_impulse_time(self) -> float:
         """End of the shaped command (s): its last breakpoint, after which it is constant.
@@ -419,6 +510,7 @@ class ShapedReference:
         """
         bp = self._static.breakpoints()
         last = float(np.max(bp)) if len(bp) else 0.0
+        last = max(last, max((p.t0 + p.duration for p in self._pending), default=0.0))
         return max(last, max((mv.next_t for mv in self._moves), default=0.0))
 
     def impulses(self) -> dict:

@@ -883,6 +883,8 @@ class ShaperFamily:
         One line for help texts.
     n_impulses : int or None
         Number of impulses, or None where the options decide (SI).
+    takes_v_tol : bool
+        Whether ``function`` takes ``v_tol`` (EI family, SI).
     """
 
     name: str
@@ -891,6 +893,7 @@ class ShaperFamily:
     zeta_range: tuple[float, float]
     description: str
     n_impulses: int | None
+    takes_v_tol: bool = False    # the design takes the tolerable residual vibration v_tol
 
     def design(self, omega_n: float, zeta: float, **options: Any) -> ImpulseSequence:
         """Shorthand for ``self.function(omega_n, zeta, **options)``."""
@@ -908,13 +911,13 @@ SHAPERS: dict[str, ShaperFamily] = {
         ShaperFamily("mzv", "MZV", mzv, (0.0, 1.0),
                      "modified ZV, three impulses at 3T_d/8 spacing; between ZV and ZVD", 3),
         ShaperFamily("ei", "EI", ei, (0.0, 0.5),
-                     "extra-insensitive: V <= V_tol over ~0.4 omega_n; duration ~T_d", 3),
+                     "extra-insensitive: V <= V_tol over ~0.4 omega_n; duration ~T_d", 3, True),
         ShaperFamily("ei2", "2-hump EI", ei2, (0.0, 0.35),
-                     "two-hump EI: V <= V_tol over ~0.73 omega_n; duration ~3T_d/2", 4),
+                     "two-hump EI: V <= V_tol over ~0.73 omega_n; duration ~3T_d/2", 4, True),
         ShaperFamily("ei3", "3-hump EI", ei3, (0.0, 0.25),
-                     "three-hump EI: V <= V_tol over ~0.96 omega_n; duration ~2T_d", 5),
+                     "three-hump EI: V <= V_tol over ~0.96 omega_n; duration ~2T_d", 5, True),
         ShaperFamily("si", "SI", si, (0.0, 0.5),
-                     "specified insensitivity: shortest with V <= V_tol over a band", None),
+                     "specified insensitivity: shortest with V <= V_tol over a band", None, True),
     )
 }
 

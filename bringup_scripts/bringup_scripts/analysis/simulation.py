@@ -14,6 +14,7 @@ from bringup_scripts.runner import RunResult, Scenario, run
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.kinematics import inverse_kinematics
 from pkm_plant.singularity import check_configuration
+from pkm_shaper.model_based import RefineSettings
 from pkm_shaper.planning import ShapedReference, ShaperConfig
 
 __all__ = ["MoveOutcome", "simulate_move", "write_trace", "TRACE_COLUMNS"]
@@ -39,15 +40,20 @@ def _final(r: RunResult) -> dict:
 
 
 def simulate_move(robot: RobotDescription, scenario: Scenario, config: ShaperConfig | None = None,
-                  unshaped: RunResult | None = None, common_time: float | None = None) -> MoveOutcome:
+                  unshaped: RunResult | None = None, common_time: float | None = None, *,
+                  plant_robot: RobotDescription | None = None,
+                  refine_settings: RefineSettings | None = None) -> MoveOutcome:
     """Run the unshaped step (the baseline) and, if ``config`` shapes, the shaped move.
 
+    robot: the model the shaper designs with; plant_robot: the robot simulated (default the
+    same). refine_settings: the budget of the ``refined`` design.
     Raises the cores' ValueErrors (unreachable or singular start/goal, bad settings).
     """
+    plant_robot = plant_robot or robot
     q0 = inverse_kinematics(robot, scenario.start)
     check_configuration(robot, q0, f"start ({scenario.start[0]:.4g}, {scenario.start[1]:.4g})")
     if unshaped is None:
-        unshaped = run(robot, scenario)
+        unshaped = run(plant_robot, scenario)
     doc = {"preset": robot.name, "start": list(scenario.start), "goal": list(scenario.goal),
            "duration_s": scenario.duration,
            "control": "continuous" if scenario.control_rate is None else f"{scenario.control_rate:g} Hz",
@@ -57,23 +63,16 @@ def simulate_move(robot: RobotDescription, scenario: Scenario, config: ShaperCon
         doc["final"] = _final(unshaped)
         doc["metrics"] = move_metrics(unshaped)
         return MoveOutcome(None, unshaped, None, doc)
-    report = None
-    if config.design == "refined":
-        from dataclasses import replace
-        from bringup_scripts.analysis.refine import refine_sequence
-        seq, report = refine_sequence(robot, scenario, config, unshaped)
-        ref = ShapedReference(robot, replace(config, design="mean"), unshaped.q_start)
-        ref.add_goal(scenario.goal_time, scenario.goal, sequence=seq)
-    else:
-        ref = ShapedReference(robot, config, unshaped.q_start)
-        ref.queue_goal(scenario.goal_time, scenario.goal)
-    shaped = run(robot, scenario, ref)
+    ref = ShapedReference(robot, config, unshaped.q_start, control_rate=scenario.control_rate,
+                          refine_settings=refine_settings)
+    ref.queue_goal(scenario.goal_time, scenario.goal)
+    shaped = run(plant_robot, scenario, ref)
     imp = ref.impulses()
     t_s = ref.last_impulse_time()
     shaped.shaper = {"family": config.family, "modes": config.modes, "design": config.design,
                      "profile": config.profile, **imp}
-    if report is not None:
-        shaped.shaper["refinement"] = report
+    if ref.designs:
+        shaped.shaper["refinement"] = ref.designs[-1]
     doc["shaper"] = shaped.shaper
     doc["final"] = _final(shaped)
     m = move_metrics(shaped)

@@ -1,0 +1,182 @@
+"""Prediction of the closed loop under a shaped reference, in one compiled call.
+
+The model-based design (:mod:`pkm_shaper.model_based`) asks "where is the robot when this
+command ends?" tens of times per goal. :func:`predict_kernel` answers it without Python in
+the loop: it runs the plant's own integration step and projection
+(:mod:`pkm_plant.integrators`, :mod:`pkm_plant.dynamics`) with the PD law
+(:mod:`pkm_controller.pd`) on a reference
+
+    r(t) = base(t) + sum_i A_i delta u(t - t_i),
+
+``base`` a piecewise-linear signal (the command already in force), ``delta`` the new move's
+increment of the actuated angles and u the unit step (or a unit ramp of length
+``ramp_s``). This is prediction inside the shaper, not the plant: the shaper node still
+reads only joint_states.
+
+Two control timings, as in the runner:
+
+* continuous (``h = 0``): the PD law inside every integrator stage, steps split at every
+  breakpoint of r;
+* sampled (``h > 0``): r and r_dot sampled at t0 + k h, the torque held over the period.
+  With ``smooth`` set, an impulse between two samples contributes the linear
+  interpolation of "at the sample before" and "at the sample after" (exact on the grid),
+  so the predicted end state is a continuous function of the impulse times and a
+  least-squares solver can take derivatives; the real sampled command quantises them
+  to the grid, which changes the residual by O((omega h)^2).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pkm_msgs_py.jit import njit
+
+from pkm_controller.pd import pd_torque
+from pkm_plant import integrators as itg
+from pkm_plant.dynamics import project
+
+__all__ = ["predict_kernel", "STATUS_OK", "STATUS_FAILED"]
+
+STATUS_OK, STATUS_FAILED = 0, 1
+
+
+@njit(nogil=True)
+def _unit(s, ramp_s):
+    """u(s): unit step (ramp_s = 0) or unit ramp over ramp_s; and its slope."""
+    if ramp_s <= 0.0:
+        return (1.0 if s >= 0.0 else 0.0), 0.0
+    if s <= 0.0:
+        return 0.0, 0.0
+    if s >= ramp_s:
+        return 1.0, 0.0
+    return s / ramp_s, 1.0 / ramp_s
+
+
+@njit(nogil=True)
+def _reference(t, base_t, base_r0, base_v, base_init, imp_t, imp_a, delta, ramp_s, h_smooth, out):
+    """r(t), r_dot(t) into out[0:2], out[2:4]."""
+    k = -1
+    for j in range(base_t.shape[0]):
+        if base_t[j] <= t:
+            k = j
+        else:
+            break
+    if k < 0:
+        out[0], out[1], out[2], out[3] = base_init[0], base_init[1], 0.0, 0.0
+    else:
+        dt = t - base_t[k]
+        out[0] = base_r0[k, 0] + base_v[k, 0] * dt
+        out[1] = base_r0[k, 1] + base_v[k, 1] * dt
+        out[2], out[3] = base_v[k, 0], base_v[k, 1]
+    for i in range(imp_t.shape[0]):
+        s = t - imp_t[i]
+        if h_smooth > 0.0 and ramp_s <= 0.0:
+            w = min(max(s / h_smooth + 1.0, 0.0), 1.0)
+            slope = 0.0
+        else:
+            w, slope = _unit(s, ramp_s)
+        out[0] += imp_a[i] * delta[0] * w
+        out[1] += imp_a[i] * delta[1] * w
+        out[2] += imp_a[i] * delta[0] * slope
+        out[3] += imp_a[i] * delta[1] * slope
+
+
+@njit(nogil=True)
+def _integrate(x, t, t_end, dt, method, p, c, iters, k1, k2, k3, k4, y, acc):
+    """Fixed steps from t to t_end (ceil of the span over dt), projected; False on failure."""
+    span = t_end - t
+    if span <= 0.0:
+        return True
+    n = int(math.ceil(span / dt - 1e-9))
+    if n < 1:
+        n = 1
+    hh = span / n
+    for j in range(n):
+        tj = t + j * hh
+        hj = (t_end - tj) if j == n - 1 else hh
+        itg._step(method, tj, hj, x, p, c, k1, k2, k3, k4, y, acc)
+        d = project(x, p, iters) if iters > 0 else 0.0
+        if d > itg.CONSTRAINT_LIMIT_M:
+            return False
+        for i in range(8):
+            if not math.isfinite(x[i]):
+                return False
+    return True
+
+
+@njit(nogil=True)
+def predict_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_t, imp_a, delta, ramp_s,
+                   p, gains, h, smooth, dt, method, iters, rec_t, out_x):
+    """Integrate x = [q, qd] (in place) from t0 to t_end under the PD loop and reference r.
+
+    gains: [kp1, kp2, kd1, kd2, tau_max1, tau_max2]. h: control period (0: continuous).
+    rec_t: increasing times in (t0, t_end] at which the state is copied into out_x rows
+    (sampled timing: taken at the first sample at or after each). Returns a status.
+    """
+    k1 = np.empty(8)
+    k2 = np.empty(8)
+    k3 = np.empty(8)
+    k4 = np.empty(8)
+    y = np.empty(8)
+    acc = np.empty(6)
+    ref = np.empty(4)
+    c = np.zeros(itg.N_CTL)
+    c[itg.CTL_KP1], c[itg.CTL_KP2] = gains[0], gains[1]
+    c[itg.CTL_KD1], c[itg.CTL_KD2] = gains[2], gains[3]
+    c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = gains[4], gains[5]
+    c[itg.CTL_PROJ] = iters
+    irec = 0
+    if h > 0.0:
+        c[itg.CTL_MODE] = itg.MODE_HOLD
+        h_smooth = h if smooth else 0.0
+        n = int(math.ceil((t_end - t0) / h - 1e-9))
+        for k in range(n):
+            tk = t0 + k * h
+            _reference(tk, base_t, base_r0, base_v, base_init, imp_t, imp_a, delta, ramp_s, h_smooth, ref)
+            tau1, _ = pd_torque(gains[0], gains[2], gains[4], ref[0], ref[2], x[0], x[4])
+            tau2, _ = pd_torque(gains[1], gains[3], gains[5], ref[1], ref[3], x[2], x[6])
+            c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau1, tau2
+            if not _integrate(x, tk, tk + h, dt, method, p, c, iters, k1, k2, k3, k4, y, acc):
+                return STATUS_FAILED
+            while irec < rec_t.shape[0] and rec_t[irec] <= tk + h + 1e-12:
+                for i in range(8):
+                    out_x[irec, i] = x[i]
+                irec += 1
+        return STATUS_OK
+    c[itg.CTL_MODE] = itg.MODE_PD
+    # Breakpoints of r after t0: base knots, impulse times (and ramp ends), record times.
+    nb = base_t.shape[0] + imp_t.shape[0] * (2 if ramp_s > 0.0 else 1) + rec_t.shape[0] + 1
+    stops = np.empty(nb)
+    m = 0
+    for j in range(base_t.shape[0]):
+        stops[m] = base_t[j]
+        m += 1
+    for i in range(imp_t.shape[0]):
+        stops[m] = imp_t[i]
+        m += 1
+        if ramp_s > 0.0:
+            stops[m] = imp_t[i] + ramp_s
+            m += 1
+    for j in range(rec_t.shape[0]):
+        stops[m] = rec_t[j]
+        m += 1
+    stops[m] = t_end
+    m += 1
+    stops = np.sort(stops[:m])
+    t = t0
+    for j in range(m):
+        te = min(stops[j], t_end)
+        if te > t + 1e-12:
+            _reference(t, base_t, base_r0, base_v, base_init, imp_t, imp_a, delta, ramp_s, 0.0, ref)
+            c[itg.CTL_R1], c[itg.CTL_R2] = ref[0], ref[1]
+            c[itg.CTL_V1], c[itg.CTL_V2] = ref[2], ref[3]
+            c[itg.CTL_TR] = t
+            if not _integrate(x, t, te, dt, method, p, c, iters, k1, k2, k3, k4, y, acc):
+                return STATUS_FAILED
+            t = te
+        while irec < rec_t.shape[0] and rec_t[irec] <= t + 1e-12:
+            for i in range(8):
+                out_x[irec, i] = x[i]
+            irec += 1
+    return STATUS_OK
