@@ -162,7 +162,7 @@ class _Predictor:
         self.no_out = np.zeros((0, 8))
 
     def end_time(self, times_rel: np.ndarray) -> float:
-        t_end = max(self.problem.t0 + float(np.max(times_rel)), self.base_end)
+        t_end = max(self.problem.t0 + float(np.max(times_rel)) + float(self.problem.ramp_s), self.base_end)
         if self.h > 0.0:      # the first sample at or after the command's end
             t0 = self.problem.t0
             t_end = t0 + math.ceil((t_end - t0) / self.h - 1e-9) * self.h

@@ -364,7 +364,7 @@ class ShapedReference:
                                 factors)
         mv = _Move(t, inc, None, design_q=q_a, poles=[poles])
         lead = self.refine_settings.lead_s
-        mv.pending = _Pending(t, inc, t + lead, seed.duration + lead,
+        mv.pending = _Pending(t, inc, t + lead, seed.duration + lead + ramp_s,
                               self._submit(refine, problem, self.refine_settings))
         return mv
 

@@ -43,10 +43,10 @@ STATUS_OK, STATUS_FAILED = 0, 1
 
 @njit(nogil=True)
 def _unit(s, ramp_s):
-    """u(s): unit step (ramp_s = 0) or unit ramp over ramp_s; and its slope."""
+    """u(s): unit step (ramp_s = 0) or unit ramp over ramp_s; and its right derivative."""
     if ramp_s <= 0.0:
         return (1.0 if s >= 0.0 else 0.0), 0.0
-    if s <= 0.0:
+    if s < 0.0:
         return 0.0, 0.0
     if s >= ramp_s:
         return 1.0, 0.0
