@@ -36,10 +36,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     ap.add_argument("--skip-studies", action="store_true", help="skip the study table / robustness timings")
+    ap.add_argument("--model-based-only", action="store_true", help="only the model-based design's rows")
     a = ap.parse_args()
     reps = 3 if a.quick else 7
     robot = load_preset()
     rows = []
+    model_based(robot, rows, reps)
+    if a.model_based_only:
+        return report(rows)
 
     # 1. poles of one configuration: compiled null-space reduction vs the descriptor pencil (scipy QZ)
     q = inverse_kinematics(robot, (0.65, 1.15))
@@ -156,6 +160,61 @@ def main() -> int:
                 )
             )
 
+    return report(rows)
+
+
+def model_based(robot, rows, reps) -> None:
+    """Design time per goal of the refined design beside the linear (mean) design, on A, B, C,
+    from rest and mid-move, continuous and at 1 kHz; the PRE reached at each budget."""
+    from bringup_scripts.analysis.studies import TRAJECTORIES
+    from pkm_shaper.model_based import RefineSettings
+
+    def design_ms(design, start, goal, rate, x=None, settings=None):
+        q0 = inverse_kinematics(robot, start)
+        ref = ShapedReference(robot, ShaperConfig("zv", "all", design), q0, control_rate=rate,
+                              refine_settings=settings)
+        t0 = time.perf_counter()
+        ref.add_goal(0.0, goal, x if x is not None else np.concatenate([q0, np.zeros(4)]))
+        ref._resolve_all()
+        return (time.perf_counter() - t0) * 1e3, ref
+
+    design_ms("refined", *TRAJECTORIES["C"], 1000.0)              # compiled kernels loaded
+    times, lin = [], []
+    for name, (start, goal) in TRAJECTORIES.items():
+        for rate in (None, 1000.0):
+            ts = [design_ms("refined", start, goal, rate)[0] for _ in range(reps)]
+            times += ts
+            lin += [design_ms("mean", start, goal, rate)[0] for _ in range(reps)]
+            _, ref = design_ms("refined", start, goal, rate)
+            d = ref.designs[-1]
+            rows.append((f"refined design of {name}, {'continuous' if rate is None else '1 kHz'}",
+                         f"{np.median(ts):.1f} ms median, {max(ts):.1f} max, {d['evaluations']} predictions, "
+                         f"PRE {d['pre_pct']:.3g} % predicted",
+                         f"mean ZV {np.median(lin[-reps:]):.2f} ms",
+                         f"{np.median(ts) / np.median(lin[-reps:]):.0f}x",
+                         "<= 30 ms median", np.median(ts) <= 30))
+    rows.append(("refined design, A, B, C, both timings",
+                 f"{np.median(times):.1f} ms median, {max(times):.1f} ms worst",
+                 f"mean ZV {np.median(lin):.2f} ms", "", "<= 30 / <= 100 ms (stretch 10)",
+                 np.median(times) <= 30 and max(times) <= 100))
+    # mid-move: a goal 0.3 s into B, designed from the state the runner measured then
+    start, goal = TRAJECTORIES["B"]
+    r = run(robot, Scenario(start, goal, 0.3, control_rate=1000.0))
+    x_mid = np.concatenate([r.q[-1], r.qd[-1]])
+    ts = [design_ms("refined", start, (0.62, 1.0), 1000.0, x=x_mid)[0] for _ in range(reps)]
+    rows.append(("refined design, goal mid-move (B + 0.3 s)", f"{np.median(ts):.1f} ms median",
+                 "", "", "", True))
+    # the PRE reached at each budget (predicted, move C at 1 kHz)
+    out = []
+    for n in (1, 5, 10, 20, 40, 60, 120):
+        ms, ref = design_ms("refined", *TRAJECTORIES["C"], 1000.0, settings=RefineSettings(max_evaluations=n))
+        d = ref.designs[-1]
+        out.append(f"{n}: {d['pre_pct']:.3g} % ({ms:.0f} ms)")
+    rows.append(("PRE predicted at each budget (C, 1 kHz): evaluations: PRE", "; ".join(out),
+                 "", "", "", True))
+
+
+def report(rows) -> int:
     cpu = (
         next(
             (ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), "?"

@@ -1,7 +1,7 @@
 """`pkm demo`: the project's main job, end to end.
 
 Starts the graph (lockstep; the three nodes in one process), runs trajectories A, B and C
-unshaped and with the scheduled multi-mode shaper, records each run to MCAP (rosbag2
+unshaped, with mean multi-mode ZV and with the model-based design, records each run to MCAP (rosbag2
 layout), writes the report of every recording and one summary table with plots, and says
 where everything is. ``--offline`` does the same with the offline runner (no ROS), which
 makes the same calls in the same order.
@@ -44,7 +44,7 @@ def run_demo(
     out_dir: Path,
     offline: bool = False,
     family: str = "zv",
-    design: str = "scheduled",
+    design: str = "refined",
     duration: float = 6.0,
     moves=MOVES,
     keep: bool = False,
@@ -74,28 +74,33 @@ def run_demo(
     for i, name in enumerate(moves):
         start, goal = TRAJECTORIES[name]
         runs = {}
-        for kind, fam in (("unshaped", "none"), ("shaped", family)):
+        # unshaped, the paper's MVS-M (mean multi-mode ZV) and the design asked for (default:
+        # the model-based design, the graph's default)
+        kinds = [("unshaped", "none", "mean"), ("mean", "zv", "mean"), ("shaped", family, design)]
+        if (family, design) == ("zv", "mean"):
+            kinds = kinds[:2]
+        for j, (kind, fam, des) in enumerate(kinds):
             rec = out_dir / "recordings" / f"{name}_{kind}"
             t0 = time.perf_counter()
             _say(
-                f"[demo {2 * i + (kind == 'shaped') + 1}/{2 * len(moves)}] trajectory {name} "
+                f"[demo {len(kinds) * i + j + 1}/{len(kinds) * len(moves)}] trajectory {name} "
                 f"{start} -> {goal}, "
-                f"{'unshaped' if fam == 'none' else f'{fam}/all/{design}'} "
+                f"{'unshaped' if fam == 'none' else f'{fam}/all/{des}'} "
                 f"({'offline' if offline else 'lockstep graph'}) ..."
             )
             if offline:
-                res = _offline_run(robot, name, start, goal, fam, design, duration, rec)
+                res = _offline_run(robot, name, start, goal, fam, des, duration, rec)
                 run, metrics = res.main, res.result["metrics"]
-                if kind == "shaped":
+                if kind != "unshaped":
                     runs["unshaped"] = res.unshaped
             else:
-                run, metrics = graph(robot, start, goal, fam, design, duration, rec)
-            runs[kind] = run
+                run, metrics = graph(robot, start, goal, fam, des, duration, rec)
+            runs["unshaped" if kind == "unshaped" else f"{fam} all {des}"] = run
             rows.append(
                 {
                     "move": name,
                     "kind": kind,
-                    "design": "—" if fam == "none" else f"{fam}/all/{design}",
+                    "design": "—" if fam == "none" else f"{fam}/all/{des}",
                     **{
                         k: metrics.get(k)
                         for k in (
@@ -120,9 +125,9 @@ def run_demo(
             )
         plots.append(
             plot_run(
-                {"unshaped": runs["unshaped"], f"{family} all {design}": runs["shaped"]},
+                runs,
                 out_dir / f"demo_{name}.png",
-                title=f"Trajectory {name}: {start} → {goal}, unshaped vs {family}/all/{design}",
+                title=f"Trajectory {name}: {start} → {goal}, unshaped vs mean ZV vs {family}/all/{design}",
             )
         )
     reports = _reports(out_dir, rows)
@@ -190,7 +195,9 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     p.add_argument("--offline", action="store_true", help="use the offline runner instead of the ROS graph")
     p.add_argument("--shaper", default="zv", help="shaper family (default zv)")
-    p.add_argument("--design", default="scheduled", help="pole design (default scheduled)")
+    p.add_argument("--design", default="refined",
+                   help="design shown beside unshaped and mean ZV (default refined: the model-based "
+                   "design, the shaper node's default)")
     p.add_argument("--duration", type=float, default=6.0, help="simulated seconds per run (default 6)")
     p.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
 

@@ -419,6 +419,11 @@ def cmd_goal(args) -> int:
                                                                                "profile")},
                                           "options": (gc.shaper or {}).get("options", {})}
         doc = move_report(robot, ks, x, eff, started, (args.x, args.y), h, shaper)
+        designed = gc.answer(stamp, "designed")
+        if designed is not None:          # the model-based design: goal receipt -> final sequence
+            doc["design_ms"] = designed.get("design_ms")
+            doc["design"] = {k: designed["design"].get(k) for k in
+                             ("status", "reason", "evaluations", "pre_pct", "pre_seed_pct", "solve_ms")}
         emit(args, doc, _report_text(doc))
         return 0
     except TimeoutError as exc:
@@ -468,6 +473,11 @@ def _report_text(doc) -> str:
     if "pre_pct" in m:
         lines.append(f"  PRE {_fmt(m['pre_pct'])} %   PRV {_fmt(m['prv_pct'], 2)} %   shaper "
                      f"{_fmt(m['shaper_duration_s'])} s  (against the unshaped move, offline)")
+    if doc.get("design"):
+        d = doc["design"]
+        lines.append(f"  design {d['status']} ({d['reason']}, {d['evaluations']} predictions): "
+                     f"{_fmt(doc.get('design_ms'), 1)} ms from the goal, "
+                     f"PRE predicted {_fmt(d['pre_pct'], 4)} %")
     off = doc.get("offline")
     if isinstance(off, dict) and off["max_abs_dq_rad"] is not None:
         lines.append(f"  offline runner, same move: max |Δq| = {off['max_abs_dq_rad']:.2e} rad"

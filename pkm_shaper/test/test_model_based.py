@@ -118,7 +118,8 @@ def test_fallback_with_a_budget_of_one_evaluation_is_the_linear_design_and_says_
     # through the planner: the plan says fallback, the command is the linear design
     start, goal = MOVES["C"]
     out = simulate_move(ROBOT, Scenario(start, goal, 2.0, control_rate=1000.0, integrator=FAST),
-                        ShaperConfig("zv", "all", "refined"), refine_settings=RefineSettings(max_evaluations=1))
+                        ShaperConfig("zv", "all", "refined"),
+                        refine_settings=RefineSettings(max_evaluations=1))
     d = out.reference.designs[-1]
     assert d["status"] == "fallback" and d["times_s"] == res.sequence.times.tolist()
 

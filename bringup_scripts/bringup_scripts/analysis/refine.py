@@ -23,7 +23,8 @@ __all__ = ["refined_monte_carlo", "MC_SETTINGS"]
 MC_SETTINGS = IntegratorSettings(method="rk4", dt=1e-3, record_constraint_forces=False)
 
 
-def _command(robot, sc: Scenario, design: str, settings: RefineSettings) -> tuple[PiecewiseLinear, float, dict]:
+def _command(robot, sc: Scenario, design: str,
+             settings: RefineSettings) -> tuple[PiecewiseLinear, float, dict]:
     """The shaped command designed on ``robot`` (nominal): signal, its end t_s, the design report."""
     from pkm_plant.kinematics import inverse_kinematics
 

@@ -32,3 +32,9 @@
       min_parallel_sin: 0.05     # goals need |sin(phi1 - phi2)| above this
       min_serial_sin: 0.05       # goals need |sin(theta_j - phi_j)| above this
       min_jacobian_ratio: 0.02   # goals need sigma_min/sigma_max of the platform Jacobian above this
+    shaper:
+      family: zv                 # shaper family of the shaper node (docs/shaping.md)
+      modes: all                 # modes to cancel: low, high or all
+      design: refined            # model-based: the mean design adjusted on the model from the measured state
+      design_max_evaluations: 60 # refined: predictions per goal at most (deterministic)
+      design_budget_ms: 40.0     # refined: goal -> first impulse (ms); in realtime also its wall-clock limit
