@@ -113,3 +113,36 @@ def test_lockstep_move_c_refined_matches_offline_runner_and_ends_at_rest(tmp_pat
     np.testing.assert_allclose(d["design"]["times_s"], off["times_s"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(d["design"]["amplitudes"], off["amplitudes"], rtol=0, atol=1e-12)
     assert out.result["metrics"]["pre_pct"] <= 1.0
+
+
+def test_plant_params_file_sets_the_robot_apart_from_the_model(tmp_path):
+    """The plant node runs a robot with a heavier platform and arms (its own params file);
+    controller and shaper design on the nominal preset. The graph is the offline runner with
+    --plant-params, and the model-based design still ends near rest (PRE <= 2 %)."""
+    from bringup_scripts.graph import _params_file_of
+    nominal = load_preset("paper")
+    true = nominal.replace(mp=nominal.mp * 1.1, m1=nominal.m1 * 0.92, J2=nominal.J2 * 1.08)
+    (tmp_path / "true").mkdir()
+    plant_file = _params_file_of(true, tmp_path / "true")
+    start, goal = (0.6, 1.15), (0.7, 1.15)
+    with Graph(tmp_path) as g, GraphProbe(g) as pr:
+        g.start("plant", "-p", f"plant.initial_position:=[{start[0]},{start[1]}]", params=plant_file)
+        g.start("controller")
+        g.start("shaper")
+        pr.wait_running()
+        stamp = pr.send_goal(*goal)
+        started = pr.answer(stamp, "started")
+        k_end = int(started["step"]) + 1500
+        pr.wait_step(k_end)
+        states = {step(m): np.array(m.position) for _, m in list(pr.states)}
+        designed = pr.answer(stamp, "designed")
+    sc = Scenario(start, goal, duration=(k_end + 1) * H, control_rate=1000.0, goal_time=started["t_start"])
+    out = simulate_move(nominal, sc, ShaperConfig("zv", "all", "refined"), plant_robot=true)
+    ks = np.array(sorted(k for k in states if started["step"] <= k <= k_end))
+    err = np.abs(np.array([states[k] for k in ks]) - out.shaped.q[ks]).max()
+    assert err <= TOL_RAD, err
+    assert designed["design"]["times_s"] == out.reference.designs[-1]["times_s"]
+    assert out.result["metrics"]["pre_pct"] <= 2.0
+    # and the model does not know it: the same design on the true robot would differ
+    own = simulate_move(true, sc, ShaperConfig("zv", "all", "refined"))
+    assert own.reference.designs[-1]["times_s"] != out.reference.designs[-1]["times_s"]

@@ -202,6 +202,19 @@ def cmd_up(args) -> int:
 
     from pkm_msgs_py import topics as tp
     ros_args = ros_arguments(_params_file(args), args.namespace, _overrides(args))
+    plant_args = ros_args
+    if args.plant_params:
+        if args.single_process:
+            print("pkm up: --plant-params needs the nodes in their own processes (drop --single-process)",
+                  file=sys.stderr)
+            return 2
+        from pkm_msgs_py.robot import load_params_file
+        try:
+            load_params_file(args.plant_params)
+        except (OSError, ValueError) as exc:
+            print(f"pkm up: --plant-params {args.plant_params}: {exc}", file=sys.stderr)
+            return 2
+        plant_args = ros_arguments(Path(args.plant_params), args.namespace, _overrides(args))
     tp.stop_on_signals()
     deadline = time.monotonic() + args.duration if args.duration else math.inf
     print(f"[pkm up] {args.mode or 'params-file mode'} graph in {args.namespace}"
@@ -217,7 +230,8 @@ def cmd_up(args) -> int:
             env["ROS_DOMAIN_ID"] = str(args.domain_id)
         children = {}
         for name, mod in NODE_MODULES.items():
-            argv = [sys.executable, "-m", mod, "--executor", args.executor, *ros_args]
+            argv = [sys.executable, "-m", mod, "--executor", args.executor,
+                    *(plant_args if name == "plant" else ros_args)]
             children[name] = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, start_new_session=True,
                                               preexec_fn=_die_with_parent)
             print(f"[pkm up] started {name} (pid {children[name].pid})", flush=True)
@@ -590,6 +604,9 @@ def register(sub) -> None:
                         "runner); realtime: the plant steps on a wall-clock timer (default: the params "
                         "file's plant.mode, else lockstep)")
     add_robot_args(p)
+    p.add_argument("--plant-params", metavar="FILE", default=None,
+                   help="params file of the plant node only: the simulated robot differs from the model "
+                        "the controller and shaper use (--params / --preset)")
     p.add_argument("--namespace", type=_namespace, default=DEFAULT_NAMESPACE, help="namespace (default /pkm)")
     p.add_argument("--domain-id", type=_domain, default=None,
                    help="ROS_DOMAIN_ID of the graph (default: env)")

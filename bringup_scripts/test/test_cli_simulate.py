@@ -154,3 +154,26 @@ def test_help_on_every_subcommand():
     for sub in (["simulate"], ["poles"], ["study", "table"], ["study", "map"]):
         p = run_cli(*sub, "--help", timeout=60)
         assert p.returncode == 0 and "usage: pkm" in p.stdout
+
+
+def test_simulate_refined_with_plant_params(tmp_path, capsys):
+    """--design refined at --control-rate 1000 reports its design; --plant-params runs another
+    robot than the model (the design is the same, the outcome is not)."""
+    from bringup_scripts.graph import _params_file_of
+    from pkm_msgs_py.robot import load_preset
+
+    robot = load_preset("paper")
+    plant = _params_file_of(robot.replace(mp=0.6), tmp_path)
+    base = ["simulate", "--start", "0.2,0.6", "--goal", "0.5,1.15", "--duration", "2", "--shaper", "zv",
+            "--design", "refined", "--control-rate", "1000", "--integrator", "rk4", "--dt", "1e-3", "--json"]
+    docs = []
+    for extra in ([], ["--plant-params", str(plant)]):
+        assert main(base + extra) == 0
+        docs.append(json.loads(capsys.readouterr().out))
+    same, other = docs
+    assert same["shaper"]["refinement"]["status"] in ("refined", "partial")
+    assert same["shaper"]["times_s"] == other["shaper"]["times_s"]
+    assert same["metrics"]["pre_pct"] <= 1.0
+    assert other["metrics"]["pre_pct"] != same["metrics"]["pre_pct"]
+    r = run_cli("simulate", "--start", "0.2,0.6", "--goal", "0.5,1.15", "--plant-params", str(tmp_path / "no.yaml"))
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "no.yaml" in r.stderr

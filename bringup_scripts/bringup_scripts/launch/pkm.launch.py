@@ -42,7 +42,8 @@ def _nodes(context):
     for package, executable in NODES:
         params = [get("params_file"), overrides]
         if executable == "plant":
-            params[1] = dict(overrides, use_sim_time=False)     # the plant publishes /clock itself
+            params = [get("plant_params_file") or get("params_file"),
+                      dict(overrides, use_sim_time=False)]     # the plant publishes /clock itself
         if executable == "shaper":
             params.append(shaper_overrides)
         actions.append(Node(package=package, executable=executable, name=executable,
@@ -57,6 +58,9 @@ def generate_launch_description():
         DeclareLaunchArgument("namespace", default_value="/pkm", description="namespace of the graph"),
         DeclareLaunchArgument("params_file", default_value=_default_params_file(),
                               description="ROS 2 params file (robot, control, limits, node sections)"),
+        DeclareLaunchArgument("plant_params_file", default_value="",
+                              description="params file of the plant only (a robot the model does not know; "
+                                          "default: params_file)"),
         DeclareLaunchArgument("mode", default_value="lockstep", choices=["lockstep", "realtime"],
                               description="plant stepping"),
         DeclareLaunchArgument("control_rate", default_value="1000.0", description="graph rate in Hz"),
@@ -66,7 +70,8 @@ def generate_launch_description():
                               description="controller and shaper on the plant's /clock"),
         DeclareLaunchArgument("shaper", default_value="", description="shaper family (default: params file)"),
         DeclareLaunchArgument("modes", default_value="", description="low, high or all (default: params)"),
-        DeclareLaunchArgument("design", default_value="", description="pole design (default: params file)"),
+        DeclareLaunchArgument("design", default_value="",
+                              description="pole design (default: params file, refined)"),
         DeclareLaunchArgument("profile", default_value="", description="step, multistep:N, ramp:T"),
     ]
     return LaunchDescription(args + [OpaqueFunction(function=_nodes)])
