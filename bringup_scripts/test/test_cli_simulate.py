@@ -175,5 +175,6 @@ def test_simulate_refined_with_plant_params(tmp_path, capsys):
     assert same["shaper"]["times_s"] == other["shaper"]["times_s"]
     assert same["metrics"]["pre_pct"] <= 1.0
     assert other["metrics"]["pre_pct"] != same["metrics"]["pre_pct"]
-    r = run_cli("simulate", "--start", "0.2,0.6", "--goal", "0.5,1.15", "--plant-params", str(tmp_path / "no.yaml"))
+    r = run_cli("simulate", "--start", "0.2,0.6", "--goal", "0.5,1.15",
+                "--plant-params", str(tmp_path / "no.yaml"))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "no.yaml" in r.stderr
