@@ -25,6 +25,7 @@ from pkm_shaper.shapers import SHAPERS
 
 __all__ = ["TRAJECTORIES", "run_table", "run_map", "run_geometry", "register", "Progress"]
 
+LINEAR_DESIGNS = tuple(d for d in DESIGNS if d != "refined")   # the table adds refined ZV on its own
 TRAJECTORIES = {
     "A": ((0.5, 0.5), (0.5, 0.6)),
     "B": ((0.6, 1.15), (0.7, 1.15)),
@@ -160,7 +161,7 @@ def run_table(
     out_dir: Path,
     moves=("A", "B", "C"),
     families=None,
-    designs=DESIGNS,
+    designs=LINEAR_DESIGNS,
     modes=MODE_SETS,
     profiles=("step",),
     settings: IntegratorSettings | None = None,
@@ -181,7 +182,7 @@ def run_table(
         for f, m, d, p in itertools.product(families, modes, designs, profiles)
         if not (f == "si" and d == "scheduled")
     ]
-    # the refined design (mean ZV adjusted on the nonlinear model, analysis/refine.py) on each move
+    # the model-based design (mean ZV adjusted on the nonlinear model, pkm_shaper.model_based)
     if "zv" in families and "all" in modes and "step" in profiles and refined:
         configs.append(ShaperConfig("zv", "all", "refined", "step"))
     # costly jobs first, so that two workers finish together
