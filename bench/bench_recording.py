@@ -6,7 +6,7 @@
    end_effector, constraint_forces and /clock at 100 Hz (the plant's ``publish_every`` 10),
    plant/status, shaper/status and /diagnostics at 1 Hz -- for ``--duration`` s, after a
    warm-up that ends when the recorder's bag shows every topic (DDS discovery). The recorder
-   (``python -m bringup_scripts.logs.recorder``, a separate process, EventsExecutor) must
+   (``python -m bringup_scripts.commands.record``, a separate process, EventsExecutor) must
    hold every message of the counted phase: messages lost = sent - recorded. Its CPU share
    = (utime + stime) / wall over the counted phase, from /proc/<pid>/stat (100 % = one core).
 2. **Recorder on the real graph** (skip with ``--no-graph``): ``pkm up --mode realtime``
@@ -167,7 +167,7 @@ def bench_synthetic(tmp: Path, seconds: float, domain: int) -> dict:
     ns, bag, out, go = "/pkm", tmp / "synthetic", tmp / "sent.json", tmp / "go"
     env = env_for(domain)
     rec = subprocess.Popen(
-        [PY, "-m", "bringup_scripts.logs.recorder", str(bag), "--namespace", ns, "--quiet"],
+        [PY, "-m", "bringup_scripts.commands.record", str(bag), "--namespace", ns, "--quiet"],
         env=env,
         stdout=subprocess.PIPE,
         text=True,
@@ -236,7 +236,7 @@ def _find_recorder(bag: Path) -> int | None:
                 cmd = (d / "cmdline").read_bytes().split(b"\0")
             except OSError:
                 continue
-            if b"bringup_scripts.logs.recorder" in cmd and str(bag).encode() in cmd:
+            if b"bringup_scripts.commands.record" in cmd and str(bag).encode() in cmd:
                 return int(d.name)
     return None
 
@@ -256,7 +256,7 @@ def bench_graph(tmp: Path, seconds: float, domain: int, record_all: bool) -> dic
         argv += ["--record", str(bag)]
     else:
         side = subprocess.Popen(
-            [PY, "-m", "bringup_scripts.logs.recorder", str(bag), "--topics", "plant/status", "--quiet"],
+            [PY, "-m", "bringup_scripts.commands.record", str(bag), "--topics", "plant/status", "--quiet"],
             env=env, stdout=subprocess.PIPE, text=True,
         )  # fmt: skip
         side.stdout.readline()
@@ -372,7 +372,7 @@ def bench_replay(tmp: Path, seconds: float, domain: int) -> dict:
         "build_s": build,
     }
     p = subprocess.run(
-        [PY, "-m", "bringup_scripts.logs.replay", str(bag), "--rate", "max", "--wait", "0", "--json"],
+        [PY, "-m", "bringup_scripts.commands.replay", str(bag), "--rate", "max", "--wait", "0", "--json"],
         env=env,
         capture_output=True,
         text=True,
@@ -390,7 +390,7 @@ def bench_replay(tmp: Path, seconds: float, domain: int) -> dict:
     ):
         rec_bag = tmp / key
         rec = subprocess.Popen(
-            [PY, "-m", "bringup_scripts.logs.recorder", str(rec_bag), "--quiet"],
+            [PY, "-m", "bringup_scripts.commands.record", str(rec_bag), "--quiet"],
             env=env,
             stdout=subprocess.PIPE,
             text=True,
@@ -401,7 +401,7 @@ def bench_replay(tmp: Path, seconds: float, domain: int) -> dict:
                 [
                     PY,
                     "-m",
-                    "bringup_scripts.logs.replay",
+                    "bringup_scripts.commands.replay",
                     str(bag),
                     "--rate",
                     rate,

@@ -35,7 +35,7 @@ from bringup_scripts.logs import BagReader
 
 pytestmark = pytest.mark.ros
 STORE = get_typestore(Stores.ROS2_JAZZY)
-RECORDER = [sys.executable, "-m", "bringup_scripts.logs.recorder"]
+RECORDER = [sys.executable, "-m", "bringup_scripts.commands.record"]
 _namespaces = itertools.count()
 
 PUBLISHER = textwrap.dedent(

@@ -37,7 +37,7 @@ pytestmark = pytest.mark.ros
 # The probe's own queue: deep enough that a probe thread held up by this busy 2-core machine
 # (other test runs, benchmarks) loses nothing; the replayer offers the recorded QoS (depth 100).
 DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-REPLAY = [sys.executable, "-m", "bringup_scripts.logs.replay"]
+REPLAY = [sys.executable, "-m", "bringup_scripts.commands.replay"]
 T_FIRST = 5_000_000_000
 _namespaces = itertools.count()
 N = 400

@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
 
-__all__ = ["register", "run_demo"]
+__all__ = ["run_demo"]
 
 MOVES = ("A", "B", "C")
 
@@ -178,38 +177,3 @@ def _table(rows) -> str:
             f"{f(r['pre_pct'], 3)} | {f(r['shaper_duration_s'], 3)} |"
         )
     return "\n".join(lines)
-
-
-def register(sub) -> None:
-    p = sub.add_parser(
-        "demo",
-        help="the main job: A, B, C unshaped and shaped through the graph, recorded, reported",
-        description=__doc__,
-    )
-    p.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
-    p.add_argument("--offline", action="store_true", help="use the offline runner instead of the ROS graph")
-    p.add_argument("--shaper", default="zv", help="shaper family (default zv)")
-    p.add_argument("--design", default="scheduled", help="pole design (default scheduled)")
-    p.add_argument("--duration", type=float, default=6.0, help="simulated seconds per run (default 6)")
-    p.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
-
-    def do(args) -> int:
-        from bringup_scripts.analysis.studies import TRAJECTORIES
-        from pkm_shaper.planning import ShaperConfig
-
-        ShaperConfig(args.shaper, "all", args.design)  # validates, names a bad value
-        moves = tuple(m.strip() for m in args.moves.split(","))
-        for m in moves:
-            if m not in TRAJECTORIES:
-                raise ValueError(f"--moves: {m!r} is not one of {', '.join(TRAJECTORIES)}")
-        run_demo(Path(args.out), args.offline, args.shaper, args.design, args.duration, moves, args.overwrite)
-        return 0
-
-    p.set_defaults(func=do)
-
-
-if __name__ == "__main__":
-    from bringup_scripts.cli import main
-
-    sys.exit(main(["demo"] + sys.argv[1:]))

@@ -18,7 +18,6 @@ metrics, with the unshaped baseline and the offline prediction of the same move.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import signal
@@ -31,9 +30,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from bringup_scripts.cli import _fmt, _number, add_robot_args, emit, load_robot, point, positive
+from bringup_scripts.commands.common import emit, load_robot
+from bringup_scripts.formatting import fmt
 
-__all__ = ["register", "cmd_up", "cmd_goal", "compose", "ros_arguments", "run_scenario", "NODE_MODULES"]
+__all__ = ["cmd_up", "cmd_goal", "compose", "ros_arguments", "run_scenario", "NODE_MODULES"]
 
 NODE_MODULES = {"plant": "pkm_plant.plant_node", "controller": "pkm_controller.controller_node",
                 "shaper": "pkm_shaper.shaper_node"}
@@ -68,23 +68,6 @@ def _overrides(args) -> dict:
     if args.realtime_priority:
         o["plant.realtime_priority"] = args.realtime_priority
     return o
-
-
-def _namespace(text: str) -> str:
-    ns = "/" + text.strip("/")
-    if any(not (c.isalnum() or c in "_/") for c in ns) or "//" in ns or (len(ns) > 1 and ns[1].isdigit()):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a valid ROS namespace")
-    return ns
-
-
-def _domain(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= v <= 232:
-        raise argparse.ArgumentTypeError(f"{text!r}: a ROS domain id is 0..232")
-    return v
 
 
 def _params_file(args) -> Path:
@@ -461,13 +444,13 @@ def _report_text(doc) -> str:
     m = doc["metrics"]
     lines = [f"move {tuple(round(v, 4) for v in doc['start'])} -> {tuple(doc['goal'])} started at t = "
              f"{doc['t_start']:.3f} s, recorded {doc['duration_s']:.3f} s",
-             f"  overshoot θ1, θ2   {_fmt(m['overshoot_pct'], 2)} %",
-             f"  settling time (2%) {_fmt(m['settling_time_s'])} s",
-             f"  peak torque        {_fmt(m['peak_torque'])} N m",
+             f"  overshoot θ1, θ2   {fmt(m['overshoot_pct'], 2)} %",
+             f"  settling time (2%) {fmt(m['settling_time_s'])} s",
+             f"  peak torque        {fmt(m['peak_torque'])} N m",
              f"  final error        {m['final_error_m']:.2e} m"]
     if "pre_pct" in m:
-        lines.append(f"  PRE {_fmt(m['pre_pct'])} %   PRV {_fmt(m['prv_pct'], 2)} %   shaper "
-                     f"{_fmt(m['shaper_duration_s'])} s  (against the unshaped move, offline)")
+        lines.append(f"  PRE {fmt(m['pre_pct'])} %   PRV {fmt(m['prv_pct'], 2)} %   shaper "
+                     f"{fmt(m['shaper_duration_s'])} s  (against the unshaped move, offline)")
     off = doc.get("offline")
     if isinstance(off, dict) and off["max_abs_dq_rad"] is not None:
         lines.append(f"  offline runner, same move: max |Δq| = {off['max_abs_dq_rad']:.2e} rad"
@@ -565,67 +548,3 @@ def _private_domain() -> int:
     """A domain id for an in-process graph nobody else should see (from this pid)."""
     env = os.environ.get("ROS_DOMAIN_ID")
     return int(env) if env and env.isdigit() else 1 + os.getpid() % 100
-
-
-# ----------------------------------------------------------------------------- CLI
-def register(sub) -> None:
-    from pkm_msgs_py.topics import DEFAULT_NAMESPACE, EXECUTORS
-    from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS
-    p = sub.add_parser("up", help="start the ROS 2 node graph (plant, controller, shaper)",
-                       description="Start the plant, controller and shaper nodes (three processes, or one "
-                                   "with --single-process), print their state, stop them all on Ctrl-C "
-                                   "or SIGTERM.")
-    p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
-                   help="lockstep: the plant waits for each effort_command (deterministic, = offline "
-                        "runner); realtime: the plant steps on a wall-clock timer (default: the params "
-                        "file's plant.mode, else lockstep)")
-    add_robot_args(p)
-    p.add_argument("--namespace", type=_namespace, default=DEFAULT_NAMESPACE, help="namespace (default /pkm)")
-    p.add_argument("--domain-id", type=_domain, default=None,
-                   help="ROS_DOMAIN_ID of the graph (default: env)")
-    p.add_argument("--single-process", action="store_true", help="compose the three nodes on one executor")
-    p.add_argument("--executor", choices=EXECUTORS, default=EXECUTORS[0],
-                   help="events (rclpy.experimental.EventsExecutor, default: ~4x less overhead per message) "
-                        "or single (SingleThreadedExecutor)")
-    p.add_argument("--shaper", type=str.lower, choices=FAMILIES, default=None,
-                   help="shaper family (default: params)")
-    p.add_argument("--modes", choices=MODE_SETS, default=None, help="modes to cancel")
-    p.add_argument("--design", choices=DESIGNS, default=None, help="where the poles come from")
-    p.add_argument("--profile", default=None, help="step, multistep:N or ramp:T")
-    p.add_argument("--control-rate", type=positive, default=None, metavar="HZ",
-                   help="graph rate (default 1000)")
-    p.add_argument("--initial-position", type=point, default=None, metavar="X,Y",
-                   help="start of E (default home)")
-    p.add_argument("--realtime-priority", type=int, choices=range(0, 100), default=0, metavar="0..99",
-                   help="realtime mode: run the plant with SCHED_FIFO at this priority (default 0: normal)")
-    p.add_argument("--record", metavar="DIR", default=None,
-                   help="also record the graph to a rosbag2/MCAP DIR")
-    p.add_argument("--status-period", type=positive, default=5.0, metavar="S",
-                   help="print the state every S s")
-    p.add_argument("--duration", type=positive, default=None, metavar="S", help="stop after S s (wall clock)")
-    p.add_argument("--quiet", action="store_true", help="print only start and stop")
-    p.set_defaults(func=cmd_up)
-
-    p = sub.add_parser("goal", help="send a goal to a running graph",
-                       description="Publish one goal for E, print the shaper's answer; with --wait block "
-                                   "until the move has settled and print its metrics.")
-    p.add_argument("x", type=_number, help="x of the goal (m)")
-    p.add_argument("y", type=_number, help="y of the goal (m)")
-    p.add_argument("--wait", action="store_true", help="wait until the move settles, print its metrics")
-    p.add_argument("--timeout", type=positive, default=60.0, metavar="S",
-                   help="give up after S s (default 60)")
-    p.add_argument("--settle", type=positive, default=0.5, metavar="S",
-                   help="settled = inside the 2 %% band for S s of graph time (default 0.5)")
-    p.add_argument("--namespace", type=_namespace, default=DEFAULT_NAMESPACE, help="namespace (default /pkm)")
-    p.add_argument("--domain-id", type=_domain, default=None,
-                   help="ROS_DOMAIN_ID of the graph (default: env)")
-    p.add_argument("--frame", default="world", help=argparse.SUPPRESS)
-    add_robot_args(p)
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_goal)
-
-
-if __name__ == "__main__":
-    from bringup_scripts.cli import main
-    sys.exit(main(sys.argv[1:]))
-

@@ -9,6 +9,7 @@ import pytest
 from bringup_scripts.analysis import robustness as rb
 from bringup_scripts.analysis.metrics import comparison_metrics, residual_vibration_m
 from bringup_scripts.analysis.simulation import simulate_move
+from bringup_scripts.commands import study
 from bringup_scripts.runner import Scenario, SignalReference, run
 from pkm_msgs_py.robot import load_preset
 from pkm_shaper.planning import ShaperConfig
@@ -138,10 +139,10 @@ def test_run_robustness_writes_its_files_and_checks_the_integrator(robot, tmp_pa
 
 def test_cli_main_prints_json(robot, tmp_path, capsys):
     p = argparse.ArgumentParser()
-    rb.register_args(p)
+    study.add_robustness_arguments(p)
     args = p.parse_args(["--out", str(tmp_path), "--runs", "3", "--families", "zv", "--workers", "1",
                          "--no-integrator-check", "--json"])
-    assert rb.main(args, robot) == 0
+    assert study.robustness_study(args, robot) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["config"]["families"] == ["zv"] and doc["monte_carlo"]["runs"] == 6
 

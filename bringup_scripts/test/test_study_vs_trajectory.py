@@ -8,6 +8,7 @@ import pytest
 
 from bringup_scripts.analysis import vs_trajectory as vt
 from bringup_scripts.analysis.robustness import FAST
+from bringup_scripts.commands import study
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.kinematics import inverse_kinematics
 
@@ -99,9 +100,9 @@ def test_shaped_and_s_curve_runs_of_b_converge_to_the_goal(robot):
 
 def test_cli_main_writes_report_and_json(robot, tmp_path, capsys):
     p = argparse.ArgumentParser()
-    vt.register_args(p)
+    study.add_vs_trajectory_arguments(p)
     args = p.parse_args(["--out", str(tmp_path), "--moves", "B", "--fast", "--json"])
-    assert vt.main(args, robot) == 0
+    assert study.vs_trajectory_study(args, robot) == 0
     doc = json.loads(capsys.readouterr().out)
     assert list(doc["moves"]) == ["B"] and len(doc["moves"]["B"]["rows"]) == 5
     for name in ("vs_trajectory.md", "vs_trajectory.json", "vs_trajectory_B.png"):

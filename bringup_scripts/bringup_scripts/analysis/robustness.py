@@ -32,8 +32,10 @@ import numpy as np
 from scipy.optimize import brentq
 
 from bringup_scripts.analysis.metrics import comparison_metrics, residual_vibration_m
-from bringup_scripts.analysis.studies import TRAJECTORIES, Progress
+from bringup_scripts.analysis.studies import TRAJECTORIES
+from bringup_scripts.formatting import fmt
 from bringup_scripts.runner import Scenario, SignalReference, run
+from pkm_msgs_py.json_values import finite_or_none, json_default
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.integrators import IntegratorSettings
 from pkm_plant.kinematics import end_effector, inverse_kinematics
@@ -44,7 +46,7 @@ from pkm_shaper.signals import PiecewiseLinear, shape
 
 __all__ = ["PERTURBED", "FAST", "REFERENCE", "DEFAULT_FAMILIES", "RobustnessError", "design_shapers",
            "shaped_reference", "sample_factors", "perturbed_robot", "sensitivity_study", "integrator_check",
-           "run_monte_carlo", "run_robustness", "register_args", "main"]
+           "run_monte_carlo", "run_robustness", "band_width_text"]
 
 #: The inertial parameters the Monte Carlo perturbs.
 PERTURBED = ("m1", "m2", "J1", "J2", "mp")
@@ -171,7 +173,7 @@ def _plot_sensitivity(sens: dict, design: dict, path: Path, move: str) -> Path:
     for ax, (key, title) in zip(axs, titles.items()):
         for fam, c in sens["curves"].items():
             ax.plot(sens["ratios"], 100 * c[key], lw=1.3,
-                    label=f"{SHAPERS[fam].label} (width {_width_txt(sens['widths'][fam][key])} %)")
+                    label=f"{SHAPERS[fam].label} (width {band_width_text(sens['widths'][fam][key])} %)")
         ax.axhline(100 * sens["v_tol"], color="k", lw=0.7, ls="--")
         ax.set(title=title, xlabel="ω / ω_n (design)", ylim=(0, 40))
         ax.grid(alpha=0.3)
@@ -366,10 +368,6 @@ def _plot_monte_carlo(mc: dict, families, path: Path, title: str) -> Path:
     return save(fig, path)
 
 
-def _fmt(v, nd=3, scale=1.0):
-    return "—" if v is None or not math.isfinite(v) else f"{v * scale:.{nd}f}"
-
-
 def _markdown(doc: dict) -> str:
     cfg, widths, bands, summ = (doc["config"], doc["sensitivity"]["widths"], doc["sensitivity"]["bands"],
                                 doc["summary"])
@@ -388,7 +386,7 @@ def _markdown(doc: dict) -> str:
              "|---|---|---|---|---|"]
     for fam, w in widths.items():
         bd = bands[fam]
-        cell = lambda k: f"{_width_txt(w[k])} ({bd[k][0]:.3f}–{_edge_txt(bd[k][1])})"  # noqa: E731
+        cell = lambda k: f"{band_width_text(w[k])} ({bd[k][0]:.3f}–{_edge_txt(bd[k][1])})"  # noqa: E731
         lines.append(f"| {SHAPERS[fam].label} | {cell('single_low')} | {cell('multi_low')} | "
                      f"{cell('multi_high')} | {summ[fam]['t_s']:.4f} |")
     fr = summ["f_ratio"]
@@ -398,8 +396,8 @@ def _markdown(doc: dict) -> str:
               f"{mc['integrator']['method']} dt = {mc['integrator']['dt']:g} s, {mc['duration_s']:g} s each, "
               f"{cfg['workers']} workers: **{mc['wall_s']:.1f} s** (whole study {doc['wall_s']:.1f} s).", "",
               "The perturbed robots' mean-point frequencies relative to the nominal: low "
-              f"{_fmt(fr['low']['min'], 4)}–{_fmt(fr['low']['max'], 4)}, high {_fmt(fr['high']['min'], 4)}–"
-              f"{_fmt(fr['high']['max'], 4)}.", "",
+              f"{fmt(fr['low']['min'], 4)}–{fmt(fr['low']['max'], 4)}, high {fmt(fr['high']['min'], 4)}–"
+              f"{fmt(fr['high']['max'], 4)}.", "",
               "| family | t_s [s] | PRE nominal [%] | PRE median / p90 / max [%] "
               "| PRV median / p90 / max [%] "
               "| residual vib. median / p90 / max [mm] | unshaped, same window, median / max [mm] |",
@@ -407,11 +405,11 @@ def _markdown(doc: dict) -> str:
     for fam in cfg["families"]:
         s = summ[fam]
         def trip(d, sc=1.0, nd=3):
-            return " / ".join(_fmt(d[k], nd, sc) for k in ("median", "p90", "max"))
+            return " / ".join(fmt(d[k], nd, sc) for k in ("median", "p90", "max"))
         rvu = s["rv_unshaped_m"]
-        lines.append(f"| {SHAPERS[fam].label} | {s['t_s']:.4f} | {_fmt(s['nominal']['pre_pct'], 4)} | "
+        lines.append(f"| {SHAPERS[fam].label} | {s['t_s']:.4f} | {fmt(s['nominal']['pre_pct'], 4)} | "
                      f"{trip(s['pre_pct'])} | {trip(s['prv_pct'], 1.0, 2)} | {trip(s['rv_m'], 1e3, 4)} | "
-                     f"{_fmt(rvu['median'], 3, 1e3)} / {_fmt(rvu['max'], 3, 1e3)} |")
+                     f"{fmt(rvu['median'], 3, 1e3)} / {fmt(rvu['max'], 3, 1e3)} |")
     lines += ["", "PRE = 100 E_shaped(t_s) / E_unshaped(t_s) with E the residual energy about the goal and "
               "t_s the shaper's last impulse, each sample against its own unshaped run; PRV = the same ratio "
               "of max_{t ≥ t_s} |p_E − p_goal|; residual vibration = that maximum for the shaped run.", ""]
@@ -539,88 +537,16 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
             "method": REFERENCE.method, "dt": REFERENCE.dt}, "cases": [], "max_angle_error_rad": float("nan"),
             "max_pre_difference_pp": float("nan")}
     _write_text(files["markdown"], _markdown(doc))
-    _write_text(files["json"], json.dumps(_clean(doc), indent=1, default=_json_default))
+    _write_text(files["json"], json.dumps(finite_or_none(doc), indent=1, default=json_default))
     doc["samples"] = mc["samples"]
     doc["factors"] = factors
     return doc
 
 
-def _clean(o):
-    """A copy of a JSON document with non-finite floats as None (strict JSON has no inf/NaN)."""
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, (float, np.floating)):
-        return float(o) if math.isfinite(o) else None
-    return o
-
-
-def _width_txt(w: float, nd: int = 1) -> str:
+def band_width_text(w: float, nd: int = 1) -> str:
     """A band width in % of omega_n; '∞' where the band has no upper edge."""
     return "∞" if not math.isfinite(w) else f"{100 * w:.{nd}f}"
 
 
 def _edge_txt(r: float) -> str:
     return "∞" if not math.isfinite(r) else f"{r:.3f}"
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    raise TypeError(type(o).__name__)
-
-
-# ----------------------------------------------------------------------------- CLI
-def register_args(parser) -> None:
-    """Options of ``pkm study robustness`` (the robot options --preset/--params are the caller's)."""
-    parser.add_argument("--out", default="results/robustness",
-                        help="output folder (default results/robustness)")
-    parser.add_argument("--runs", type=int, default=1000, help="Monte Carlo samples (default 1000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
-    parser.add_argument("--families", default=",".join(DEFAULT_FAMILIES),
-                        help=f"comma-separated shaper families (default {','.join(DEFAULT_FAMILIES)})")
-    parser.add_argument("--move", default="B", choices=tuple(TRAJECTORIES), help="trajectory (default B)")
-    parser.add_argument("--perturbation", type=float, default=0.1,
-                        help="half-width p of the factor U(1-p, 1+p) on m1, m2, J1, J2, mp (default 0.1)")
-    parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
-    parser.add_argument("--no-integrator-check", action="store_true",
-                        help="skip the check of RK4 1 ms against ode3 0.1 ms")
-    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-
-
-def main(args, robot: RobotDescription | None = None) -> int:
-    """Run the study from parsed ``args``; prints a summary (or JSON); returns the exit status."""
-    if robot is None:
-        from pkm_msgs_py.robot import load_preset
-        robot = load_preset(getattr(args, "preset", None) or "paper")
-    families = tuple(f.strip() for f in args.families.split(",") if f.strip())
-    bar = None
-
-    def progress(done, total):
-        nonlocal bar
-        if bar is None:
-            bar = Progress(total, "study robustness")
-        bar.update(done - bar.n)
-
-    doc = run_robustness(robot, args.out, n_runs=args.runs, seed=args.seed, families=families, move=args.move,
-                         perturbation=args.perturbation, progress=progress, workers=args.workers,
-                         check_integrator=not args.no_integrator_check)
-    if args.json:
-        out = {k: v for k, v in doc.items() if k not in ("samples", "factors")}
-        print(json.dumps(_clean(out), default=_json_default))
-        return 0
-    mc, ic = doc["monte_carlo"], doc["integrator_check"]
-    print(f"{doc['config']['n_runs']} samples, {mc['runs']} runs ({mc['integrator']['method']} "
-          f"dt={mc['integrator']['dt']:g} s) in {mc['wall_s']:.1f} s; study {doc['wall_s']:.1f} s; "
-          f"integrator check max {ic['max_angle_error_rad']:.1e} rad")
-    for fam in doc["config"]["families"]:
-        s, w = doc["summary"][fam], doc["sensitivity"]["widths"][fam]
-        print(f"  {SHAPERS[fam].label:10s} width(5%) {_width_txt(w['multi_low']):>5s} % | PRE nominal "
-              f"{_fmt(s['nominal']['pre_pct'], 3)} median {_fmt(s['pre_pct']['median'], 3)} p90 "
-              f"{_fmt(s['pre_pct']['p90'], 3)} max {_fmt(s['pre_pct']['max'], 3)} % | residual vib. max "
-              f"{_fmt(s['rv_m']['max'], 3, 1e3)} mm")
-    print("wrote " + ", ".join(doc["files"].values()))
-    return 0

@@ -23,7 +23,7 @@ from pkm_plant.integrators import IntegratorSettings
 from pkm_shaper.planning import DESIGNS, MODE_SETS, ShapedReference, ShaperConfig
 from pkm_shaper.shapers import SHAPERS
 
-__all__ = ["TRAJECTORIES", "run_table", "run_map", "run_geometry", "register", "Progress"]
+__all__ = ["TRAJECTORIES", "run_table", "run_map", "run_geometry", "design_label", "Progress"]
 
 TRAJECTORIES = {
     "A": ((0.5, 0.5), (0.5, 0.6)),
@@ -271,7 +271,8 @@ def _summarise(rows, moves, meta):
     return out
 
 
-def _label(r):
+def design_label(r: dict) -> str:
+    """family/modes/design[/profile] of a table row."""
     return f"{r['family']}/{r['modes']}/{r['design']}" + (
         "" if r["profile"] == "step" else f"/{r['profile']}"
     )
@@ -282,7 +283,8 @@ def _row_md(r):
     ov = ", ".join(f(v, 1) for v in r["overshoot_pct"])
     tq = ", ".join(f(v * 100, 0) for v in r["peak_torque_ratio"])
     return (
-        f"| {_label(r)} | {ov} | {tq} | {f(r['settling_time_s'])} | {f(r['settling_reduction_pct'], 0)} | "
+        f"| {design_label(r)} | {ov} | {tq} | {f(r['settling_time_s'])} | "
+        f"{f(r['settling_reduction_pct'], 0)} | "
         f"{f(r['pre_pct'])} | {f(r['prv_pct'], 1)} | {r['energy_common_J']:.2e} | {f(r['delay_s'], 3)} |"
     )
 
@@ -328,7 +330,7 @@ def _markdown(doc) -> str:
             r = s["best_meeting_target"]
             lines += [
                 "",
-                f"**Target met on {mv}:** {_label(r)} leaves PRE = {r['pre_pct']:.2f} % and "
+                f"**Target met on {mv}:** {design_label(r)} leaves PRE = {r['pre_pct']:.2f} % and "
                 f"E(T_c) = {r['energy_common_J']:.2e} J (mean ZV: {s['mean_zv']['energy_common_J']:.2e} J) "
                 f"with {r['delay_s']:.3f} s added, the least of the designs that meet it.",
             ]
@@ -337,13 +339,13 @@ def _markdown(doc) -> str:
             lines += [
                 "",
                 f"**Target not met on {mv}:** the lowest PRE found is {r['pre_pct']:.2f} % "
-                f"({_label(r)}, {r['delay_s']:.3f} s added).",
+                f"({design_label(r)}, {r['delay_s']:.3f} s added).",
             ]
         lines.append("")
     errs = [r for r in doc["rows"] if "error" in r]
     if errs:
         lines += ["Designs that could not be made:", ""] + [
-            f"- {_label(r)} on {r['move']}: {r['error']}" for r in errs
+            f"- {design_label(r)} on {r['move']}: {r['error']}" for r in errs
         ]
     return "\n".join(lines) + "\n"
 
@@ -586,177 +588,3 @@ def run_geometry(
     }
     (out_dir / "geometry.json").write_text(json.dumps(doc, indent=1))
     return doc
-
-
-# ----------------------------------------------------------------------------- CLI
-def register(sub) -> None:
-    from bringup_scripts.cli import add_robot_args, load_robot
-
-    p = sub.add_parser(
-        "study",
-        help="the paper's studies: table, map, robustness, vs-trajectory",
-        description="Reproduce and extend the paper's studies; results go to --out.",
-    )
-    ss = p.add_subparsers(dest="study", metavar="STUDY")
-    ss.required = True
-
-    t = ss.add_parser(
-        "table",
-        help="Table II: every design x modes x family on A, B, C",
-        description="Every design (initial/mean/final/scheduled/swept) x modes (low/high/all) x "
-        "shaper family on trajectories A, B and C, plus the unshaped baseline: "
-        "overshoot, torque ratio, settling, PRE, PRV, common-time energy, delay.",
-    )
-    add_robot_args(t)
-    t.add_argument("--out", default="results/table", help="output folder (default results/table)")
-    t.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
-    t.add_argument("--families", default=",".join(SHAPERS), help="comma-separated shaper families")
-    t.add_argument("--profiles", default="step", help="comma-separated profiles (step, multistep:N, ramp:T)")
-    t.add_argument(
-        "--reference",
-        action="store_true",
-        help="integrate with the paper's ode3 at 1e-4 s instead of RK4 at 1e-3 s (the default "
-        "here: < 1e-6 rad from it, PRE within 0.002 pp, about 6x faster)",
-    )
-    t.add_argument("--workers", type=int, default=2, help="processes (default 2)")
-    t.add_argument("--no-plots", action="store_true", help="skip the response plots")
-    t.add_argument("--json", action="store_true", help="print the summary as JSON")
-
-    def do_table(args):
-        robot = load_robot(args)
-        moves = tuple(m.strip() for m in args.moves.split(","))
-        for m in moves:
-            if m not in TRAJECTORIES:
-                raise ValueError(f"--moves: {m!r} is not one of {', '.join(TRAJECTORIES)}")
-        fams = tuple(f.strip() for f in args.families.split(","))
-        for f in fams:
-            if f not in SHAPERS:
-                raise ValueError(f"--families: {f!r} is not one of {', '.join(SHAPERS)}")
-        settings = IntegratorSettings() if args.reference else STUDY_SETTINGS
-        doc = run_table(
-            robot,
-            Path(args.out),
-            moves,
-            fams,
-            profiles=tuple(args.profiles.split(",")),
-            settings=settings,
-            workers=max(1, args.workers),
-            plots=not args.no_plots,
-        )
-        if args.json:
-            print(json.dumps(doc["summary"], default=str))
-        else:
-            print(f"{doc['runs']} runs in {doc['wall_s']:.1f} s")
-            for mv, s in doc["summary"].items():
-                r = s["best_meeting_target"] if s["target_met"] else s["lowest_pre"]
-                tag = "target met" if s["target_met"] else "target not met; lowest PRE"
-                print(f"  {mv}: {tag}: {_label(r)} PRE {r['pre_pct']:.2f} %, delay {r['delay_s']:.3f} s")
-            print(
-                f"wrote {args.out}/table.md, table.csv, table.json"
-                + ("" if args.no_plots else ", response_*.png")
-            )
-        return 0
-
-    t.set_defaults(func=do_table)
-
-    m = ss.add_parser(
-        "map",
-        help="modal map of the workspace (Fig. 5) with singularity loci",
-        description="Natural frequency and damping of both modes over the workspace of the "
-        "working mode, singularity loci, conditioning, and trajectories A, B, C.",
-    )
-    add_robot_args(m)
-    m.add_argument("--out", default="results/map", help="output folder (default results/map)")
-    m.add_argument("--grid", type=int, default=200, help="grid points per axis (default 200)")
-    m.add_argument("--json", action="store_true", help="print the summary as JSON")
-
-    def do_map(args):
-        if not 10 <= args.grid <= 2000:
-            raise ValueError(f"--grid {args.grid}: expected 10..2000")
-        doc = run_map(load_robot(args), Path(args.out), args.grid)
-        if args.json:
-            print(json.dumps(doc))
-        else:
-            print(f"{args.grid}x{args.grid} map in {doc['wall_s']:.2f} s -> {doc['png']}")
-            for name, ln in doc["lines"].items():
-                print(
-                    f"  {name}: low mode {ln['f_low_range'][0]:.3f}-{ln['f_low_range'][1]:.3f} Hz, high "
-                    f"{ln['f_high_range'][0]:.3f}-{ln['f_high_range'][1]:.3f} Hz, min σmin/σmax "
-                    f"{ln['min_jacobian_ratio']:.3f}, one assembly mode: {ln['assembly_mode_constant']}"
-                )
-        return 0
-
-    m.set_defaults(func=do_map)
-
-    g = ss.add_parser(
-        "geometry",
-        help="sweep link lengths and working modes: conditioning along A, B, C",
-        description="Why the preset's lengths and working mode: for L1, L2 in [0.5, 1.5] m and all "
-        "four working modes, the worst sigma_min/sigma_max of the platform Jacobian "
-        "along the lines of A, B and C (0 where a line changes assembly mode).",
-    )
-    add_robot_args(g)
-    g.add_argument("--out", default="results/geometry", help="output folder (default results/geometry)")
-    g.add_argument("--grid", type=int, default=41, help="lengths per axis (default 41)")
-    g.add_argument("--json", action="store_true", help="print the summary as JSON")
-
-    def do_geometry(args):
-        if not 3 <= args.grid <= 201:
-            raise ValueError(f"--grid {args.grid}: expected 3..201")
-        doc = run_geometry(load_robot(args), Path(args.out), args.grid)
-        if args.json:
-            print(json.dumps(doc))
-        else:
-            print(
-                f"{args.grid}x{args.grid} lengths x 4 working modes in {doc['wall_s']:.1f} s -> {doc['png']}"
-            )
-            for mode, b in doc["best_per_mode"].items():
-                print(
-                    f"  mode {mode}: best L1 = {b['L1']:.3f}, L2 = {b['L2']:.3f} m, worst σmin/σmax "
-                    f"{b['worst_jacobian_ratio']:.3f}; preset lengths: {doc['preset'][mode]}"
-                )
-        return 0
-
-    g.set_defaults(func=do_geometry)
-
-    for name, mod in (("robustness", "robustness"), ("vs-trajectory", "vs_trajectory")):
-        try:
-            module = __import__(f"bringup_scripts.analysis.{mod}", fromlist=["register_args", "main"])
-        except ImportError:
-            continue
-        sp = ss.add_parser(
-            name,
-            help=(module.__doc__ or name).strip().splitlines()[0],
-            description=(module.__doc__ or name).strip(),
-        )
-        add_robot_args(sp)
-        module.register_args(sp)
-        if name == "robustness":
-            sp.add_argument(
-                "--refined",
-                action="store_true",
-                help="also: the refined ZV (designed on the nominal model) against mean ZV on "
-                "the perturbed robots of trajectories B and C (200 samples each)",
-            )
-        sp.set_defaults(func=lambda a, _m=module: _robustness_main(_m, a, load_robot(a)))
-
-
-def _robustness_main(module, args, robot) -> int:
-    rc = module.main(args, robot)
-    if rc or not getattr(args, "refined", False):
-        return rc
-    from bringup_scripts.analysis.refine import refined_monte_carlo
-
-    out_dir = Path(args.out)
-    res = {mv: refined_monte_carlo(robot, mv, 200, args.seed, args.perturbation) for mv in ("B", "C")}
-    (out_dir / "refined.json").write_text(json.dumps(res, indent=1))
-    lines = ["| move | design | median PRE [%] | p90 [%] | max [%] |", "|---|---|---|---|---|"]
-    for mv, r in res.items():
-        for name in ("refined", "mean_zv"):
-            lines.append(
-                f"| {mv} | {name} | {r[name]['median_pre_pct']:.3f} | {r[name]['p90_pre_pct']:.3f} | "
-                f"{r[name]['max_pre_pct']:.3f} |"
-            )
-    (out_dir / "refined.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0

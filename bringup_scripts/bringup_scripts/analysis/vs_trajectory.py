@@ -23,14 +23,16 @@ import numpy as np
 from bringup_scripts.analysis.metrics import comparison_metrics, move_metrics, residual_vibration_m, value_at
 from bringup_scripts.analysis.simulation import simulate_move
 from bringup_scripts.analysis.studies import TRAJECTORIES
+from bringup_scripts.formatting import fmt
 from bringup_scripts.runner import RunResult, Scenario, SignalReference, run
+from pkm_msgs_py.json_values import finite_or_none
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.integrators import IntegratorSettings
 from pkm_shaper.planning import ShaperConfig
 from pkm_shaper.signals import PiecewiseLinear
 
 __all__ = ["JointTrajectory", "TrajectoryError", "jerk_limited_trajectory", "to_reference", "compare_move",
-           "run_vs_trajectory", "register_args", "main", "JERK_FRACTION", "ACCEL_FRACTION", "COMMON_MARGIN_S"]
+           "run_vs_trajectory", "JERK_FRACTION", "ACCEL_FRACTION", "COMMON_MARGIN_S"]
 
 #: Shape of the S-curve as fractions of its duration T: each of the four jerk phases lasts
 #: JERK_FRACTION T, each of the two constant-acceleration phases ACCEL_FRACTION T, and the
@@ -260,14 +262,6 @@ def _plot_move(res: dict, path: Path) -> Path:
     return save(fig, path)
 
 
-def _f(v, nd=3, scale=1.0):
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "—"
-    if isinstance(v, (list, tuple)):
-        return ", ".join(_f(x, nd, scale) for x in v)
-    return f"{v * scale:.{nd}f}"
-
-
 def _markdown(doc: dict) -> str:
     st = doc["integrator"]
     lines = ["# Input shaping vs a jerk-limited trajectory of the same duration "
@@ -286,10 +280,11 @@ def _markdown(doc: dict) -> str:
                   "| overshoot θ1, θ2 [%] | Ts (2 %) [s] | singularity crossings |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for r in res["rows"]:
-            lines.append(f"| {r['label']} | {r['move_time_s']:.4f} | {_f(r['residual_vibration_m'], 4, 1e3)} "
-                         f"| {r['energy_at_common_time_J']:.3e} | {_f(r['pre_pct'], 3)} "
-                         f"| {_f(r['peak_torque'], 3)} | {_f(r['overshoot_pct'], 2)} "
-                         f"| {_f(r['settling_time_s'], 3)} | {r['singularity_crossings']} |")
+            lines.append(f"| {r['label']} | {r['move_time_s']:.4f} "
+                         f"| {fmt(r['residual_vibration_m'], 4, 1e3)} "
+                         f"| {r['energy_at_common_time_J']:.3e} | {fmt(r['pre_pct'], 3)} "
+                         f"| {fmt(r['peak_torque'], 3)} | {fmt(r['overshoot_pct'], 2)} "
+                         f"| {fmt(r['settling_time_s'], 3)} | {r['singularity_crossings']} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -324,53 +319,9 @@ def run_vs_trajectory(robot: RobotDescription, out_dir, moves=("A", "B", "C"), p
            "files": {"markdown": str(out_dir / "vs_trajectory.md"),
                      "json": str(out_dir / "vs_trajectory.json"), "png": pngs}}
     for path, text in ((out_dir / "vs_trajectory.md", _markdown(doc)),
-                       (out_dir / "vs_trajectory.json", json.dumps(_clean(doc), indent=1))):
+                       (out_dir / "vs_trajectory.json", json.dumps(finite_or_none(doc), indent=1))):
         tmp = path.with_name(path.name + ".tmp")
         tmp.write_text(text)
         tmp.replace(path)
     doc["results"] = results
     return doc
-
-
-def _clean(o):
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, (float, np.floating)):
-        return float(o) if math.isfinite(o) else None
-    return o
-
-
-# ----------------------------------------------------------------------------- CLI
-def register_args(parser) -> None:
-    """Options of ``pkm study vs-trajectory`` (the robot options are the caller's)."""
-    parser.add_argument("--out", default="results/vs_trajectory",
-                        help="output folder (default results/vs_trajectory)")
-    parser.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
-    parser.add_argument("--fast", action="store_true", help="RK4 at 1e-3 s instead of ode3 at 1e-4 s")
-    parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
-
-
-def main(args, robot: RobotDescription | None = None) -> int:
-    """Run the study from parsed ``args``; prints a table (or JSON); returns the exit status."""
-    if robot is None:
-        from pkm_msgs_py.robot import load_preset
-        robot = load_preset(getattr(args, "preset", None) or "paper")
-    moves = tuple(m.strip() for m in args.moves.split(",") if m.strip())
-    settings = IntegratorSettings(method="rk4", dt=1e-3) if args.fast else IntegratorSettings()
-    doc = run_vs_trajectory(robot, args.out, moves, settings=settings)
-    if args.json:
-        print(json.dumps(_clean({k: v for k, v in doc.items() if k != "results"})))
-        return 0
-    print(f"{doc['runs']} runs in {doc['wall_s']:.1f} s ({settings.method} dt={settings.dt:g} s)")
-    for mv, res in doc["moves"].items():
-        print(f"  {mv} (T_c = {res['common_time_s']:.3f} s)")
-        for r in res["rows"]:
-            print(f"    {r['label']:26s} ends {r['move_time_s']:.3f} s  "
-                  f"residual {_f(r['residual_vibration_m'], 3, 1e3):>8s} mm"
-                  f"  E(T_c) {r['energy_at_common_time_J']:.2e} J  peak τ {_f(r['peak_torque'], 2)} N m"
-                  f"  Mp {_f(r['overshoot_pct'], 2)} %")
-    print(f"wrote {doc['files']['markdown']}, {doc['files']['json']}, "
-          + ", ".join(doc["files"]["png"].values()))
-    return 0

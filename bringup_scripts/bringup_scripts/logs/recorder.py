@@ -45,8 +45,6 @@ __all__ = [
     "default_topics",
     "start_recorder",
     "open_writer",
-    "main",
-    "add_arguments",
     "run",
 ]
 
@@ -340,7 +338,7 @@ def start_recorder(
     context : rclpy Context, optional
         Context of the in-process node (default: the global one).
     process : bool
-        Run the recorder as a child process (``python -m bringup_scripts.logs.recorder``)
+        Run the recorder as a child process (``python -m bringup_scripts.commands.record``)
         instead; returns once it has subscribed (within ``ready_timeout`` s).
     env : dict, optional
         Environment of the child (ROS_DOMAIN_ID etc.; default: this process's).
@@ -370,7 +368,7 @@ def start_recorder(
         return RecorderHandle(directory, node=node, executor=executor)
     if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
         raise BagError(f"{directory}: bag directory exists and is not empty; refusing to overwrite it")
-    argv = [sys.executable, "-m", "bringup_scripts.logs.recorder", str(directory), "--namespace", namespace]
+    argv = [sys.executable, "-m", "bringup_scripts.commands.record", str(directory), "--namespace", namespace]
     if topics:
         argv += ["--topics", *topics]
     if all_topics:
@@ -390,34 +388,6 @@ def start_recorder(
             f"(exit status {proc.returncode})"
         )
     return RecorderHandle(directory, process=proc)
-
-
-def add_arguments(p) -> None:
-    """The recorder's command-line options (``pkm record`` and ``python -m ...recorder``)."""
-    p.add_argument("directory", metavar="DIR", help="bag directory to create (must not exist or be empty)")
-    p.add_argument(
-        "--topics",
-        nargs="+",
-        metavar="TOPIC",
-        help="record these topics (relative names in the namespace) instead of the graph's",
-    )
-    p.add_argument(
-        "--all",
-        action="store_true",
-        dest="all_topics",
-        help="also record every other topic that appears (types from the graph)",
-    )
-    p.add_argument("--namespace", default="/pkm", metavar="NS", help="namespace of the graph (default /pkm)")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    p.add_argument("--compression", choices=("zstd", "lz4"), default=None, help="MCAP chunk compression")
-    p.add_argument(
-        "--executor",
-        choices=("events", "single"),
-        default="events",
-        help="events (default, fastest) or single: log/publish times from the middleware's "
-        "receive/source timestamps",
-    )
-    p.add_argument("--quiet", action="store_true", help="print only the ready line and the summary line")
 
 
 def run(args) -> int:
@@ -499,25 +469,3 @@ def run(args) -> int:
         for s, old in previous.items():
             signal.signal(s, old)
     return 0
-
-
-def main(argv=None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(
-        prog="python -m bringup_scripts.logs.recorder",
-        description="Record the graph's topics to a rosbag2/MCAP directory.",
-    )
-    add_arguments(ap)
-    args = ap.parse_args(argv)
-    try:
-        return run(args)
-    except (ValueError, OSError) as exc:
-        from bringup_scripts.cli import error_line
-
-        print(f"record: error: {error_line(exc)}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -40,9 +40,7 @@ __all__ = [
     "merge_clock",
     "Player",
     "ReplayStats",
-    "add_arguments",
     "run",
-    "parse_rate",
 ]
 
 
@@ -121,21 +119,6 @@ def merge_clock(messages: Iterable, first_ns: int, period_ns: int | None) -> Ite
             yield ClockTick(tick)
             tick += period_ns
         yield m
-
-
-def parse_rate(text: str) -> float:
-    """``max`` or a number > 0."""
-    import argparse
-
-    if text.strip().lower() in ("max", "inf"):
-        return math.inf
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a rate factor > 0 or 'max'") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a rate factor > 0 or 'max'")
-    return v
 
 
 # ----------------------------------------------------------------------------- the player
@@ -491,59 +474,6 @@ class Player:
         return stats
 
 
-# ----------------------------------------------------------------------------- command line
-def add_arguments(p) -> None:
-    p.add_argument("directory", metavar="DIR", help="recording (bag directory or .mcap file)")
-    p.add_argument(
-        "--rate",
-        type=parse_rate,
-        default=1.0,
-        metavar="R",
-        help="rate factor (default 1; 'max' publishes as fast as possible)",
-    )
-    p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
-    p.add_argument(
-        "--topics",
-        nargs="+",
-        metavar="TOPIC",
-        help="only these topics (absolute, or relative to the recording's namespace)",
-    )
-    p.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds")
-    p.add_argument(
-        "--clock",
-        nargs="?",
-        type=float,
-        const=100.0,
-        default=None,
-        metavar="HZ",
-        help="publish /clock from the log times at HZ (default 100) instead of a recorded /clock",
-    )
-    p.add_argument(
-        "--goals-only",
-        action="store_true",
-        help="re-send only the recorded goals (same relative timing) into a running graph",
-    )
-    p.add_argument(
-        "--namespace",
-        default=None,
-        metavar="NS",
-        help="republish the recording's namespace under NS (default: as recorded)",
-    )
-    p.add_argument(
-        "--wait",
-        type=float,
-        default=None,
-        metavar="S",
-        help="wait up to S s for subscribers before starting (default 2; 10 and required with --goals-only)",
-    )
-    p.add_argument(
-        "--start-paused",
-        action="store_true",
-        help="wait for SIGUSR1 (kill -USR1 PID) before playing, once the publishers exist",
-    )
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-
-
 def run(args) -> int:
     """Replay until the end or SIGINT/SIGTERM; print a summary."""
     stop: list[int] = []
@@ -621,24 +551,3 @@ def run(args) -> int:
             f"{stats.wall_s:.2f} s ({doc['messages_per_s'] or 0:.0f} msg/s){lat}"
         )
     return 0
-
-
-def main(argv=None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(
-        prog="python -m bringup_scripts.logs.replay", description=__doc__.splitlines()[0]
-    )
-    add_arguments(ap)
-    args = ap.parse_args(argv)
-    try:
-        return run(args)
-    except (ValueError, OSError) as exc:
-        from bringup_scripts.cli import error_line
-
-        print(f"replay: error: {error_line(exc)}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,214 @@
+"""What the ``pkm`` commands share: argument types, the robot and simulation options, the
+JSON/text output and the one-line error.
+
+Errors in what is passed end in one line on stderr naming the bad value and exit status 2
+(argparse for the arguments, :func:`bringup_scripts.cli.main` with :func:`error_line` for
+what a command finds later).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Any
+
+__all__ = ["error_line", "point", "control_rate", "positive", "number", "ros_namespace", "domain_id",
+           "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "shaper_config", "emit",
+           "move_index", "add_recording_robot_args", "robot_or_none"]
+
+
+def error_line(exc: BaseException) -> str:
+    """The one line a command prints for an error: the message's first line, or the type."""
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+# ----------------------------------------------------------------------------- argument types
+def point(text: str) -> tuple[float, float]:
+    """Parse 'X,Y' (m)."""
+    parts = text.replace(" ", "").split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        x, y = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a point X,Y (two numbers in m)") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"{text!r}: coordinates must be finite")
+    return (x, y)
+
+
+def control_rate(text: str) -> float | None:
+    """'continuous' (None: PD inside the integrator) or a sampling rate in Hz, 1..1e5."""
+    if text == "continuous":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 'continuous' or a rate in Hz") from None
+    if not (math.isfinite(v) and 1 <= v <= 1e5):
+        raise argparse.ArgumentTypeError(f"{text!r}: a control rate must be 1..100000 Hz")
+    return v
+
+
+def positive(text: str) -> float:
+    """A finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
+    return v
+
+
+def number(text: str) -> float:
+    """A finite number."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be finite")
+    return v
+
+
+def ros_namespace(text: str) -> str:
+    """A ROS namespace, made absolute ('pkm' -> '/pkm')."""
+    ns = "/" + text.strip("/")
+    if any(not (c.isalnum() or c in "_/") for c in ns) or "//" in ns or (len(ns) > 1 and ns[1].isdigit()):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a valid ROS namespace")
+    return ns
+
+
+def domain_id(text: str) -> int:
+    """A ROS_DOMAIN_ID, 0..232."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= v <= 232:
+        raise argparse.ArgumentTypeError(f"{text!r}: a ROS domain id is 0..232")
+    return v
+
+
+# ----------------------------------------------------------------------------- common options
+def add_robot_args(p: argparse.ArgumentParser) -> None:
+    """--preset NAME | --params FILE."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--preset", default="paper", help="robot preset (default: paper)")
+    g.add_argument("--params", metavar="FILE", help="ROS 2 params file with robot/control/limits sections")
+
+
+def load_robot(args: argparse.Namespace):
+    """The RobotDescription named by --params or --preset."""
+    from pkm_msgs_py.robot import load_params_file, load_preset
+
+    return load_params_file(args.params) if args.params else load_preset(args.preset)
+
+
+def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
+    """The robot, integrator, control-rate and (with_shaper) shaper options of an offline run."""
+    from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS, OFFLINE_DESIGNS
+
+    add_robot_args(p)
+    p.add_argument("--duration", type=positive, default=6.0, help="simulated time in s (default 6)")
+    p.add_argument("--dt", type=positive, default=1e-4, help="integrator step in s (default 1e-4)")
+    p.add_argument(
+        "--integrator",
+        choices=("ode3", "rk4", "adaptive"),
+        default="ode3",
+        help="ode3 = Bogacki-Shampine fixed step (the paper's), rk4, or adaptive DOP853",
+    )
+    p.add_argument(
+        "--control-rate",
+        type=control_rate,
+        default=None,
+        metavar="continuous|HZ",
+        help="continuous PD inside the integrator (default, as the paper) or sampled PD "
+        "at HZ with zero-order hold (as the ROS graph)",
+    )
+    if with_shaper:
+        p.add_argument("--shaper", choices=FAMILIES, default="none", help="shaper family (default none)")
+        p.add_argument("--modes", choices=MODE_SETS, default="all", help="modes to cancel (default all)")
+        p.add_argument(
+            "--design",
+            choices=DESIGNS + OFFLINE_DESIGNS,
+            default="mean",
+            help="where the poles come from: initial/mean/final configuration of the move, "
+            "scheduled from the measured state while it runs, swept along the whole line; "
+            "or refined: the mean design adjusted on the nonlinear model (offline) "
+            "(default mean)",
+        )
+        p.add_argument(
+            "--profile", default="step", help="unshaped reference: step, multistep:N or ramp:T (default step)"
+        )
+        p.add_argument(
+            "--v-tol",
+            type=float,
+            default=None,
+            help="tolerable residual vibration of the EI family and SI (default 0.05)",
+        )
+
+
+def scenario_from(args: argparse.Namespace, start, goal):
+    """The runner.Scenario of the parsed simulation options."""
+    from bringup_scripts.runner import Scenario
+    from pkm_plant.integrators import IntegratorSettings
+
+    return Scenario(
+        start=start,
+        goal=goal,
+        duration=args.duration,
+        control_rate=args.control_rate,
+        integrator=IntegratorSettings(method=args.integrator, dt=args.dt),
+        trace_rate=getattr(args, "trace_rate", 1000.0),
+    )
+
+
+def shaper_config(args: argparse.Namespace):
+    """The planning.ShaperConfig of the parsed shaper options."""
+    from pkm_shaper.planning import ShaperConfig
+
+    opts = (
+        {"v_tol": args.v_tol} if args.v_tol is not None and args.shaper in ("ei", "ei2", "ei3", "si") else {}
+    )
+    return ShaperConfig(
+        family=args.shaper, modes=args.modes, design=args.design, profile=args.profile, options=opts
+    )
+
+
+# ----------------------------------------------------------------------------- output
+def emit(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
+    """Print ``doc`` as one JSON line if ``--json`` was given, else ``text``."""
+    if getattr(args, "json", False):
+        from pkm_msgs_py.json_values import json_default
+
+        print(json.dumps(doc, indent=None, default=json_default))
+    else:
+        print(text)
+
+
+# ----------------------------------------------------------------------------- recordings
+def move_index(text: str) -> int | None:
+    """A move of a recording: an index 0, 1, ... or 'last' (None)."""
+    if text == "last":
+        return None
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a move index (0, 1, ...) or 'last'") from None
+    if v < -1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a move index >= 0 or 'last'")
+    return v
+
+
+def add_recording_robot_args(p: argparse.ArgumentParser) -> None:
+    """--preset | --params, defaulting to the recording's robot (custom_data), else paper."""
+    add_robot_args(p)
+    p.set_defaults(preset=None)
+
+
+def robot_or_none(args: argparse.Namespace):
+    """The robot named by --preset/--params, or None: the recording's own."""
+    return load_robot(args) if (args.params or args.preset) else None

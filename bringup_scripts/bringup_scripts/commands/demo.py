@@ -1,0 +1,37 @@
+"""``pkm demo``: A, B, C unshaped and shaped through the graph, recorded, reported (demo.run_demo)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "demo"
+HELP = "the main job: A, B, C unshaped and shaped through the graph, recorded, reported"
+PARSER: dict = {}  # the description is bringup_scripts.demo's docstring (add_arguments)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from bringup_scripts import demo
+
+    p.description = demo.__doc__
+    p.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
+    p.add_argument("--offline", action="store_true", help="use the offline runner instead of the ROS graph")
+    p.add_argument("--shaper", default="zv", help="shaper family (default zv)")
+    p.add_argument("--design", default="scheduled", help="pole design (default scheduled)")
+    p.add_argument("--duration", type=float, default=6.0, help="simulated seconds per run (default 6)")
+    p.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from bringup_scripts.analysis.studies import TRAJECTORIES
+    from bringup_scripts.demo import run_demo
+    from pkm_shaper.planning import ShaperConfig
+
+    ShaperConfig(args.shaper, "all", args.design)  # validates, names a bad value
+    moves = tuple(m.strip() for m in args.moves.split(","))
+    for m in moves:
+        if m not in TRAJECTORIES:
+            raise ValueError(f"--moves: {m!r} is not one of {', '.join(TRAJECTORIES)}")
+    run_demo(Path(args.out), args.offline, args.shaper, args.design, args.duration, moves, args.overwrite)
+    return 0

@@ -1,0 +1,59 @@
+"""``pkm poles X Y``: the configuration and both modes of the linearised closed loop at a point."""
+
+from __future__ import annotations
+
+import argparse
+
+from bringup_scripts.commands.common import add_robot_args, emit, load_robot, number
+
+NAME = "poles"
+HELP = "poles of the linearised closed loop at a point"
+PARSER = {
+    "description": "Configuration (IK in the working mode) and both modes of the "
+    "PD closed loop linearised at E = (X, Y)."
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("x", type=number, help="x of E (m)")
+    p.add_argument("y", type=number, help="y of E (m)")
+    add_robot_args(p)
+    p.add_argument(
+        "--method",
+        choices=("reduced", "descriptor"),
+        default="reduced",
+        help="null-space reduction (default) or the descriptor pencil with the multipliers",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    from bringup_scripts.formatting import fmt
+    from pkm_plant.singularity import measures
+    from pkm_shaper.modal import modes_at_point
+
+    robot = load_robot(args)
+    q, ms = modes_at_point(robot, (args.x, args.y), method=args.method)
+    meas = measures(robot, q)
+    doc = {
+        "point": [args.x, args.y],
+        "q": q.tolist(),
+        "working_mode": list(robot.working_mode),
+        "modes": [m.to_dict() for m in ms],
+        "conditioning": meas.to_dict(),
+    }
+    text = [
+        f"E = ({args.x:g}, {args.y:g}) m, working mode {robot.working_mode}, preset {robot.name}",
+        "  q = [θ1, φ1, θ2, φ2] = [" + ", ".join(f"{v:.6f}" for v in q) + "] rad",
+    ]
+    for m in ms:
+        text.append(
+            f"  {m.label:4s} f = {m.f_hz:.6f} Hz  ζ = {m.zeta:.6f}  ω_n = {m.omega_n:.4f} rad/s"
+            f"  pole {m.pole.real:.4f} ± {m.pole.imag:.4f}j"
+        )
+    text.append(
+        f"  |sin(φ1-φ2)| = {meas.parallel:.4f}, |sin(θj-φj)| = {fmt(list(meas.serial), 4)}, "
+        f"σmin/σmax = {meas.jacobian_ratio:.4f}"
+    )
+    emit(args, doc, "\n".join(text))
+    return 0

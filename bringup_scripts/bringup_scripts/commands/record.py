@@ -1,0 +1,81 @@
+"""``pkm record DIR``: record the graph's topics to a rosbag2/MCAP directory (logs.recorder.run).
+
+Also the recorder's own process: ``python -m bringup_scripts.commands.record DIR ...`` (what
+``logs.recorder.start_recorder(process=True)`` starts), with the same options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from bringup_scripts.commands.common import error_line
+
+NAME = "record"
+HELP = "record the graph's topics to a rosbag2/MCAP directory"
+EPILOG = """examples:
+  pkm record runs/b1                       # the graph's topics in /pkm, /clock, /diagnostics
+  pkm record runs/all --all                # and every other topic that appears
+  pkm record runs/js --topics joint_states effort_command --duration 10
+"""
+PARSER = {
+    "description": "Record the node graph's topics (raw CDR, receive time) into a new "
+    "rosbag2-compatible directory (metadata.yaml + MCAP). SIGINT or SIGTERM "
+    "finish the file (indexed, exact counts); an existing non-empty DIR is "
+    "refused.",
+    "epilog": EPILOG,
+    "formatter_class": argparse.RawDescriptionHelpFormatter,
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The recorder's options (``pkm record`` and ``python -m bringup_scripts.commands.record``)."""
+    p.add_argument("directory", metavar="DIR", help="bag directory to create (must not exist or be empty)")
+    p.add_argument(
+        "--topics",
+        nargs="+",
+        metavar="TOPIC",
+        help="record these topics (relative names in the namespace) instead of the graph's",
+    )
+    p.add_argument(
+        "--all",
+        action="store_true",
+        dest="all_topics",
+        help="also record every other topic that appears (types from the graph)",
+    )
+    p.add_argument("--namespace", default="/pkm", metavar="NS", help="namespace of the graph (default /pkm)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--compression", choices=("zstd", "lz4"), default=None, help="MCAP chunk compression")
+    p.add_argument(
+        "--executor",
+        choices=("events", "single"),
+        default="events",
+        help="events (default, fastest) or single: log/publish times from the middleware's "
+        "receive/source timestamps",
+    )
+    p.add_argument("--quiet", action="store_true", help="print only the ready line and the summary line")
+
+
+def run(args: argparse.Namespace) -> int:
+    from bringup_scripts.logs.recorder import run as record
+
+    return record(args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The recorder as a process of its own (one error line and exit status 2 on a bad DIR)."""
+    ap = argparse.ArgumentParser(
+        prog="python -m bringup_scripts.commands.record",
+        description="Record the graph's topics to a rosbag2/MCAP directory.",
+    )
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except (ValueError, OSError) as exc:
+        print(f"record: error: {error_line(exc)}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

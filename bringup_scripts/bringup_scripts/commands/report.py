@@ -1,0 +1,76 @@
+"""``pkm report DIR``: metrics (Markdown + JSON) and PNG plots of one move of a recording."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from bringup_scripts.commands.common import add_recording_robot_args, move_index, robot_or_none
+
+NAME = "report"
+HELP = "metrics (Markdown + JSON) and PNG plots of a recording"
+PARSER = {
+    "description": "Turn a recording (pkm record, pkm simulate --record or any rosbag2 MCAP "
+    "with the graph's topics) into design section 7's metrics and plots: "
+    "joints with the shaped reference, the path of E on the workspace map, "
+    "torques, residual energy, poles and impulses."
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("directory", metavar="DIR", help="recording (bag directory or .mcap file)")
+    p.add_argument("--out", metavar="OUT", help="output folder (default DIR_report beside DIR)")
+    p.add_argument(
+        "--baseline",
+        metavar="DIR2",
+        help="recording of the unshaped run of the same move (PRE, "
+        "PRV, torque ratios); offline recordings carry it",
+    )
+    p.add_argument(
+        "--move", type=move_index, default=0, metavar="N|last", help="which move (default 0, the first)"
+    )
+    p.add_argument("--namespace", default=None, metavar="NS", help="the graph's namespace in the recording")
+    add_recording_robot_args(p)
+    p.add_argument("--no-plots", action="store_true", help="metrics only")
+    p.add_argument("--json", action="store_true", help="print the report document as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from bringup_scripts.analysis.report import write_report
+    from bringup_scripts.formatting import fmt
+    from pkm_msgs_py.json_values import json_default
+
+    doc = write_report(
+        args.directory,
+        args.out,
+        robot=robot_or_none(args),
+        baseline=args.baseline,
+        move=args.move,
+        namespace=args.namespace,
+        plots=not args.no_plots,
+    )
+    m = doc["metrics"]
+    if args.json:
+        print(json.dumps(doc, default=json_default))
+        return 0
+    mv = doc["move"]
+    lines = [
+        f"{doc['recording']}: {doc['source']} recording, move {mv['index']} of {mv['count']} to "
+        f"({mv['goal'][0]:.4g}, {mv['goal'][1]:.4g}) m, {mv['samples']} samples",
+        f"  overshoot θ1, θ2   {fmt(m['overshoot_pct'], 2)} %",
+        f"  settling time (2%) {fmt(m['settling_time_s'])} s",
+        f"  peak torque        {fmt(m['peak_torque'])} N m",
+    ]
+    if "pre_pct" in m:
+        lines.append(
+            f"  PRE {fmt(m['pre_pct'])} %   PRV {fmt(m['prv_pct'], 2)} %   "
+            f"t_s {fmt(m['t_s'], 4)} s   torque ratio {fmt(m['peak_torque_ratio'])}"
+        )
+    else:
+        lines.append("  PRE/PRV: no unshaped baseline (pass --baseline DIR)")
+    lines.append(
+        f"  wrote {doc['out']}/report.md, report.json"
+        + ("" if args.no_plots else f" and {len(doc['plots'])} PNG plots")
+    )
+    print("\n".join(lines))
+    return 0

@@ -1,0 +1,85 @@
+"""``pkm simulate``: one move offline (unshaped or shaped), its metrics, trace, plot, recording."""
+
+from __future__ import annotations
+
+import argparse
+
+from bringup_scripts.commands.common import add_sim_args, emit, load_robot, point, positive, scenario_from, \
+    shaper_config
+
+NAME = "simulate"
+HELP = "simulate one move offline (unshaped or shaped)"
+PARSER = {
+    "description": "Simulate a move of E from --start to --goal with PD control, "
+    "optionally shaped; print metrics, write a trace/plot."
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--start", type=point, required=True, metavar="X,Y", help="start point of E (m)")
+    p.add_argument("--goal", type=point, required=True, metavar="X,Y", help="goal point of E (m)")
+    add_sim_args(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument("--trace", metavar="FILE.csv", help="write the time series as CSV")
+    p.add_argument(
+        "--trace-rate",
+        type=positive,
+        default=1000.0,
+        metavar="HZ",
+        help="sample rate of the trace in Hz (default 1000)",
+    )
+    p.add_argument("--plot", metavar="FILE.png", help="write a PNG of angles, path, torques, energy")
+    p.add_argument("--record", metavar="DIR", help="also write the run as a rosbag2/MCAP recording")
+
+
+def run(args: argparse.Namespace) -> int:
+    from bringup_scripts.analysis.simulation import simulate_move, write_trace
+    from bringup_scripts.formatting import fmt
+
+    robot = load_robot(args)
+    sc = scenario_from(args, args.start, args.goal)
+    cfg = shaper_config(args)
+    out = simulate_move(robot, sc, cfg)
+    r = out.main
+    if args.trace:
+        write_trace(r, args.trace)
+    if args.plot:
+        from bringup_scripts.analysis.plots import plot_run
+
+        runs = {"unshaped": out.unshaped}
+        if out.shaped is not None:
+            runs[f"{cfg.family} ({cfg.modes}, {cfg.design})"] = out.shaped
+        plot_run(runs, args.plot, title=f"{args.start} → {args.goal}, preset {robot.name}")
+    if getattr(args, "record", None):
+        from bringup_scripts.logs.offline import record_run
+
+        record_run(out, args.record)
+    m = out.result["metrics"]
+    lines = [
+        f"move {args.start} -> {args.goal}  ({robot.name}, {out.result['control']} PD, "
+        f"{sc.integrator.method} dt={sc.integrator.dt:g} s, {sc.duration:g} s)",
+        f"  final E            {fmt(r.ee[-1].tolist(), 5)} m (error {m['final_error_m']:.2e} m)",
+        f"  overshoot θ1, θ2   {fmt(m['overshoot_pct'], 2)} %",
+        f"  settling time (2%) {fmt(m['settling_time_s'])} s",
+        f"  peak torque        {fmt(m['peak_torque'])} N m",
+        f"  max |C(q)|         {m['max_constraint_residual_m']:.2e} m",
+    ]
+    if m["singularity_crossings"]:
+        lines.append(
+            "  singularity crossings: "
+            + ", ".join(f"{e['kind']} at {e['t']:.4f} s" for e in m["singularity_crossings"])
+        )
+    if out.shaped is not None:
+        sh = out.result["shaper"]
+        lines += [
+            f"  shaper {cfg.family}/{cfg.modes}/{cfg.design}/{cfg.profile}: {len(sh['times_s'])} impulses, "
+            f"duration {m['shaper_duration_s']:.4f} s",
+            f"  PRE {m['pre_pct']:.3f} %   PRV {fmt(m['prv_pct'], 2)} %   "
+            f"unshaped overshoot {fmt(m['unshaped']['overshoot_pct'], 2)} %, "
+            f"settling {fmt(m['unshaped']['settling_time_s'])} s",
+        ]
+    for f in (args.trace, args.plot, getattr(args, "record", None)):
+        if f:
+            lines.append(f"  wrote {f}")
+    emit(args, out.result, "\n".join(lines))
+    return 0

@@ -1,0 +1,297 @@
+"""``pkm study table|map|geometry|robustness|vs-trajectory``: the paper's studies and ours.
+
+Each study is a function of bringup_scripts.analysis; this module holds their options and
+what they print.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from bringup_scripts.commands.common import add_robot_args, load_robot
+
+NAME = "study"
+HELP = "the paper's studies: table, map, robustness, vs-trajectory"
+PARSER = {"description": "Reproduce and extend the paper's studies; results go to --out."}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from bringup_scripts.analysis import robustness, vs_trajectory
+    from pkm_shaper.shapers import SHAPERS
+
+    ss = p.add_subparsers(dest="study", metavar="STUDY")
+    ss.required = True
+
+    t = ss.add_parser(
+        "table",
+        help="Table II: every design x modes x family on A, B, C",
+        description="Every design (initial/mean/final/scheduled/swept) x modes (low/high/all) x "
+        "shaper family on trajectories A, B and C, plus the unshaped baseline: "
+        "overshoot, torque ratio, settling, PRE, PRV, common-time energy, delay.",
+    )
+    add_robot_args(t)
+    t.add_argument("--out", default="results/table", help="output folder (default results/table)")
+    t.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
+    t.add_argument("--families", default=",".join(SHAPERS), help="comma-separated shaper families")
+    t.add_argument("--profiles", default="step", help="comma-separated profiles (step, multistep:N, ramp:T)")
+    t.add_argument(
+        "--reference",
+        action="store_true",
+        help="integrate with the paper's ode3 at 1e-4 s instead of RK4 at 1e-3 s (the default "
+        "here: < 1e-6 rad from it, PRE within 0.002 pp, about 6x faster)",
+    )
+    t.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    t.add_argument("--no-plots", action="store_true", help="skip the response plots")
+    t.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    m = ss.add_parser(
+        "map",
+        help="modal map of the workspace (Fig. 5) with singularity loci",
+        description="Natural frequency and damping of both modes over the workspace of the "
+        "working mode, singularity loci, conditioning, and trajectories A, B, C.",
+    )
+    add_robot_args(m)
+    m.add_argument("--out", default="results/map", help="output folder (default results/map)")
+    m.add_argument("--grid", type=int, default=200, help="grid points per axis (default 200)")
+    m.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    g = ss.add_parser(
+        "geometry",
+        help="sweep link lengths and working modes: conditioning along A, B, C",
+        description="Why the preset's lengths and working mode: for L1, L2 in [0.5, 1.5] m and all "
+        "four working modes, the worst sigma_min/sigma_max of the platform Jacobian "
+        "along the lines of A, B and C (0 where a line changes assembly mode).",
+    )
+    add_robot_args(g)
+    g.add_argument("--out", default="results/geometry", help="output folder (default results/geometry)")
+    g.add_argument("--grid", type=int, default=41, help="lengths per axis (default 41)")
+    g.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    doc = robustness.__doc__.strip()
+    r = ss.add_parser("robustness", help=doc.splitlines()[0], description=doc)
+    add_robot_args(r)
+    add_robustness_arguments(r)
+    r.add_argument(
+        "--refined",
+        action="store_true",
+        help="also: the refined ZV (designed on the nominal model) against mean ZV on "
+        "the perturbed robots of trajectories B and C (200 samples each)",
+    )
+
+    doc = vs_trajectory.__doc__.strip()
+    v = ss.add_parser("vs-trajectory", help=doc.splitlines()[0], description=doc)
+    add_robot_args(v)
+    add_vs_trajectory_arguments(v)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the study named on the command line."""
+    studies = {"table": run_table, "map": run_map, "geometry": run_geometry, "robustness": run_robustness,
+               "vs-trajectory": run_vs_trajectory}
+    return studies[args.study](args)
+
+
+# ----------------------------------------------------------------------------- table, map, geometry
+def run_table(args: argparse.Namespace) -> int:
+    from bringup_scripts.analysis.studies import STUDY_SETTINGS, TRAJECTORIES, design_label
+    from bringup_scripts.analysis.studies import run_table as table
+    from pkm_plant.integrators import IntegratorSettings
+    from pkm_shaper.shapers import SHAPERS
+
+    robot = load_robot(args)
+    moves = tuple(m.strip() for m in args.moves.split(","))
+    for m in moves:
+        if m not in TRAJECTORIES:
+            raise ValueError(f"--moves: {m!r} is not one of {', '.join(TRAJECTORIES)}")
+    fams = tuple(f.strip() for f in args.families.split(","))
+    for f in fams:
+        if f not in SHAPERS:
+            raise ValueError(f"--families: {f!r} is not one of {', '.join(SHAPERS)}")
+    settings = IntegratorSettings() if args.reference else STUDY_SETTINGS
+    doc = table(
+        robot,
+        Path(args.out),
+        moves,
+        fams,
+        profiles=tuple(args.profiles.split(",")),
+        settings=settings,
+        workers=max(1, args.workers),
+        plots=not args.no_plots,
+    )
+    if args.json:
+        print(json.dumps(doc["summary"], default=str))
+    else:
+        print(f"{doc['runs']} runs in {doc['wall_s']:.1f} s")
+        for mv, s in doc["summary"].items():
+            r = s["best_meeting_target"] if s["target_met"] else s["lowest_pre"]
+            tag = "target met" if s["target_met"] else "target not met; lowest PRE"
+            print(f"  {mv}: {tag}: {design_label(r)} PRE {r['pre_pct']:.2f} %, delay {r['delay_s']:.3f} s")
+        print(
+            f"wrote {args.out}/table.md, table.csv, table.json"
+            + ("" if args.no_plots else ", response_*.png")
+        )
+    return 0
+
+
+def run_map(args: argparse.Namespace) -> int:
+    from bringup_scripts.analysis.studies import run_map as modal_map
+
+    if not 10 <= args.grid <= 2000:
+        raise ValueError(f"--grid {args.grid}: expected 10..2000")
+    doc = modal_map(load_robot(args), Path(args.out), args.grid)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(f"{args.grid}x{args.grid} map in {doc['wall_s']:.2f} s -> {doc['png']}")
+        for name, ln in doc["lines"].items():
+            print(
+                f"  {name}: low mode {ln['f_low_range'][0]:.3f}-{ln['f_low_range'][1]:.3f} Hz, high "
+                f"{ln['f_high_range'][0]:.3f}-{ln['f_high_range'][1]:.3f} Hz, min σmin/σmax "
+                f"{ln['min_jacobian_ratio']:.3f}, one assembly mode: {ln['assembly_mode_constant']}"
+            )
+    return 0
+
+
+def run_geometry(args: argparse.Namespace) -> int:
+    from bringup_scripts.analysis.studies import run_geometry as geometry
+
+    if not 3 <= args.grid <= 201:
+        raise ValueError(f"--grid {args.grid}: expected 3..201")
+    doc = geometry(load_robot(args), Path(args.out), args.grid)
+    if args.json:
+        print(json.dumps(doc))
+    else:
+        print(
+            f"{args.grid}x{args.grid} lengths x 4 working modes in {doc['wall_s']:.1f} s -> {doc['png']}"
+        )
+        for mode, b in doc["best_per_mode"].items():
+            print(
+                f"  mode {mode}: best L1 = {b['L1']:.3f}, L2 = {b['L2']:.3f} m, worst σmin/σmax "
+                f"{b['worst_jacobian_ratio']:.3f}; preset lengths: {doc['preset'][mode]}"
+            )
+    return 0
+
+
+# ----------------------------------------------------------------------------- robustness
+def add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``pkm study robustness`` (the robot options --preset/--params are the caller's)."""
+    from bringup_scripts.analysis.robustness import DEFAULT_FAMILIES
+    from bringup_scripts.analysis.studies import TRAJECTORIES
+
+    parser.add_argument("--out", default="results/robustness",
+                        help="output folder (default results/robustness)")
+    parser.add_argument("--runs", type=int, default=1000, help="Monte Carlo samples (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the samples (default 0)")
+    parser.add_argument("--families", default=",".join(DEFAULT_FAMILIES),
+                        help=f"comma-separated shaper families (default {','.join(DEFAULT_FAMILIES)})")
+    parser.add_argument("--move", default="B", choices=tuple(TRAJECTORIES), help="trajectory (default B)")
+    parser.add_argument("--perturbation", type=float, default=0.1,
+                        help="half-width p of the factor U(1-p, 1+p) on m1, m2, J1, J2, mp (default 0.1)")
+    parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    parser.add_argument("--no-integrator-check", action="store_true",
+                        help="skip the check of RK4 1 ms against ode3 0.1 ms")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def robustness_study(args: argparse.Namespace, robot) -> int:
+    """Run the robustness study from parsed ``args``; prints a summary (or JSON); the exit status."""
+    from bringup_scripts.analysis.robustness import band_width_text, run_robustness as robustness
+    from bringup_scripts.analysis.studies import Progress
+    from bringup_scripts.formatting import fmt
+    from pkm_msgs_py.json_values import finite_or_none, json_default
+    from pkm_shaper.shapers import SHAPERS
+
+    families = tuple(f.strip() for f in args.families.split(",") if f.strip())
+    bar = None
+
+    def progress(done, total):
+        nonlocal bar
+        if bar is None:
+            bar = Progress(total, "study robustness")
+        bar.update(done - bar.n)
+
+    doc = robustness(robot, args.out, n_runs=args.runs, seed=args.seed, families=families, move=args.move,
+                     perturbation=args.perturbation, progress=progress, workers=args.workers,
+                     check_integrator=not args.no_integrator_check)
+    if args.json:
+        out = {k: v for k, v in doc.items() if k not in ("samples", "factors")}
+        print(json.dumps(finite_or_none(out), default=json_default))
+        return 0
+    mc, ic = doc["monte_carlo"], doc["integrator_check"]
+    print(f"{doc['config']['n_runs']} samples, {mc['runs']} runs ({mc['integrator']['method']} "
+          f"dt={mc['integrator']['dt']:g} s) in {mc['wall_s']:.1f} s; study {doc['wall_s']:.1f} s; "
+          f"integrator check max {ic['max_angle_error_rad']:.1e} rad")
+    for fam in doc["config"]["families"]:
+        s, w = doc["summary"][fam], doc["sensitivity"]["widths"][fam]
+        print(f"  {SHAPERS[fam].label:10s} width(5%) {band_width_text(w['multi_low']):>5s} % | PRE nominal "
+              f"{fmt(s['nominal']['pre_pct'], 3)} median {fmt(s['pre_pct']['median'], 3)} p90 "
+              f"{fmt(s['pre_pct']['p90'], 3)} max {fmt(s['pre_pct']['max'], 3)} % | residual vib. max "
+              f"{fmt(s['rv_m']['max'], 3, 1e3)} mm")
+    print("wrote " + ", ".join(doc["files"].values()))
+    return 0
+
+
+def run_robustness(args: argparse.Namespace) -> int:
+    """``pkm study robustness [--refined]``."""
+    robot = load_robot(args)
+    rc = robustness_study(args, robot)
+    if rc or not args.refined:
+        return rc
+    from bringup_scripts.analysis.refine import refined_monte_carlo
+
+    out_dir = Path(args.out)
+    res = {mv: refined_monte_carlo(robot, mv, 200, args.seed, args.perturbation) for mv in ("B", "C")}
+    (out_dir / "refined.json").write_text(json.dumps(res, indent=1))
+    lines = ["| move | design | median PRE [%] | p90 [%] | max [%] |", "|---|---|---|---|---|"]
+    for mv, r in res.items():
+        for name in ("refined", "mean_zv"):
+            lines.append(
+                f"| {mv} | {name} | {r[name]['median_pre_pct']:.3f} | {r[name]['p90_pre_pct']:.3f} | "
+                f"{r[name]['max_pre_pct']:.3f} |"
+            )
+    (out_dir / "refined.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+# ----------------------------------------------------------------------------- vs-trajectory
+def add_vs_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``pkm study vs-trajectory`` (the robot options are the caller's)."""
+    parser.add_argument("--out", default="results/vs_trajectory",
+                        help="output folder (default results/vs_trajectory)")
+    parser.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
+    parser.add_argument("--fast", action="store_true", help="RK4 at 1e-3 s instead of ode3 at 1e-4 s")
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
+
+
+def vs_trajectory_study(args: argparse.Namespace, robot) -> int:
+    """Run the study from parsed ``args``; prints a table (or JSON); the exit status."""
+    from bringup_scripts.analysis.vs_trajectory import run_vs_trajectory as vs_trajectory
+    from bringup_scripts.formatting import fmt
+    from pkm_msgs_py.json_values import finite_or_none
+    from pkm_plant.integrators import IntegratorSettings
+
+    moves = tuple(m.strip() for m in args.moves.split(",") if m.strip())
+    settings = IntegratorSettings(method="rk4", dt=1e-3) if args.fast else IntegratorSettings()
+    doc = vs_trajectory(robot, args.out, moves, settings=settings)
+    if args.json:
+        print(json.dumps(finite_or_none({k: v for k, v in doc.items() if k != "results"})))
+        return 0
+    print(f"{doc['runs']} runs in {doc['wall_s']:.1f} s ({settings.method} dt={settings.dt:g} s)")
+    for mv, res in doc["moves"].items():
+        print(f"  {mv} (T_c = {res['common_time_s']:.3f} s)")
+        for r in res["rows"]:
+            print(f"    {r['label']:26s} ends {r['move_time_s']:.3f} s  "
+                  f"residual {fmt(r['residual_vibration_m'], 3, 1e3):>8s} mm"
+                  f"  E(T_c) {r['energy_at_common_time_J']:.2e} J  peak τ {fmt(r['peak_torque'], 2)} N m"
+                  f"  Mp {fmt(r['overshoot_pct'], 2)} %")
+    print(f"wrote {doc['files']['markdown']}, {doc['files']['json']}, "
+          + ", ".join(doc["files"]["png"].values()))
+    return 0
+
+
+def run_vs_trajectory(args: argparse.Namespace) -> int:
+    """``pkm study vs-trajectory``."""
+    return vs_trajectory_study(args, load_robot(args))

@@ -1,0 +1,57 @@
+"""``pkm up``: start the node graph (plant, controller, shaper); the run is graph.cmd_up."""
+
+from __future__ import annotations
+
+import argparse
+
+from bringup_scripts.commands.common import add_robot_args, domain_id, point, positive, ros_namespace
+
+NAME = "up"
+HELP = "start the ROS 2 node graph (plant, controller, shaper)"
+PARSER = {
+    "description": "Start the plant, controller and shaper nodes (three processes, or one "
+    "with --single-process), print their state, stop them all on Ctrl-C "
+    "or SIGTERM."
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from pkm_msgs_py.topics import DEFAULT_NAMESPACE, EXECUTORS
+    from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS
+
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
+                   help="lockstep: the plant waits for each effort_command (deterministic, = offline "
+                        "runner); realtime: the plant steps on a wall-clock timer (default: the params "
+                        "file's plant.mode, else lockstep)")
+    add_robot_args(p)
+    p.add_argument("--namespace", type=ros_namespace, default=DEFAULT_NAMESPACE,
+                   help="namespace (default /pkm)")
+    p.add_argument("--domain-id", type=domain_id, default=None,
+                   help="ROS_DOMAIN_ID of the graph (default: env)")
+    p.add_argument("--single-process", action="store_true", help="compose the three nodes on one executor")
+    p.add_argument("--executor", choices=EXECUTORS, default=EXECUTORS[0],
+                   help="events (rclpy.experimental.EventsExecutor, default: ~4x less overhead per message) "
+                        "or single (SingleThreadedExecutor)")
+    p.add_argument("--shaper", type=str.lower, choices=FAMILIES, default=None,
+                   help="shaper family (default: params)")
+    p.add_argument("--modes", choices=MODE_SETS, default=None, help="modes to cancel")
+    p.add_argument("--design", choices=DESIGNS, default=None, help="where the poles come from")
+    p.add_argument("--profile", default=None, help="step, multistep:N or ramp:T")
+    p.add_argument("--control-rate", type=positive, default=None, metavar="HZ",
+                   help="graph rate (default 1000)")
+    p.add_argument("--initial-position", type=point, default=None, metavar="X,Y",
+                   help="start of E (default home)")
+    p.add_argument("--realtime-priority", type=int, choices=range(0, 100), default=0, metavar="0..99",
+                   help="realtime mode: run the plant with SCHED_FIFO at this priority (default 0: normal)")
+    p.add_argument("--record", metavar="DIR", default=None,
+                   help="also record the graph to a rosbag2/MCAP DIR")
+    p.add_argument("--status-period", type=positive, default=5.0, metavar="S",
+                   help="print the state every S s")
+    p.add_argument("--duration", type=positive, default=None, metavar="S", help="stop after S s (wall clock)")
+    p.add_argument("--quiet", action="store_true", help="print only start and stop")
+
+
+def run(args: argparse.Namespace) -> int:
+    from bringup_scripts.graph import cmd_up
+
+    return cmd_up(args)
