@@ -116,7 +116,7 @@ def main() -> int:
     )
 
     if not a.skip_studies:
-        from bringup_scripts.analysis.studies import run_table
+        from bringup_scripts.analysis.table import run_table
 
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()

@@ -43,7 +43,7 @@ EXECUTABLES = [
 COLCON = Path(sys.executable).parent / 'colcon'
 BUILD_TIMEOUT_S = 300
 RUN_TIMEOUT_S = 120
-# A missing module of the workspace itself (being written) as opposed to any other error.
+# A missing module of the workspace itself, as opposed to any other error.
 MISSING_OWN_MODULE = re.compile(
     r"ModuleNotFoundError: No module named '((?:pkm_\w+|bringup_scripts)[\w.]*)'")
 
@@ -116,6 +116,11 @@ def test_pip_install_puts_console_script_in_venv_bin(pkg, exe, spec):
     assert eps.get(exe) == spec
     script = Path(sys.executable).parent / exe
     assert script.is_file() and os.access(script, os.X_OK), script
+
+
+@pytest.mark.parametrize('pkg, exe, spec', EXECUTABLES)
+def test_console_script_module_exists(pkg, exe, spec):
+    assert _module_file(spec).is_file(), f'{exe}: {spec} names a module that does not exist'
 
 
 # --- colcon build + ros2-run-style resolution ----------------------------------------------
@@ -192,14 +197,14 @@ def _shebang_interpreter(path):
     return Path(shutil.which(words[0]) or words[0])
 
 
-def _xfail_if_own_module_missing(spec, stderr=''):
+def _fail_if_own_module_missing(spec, stderr=''):
+    """A missing module of the workspace fails the test with its name (not a bare traceback)."""
     source = _module_file(spec)
     if not source.is_file():
-        pytest.xfail(f'{source.relative_to(ROOT)} is not written yet (layout checked)')
+        pytest.fail(f'{source.relative_to(ROOT)}, the module of {spec}, does not exist')
     missing = MISSING_OWN_MODULE.search(stderr)
     if missing:
-        pytest.xfail(f'workspace module {missing.group(1)} is not written yet '
-                     '(layout checked)')
+        pytest.fail(f'workspace module {missing.group(1)} is missing (importing {spec})')
 
 
 @pytest.mark.parametrize('pkg, exe, spec', EXECUTABLES)
@@ -231,7 +236,7 @@ def test_node_entry_point_loads_from_install_space(colcon_install, monkeypatch,
         [str(_shebang_interpreter(path)), '-c', code, pkg, exe], cwd=work, env=env,
         capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     if proc.returncode != 0:
-        _xfail_if_own_module_missing(spec, proc.stderr)
+        _fail_if_own_module_missing(spec, proc.stderr)
     assert proc.returncode == 0, proc.stderr
     loaded_from = Path(proc.stdout.strip().splitlines()[-1])
     assert install / pkg in loaded_from.parents, f'{spec} loaded from {loaded_from}'
@@ -243,6 +248,6 @@ def test_ros2_run_bringup_scripts_pkm_help(colcon_install, monkeypatch):
     proc = subprocess.run([str(path), '--help'], cwd=work, env=env,
                           capture_output=True, text=True, timeout=RUN_TIMEOUT_S)
     if proc.returncode != 0:
-        _xfail_if_own_module_missing('bringup_scripts.cli:main', proc.stderr)
+        _fail_if_own_module_missing('bringup_scripts.cli:main', proc.stderr)
     assert proc.returncode == 0, proc.stderr
     assert 'usage' in proc.stdout.lower()

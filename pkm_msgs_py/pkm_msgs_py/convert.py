@@ -28,6 +28,8 @@ from geometry_msgs.msg import PointStamped, Vector3Stamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
+from pkm_msgs_py.errors import MessageError, ParameterError
+from pkm_msgs_py.json_values import json_default
 from pkm_msgs_py.robot import RobotDescription, RobotDescriptionError, from_flat
 from pkm_msgs_py.topics import ACTUATED_JOINTS, JOINT_NAMES, WORLD_FRAME
 
@@ -41,18 +43,6 @@ __all__ = ["MessageError", "ParameterError", "DropLog", "Percentiles", "ParamSpe
 
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                           DiagnosticStatus.STALE)
-
-
-class MessageError(ValueError):
-    """A malformed or unacceptable message; ``reason`` is a short tag (for goals: nan, frame)."""
-
-    def __init__(self, message: str, reason: str = "malformed"):
-        super().__init__(message)
-        self.reason = reason
-
-
-class ParameterError(ValueError):
-    """A bad node parameter; the message starts with the parameter's name."""
 
 
 class DropLog:
@@ -226,18 +216,10 @@ def header(stamp: Time, frame: str = WORLD_FRAME) -> Header:
 
 
 # ---------------------------------------------------------------------------- status
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
-
-
 def status_msg(name: str, level: int, message: str, values: Mapping[str, Any] | None = None,
                hardware_id: str = "") -> DiagnosticStatus:
     """DiagnosticStatus; strings are sent as they are, every other value as JSON."""
-    kv = [KeyValue(key=str(k), value=v if isinstance(v, str) else json.dumps(v, default=_json_default))
+    kv = [KeyValue(key=str(k), value=v if isinstance(v, str) else json.dumps(v, default=json_default))
           for k, v in (values or {}).items()]
     return DiagnosticStatus(level=bytes([level]) if isinstance(level, int) else level, name=name,
                             message=message, hardware_id=hardware_id, values=kv)

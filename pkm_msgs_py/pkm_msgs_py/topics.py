@@ -150,7 +150,7 @@ def run_node(node_class, name: str, args=None) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.signals import SignalHandlerOptions
 
-    from pkm_msgs_py.convert import ParameterError
+    from pkm_msgs_py.errors import ParameterError
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop_on_signals()
     try:

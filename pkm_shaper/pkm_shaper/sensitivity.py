@@ -186,14 +186,8 @@ def insensitivity_width(seq: ImpulseSequence, omega_n: float, zeta: float,
 
     Parameters
     ----------
-    seq : ImpulseSequence
-        The shaper.
-    omega_n : float
-        Design natural frequency, rad/s, > 0.
-    zeta : float
-        Damping ratio of the mode, 0 <= zeta < 1.
-    v_tol : float, optional
-        Vibration limit (fraction), default 0.05.
+    seq, omega_n, zeta, v_tol
+        As :func:`insensitivity_band` (v_tol default 0.05).
 
     Returns
     -------

@@ -35,7 +35,10 @@ from typing import Any
 import numpy as np
 
 from bringup_scripts.analysis.metrics import comparison_metrics, move_metrics
+from bringup_scripts.formatting import fmt
 from bringup_scripts.logs import BagError, BagReader
+from pkm_msgs_py.convert import stamp_ns, status_values
+from pkm_msgs_py.json_values import json_default
 
 __all__ = [
     "Recording",
@@ -75,10 +78,6 @@ def open_bag(path) -> BagReader:
     return reader
 
 
-def _stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
 @dataclass
 class Series:
     """Messages of one topic sorted by header stamp: ``ns`` (int64), ``t`` (s) and columns."""
@@ -106,16 +105,6 @@ def _series(rows: list[tuple[int, int, dict[str, Any]]]) -> Series:
         np.array([r[1] for r in rows], dtype=np.int64),
         {k: np.array([r[2][k] for r in rows], dtype=float) for k in keys},
     )
-
-
-def _values(msg) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for kv in msg.values:
-        try:
-            out[kv.key] = json.loads(kv.value)
-        except ValueError:
-            out[kv.key] = kv.value
-    return out
 
 
 @dataclass
@@ -218,7 +207,7 @@ def load_recording(path, namespace: str | None = None) -> Recording:
         if rel in ("joint_states", "reference", "effort_command"):
             rows[topic].append(
                 (
-                    _stamp_ns(msg.header),
+                    stamp_ns(msg.header.stamp),
                     log_ns,
                     {
                         "position": list(msg.position),
@@ -228,14 +217,14 @@ def load_recording(path, namespace: str | None = None) -> Recording:
                 )
             )
         elif rel == "end_effector":
-            rows[topic].append((_stamp_ns(msg.header), log_ns, {"p": [msg.point.x, msg.point.y]}))
+            rows[topic].append((stamp_ns(msg.header.stamp), log_ns, {"p": [msg.point.x, msg.point.y]}))
         elif rel == "constraint_forces":
-            rows[topic].append((_stamp_ns(msg.header), log_ns, {"lam": [msg.vector.x, msg.vector.y]}))
+            rows[topic].append((stamp_ns(msg.header.stamp), log_ns, {"lam": [msg.vector.x, msg.vector.y]}))
         elif rel == "goal":
             rows[topic].append(
                 {
                     "log_ns": log_ns,
-                    "stamp_ns": _stamp_ns(msg.header),
+                    "stamp_ns": stamp_ns(msg.header.stamp),
                     "point": (float(msg.point.x), float(msg.point.y)),
                     "frame": msg.header.frame_id,
                 }
@@ -243,7 +232,7 @@ def load_recording(path, namespace: str | None = None) -> Recording:
         else:
             level = msg.level[0] if isinstance(msg.level, (bytes, bytearray)) else int(msg.level)
             rows[topic].append(
-                {"log_ns": log_ns, "level": level, "message": msg.message, "values": _values(msg)}
+                {"log_ns": log_ns, "level": level, "message": msg.message, "values": status_values(msg)}
             )
 
     def series(rel: str) -> Series | None:
@@ -621,18 +610,17 @@ def recording_metrics(
 
 
 # ----------------------------------------------------------------------------- text
-def _fmt(v, nd=3) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, bool):
-        return str(v)
+def _cell(v, nd: int = 3) -> str:
+    """A metrics-table cell: formatting.fmt, except that an empty list is '—', a float far
+    from 1 (below 10^-nd or from 1e6) is in scientific notation, and anything that is not a
+    float (bool, int, str) is printed as it is."""
     if isinstance(v, (list, tuple)):
-        return ", ".join(_fmt(x, nd) for x in v) if v else "—"
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            return "—"
-        return f"{v:.{nd}e}" if v != 0 and (abs(v) < 10**-nd or abs(v) >= 1e6) else f"{v:.{nd}f}"
-    return str(v)
+        return ", ".join(_cell(x, nd) for x in v) if v else "—"
+    if not isinstance(v, float):
+        return "—" if v is None else str(v)
+    if math.isfinite(v) and v != 0 and (abs(v) < 10**-nd or abs(v) >= 1e6):
+        return f"{v:.{nd}e}"
+    return fmt(v, nd)
 
 
 ROWS = (
@@ -659,7 +647,7 @@ def metrics_table(columns: dict[str, dict], rows=ROWS) -> str:
     for label, key, nd in rows:
         if not any(key in m for m in columns.values()):
             continue
-        lines.append(f"| {label} | " + " | ".join(_fmt(m.get(key), nd) for m in columns.values()) + " |")
+        lines.append(f"| {label} | " + " | ".join(_cell(m.get(key), nd) for m in columns.values()) + " |")
     crossings = [m.get("singularity_crossings") for m in columns.values()]
     if any(crossings):
         lines.append(
@@ -708,14 +696,6 @@ def _markdown(doc: dict) -> str:
     if doc.get("plots"):
         lines += ["Plots:", ""] + [f"- [{Path(p).name}]({Path(p).name})" for p in doc["plots"]]
     return "\n".join(lines) + "\n"
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    raise TypeError(type(o).__name__)
 
 
 # ----------------------------------------------------------------------------- plots
@@ -966,7 +946,7 @@ def write_report(
     if plots:
         title = f"{src.name}: move {idx} to ({run.goal[0]:.3g}, {run.goal[1]:.3g}) m, robot {rob.name}"
         doc["plots"] = [str(p) for p in _plots(rec, run, base_run, t_s, rob, out, title)]
-    (out / "report.json").write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
+    (out / "report.json").write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
     (out / "report.md").write_text(_markdown(doc))
     doc["out"] = str(out)
     return doc

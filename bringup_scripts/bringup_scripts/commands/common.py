@@ -11,11 +11,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
+from collections.abc import Callable, Sequence
 from typing import Any
 
 __all__ = ["error_line", "point", "control_rate", "positive", "number", "ros_namespace", "domain_id",
            "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "shaper_config", "emit",
-           "move_index", "add_recording_robot_args", "robot_or_none"]
+           "move_index", "add_recording_robot_args", "robot_or_none", "add_point_args", "process_main"]
 
 
 def error_line(exc: BaseException) -> str:
@@ -51,12 +53,16 @@ def control_rate(text: str) -> float | None:
     return v
 
 
-def positive(text: str) -> float:
-    """A finite number > 0."""
+def _float(text: str) -> float:
     try:
-        v = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+
+
+def positive(text: str) -> float:
+    """A finite number > 0."""
+    v = _float(text)
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number > 0")
     return v
@@ -64,10 +70,7 @@ def positive(text: str) -> float:
 
 def number(text: str) -> float:
     """A finite number."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    v = _float(text)
     if not math.isfinite(v):
         raise argparse.ArgumentTypeError(f"{text!r}: must be finite")
     return v
@@ -90,6 +93,12 @@ def domain_id(text: str) -> int:
     if not 0 <= v <= 232:
         raise argparse.ArgumentTypeError(f"{text!r}: a ROS domain id is 0..232")
     return v
+
+
+def add_point_args(p: argparse.ArgumentParser, what: str) -> None:
+    """Positional X Y (m) of ``what``."""
+    p.add_argument("x", type=number, help=f"x of {what} (m)")
+    p.add_argument("y", type=number, help=f"y of {what} (m)")
 
 
 # ----------------------------------------------------------------------------- common options
@@ -212,3 +221,19 @@ def add_recording_robot_args(p: argparse.ArgumentParser) -> None:
 def robot_or_none(args: argparse.Namespace):
     """The robot named by --preset/--params, or None: the recording's own."""
     return load_robot(args) if (args.params or args.preset) else None
+
+
+# ----------------------------------------------------------------------------- processes
+def process_main(argv: Sequence[str] | None, prog: str, description: str,
+                 add_arguments: Callable[[argparse.ArgumentParser], None],
+                 run: Callable[[argparse.Namespace], int], label: str) -> int:
+    """``main()`` of a command that also runs as its own process (``python -m ...``): parse,
+    run; a ValueError or OSError is one line ``LABEL: error: ...`` and exit status 2."""
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    add_arguments(ap)
+    args = ap.parse_args(argv)
+    try:
+        return run(args)
+    except (ValueError, OSError) as exc:
+        print(f"{label}: error: {error_line(exc)}", file=sys.stderr)
+        return 2

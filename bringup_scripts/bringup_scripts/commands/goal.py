@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from bringup_scripts.commands.common import add_robot_args, domain_id, number, positive, ros_namespace
+from bringup_scripts.commands.common import add_point_args, add_robot_args, domain_id, positive, ros_namespace
 
 NAME = "goal"
 HELP = "send a goal to a running graph"
@@ -17,8 +17,7 @@ PARSER = {
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from pkm_msgs_py.topics import DEFAULT_NAMESPACE
 
-    p.add_argument("x", type=number, help="x of the goal (m)")
-    p.add_argument("y", type=number, help="y of the goal (m)")
+    add_point_args(p, "the goal")
     p.add_argument("--wait", action="store_true", help="wait until the move settles, print its metrics")
     p.add_argument("--timeout", type=positive, default=60.0, metavar="S",
                    help="give up after S s (default 60)")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from bringup_scripts.commands.common import add_robot_args, emit, load_robot, number
+from bringup_scripts.commands.common import add_point_args, add_robot_args, emit, load_robot
 
 NAME = "poles"
 HELP = "poles of the linearised closed loop at a point"
@@ -15,8 +15,7 @@ PARSER = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("x", type=number, help="x of E (m)")
-    p.add_argument("y", type=number, help="y of E (m)")
+    add_point_args(p, "E")
     add_robot_args(p)
     p.add_argument(
         "--method",

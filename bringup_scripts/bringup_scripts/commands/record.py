@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bringup_scripts.commands.common import error_line
+from bringup_scripts.commands.common import process_main
 
 NAME = "record"
 HELP = "record the graph's topics to a rosbag2/MCAP directory"
@@ -64,17 +64,9 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """The recorder as a process of its own (one error line and exit status 2 on a bad DIR)."""
-    ap = argparse.ArgumentParser(
-        prog="python -m bringup_scripts.commands.record",
-        description="Record the graph's topics to a rosbag2/MCAP directory.",
-    )
-    add_arguments(ap)
-    args = ap.parse_args(argv)
-    try:
-        return run(args)
-    except (ValueError, OSError) as exc:
-        print(f"record: error: {error_line(exc)}", file=sys.stderr)
-        return 2
+    return process_main(argv, "python -m bringup_scripts.commands.record",
+                        "Record the graph's topics to a rosbag2/MCAP directory.", add_arguments, run,
+                        "record")
 
 
 if __name__ == "__main__":

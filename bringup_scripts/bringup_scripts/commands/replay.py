@@ -9,7 +9,7 @@ import argparse
 import math
 import sys
 
-from bringup_scripts.commands.common import error_line
+from bringup_scripts.commands.common import process_main
 
 NAME = "replay"
 HELP = "republish a recording with its original timing"
@@ -104,16 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     """The player as a process of its own (one error line and exit status 2 on a bad recording)."""
     from bringup_scripts.logs import replay
 
-    ap = argparse.ArgumentParser(
-        prog="python -m bringup_scripts.commands.replay", description=replay.__doc__.splitlines()[0]
-    )
-    add_arguments(ap)
-    args = ap.parse_args(argv)
-    try:
-        return run(args)
-    except (ValueError, OSError) as exc:
-        print(f"replay: error: {error_line(exc)}", file=sys.stderr)
-        return 2
+    return process_main(argv, "python -m bringup_scripts.commands.replay", replay.__doc__.splitlines()[0],
+                        add_arguments, run, "replay")
 
 
 if __name__ == "__main__":

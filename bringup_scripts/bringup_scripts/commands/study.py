@@ -24,15 +24,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ss = p.add_subparsers(dest="study", metavar="STUDY")
     ss.required = True
 
-    t = ss.add_parser(
+    t = _study_parser(
+        ss,
         "table",
-        help="Table II: every design x modes x family on A, B, C",
-        description="Every design (initial/mean/final/scheduled/swept) x modes (low/high/all) x "
+        "Table II: every design x modes x family on A, B, C",
+        "Every design (initial/mean/final/scheduled/swept) x modes (low/high/all) x "
         "shaper family on trajectories A, B and C, plus the unshaped baseline: "
         "overshoot, torque ratio, settling, PRE, PRV, common-time energy, delay.",
     )
-    add_robot_args(t)
-    t.add_argument("--out", default="results/table", help="output folder (default results/table)")
     t.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
     t.add_argument("--families", default=",".join(SHAPERS), help="comma-separated shaper families")
     t.add_argument("--profiles", default="step", help="comma-separated profiles (step, multistep:N, ramp:T)")
@@ -46,28 +45,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     t.add_argument("--no-plots", action="store_true", help="skip the response plots")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
 
-    m = ss.add_parser(
-        "map",
-        help="modal map of the workspace (Fig. 5) with singularity loci",
-        description="Natural frequency and damping of both modes over the workspace of the "
-        "working mode, singularity loci, conditioning, and trajectories A, B, C.",
-    )
-    add_robot_args(m)
-    m.add_argument("--out", default="results/map", help="output folder (default results/map)")
-    m.add_argument("--grid", type=int, default=200, help="grid points per axis (default 200)")
-    m.add_argument("--json", action="store_true", help="print the summary as JSON")
-
-    g = ss.add_parser(
-        "geometry",
-        help="sweep link lengths and working modes: conditioning along A, B, C",
-        description="Why the preset's lengths and working mode: for L1, L2 in [0.5, 1.5] m and all "
-        "four working modes, the worst sigma_min/sigma_max of the platform Jacobian "
-        "along the lines of A, B and C (0 where a line changes assembly mode).",
-    )
-    add_robot_args(g)
-    g.add_argument("--out", default="results/geometry", help="output folder (default results/geometry)")
-    g.add_argument("--grid", type=int, default=41, help="lengths per axis (default 41)")
-    g.add_argument("--json", action="store_true", help="print the summary as JSON")
+    for name, help_, description, grid, grid_help in (
+        ("map", "modal map of the workspace (Fig. 5) with singularity loci",
+         "Natural frequency and damping of both modes over the workspace of the "
+         "working mode, singularity loci, conditioning, and trajectories A, B, C.",
+         200, "grid points per axis (default 200)"),
+        ("geometry", "sweep link lengths and working modes: conditioning along A, B, C",
+         "Why the preset's lengths and working mode: for L1, L2 in [0.5, 1.5] m and all "
+         "four working modes, the worst sigma_min/sigma_max of the platform Jacobian "
+         "along the lines of A, B and C (0 where a line changes assembly mode).",
+         41, "lengths per axis (default 41)"),
+    ):
+        g = _study_parser(ss, name, help_, description)
+        g.add_argument("--grid", type=int, default=grid, help=grid_help)
+        g.add_argument("--json", action="store_true", help="print the summary as JSON")
 
     doc = robustness.__doc__.strip()
     r = ss.add_parser("robustness", help=doc.splitlines()[0], description=doc)
@@ -86,6 +77,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_vs_trajectory_arguments(v)
 
 
+def _study_parser(ss, name: str, help_: str, description: str) -> argparse.ArgumentParser:
+    """A study's parser with the robot options and --out (default results/NAME)."""
+    p = ss.add_parser(name, help=help_, description=description)
+    add_robot_args(p)
+    p.add_argument("--out", default=f"results/{name}", help=f"output folder (default results/{name})")
+    return p
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the study named on the command line."""
     studies = {"table": run_table, "map": run_map, "geometry": run_geometry, "robustness": run_robustness,
@@ -95,8 +94,9 @@ def run(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- table, map, geometry
 def run_table(args: argparse.Namespace) -> int:
-    from bringup_scripts.analysis.studies import STUDY_SETTINGS, TRAJECTORIES, design_label
-    from bringup_scripts.analysis.studies import run_table as table
+    from bringup_scripts.analysis.studies import STUDY_SETTINGS, TRAJECTORIES
+    from bringup_scripts.analysis.table import design_label
+    from bringup_scripts.analysis.table import run_table as table
     from pkm_plant.integrators import IntegratorSettings
     from pkm_shaper.shapers import SHAPERS
 
@@ -135,15 +135,23 @@ def run_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _grid_study(args: argparse.Namespace, study, lo: int, hi: int) -> dict | None:
+    """Run a study on a grid of --grid points per axis (lo..hi); with --json print its
+    document and return None, else return the document."""
+    if not lo <= args.grid <= hi:
+        raise ValueError(f"--grid {args.grid}: expected {lo}..{hi}")
+    doc = study(load_robot(args), Path(args.out), args.grid)
+    if args.json:
+        print(json.dumps(doc))
+        return None
+    return doc
+
+
 def run_map(args: argparse.Namespace) -> int:
     from bringup_scripts.analysis.studies import run_map as modal_map
 
-    if not 10 <= args.grid <= 2000:
-        raise ValueError(f"--grid {args.grid}: expected 10..2000")
-    doc = modal_map(load_robot(args), Path(args.out), args.grid)
-    if args.json:
-        print(json.dumps(doc))
-    else:
+    doc = _grid_study(args, modal_map, 10, 2000)
+    if doc is not None:
         print(f"{args.grid}x{args.grid} map in {doc['wall_s']:.2f} s -> {doc['png']}")
         for name, ln in doc["lines"].items():
             print(
@@ -157,12 +165,8 @@ def run_map(args: argparse.Namespace) -> int:
 def run_geometry(args: argparse.Namespace) -> int:
     from bringup_scripts.analysis.studies import run_geometry as geometry
 
-    if not 3 <= args.grid <= 201:
-        raise ValueError(f"--grid {args.grid}: expected 3..201")
-    doc = geometry(load_robot(args), Path(args.out), args.grid)
-    if args.json:
-        print(json.dumps(doc))
-    else:
+    doc = _grid_study(args, geometry, 3, 201)
+    if doc is not None:
         print(
             f"{args.grid}x{args.grid} lengths x 4 working modes in {doc['wall_s']:.1f} s -> {doc['png']}"
         )

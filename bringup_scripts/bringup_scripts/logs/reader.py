@@ -17,7 +17,7 @@ import os
 import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path, PurePath
-from typing import Any, NamedTuple
+from typing import Any, BinaryIO, NamedTuple
 
 import yaml
 from mcap.data_stream import ReadDataStream
@@ -67,6 +67,21 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
+def _open_mcap(path: Path) -> tuple[BinaryIO, int]:
+    """An MCAP file opened for reading with its size, its leading magic checked (BagError)."""
+    try:
+        handle = open(path, "rb")
+    except OSError as exc:
+        raise BagError(f"{path}: cannot open: {exc.strerror}") from None
+    try:
+        size = os.fstat(handle.fileno()).st_size
+        _check_magic(path, handle, size)
+    except BaseException:
+        handle.close()
+        raise
+    return handle, size
+
+
 def _check_magic(path: Path, handle: io.BufferedReader, size: int) -> None:
     """Raise BagError unless the file starts with the MCAP magic."""
     head = handle.read(len(_MAGIC))
@@ -109,13 +124,8 @@ class _Scan:
         path = self.path
         schemas = self.schemas = {}
         channels = self.channels = {}
+        handle, size = _open_mcap(path)
         try:
-            handle = open(path, "rb")
-        except OSError as exc:
-            raise BagError(f"{path}: cannot open: {exc.strerror}") from None
-        try:
-            size = os.fstat(handle.fileno()).st_size
-            _check_magic(path, handle, size)
             position = len(_MAGIC)
             while True:
                 head = handle.read(_RECORD_HEAD.size)
@@ -283,13 +293,8 @@ class BagReader:
 
     def _open(self, path: Path) -> _File:
         file = _File(path)
+        handle, size = _open_mcap(path)
         try:
-            handle = open(path, "rb")
-        except OSError as exc:
-            raise BagError(f"{path}: cannot open: {exc.strerror}") from None
-        try:
-            size = os.fstat(handle.fileno()).st_size
-            _check_magic(path, handle, size)
             if _has_footer(handle, size):
                 handle.seek(0)
                 try:

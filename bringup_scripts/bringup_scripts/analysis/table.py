@@ -1,0 +1,372 @@
+"""`pkm study table`: the paper's Table II reproduced and extended.
+
+Every design x modes x shaper family on trajectories A, B and C plus the unshaped baseline,
+in parallel processes; writes table.md, table.csv, table.json and response plots.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import multiprocessing as mp
+import time
+from dataclasses import replace
+from pathlib import Path
+
+
+from bringup_scripts.analysis.simulation import simulate_move
+from bringup_scripts.analysis.studies import PRE_TARGET, STUDY_SETTINGS, TRAJECTORIES, Progress
+from bringup_scripts.runner import Scenario, run
+from pkm_msgs_py.robot import RobotDescription
+from pkm_plant.integrators import IntegratorSettings
+from pkm_shaper.planning import DESIGNS, MODE_SETS, ShapedReference, ShaperConfig
+from pkm_shaper.shapers import SHAPERS
+
+__all__ = ["run_table", "design_label"]
+
+
+def _table_task(job):
+    robot, settings, move, cfg, duration, common_time = job
+    start, goal = TRAJECTORIES[move]
+    sc = Scenario(start, goal, duration, integrator=settings)
+    unshaped = _table_task.cache.get((move, duration))
+    if unshaped is None:
+        unshaped = run(robot, sc)
+        _table_task.cache[(move, duration)] = unshaped
+    row = {"move": move, "family": cfg.family, "modes": cfg.modes, "design": cfg.design,
+           "profile": cfg.profile}
+    t0 = time.perf_counter()
+    try:
+        out = simulate_move(robot, sc, cfg, unshaped=unshaped, common_time=common_time)
+    except ValueError as exc:
+        return {**row, "error": str(exc)}
+    m = out.result["metrics"]
+    return {
+        **row,
+        "n_impulses": len(out.result["shaper"]["times_s"]),
+        "delay_s": m["shaper_duration_s"],
+        "overshoot_pct": m["overshoot_pct"],
+        "peak_torque_ratio": m["peak_torque_ratio"],
+        "settling_time_s": m["settling_time_s"],
+        "settling_reduction_pct": m["settling_time_reduction_pct"],
+        "pre_pct": m["pre_pct"],
+        "prv_pct": m["prv_pct"],
+        "energy_common_J": m["energy_at_common_time_J"],
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+_table_task.cache = {}
+
+
+def _baseline(robot, settings, move, duration, common_time):
+    start, goal = TRAJECTORIES[move]
+    r = run(robot, Scenario(start, goal, duration, integrator=settings))
+    from bringup_scripts.analysis.metrics import move_metrics, value_at
+
+    m = move_metrics(r)
+    return {
+        "move": move,
+        "family": "none",
+        "modes": "-",
+        "design": "-",
+        "profile": "step",
+        "n_impulses": 1,
+        "delay_s": 0.0,
+        "overshoot_pct": m["overshoot_pct"],
+        "peak_torque_ratio": [1.0, 1.0],
+        "settling_time_s": m["settling_time_s"],
+        "settling_reduction_pct": 0.0,
+        "pre_pct": 100.0,
+        "prv_pct": 100.0,
+        "energy_common_J": value_at(r.t, r.energy, common_time),
+        "peak_torque": m["peak_torque"],
+        "crossings": len(m["singularity_crossings"]),
+    }
+
+
+def _durations(robot, move, configs):
+    """Shaper durations of the static designs (scheduled: its initial design), for T_c."""
+    from pkm_plant.kinematics import inverse_kinematics
+
+    start, goal = TRAJECTORIES[move]
+    q0 = inverse_kinematics(robot, start)
+    out = []
+    for cfg in configs:
+        c = cfg if cfg.design not in ("scheduled", "refined") else replace(cfg, design="initial")
+        try:
+            ref = ShapedReference(robot, c, q0)
+            ref.add_goal(0.0, goal)
+            out.append(ref.last_impulse_time())
+        except ValueError:
+            out.append(0.0)
+    return out
+
+
+def run_table(
+    robot: RobotDescription,
+    out_dir: Path,
+    moves=("A", "B", "C"),
+    families=None,
+    designs=DESIGNS,
+    modes=MODE_SETS,
+    profiles=("step",),
+    settings: IntegratorSettings | None = None,
+    workers: int = 2,
+    plots: bool = True,
+    quiet: bool = False,
+    refined: bool = True,
+) -> dict:
+    """Every design x modes x family (x profile) on each move, plus the unshaped baseline."""
+    settings = settings or STUDY_SETTINGS
+    families = families or tuple(SHAPERS)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # SI re-solved at every impulse (scheduled) costs ~1 s per impulse and is not what SI is for:
+    # it is a static design over a band (see the swept design), so that pair is left out.
+    configs = [
+        ShaperConfig(f, m, d, p)
+        for f, m, d, p in itertools.product(families, modes, designs, profiles)
+        if not (f == "si" and d == "scheduled")
+    ]
+    # the refined design (mean ZV adjusted on the nonlinear model, analysis/refine.py) on each move
+    if "zv" in families and "all" in modes and "step" in profiles and refined:
+        configs.append(ShaperConfig("zv", "all", "refined", "step"))
+    # costly jobs first, so that two workers finish together
+    configs.sort(
+        key=lambda c: (c.design != "refined", c.design != "scheduled", c.family not in ("si", "ei3", "ei2"))
+    )
+    jobs, meta = [], {}
+    for mv in moves:
+        durs = _durations(robot, mv, configs)
+        t_c = max(durs)
+        duration = max(6.0, math.ceil(t_c * 1.1 + 2.0))
+        meta[mv] = {"common_time_s": t_c, "duration_s": duration}
+        jobs += [(robot, settings, mv, cfg, duration, t_c) for cfg in configs]
+    bar = Progress(len(jobs), "study table", stream=open("/dev/null", "w") if quiet else None)
+    rows = []
+    t0 = time.perf_counter()
+    if workers > 1:
+        ctx = mp.get_context("fork")
+        with ctx.Pool(workers) as pool:
+            for r in pool.imap_unordered(_table_task, jobs, chunksize=4):
+                rows.append(r)
+                bar.update()
+    else:
+        for j in jobs:
+            rows.append(_table_task(j))
+            bar.update()
+    wall = time.perf_counter() - t0
+    for mv in moves:
+        rows.append(_baseline(robot, settings, mv, meta[mv]["duration_s"], meta[mv]["common_time_s"]))
+    key = {f: i for i, f in enumerate(("none",) + tuple(families))}
+    rows.sort(key=lambda r: (r["move"], key.get(r["family"], 99), r["modes"], r["design"], r["profile"]))
+    summary = _summarise(rows, moves, meta)
+    doc = {
+        "preset": robot.name,
+        "integrator": {"method": settings.method, "dt": settings.dt},
+        "runs": len(jobs) + len(moves),
+        "wall_s": wall,
+        "moves": meta,
+        "summary": summary,
+        "rows": rows,
+    }
+    (out_dir / "table.json").write_text(json.dumps(doc, indent=1))
+    _write_csv(rows, out_dir / "table.csv")
+    (out_dir / "table.md").write_text(_markdown(doc))
+    if plots:
+        doc["plots"] = [str(p) for p in _response_plots(robot, settings, moves, out_dir)]
+    return doc
+
+
+def _ok(v):
+    return v is not None and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def _summarise(rows, moves, meta):
+    out = {}
+    for mv in moves:
+        rs = [r for r in rows if r["move"] == mv and "error" not in r and r["family"] != "none"]
+        base = next(r for r in rows if r["move"] == mv and r["family"] == "none")
+        mean_zv = next(
+            (
+                r
+                for r in rs
+                if (r["family"], r["modes"], r["design"], r["profile"]) == ("zv", "all", "mean", "step")
+            ),
+            None,
+        )
+        ranked = sorted((r for r in rs if _ok(r["energy_common_J"])), key=lambda r: r["energy_common_J"])
+        meets = [
+            r
+            for r in rs
+            if _ok(r["pre_pct"])
+            and r["pre_pct"] <= PRE_TARGET
+            and mean_zv is not None
+            and r["energy_common_J"] < mean_zv["energy_common_J"]
+        ]
+        best = min(meets, key=lambda r: r["delay_s"]) if meets else None
+        lowest_pre = min((r for r in rs if _ok(r["pre_pct"])), key=lambda r: r["pre_pct"])
+        out[mv] = {
+            "common_time_s": meta[mv]["common_time_s"],
+            "unshaped": base,
+            "mean_zv": mean_zv,
+            "best_by_common_energy": ranked[:10],
+            "target_met": best is not None,
+            "best_meeting_target": best,
+            "lowest_pre": lowest_pre,
+        }
+    return out
+
+
+def design_label(r: dict) -> str:
+    """family/modes/design[/profile] of a table row."""
+    return f"{r['family']}/{r['modes']}/{r['design']}" + (
+        "" if r["profile"] == "step" else f"/{r['profile']}"
+    )
+
+
+def _row_md(r):
+    f = lambda v, nd=2: "—" if not _ok(v) else f"{v:.{nd}f}"  # noqa: E731
+    ov = ", ".join(f(v, 1) for v in r["overshoot_pct"])
+    tq = ", ".join(f(v * 100, 0) for v in r["peak_torque_ratio"])
+    return (
+        f"| {design_label(r)} | {ov} | {tq} | {f(r['settling_time_s'])} | "
+        f"{f(r['settling_reduction_pct'], 0)} | "
+        f"{f(r['pre_pct'])} | {f(r['prv_pct'], 1)} | {r['energy_common_J']:.2e} | {f(r['delay_s'], 3)} |"
+    )
+
+
+HEADER = (
+    "| design | Mp θ1, θ2 [%] | τ peak / unshaped [%] | Ts [s] | Ts reduction [%] | PRE [%] | PRV [%] "
+    "| E(T_c) [J] | delay [s] |\n|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def _markdown(doc) -> str:
+    lines = [
+        f"# Shaper study (preset `{doc['preset']}`, {doc['integrator']['method']} dt = "
+        f"{doc['integrator']['dt']:g} s, continuous PD)",
+        "",
+        f"{doc['runs']} runs in {doc['wall_s']:.1f} s. PRE = 100 E_shaped(t_s)/E_unshaped(t_s) at each "
+        "design's own end t_s; E(T_c) = residual energy at one common time T_c (the end of the longest "
+        "design) ranks designs of different length. Delay = time the shaper adds.",
+        "",
+    ]
+    for mv, s in doc["summary"].items():
+        a, b = TRAJECTORIES[mv]
+        lines += [
+            f"## Trajectory {mv}: {a} → {b} (T_c = {s['common_time_s']:.3f} s)",
+            "",
+            HEADER,
+            _row_md(s["unshaped"]),
+        ]
+        paper = [
+            r
+            for r in doc["rows"]
+            if r["move"] == mv
+            and r["family"] == "zv"
+            and r["profile"] == "step"
+            and r["design"] in ("initial", "mean", "final")
+            and "error" not in r
+        ]
+        lines += [_row_md(r) for r in paper]
+        lines += ["", f"Best ten by E(T_c) on {mv}:", "", HEADER] + [
+            _row_md(r) for r in s["best_by_common_energy"]
+        ]
+        if s["target_met"]:
+            r = s["best_meeting_target"]
+            lines += [
+                "",
+                f"**Target met on {mv}:** {design_label(r)} leaves PRE = {r['pre_pct']:.2f} % and "
+                f"E(T_c) = {r['energy_common_J']:.2e} J (mean ZV: {s['mean_zv']['energy_common_J']:.2e} J) "
+                f"with {r['delay_s']:.3f} s added, the least of the designs that meet it.",
+            ]
+        else:
+            r = s["lowest_pre"]
+            lines += [
+                "",
+                f"**Target not met on {mv}:** the lowest PRE found is {r['pre_pct']:.2f} % "
+                f"({design_label(r)}, {r['delay_s']:.3f} s added).",
+            ]
+        lines.append("")
+    errs = [r for r in doc["rows"] if "error" in r]
+    if errs:
+        lines += ["Designs that could not be made:", ""] + [
+            f"- {design_label(r)} on {r['move']}: {r['error']}" for r in errs
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def _write_csv(rows, path):
+    cols = [
+        "move",
+        "family",
+        "modes",
+        "design",
+        "profile",
+        "n_impulses",
+        "delay_s",
+        "overshoot1_pct",
+        "overshoot2_pct",
+        "torque_ratio1",
+        "torque_ratio2",
+        "settling_time_s",
+        "settling_reduction_pct",
+        "pre_pct",
+        "prv_pct",
+        "energy_common_J",
+        "error",
+    ]
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for r in rows:
+            ov = r.get("overshoot_pct") or [None, None]
+            tr = r.get("peak_torque_ratio") or [None, None]
+            w.writerow(
+                [
+                    r["move"],
+                    r["family"],
+                    r["modes"],
+                    r["design"],
+                    r["profile"],
+                    r.get("n_impulses"),
+                    r.get("delay_s"),
+                    ov[0],
+                    ov[1],
+                    tr[0],
+                    tr[1],
+                    r.get("settling_time_s"),
+                    r.get("settling_reduction_pct"),
+                    r.get("pre_pct"),
+                    r.get("prv_pct"),
+                    r.get("energy_common_J"),
+                    r.get("error", ""),
+                ]
+            )
+
+
+def _response_plots(robot, settings, moves, out_dir):
+    """Fig. 6/7-style responses: unshaped against mean ZV on the low, high and both modes."""
+    from bringup_scripts.analysis.plots import plot_run
+
+    paths = []
+    for mv in moves:
+        start, goal = TRAJECTORIES[mv]
+        sc = Scenario(start, goal, 6.0, integrator=settings)
+        un = run(robot, sc)
+        runs = {"unshaped": un}
+        for modes in ("low", "high", "all"):
+            o = simulate_move(robot, sc, ShaperConfig("zv", modes, "mean"), unshaped=un)
+            runs[f"mean ZV {modes}"] = o.shaped
+        paths.append(
+            plot_run(
+                runs,
+                out_dir / f"response_{mv}.png",
+                title=f"Trajectory {mv}: {start} → {goal}, mean-value ZV shapers",
+            )
+        )
+    return paths
