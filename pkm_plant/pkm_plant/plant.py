@@ -7,7 +7,7 @@ and the offline runner (long intervals with the PD law inside the integrator). N
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -17,7 +17,7 @@ from pkm_plant import integrators as itg
 from pkm_plant.dynamics import accel, kinetic_energy, platform_position, project
 from pkm_plant.kinematics import inverse_kinematics
 
-__all__ = ["Plant", "PlantFault", "SingularityEvent", "Records"]
+__all__ = ["Plant", "PlantFault", "SingularityEvent"]
 
 
 class PlantFault(RuntimeError):
@@ -34,27 +34,6 @@ class SingularityEvent:
 
     def to_dict(self) -> dict:
         return {"t": self.time, "kind": self.kind, "value_before": self.value_before}
-
-
-@dataclass
-class Records:
-    """Samples recorded while stepping: t (N,), x (N, 8) = [q, qd], aux (N, 7) =
-    [tau1, tau2, lambda1, lambda2, |C|, sat1, sat2]."""
-
-    t: list = field(default_factory=list)
-    x: list = field(default_factory=list)
-    aux: list = field(default_factory=list)
-
-    def extend(self, t, x, aux) -> None:
-        if len(t):
-            self.t.append(np.asarray(t, float))
-            self.x.append(np.asarray(x, float))
-            self.aux.append(np.asarray(aux, float))
-
-    def arrays(self):
-        if not self.t:
-            return np.zeros(0), np.zeros((0, 8)), np.zeros((0, 7))
-        return np.concatenate(self.t), np.concatenate(self.x), np.concatenate(self.aux)
 
 
 class Plant:

@@ -5,7 +5,7 @@ velocity-level profile) are all piecewise linear in time, and so is their convol
 an impulse sequence: ``shape(signal, seq) = sum_i A_i signal(t - t_i)`` has its knots at
 every original knot plus every impulse time. :func:`shape` computes that result exactly, so
 a planner can hand the controller a closed-form shaped reference (value and slope at any
-time) instead of a sampled one; :mod:`pkm_shaper.shaping` does the sampled, causal version.
+time) instead of a sampled one.
 
 Conventions: times in s, values in the joint units (rad for the two actuated joints),
 slopes in units per s. A signal is right-continuous: at a knot it takes the new segment's
