@@ -7,13 +7,12 @@ steps A, B and C (6 s, continuous PD) the offline runner (ode3 at 1e-4 s) and Mu
 1e-4 s) must give the same joint trajectories to 1e-6 rad at 1 kHz. C swings through two
 parallel singularities, so it also exercises the descriptor form there.
 
-The MuJoCo model is itself checked against the shared reference trace of B, so that a
+The MuJoCo model is itself checked against the independent reference trace of B, so that a
 broken MJCF cannot make the cross-check pass or fail for the wrong reason.
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -34,9 +33,8 @@ MOVES = {
     "C": ((0.2, 0.6), (0.5, 1.15)),
 }
 TOL_RAD = 1e-6
-# The shared reference (next to the workspace: ../shared/reference), or PKM_REFERENCE_DIR.
-REFERENCE = Path(os.environ.get("PKM_REFERENCE_DIR",
-                                Path(__file__).resolve().parents[2] / "shared" / "reference"))
+# The independent reference figures (public, copied from shared/reference; data/reference/README.md).
+REFERENCE = Path(__file__).resolve().parent / "data" / "reference"
 
 
 @pytest.fixture(scope="module")
@@ -96,10 +94,7 @@ def test_mass_matrix_with_platform_inertia(robot):
 
 def test_mujoco_model_matches_shared_reference_B(mujoco_runs):
     """The generated MJCF reproduces the independent reference trace of B (1 kHz)."""
-    path = REFERENCE / "trace_B.npz"
-    if not path.exists():
-        pytest.skip(f"{path} not available")
-    ref = np.load(path)
+    ref = np.load(REFERENCE / "trace_B.npz")
     m = mujoco_runs("B")
     np.testing.assert_allclose(m.t, ref["t"], atol=1e-12)
     np.testing.assert_allclose(m.q[0], ref["q0"], atol=1e-12)

@@ -15,7 +15,8 @@ from pkm_shaper.planning import ShaperConfig
 
 ROBOT = load_preset("paper")
 MOVES = {"A": ((0.5, 0.5), (0.5, 0.6)), "B": ((0.6, 1.15), (0.7, 1.15)), "C": ((0.2, 0.6), (0.5, 1.15))}
-REF = Path(__file__).resolve().parents[2].parent / "shared" / "reference"
+# The independent reference figures (public, copied from shared/reference; tests/data/reference/README.md).
+REF = Path(__file__).resolve().parents[2] / "tests" / "data" / "reference"
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +46,6 @@ def test_unshaped_c_passes_through_two_parallel_singularities(unshaped):
     assert not [e for e in unshaped["B"].events if e.kind == "parallel"]
 
 
-@pytest.mark.skipif(not REF.exists(), reason="shared reference traces not present")
 @pytest.mark.parametrize("name", ["A", "B", "C"])
 def test_trajectories_match_the_independent_reference(unshaped, name):
     z = np.load(REF / f"trace_{name}.npz")

@@ -15,7 +15,8 @@ from pkm_shaper.modal import (ModalError, modes, modes_at_point, modes_many, pol
 ROBOT = load_preset("paper")
 POINTS = [(0.5, 0.5), (0.5, 0.6), (0.6, 1.15), (0.65, 1.15), (0.7, 1.15), (0.2, 0.6), (0.35, 0.875),
           (0.5, 1.15), (0.8, 0.9)]
-REFERENCE = Path(__file__).resolve().parents[2].parent / "shared" / "reference" / "public_cases.json"
+# The independent reference cases (public, copied from shared/reference; tests/data/reference/README.md).
+REFERENCE = Path(__file__).resolve().parents[2] / "tests" / "data" / "reference" / "public_cases.json"
 
 
 def _sorted(ev):
@@ -111,7 +112,6 @@ def test_vectorised_map_equals_pointwise_modes():
     assert np.isnan(mm["f_low"][-1])
 
 
-@pytest.mark.skipif(not REFERENCE.exists(), reason="shared reference cases not present")
 def test_poles_match_the_independent_reference_cases():
     cases = json.loads(REFERENCE.read_text())
     for pt in cases["points"]:
