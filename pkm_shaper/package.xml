@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>pkm_msgs_py</exec_depend>
+  <exec_depend>pkm_controller</exec_depend>
   <exec_depend>pkm_plant</exec_depend>
 
   <exec_depend>rclpy</exec_depend>

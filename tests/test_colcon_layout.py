@@ -27,8 +27,8 @@ PACKAGES = ['pkm_msgs_py', 'pkm_controller', 'pkm_plant', 'pkm_shaper', 'bringup
 WORKSPACE_DEPENDS = {
     'pkm_msgs_py': set(),
     'pkm_controller': {'pkm_msgs_py'},
-    'pkm_plant': {'pkm_msgs_py', 'pkm_controller'},
-    'pkm_shaper': {'pkm_msgs_py', 'pkm_plant'},
+    'pkm_plant': {'pkm_msgs_py'},
+    'pkm_shaper': {'pkm_msgs_py', 'pkm_controller', 'pkm_plant'},
     'bringup_scripts': {'pkm_msgs_py', 'pkm_controller', 'pkm_plant', 'pkm_shaper'},
 }
 # (package, executable, module:function) as declared in each setup.py.

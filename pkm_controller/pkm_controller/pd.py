@@ -2,9 +2,11 @@
 
     tau_i = sat_i( Kp_i (theta_ref_i - theta_i) + Kd_i (thetadot_ref_i - thetadot_i) )
 
-:func:`pd_torque` is the one definition of the law: the controller node and the sampled
-offline loop call it through :class:`PDController`; the plant's integrator calls it at
-every stage for the *continuous* control timing (the paper's Simulink setting).
+:func:`pd_torque` is the controller's law: the controller node and the sampled offline
+loop call it through :class:`PDController`. The plant's integrator evaluates the same law
+at every stage for the *continuous* control timing (the paper's Simulink setting) as its
+position-servo actuator (``pkm_plant.integrators.servo_torque``: the plant does not import
+the controller); a test checks the two give the same torque to the last bit.
 """
 
 from __future__ import annotations

@@ -11,9 +11,13 @@ Actuation over an interval is described by a control vector (``CTL_*`` indices):
 
 * ``MODE_HOLD``: constant torques (zero-order hold; the sampled control timing, as in the
   graph and on hardware);
-* ``MODE_PD``: the PD law (:func:`pkm_controller.pd.pd_torque`) evaluated at every stage
-  about a reference that is linear in time over the interval, r(t) = r0 + v (t - t_r)
-  (the continuous control timing of the paper's Simulink model).
+* ``MODE_PD``: a position-servo actuator, tau = sat(Kp (r - theta) + Kd (r_dot - theta_dot)),
+  evaluated at every stage about a reference that is linear in time over the interval,
+  r(t) = r0 + v (t - t_r) (the continuous control timing of the paper's Simulink model).
+  Like a physics engine's position actuator (MuJoCo's ``<position kp kv>``), it is part of
+  the simulated plant, with gains the caller composes from the controller's
+  (``pkm_controller.pd.PDGains``); the plant does not import the controller. A test checks
+  that it gives :func:`pkm_controller.pd.pd_torque` to the last bit.
 
 Singularity crossings (sign changes of sin(phi1 - phi2) and sin(theta_j - phi_j)) are
 detected step by step and reported with their time; they are not fatal. The kernel stops
@@ -28,11 +32,11 @@ from dataclasses import dataclass
 import numpy as np
 from pkm_msgs_py.jit import njit
 
-from pkm_controller.pd import pd_torque
 from pkm_plant.dynamics import accel, constraint, project
 
 __all__ = ["IntegratorSettings", "IntegratorError", "make_control", "integrate_kernel", "rhs",
-           "METHODS", "MODE_HOLD", "MODE_PD", "STATUS_OK", "STATUS_NONFINITE", "STATUS_CONSTRAINT",
+           "METHODS", "MODE_HOLD", "MODE_PD", "servo_torque", "STATUS_OK", "STATUS_NONFINITE",
+           "STATUS_CONSTRAINT",
            "EVENT_PARALLEL", "EVENT_SERIAL1", "EVENT_SERIAL2", "EVENT_NAMES"]
 
 METHODS = {"ode3": 0, "rk4": 1, "adaptive": 2}
@@ -108,6 +112,17 @@ def make_control(settings: IntegratorSettings, *, tau=(0.0, 0.0), kp=(0.0, 0.0),
 
 
 @njit
+def servo_torque(kp, kd, tau_max, ref, ref_dot, theta, theta_dot):
+    """Position-servo actuator of one joint (N m): (sat(Kp e + Kd e_dot), saturated)."""
+    tau = kp * (ref - theta) + kd * (ref_dot - theta_dot)
+    if tau > tau_max:
+        return tau_max, True
+    if tau < -tau_max:
+        return -tau_max, True
+    return tau, False
+
+
+@njit
 def torques(t, x, c):
     """Actuator torques (tau1, tau2, saturated1, saturated2) at time t and state x."""
     if c[CTL_MODE] == MODE_HOLD:
@@ -115,10 +130,10 @@ def torques(t, x, c):
         t2 = min(max(c[CTL_TAU2], -c[CTL_TMAX2]), c[CTL_TMAX2])
         return t1, t2, t1 != c[CTL_TAU1], t2 != c[CTL_TAU2]
     dt = t - c[CTL_TR]
-    t1, s1 = pd_torque(c[CTL_KP1], c[CTL_KD1], c[CTL_TMAX1], c[CTL_R1] + c[CTL_V1] * dt, c[CTL_V1],
-                       x[0], x[4])
-    t2, s2 = pd_torque(c[CTL_KP2], c[CTL_KD2], c[CTL_TMAX2], c[CTL_R2] + c[CTL_V2] * dt, c[CTL_V2],
-                       x[2], x[6])
+    t1, s1 = servo_torque(c[CTL_KP1], c[CTL_KD1], c[CTL_TMAX1], c[CTL_R1] + c[CTL_V1] * dt, c[CTL_V1],
+                          x[0], x[4])
+    t2, s2 = servo_torque(c[CTL_KP2], c[CTL_KD2], c[CTL_TMAX2], c[CTL_R2] + c[CTL_V2] * dt, c[CTL_V2],
+                          x[2], x[6])
     return t1 + c[CTL_TAU1], t2 + c[CTL_TAU2], s1, s2
 
 
