@@ -55,7 +55,7 @@ def test_lockstep_controller_killed_mid_move_plant_waits_and_a_new_controller_re
         states = {step(m): np.array(m.position) for _, m in list(pr.states)}
         assert procs["plant"].alive() and procs["shaper"].alive() and again.alive()
     sc = Scenario(start, goal, duration=(k_end + 1) * H, control_rate=1000.0, goal_time=started["t_start"])
-    out = simulate_move(load_preset("paper"), sc, ShaperConfig("zv", "all", "mean"))
+    out = simulate_move(load_preset("paper"), sc, ShaperConfig("zv", "all", "refined"))
     ks = [k for k in states if started["step"] <= k <= k_end]
     assert len(ks) >= 0.99 * (k_end + 1 - started["step"])
     err = max(np.abs(states[k] - out.shaped.q[k]).max() for k in ks)

@@ -175,7 +175,7 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
     refds.append(np.asarray(rd0, float)[None])
     if scenario.control_rate is None:
         t = 0.0
-        base = itg.make_control(scenario.integrator, kp=robot.kp, kd=robot.kd, tau_max=robot.tau_max, pd=True)
+        base = itg.make_control(kp=robot.kp, kd=robot.kd, tau_max=robot.tau_max, pd=True)
         while t < T - 1e-12:
             t_ref, r, v, t_next = reference.segment(t, plant.x)
             t_end = min(float(t_next), T)
@@ -204,7 +204,7 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
             t_k = k * h
             r, rd = reference.sample(t_k, plant.x)
             tau = pd.compute(r, rd, plant.x[[0, 2]], plant.x[[4, 6]])
-            c = itg.make_control(scenario.integrator, tau=(tau[0], tau[1]), tau_max=robot.tau_max)
+            c = itg.make_control(tau=(tau[0], tau[1]), tau_max=robot.tau_max)
             t_next = (k + 1) * h
             i0, i1 = np.searchsorted(t_out, [t_k + 1e-12, t_next + 1e-12])
             rec = t_out[i0:i1]

@@ -27,13 +27,12 @@ def test_servo_actuator_is_the_pd_law_bit_for_bit():
 
 def test_integrator_torques_in_pd_mode_are_the_pd_law_about_the_moving_reference():
     rng = np.random.default_rng(5)
-    settings = itg.IntegratorSettings()
     for _ in range(300):
         kp, kd = tuple(rng.uniform(0, 100, 2)), tuple(rng.uniform(0, 5, 2))
         tau_max = tuple(rng.uniform(0.5, 20, 2))
         ref, slope, ff = rng.normal(0, 1, 2), rng.normal(0, 1, 2), rng.normal(0, 0.5, 2)
         t_ref, t = rng.uniform(0, 1), rng.uniform(0, 2)
-        c = itg.make_control(settings, kp=kp, kd=kd, tau_max=tau_max, ref=tuple(ref), ref_slope=tuple(slope),
+        c = itg.make_control(kp=kp, kd=kd, tau_max=tau_max, ref=tuple(ref), ref_slope=tuple(slope),
                              ref_time=t_ref, tau=tuple(ff), pd=True)
         x = rng.normal(0, 1, 8)
         t1, t2, s1, s2 = itg.torques(t, x, c)

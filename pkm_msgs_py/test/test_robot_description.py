@@ -24,7 +24,8 @@ def test_paper_preset_is_the_corrected_table_one():
 def test_preset_file_is_a_ros2_params_file():
     doc = yaml.safe_load(preset_path("paper").read_text())
     params = doc["/**"]["ros__parameters"]
-    assert set(params) == {"robot", "control", "limits"}
+    assert set(params) == {"robot", "control", "limits", "shaper"}
+    assert params["shaper"]["design"] == "refined"      # the model-based design is the default
 
 
 def test_flat_round_trip():

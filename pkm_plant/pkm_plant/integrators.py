@@ -7,7 +7,9 @@ same right-hand side. Every integrator steps exactly to each *stop* time it is g
 between two stops is divided into ``ceil(length / dt)`` equal steps, so nothing is
 stepped over. After each step the state is projected onto C(q) = 0, B qd = 0.
 
-Actuation over an interval is described by a control vector (``CTL_*`` indices):
+Actuation over an interval is described by a control vector (``CTL_*`` indices, from
+:func:`make_control`); how to integrate (Baumgarte gains, projection, constraint forces) by a
+separate settings vector (``SET_*``, :meth:`IntegratorSettings.vector`):
 
 * ``MODE_HOLD``: constant torques (zero-order hold; the sampled control timing, as in the
   graph and on hardware);
@@ -42,8 +44,11 @@ __all__ = ["IntegratorSettings", "IntegratorError", "make_control", "integrate_k
 METHODS = {"ode3": 0, "rk4": 1, "adaptive": 2}
 MODE_HOLD, MODE_PD = 0.0, 1.0
 (CTL_MODE, CTL_KP1, CTL_KP2, CTL_KD1, CTL_KD2, CTL_TMAX1, CTL_TMAX2, CTL_R1, CTL_R2, CTL_V1,
- CTL_V2, CTL_TR, CTL_TAU1, CTL_TAU2, CTL_ALPHA, CTL_BETA, CTL_PROJ, CTL_LAMBDA) = range(18)
-N_CTL = 18
+ CTL_V2, CTL_TR, CTL_TAU1, CTL_TAU2) = range(14)
+N_CTL = 14
+# How to integrate, apart from what drives the plant: IntegratorSettings.vector().
+SET_ALPHA, SET_BETA, SET_PROJ, SET_LAMBDA = range(4)
+N_SET = 4
 STATUS_OK, STATUS_NONFINITE, STATUS_CONSTRAINT = 0, 1, 2
 EVENT_PARALLEL, EVENT_SERIAL1, EVENT_SERIAL2 = 0, 1, 2
 EVENT_NAMES = {EVENT_PARALLEL: "parallel", EVENT_SERIAL1: "serial_chain1", EVENT_SERIAL2: "serial_chain2"}
@@ -77,6 +82,11 @@ class IntegratorSettings:
     atol: float = 1e-12
     record_constraint_forces: bool = True
 
+    def vector(self) -> np.ndarray:
+        """[alpha, beta, projection iterations, record lambda] for the compiled kernels."""
+        return np.array([self.alpha, self.beta, float(self.projection_iterations),
+                         1.0 if self.record_constraint_forces else 0.0])
+
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise IntegratorError(f"integrator = {self.method!r}: expected one of {', '.join(METHODS)}")
@@ -92,7 +102,7 @@ class IntegratorSettings:
             raise IntegratorError(f"rtol, atol = {self.rtol!r}, {self.atol!r}: expected in (0, 1)")
 
 
-def make_control(settings: IntegratorSettings, *, tau=(0.0, 0.0), kp=(0.0, 0.0), kd=(0.0, 0.0),
+def make_control(*, tau=(0.0, 0.0), kp=(0.0, 0.0), kd=(0.0, 0.0),
                  tau_max=(math.inf, math.inf), ref=(0.0, 0.0), ref_slope=(0.0, 0.0),
                  ref_time=0.0, pd: bool = False) -> np.ndarray:
     """Control vector for :func:`integrate_kernel` (held torque, or PD about a linear reference)."""
@@ -105,9 +115,6 @@ def make_control(settings: IntegratorSettings, *, tau=(0.0, 0.0), kp=(0.0, 0.0),
     c[CTL_V1], c[CTL_V2] = ref_slope
     c[CTL_TR] = ref_time
     c[CTL_TAU1], c[CTL_TAU2] = tau
-    c[CTL_ALPHA], c[CTL_BETA] = settings.alpha, settings.beta
-    c[CTL_PROJ] = settings.projection_iterations
-    c[CTL_LAMBDA] = 1.0 if settings.record_constraint_forces else 0.0
     return c
 
 
@@ -138,46 +145,46 @@ def torques(t, x, c):
 
 
 @njit
-def _deriv(t, x, p, c, out, acc):
+def _deriv(t, x, p, c, s, out, acc):
     t1, t2, _, _ = torques(t, x, c)
-    accel(x[:4], x[4:], t1, t2, p, c[CTL_ALPHA], c[CTL_BETA], acc)
+    accel(x[:4], x[4:], t1, t2, p, s[SET_ALPHA], s[SET_BETA], acc)
     for i in range(4):
         out[i] = x[4 + i]
         out[4 + i] = acc[i]
 
 
 @njit
-def rhs(t, x, p, c):
-    """xdot for x = [q, qd] (allocating; for scipy's adaptive solvers)."""
+def rhs(t, x, p, c, s):
+    """xdot for x = [q, qd] (allocating; for scipy's adaptive solvers); s: settings vector."""
     out = np.empty(8)
     acc = np.empty(6)
-    _deriv(t, x, p, c, out, acc)
+    _deriv(t, x, p, c, s, out, acc)
     return out
 
 
 @njit
-def _step(method, t, h, x, p, c, k1, k2, k3, k4, y, acc):
+def _step(method, t, h, x, p, c, s, k1, k2, k3, k4, y, acc):
     if method == 0:   # Bogacki-Shampine 3(2), used as a fixed-step 3rd-order method (ode3)
-        _deriv(t, x, p, c, k1, acc)
+        _deriv(t, x, p, c, s, k1, acc)
         for i in range(8):
             y[i] = x[i] + 0.5 * h * k1[i]
-        _deriv(t + 0.5 * h, y, p, c, k2, acc)
+        _deriv(t + 0.5 * h, y, p, c, s, k2, acc)
         for i in range(8):
             y[i] = x[i] + 0.75 * h * k2[i]
-        _deriv(t + 0.75 * h, y, p, c, k3, acc)
+        _deriv(t + 0.75 * h, y, p, c, s, k3, acc)
         for i in range(8):
             x[i] += h * (2.0 / 9.0 * k1[i] + 1.0 / 3.0 * k2[i] + 4.0 / 9.0 * k3[i])
     else:             # classical RK4
-        _deriv(t, x, p, c, k1, acc)
+        _deriv(t, x, p, c, s, k1, acc)
         for i in range(8):
             y[i] = x[i] + 0.5 * h * k1[i]
-        _deriv(t + 0.5 * h, y, p, c, k2, acc)
+        _deriv(t + 0.5 * h, y, p, c, s, k2, acc)
         for i in range(8):
             y[i] = x[i] + 0.5 * h * k2[i]
-        _deriv(t + 0.5 * h, y, p, c, k3, acc)
+        _deriv(t + 0.5 * h, y, p, c, s, k3, acc)
         for i in range(8):
             y[i] = x[i] + h * k3[i]
-        _deriv(t + h, y, p, c, k4, acc)
+        _deriv(t + h, y, p, c, s, k4, acc)
         for i in range(8):
             x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -188,7 +195,7 @@ def _measures(x):
 
 
 @njit
-def integrate_kernel(x, t0, stops, record, dt, method, p, c, out_x, out_aux, events, state):
+def integrate_kernel(x, t0, stops, record, dt, method, p, c, s, out_x, out_aux, events, state):
     """Integrate x = [q, qd] in place from t0 through each time in ``stops``.
 
     After reaching stop i with ``record[i]`` true, the state is written to the next row of
@@ -203,7 +210,7 @@ def integrate_kernel(x, t0, stops, record, dt, method, p, c, out_x, out_aux, eve
     k4 = np.empty(8)
     y = np.empty(8)
     acc = np.empty(6)
-    iters = int(c[CTL_PROJ])
+    iters = int(s[SET_PROJ])
     nev = int(state[0])
     drift_max = state[1]
     nrec = int(state[2])
@@ -221,7 +228,7 @@ def integrate_kernel(x, t0, stops, record, dt, method, p, c, out_x, out_aux, eve
             for j in range(n):
                 tj = ta + j * h
                 hj = (t_end - tj) if j == n - 1 else h
-                _step(method, tj, hj, x, p, c, k1, k2, k3, k4, y, acc)
+                _step(method, tj, hj, x, p, c, s, k1, k2, k3, k4, y, acc)
                 if iters > 0:
                     d = project(x, p, iters)
                 else:
@@ -253,8 +260,8 @@ def integrate_kernel(x, t0, stops, record, dt, method, p, c, out_x, out_aux, eve
             t = t_end
         if record[i]:
             tau1, tau2, s1, s2 = torques(t, x, c)
-            if c[CTL_LAMBDA] != 0.0:
-                accel(x[:4], x[4:], tau1, tau2, p, c[CTL_ALPHA], c[CTL_BETA], acc)
+            if s[SET_LAMBDA] != 0.0:
+                accel(x[:4], x[4:], tau1, tau2, p, s[SET_ALPHA], s[SET_BETA], acc)
             else:
                 acc[4] = np.nan
                 acc[5] = np.nan

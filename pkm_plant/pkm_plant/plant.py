@@ -43,6 +43,7 @@ class Plant:
                  x0: np.ndarray | None = None, t0: float = 0.0):
         self.robot = robot
         self.settings = settings or itg.IntegratorSettings()
+        self._s = self.settings.vector()
         self.p = robot.params_array()
         self.x = np.array(x0, dtype=float) if x0 is not None else self.rest_state(robot, robot.home)
         self.t = float(t0)
@@ -109,7 +110,7 @@ class Plant:
         out_aux = np.empty((n, 7))
         self._state[:] = (0.0, self.max_drift, 0.0, 0.0)
         status, t_reached = itg.integrate_kernel(self.x, self.t, stops, flags, self.settings.dt,
-                                                 itg.METHODS[self.settings.method], self.p, control,
+                                                 itg.METHODS[self.settings.method], self.p, control, self._s,
                                                  out_x, out_aux, self._events, self._state)
         self._collect_events()
         self.max_drift = float(self._state[1])
@@ -126,7 +127,7 @@ class Plant:
     def step_hold(self, tau, period: float) -> None:
         """One control period with torques tau (2,) held (zero-order hold), as in the graph."""
         self.last_tau = np.asarray(tau, dtype=float).copy()
-        c = itg.make_control(self.settings, tau=(float(tau[0]), float(tau[1])),
+        c = itg.make_control(tau=(float(tau[0]), float(tau[1])),
                              tau_max=self.robot.tau_max)
         self.advance(self.t + period, c)
 
@@ -144,7 +145,7 @@ class Plant:
         rec = rec[(rec > self.t + tol) & (rec <= t_end + tol)]
         if t_end - self.t <= 0:
             return np.zeros(0), np.zeros((0, 8)), np.zeros((0, 7))
-        sol = solve_ivp(lambda t, x: itg.rhs(t, x, p, control), (self.t, t_end), x0, method="DOP853",
+        sol = solve_ivp(lambda t, x: itg.rhs(t, x, p, control, self._s), (self.t, t_end), x0, method="DOP853",
                         rtol=s.rtol, atol=s.atol, t_eval=rec if len(rec) else None)
         if not sol.success or not np.all(np.isfinite(sol.y)):
             raise PlantFault(f"plant stopped at t = {self.t:.6f} s: adaptive solver failed ({sol.message})")

@@ -110,7 +110,7 @@ class PlantNode(Node):
 
     # ------------------------------------------------------------------ stepping
     def step(self, tau) -> bool:
-        c = itg.make_control(self.plant.settings, tau=(tau[0], tau[1]), tau_max=self.robot.tau_max)
+        c = itg.make_control(tau=(tau[0], tau[1]), tau_max=self.robot.tau_max)
         try:
             self.plant.advance((self.k + 1) * self.h, c)   # t_{k+1} = (k+1) h exactly, as the runner
         except PlantFault as exc:

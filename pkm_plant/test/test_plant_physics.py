@@ -142,7 +142,7 @@ def test_free_motion_conserves_kinetic_energy():
     plant = Plant(robot, itg.IntegratorSettings(method="rk4", dt=1e-4), x0=x0)
     e0 = plant.kinetic_energy()
     t_rec = np.linspace(0.05, 5.0, 100)
-    _, xs, _ = plant.advance(5.0, itg.make_control(plant.settings), t_rec)
+    _, xs, _ = plant.advance(5.0, itg.make_control(), t_rec)
     e = np.array([kinetic_energy(x[:4], x[4:], P) for x in xs])
     assert np.abs(xs[-1, :4] - q).max() > 0.01  # it really moved
     assert np.abs(e / e0 - 1).max() < 1e-8
@@ -155,8 +155,7 @@ def test_loop_closure_residual_stays_tiny_over_a_controlled_run():
         ROBOT, itg.IntegratorSettings(method="ode3", dt=1e-4), x0=Plant.rest_state(ROBOT, (0.6, 1.15))
     )
     qg = inverse_kinematics(ROBOT, (0.7, 1.15), near=plant.q)
-    c = itg.make_control(
-        plant.settings, kp=ROBOT.kp, kd=ROBOT.kd, tau_max=ROBOT.tau_max, ref=(qg[0], qg[2]), pd=True
+    c = itg.make_control(kp=ROBOT.kp, kd=ROBOT.kd, tau_max=ROBOT.tau_max, ref=(qg[0], qg[2]), pd=True
     )
     _, _, aux = plant.advance(10.0, c, np.arange(1, 10001) * 1e-3)
     assert aux[:, 4].max() < 1e-10
@@ -169,8 +168,7 @@ def test_drift_control_matters():
     def run(settings):
         pl = Plant(ROBOT, settings, x0=Plant.rest_state(ROBOT, (0.2, 0.6)))
         qg = inverse_kinematics(ROBOT, (0.5, 1.15), near=pl.q)
-        c = itg.make_control(
-            settings, kp=ROBOT.kp, kd=ROBOT.kd, tau_max=ROBOT.tau_max, ref=(qg[0], qg[2]), pd=True
+        c = itg.make_control(kp=ROBOT.kp, kd=ROBOT.kd, tau_max=ROBOT.tau_max, ref=(qg[0], qg[2]), pd=True
         )
         _, _, aux = pl.advance(3.0, c, np.arange(1, 301) * 1e-2)
         return aux[:, 4].max()
@@ -185,7 +183,7 @@ def test_steps_are_split_exactly_at_stop_times():
     s = itg.IntegratorSettings(method="ode3", dt=1e-3)
     a = Plant(ROBOT, s, x0=Plant.rest_state(ROBOT, (0.6, 1.15)))
     b = Plant(ROBOT, s, x0=Plant.rest_state(ROBOT, (0.6, 1.15)))
-    c = itg.make_control(s, tau=(0.3, -0.2))
+    c = itg.make_control(tau=(0.3, -0.2))
     a.advance(0.1234567, c)
     assert a.t == 0.1234567
     a.advance(0.2, c)
@@ -198,7 +196,7 @@ def test_saturation_limits_the_torque():
     s = itg.IntegratorSettings()
     pl = Plant(robot, s, x0=Plant.rest_state(robot, (0.6, 1.15)))
     qg = inverse_kinematics(robot, (0.7, 1.15), near=pl.q)
-    c = itg.make_control(s, kp=robot.kp, kd=robot.kd, tau_max=robot.tau_max, ref=(qg[0], qg[2]), pd=True)
+    c = itg.make_control(kp=robot.kp, kd=robot.kd, tau_max=robot.tau_max, ref=(qg[0], qg[2]), pd=True)
     _, _, aux = pl.advance(0.5, c, np.arange(1, 501) * 1e-3)
     assert np.abs(aux[:, 0]).max() <= 1.0 + 1e-15 and np.abs(aux[:, 1]).max() <= 2.0 + 1e-15
     assert aux[:, 5].any() and aux[:, 6].any()

@@ -83,7 +83,7 @@ def _reference(t, base_t, base_r0, base_v, base_init, imp_t, imp_a, delta, ramp_
 
 
 @njit(nogil=True)
-def _integrate(x, t, t_end, dt, method, p, c, iters, k1, k2, k3, k4, y, acc):
+def _integrate(x, t, t_end, dt, method, p, c, s, iters, k1, k2, k3, k4, y, acc):
     """Fixed steps from t to t_end (ceil of the span over dt), projected; False on failure."""
     span = t_end - t
     if span <= 0.0:
@@ -95,7 +95,7 @@ def _integrate(x, t, t_end, dt, method, p, c, iters, k1, k2, k3, k4, y, acc):
     for j in range(n):
         tj = t + j * hh
         hj = (t_end - tj) if j == n - 1 else hh
-        itg._step(method, tj, hj, x, p, c, k1, k2, k3, k4, y, acc)
+        itg._step(method, tj, hj, x, p, c, s, k1, k2, k3, k4, y, acc)
         d = project(x, p, iters) if iters > 0 else 0.0
         if d > itg.CONSTRAINT_LIMIT_M:
             return False
@@ -125,7 +125,8 @@ def predict_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_t, imp_
     c[itg.CTL_KP1], c[itg.CTL_KP2] = gains[0], gains[1]
     c[itg.CTL_KD1], c[itg.CTL_KD2] = gains[2], gains[3]
     c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = gains[4], gains[5]
-    c[itg.CTL_PROJ] = iters
+    s = np.zeros(itg.N_SET)              # no Baumgarte terms; projection after each step
+    s[itg.SET_PROJ] = iters
     irec = 0
     if h > 0.0:
         c[itg.CTL_MODE] = itg.MODE_HOLD
@@ -137,7 +138,7 @@ def predict_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_t, imp_
             tau1, _ = pd_torque(gains[0], gains[2], gains[4], ref[0], ref[2], x[0], x[4])
             tau2, _ = pd_torque(gains[1], gains[3], gains[5], ref[1], ref[3], x[2], x[6])
             c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau1, tau2
-            if not _integrate(x, tk, tk + h, dt, method, p, c, iters, k1, k2, k3, k4, y, acc):
+            if not _integrate(x, tk, tk + h, dt, method, p, c, s, iters, k1, k2, k3, k4, y, acc):
                 return STATUS_FAILED
             while irec < rec_t.shape[0] and rec_t[irec] <= tk + h + 1e-12:
                 for i in range(8):
@@ -172,7 +173,7 @@ def predict_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_t, imp_
             c[itg.CTL_R1], c[itg.CTL_R2] = ref[0], ref[1]
             c[itg.CTL_V1], c[itg.CTL_V2] = ref[2], ref[3]
             c[itg.CTL_TR] = t
-            if not _integrate(x, t, te, dt, method, p, c, iters, k1, k2, k3, k4, y, acc):
+            if not _integrate(x, t, te, dt, method, p, c, s, iters, k1, k2, k3, k4, y, acc):
                 return STATUS_FAILED
             t = te
         while irec < rec_t.shape[0] and rec_t[irec] <= t + 1e-12:

@@ -39,14 +39,14 @@ def _closed_loop_jacobian(q0, h=1e-6):
     angles in the same assembly mode, consistent velocities)."""
     from pkm_plant.kinematics import assembly_mode, forward_kinematics
     asm = int(assembly_mode(q0))
-    c = itg.make_control(itg.IntegratorSettings(), kp=ROBOT.kp, kd=ROBOT.kd, tau_max=ROBOT.tau_max,
+    c = itg.make_control(kp=ROBOT.kp, kd=ROBOT.kd, tau_max=ROBOT.tau_max,
                          ref=(q0[0], q0[2]), pd=True)
     p = ROBOT.params_array()
 
     def f(z):
         q = forward_kinematics(ROBOT, z[0], z[1], asm)
         qd = consistent_velocity(ROBOT, q, z[2:])
-        xd = itg.rhs(0.0, np.concatenate([q, qd]), p, c)
+        xd = itg.rhs(0.0, np.concatenate([q, qd]), p, c, itg.IntegratorSettings().vector())
         return np.array([z[2], z[3], xd[4], xd[6]])
 
     z0 = np.array([q0[0], q0[2], 0.0, 0.0])
