@@ -5,8 +5,9 @@ reference stamped t_k is held; in realtime mode (``plant.mode``) at once, with t
 reference, as a drive would (the reference generator runs on its own). When no reference
 comes for ``controller.timeout`` s the node holds the last one (at zero velocity) and
 answers every state at once, saying so; a fresh reference ends the hold. Before the first
-reference there is nothing to hold: states wait (in lockstep the plant re-publishes them
-until the shaper is there).
+reference there is nothing to hold: states wait quietly (one info line; in lockstep the
+plant re-publishes them until the shaper is there). The hold decision is
+:class:`pkm_msgs_py.protocol.ReferenceHold`; the law is :class:`pkm_controller.pd.PDController`.
 """
 
 import sys
@@ -20,6 +21,7 @@ from sensor_msgs.msg import JointState
 
 from pkm_controller.pd import ControllerError, PDController, PDGains
 from pkm_msgs_py import convert as cv
+from pkm_msgs_py import protocol as pr
 from pkm_msgs_py import topics as tp
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
@@ -32,6 +34,9 @@ PARAMETERS = (
 
 
 class ControllerNode(Node):
+    """The PD controller: answers each joint_states message with an effort_command stamped
+    with it, from the reference of the same step (lockstep) or the newest one (realtime)."""
+
     def __init__(self, **kwargs):
         super().__init__("controller", **kwargs)
         robot = cv.robot_from_parameters(cv.declare_parameters(self, cv.ROBOT_PARAMS))
@@ -42,7 +47,8 @@ class ControllerNode(Node):
         PDController(self.pd.gains).compute(*np.zeros((4, 2)))      # load the compiled law now
         self.ref = None                   # (k, r, r_dot) of the newest reference
         self.pending = None               # (k, x, arrival) of a state not answered yet
-        self.holding, self.last_state, self.answered, self.dropped = False, None, 0, 0
+        self.hold = pr.ReferenceHold(self.timeout)
+        self.last_state, self.answered, self.dropped = None, 0, 0
         self.drop_log, self.msg = cv.DropLog(self.get_logger()), None
         self.pub = self.create_publisher(JointState, tp.EFFORT_COMMAND, tp.STREAM_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, tp.EVENTS_QOS)
@@ -66,7 +72,7 @@ class ControllerNode(Node):
         self.last_state = time.monotonic()
         since = self.pending[2] if self.pending is not None and self.pending[0] == k else self.last_state
         self.pending = (k, x, since)                    # a re-published state keeps its first arrival
-        if self.holding or (self.ref is not None and (self.realtime or self.ref[0] == k)):
+        if self.hold.holding or (self.ref is not None and (self.realtime or self.ref[0] == k)):
             self.answer()
 
     def on_reference(self, msg):
@@ -75,8 +81,7 @@ class ControllerNode(Node):
         except cv.MessageError as exc:
             return self._drop("a message", exc)
         self.ref, self.ref_at = (k, r, rd), time.monotonic()
-        if self.holding:
-            self.holding = False
+        if self.hold.reference():
             self.get_logger().info(f"reference back at step {k}: following it again")
         if self.pending is not None and self.pending[0] == k:
             self.answer()
@@ -84,10 +89,7 @@ class ControllerNode(Node):
     def answer(self):
         k, x, _ = self.pending
         self.pending = None
-        if self.holding:
-            r, rd = self.ref[1], np.zeros(2)
-        else:
-            r, rd = self.ref[1], self.ref[2]
+        r, rd = (self.ref[1], np.zeros(2)) if self.hold.holding else (self.ref[1], self.ref[2])
         try:
             tau = self.pd.compute(r, rd, x[[0, 2]], x[[4, 6]])
         except ControllerError as exc:
@@ -101,14 +103,11 @@ class ControllerNode(Node):
 
     def watchdog(self):
         now = time.monotonic()
-        waiting = self.pending is not None and now - self.pending[2] > self.timeout     # lockstep
-        stale = self.realtime and self.ref is not None and now - self.ref_at > self.timeout
-        if (waiting or stale) and not self.holding:
-            if self.ref is None:          # nothing to hold yet: the plant waits (lockstep) or coasts
-                self.get_logger().warn(f"no reference yet for step {self.pending[0]}: waiting for the shaper",
-                                       throttle_duration_sec=5.0)
-                return
-            self.holding = True
+        action = self.hold.check(now, self.pending[2] if self.pending is not None else None, self.ref_at,
+                                 self.ref is not None, self.realtime)
+        if action == "wait":
+            self.get_logger().info(f"state {self.pending[0]} waits for the shaper's first reference")
+        elif action == "hold":
             self.get_logger().warn(f"no reference for {self.timeout:g} s: holding the last one (step "
                                    f"{self.ref[0]})")
             if self.pending is not None:
@@ -119,12 +118,13 @@ class ControllerNode(Node):
 
     def publish_diagnostics(self):
         self.drop_log.flush()
-        values = {"answered": self.answered, "holding": self.holding, "dropped": self.dropped,
+        holding = self.hold.holding
+        values = {"answered": self.answered, "holding": holding, "dropped": self.dropped,
                   "saturations": self.pd.saturation_count,
                   "last_reference_step": self.ref[0] if self.ref else None}
-        level = cv.WARN if self.holding else cv.OK
+        level = cv.WARN if holding else cv.OK
         st = cv.status_msg(self.get_fully_qualified_name(), level,
-                           "holding the last reference" if self.holding else "following", values,
+                           "holding the last reference" if holding else "following", values,
                            "pkm_controller")
         self.pub_diag.publish(cv.diagnostics(self.get_clock().now().to_msg(), st))
 

@@ -28,6 +28,7 @@ from geometry_msgs.msg import PointStamped, Vector3Stamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
+from pkm_msgs_py.protocol import Percentiles
 from pkm_msgs_py.robot import RobotDescription, RobotDescriptionError, from_flat
 from pkm_msgs_py.topics import ACTUATED_JOINTS, JOINT_NAMES, WORLD_FRAME
 
@@ -35,7 +36,7 @@ __all__ = ["MessageError", "ParameterError", "DropLog", "Percentiles", "ParamSpe
            "step_stamp",
            "step_index", "joint_state_msg", "state_from_msg", "reference_msg", "reference_from_msg",
            "effort_msg", "effort_from_msg", "point_msg", "vector_msg", "goal_from_msg", "status_msg",
-           "status_values", "diagnostics", "header", "declare_parameters", "ROBOT_PARAMS",
+           "status_values", "json_value", "diagnostics", "header", "declare_parameters", "ROBOT_PARAMS",
            "robot_from_parameters",
            "OK", "WARN", "ERROR", "STALE"]
 
@@ -74,36 +75,6 @@ class DropLog:
         if self.unlogged:
             self.logger.warn(f"{self.unlogged} more {what} in the last second (not logged one by one)")
         self.logged = self.unlogged = 0
-
-
-class Percentiles:
-    """Running p50/p99/max of durations (s) in O(1) per sample, for 1 kHz loops: a histogram of
-    400 log-spaced bins from 1 us to 10 s (3.5 % wide), no per-sample Python objects kept."""
-
-    LO, DECADES, BINS = 1e-6, 7.0, 400
-
-    def __init__(self):
-        self.counts, self.n, self.max = np.zeros(self.BINS + 1, dtype=np.int64), 0, 0.0
-        self._scale = self.BINS / (self.DECADES * math.log(10.0))
-
-    def add(self, seconds: float) -> None:
-        i = int(math.log(seconds / self.LO) * self._scale) if seconds > self.LO else 0
-        self.counts[min(max(i, 0), self.BINS)] += 1
-        self.n += 1
-        self.max = max(self.max, seconds)
-
-    def quantile(self, q: float) -> float | None:
-        """The q-quantile (0..1), as the upper edge of its bin, in s; None before any sample."""
-        if not self.n:
-            return None
-        i = int(np.searchsorted(np.cumsum(self.counts), q * self.n))
-        return min(self.LO * 10.0 ** ((i + 1) * self.DECADES / self.BINS), self.max)
-
-    def summary_us(self) -> dict:
-        """{"p50", "p99", "max"} in us (None before any sample) and the count "n"."""
-        us = [None if v is None else 1e6 * v for v in (self.quantile(0.5), self.quantile(0.99),
-                                                       self.max if self.n else None)]
-        return {"p50": us[0], "p99": us[1], "max": us[2], "n": self.n}
 
 
 # ---------------------------------------------------------------------------- time
@@ -234,10 +205,34 @@ def _json_default(o):
     raise TypeError(f"{type(o).__name__} is not JSON serialisable")
 
 
+def _strict(v: Any) -> Any:
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        if not math.isfinite(f):
+            return None
+        r = round(f, 9)                  # the clock's resolution (ns): 106.35300000000001 -> 106.353
+        return r if abs(r - f) <= 1e-12 * abs(f) else f
+    if isinstance(v, Mapping):
+        return {str(k): _strict(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_strict(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _strict(v.tolist())
+    return v
+
+
+def json_value(v: Any) -> str:
+    """Strict JSON of a status value: NaN and +-Infinity become null (RFC 8259 has neither);
+    a float that is a time on the ns grid up to float noise is written rounded to 9 decimals
+    (only values within 1e-12 relative of the rounded one are rounded, so nothing else changes)."""
+    return json.dumps(_strict(v), default=lambda o: _strict(_json_default(o)), allow_nan=False)
+
+
 def status_msg(name: str, level: int, message: str, values: Mapping[str, Any] | None = None,
                hardware_id: str = "") -> DiagnosticStatus:
-    """DiagnosticStatus; strings are sent as they are, every other value as JSON."""
-    kv = [KeyValue(key=str(k), value=v if isinstance(v, str) else json.dumps(v, default=_json_default))
+    """DiagnosticStatus; strings are sent as they are, every other value as strict JSON
+    (:func:`json_value`: no NaN or Infinity, floats on the ns grid without float noise)."""
+    kv = [KeyValue(key=str(k), value=v if isinstance(v, str) else json_value(v))
           for k, v in (values or {}).items()]
     return DiagnosticStatus(level=bytes([level]) if isinstance(level, int) else level, name=name,
                             message=message, hardware_id=hardware_id, values=kv)

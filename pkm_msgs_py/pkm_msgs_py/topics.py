@@ -7,7 +7,7 @@ default of ``pkm up`` and the launch file) finds its peers there; ``/clock`` and
 =====================  =================================  =====================  ============
 topic                  type                               from -> to             QoS
 =====================  =================================  =====================  ============
-``goal``               geometry_msgs/PointStamped         user -> shaper         EVENTS
+``goal``               geometry_msgs/PointStamped         user -> shaper         GOAL
 ``joint_states``       sensor_msgs/JointState             plant -> all           STREAM
 ``end_effector``       geometry_msgs/PointStamped         plant                  STREAM
 ``constraint_forces``  geometry_msgs/Vector3Stamped       plant                  STREAM
@@ -19,7 +19,11 @@ topic                  type                               from -> to            
 ``goal/status``        diagnostic_msgs/DiagnosticStatus   shaper                 EVENTS
 ``/clock``             rosgraph_msgs/Clock                plant                  CLOCK
 ``/diagnostics``       diagnostic_msgs/DiagnosticArray    every node             EVENTS
+``recorder/ack``       diagnostic_msgs/KeyValue           recorder -> plant      ACK
 =====================  =================================  =====================  ============
+
+``recorder/ack`` is not in :data:`TOPICS` (recorders do not record it): a recorder's
+acknowledgement of the last step it holds, the lockstep plant's back-pressure (docs/graph.md).
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 __all__ = ["JOINT_NAMES", "ACTUATED_JOINTS", "WORLD_FRAME", "DEFAULT_NAMESPACE", "GOAL",
            "JOINT_STATES", "END_EFFECTOR", "CONSTRAINT_FORCES", "REFERENCE", "EFFORT_COMMAND",
            "SINGULARITY", "PLANT_STATUS", "SHAPER_STATUS", "GOAL_STATUS", "CLOCK", "DIAGNOSTICS",
-           "STREAM_QOS", "EVENTS_QOS", "LATCHED_QOS", "CLOCK_QOS", "TOPICS", "EXECUTORS",
+           "RECORDER_ACK", "STREAM_QOS", "EVENTS_QOS", "GOAL_QOS", "LATCHED_QOS", "CLOCK_QOS", "ACK_QOS",
+           "TOPICS", "EXECUTORS", "ack_value", "parse_ack", "set_realtime_priority",
            "make_executor", "executor_from_args", "stop_on_signals", "spin", "run_node"]
 
 # q = [theta1, phi1, theta2, phi2]: actuated base angle and passive distal angle per chain.
@@ -50,6 +55,7 @@ SHAPER_STATUS = "shaper/status"
 GOAL_STATUS = "goal/status"
 CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
+RECORDER_ACK = "recorder/ack"
 
 # The control loop: every sample matters in lockstep and to a recorder (reliable, 100
 # samples = 0.1 s at 1 kHz of history, so that a recorder or plotter that falls behind for
@@ -62,6 +68,14 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+# Goals: reliable and transient local, so that a goal published once reaches a shaper whose
+# side of discovery completes after the publish (a publisher that sends once when its first
+# subscriber matches -- often a recorder or a bridge -- and stays a few seconds, as
+# `ros2 topic pub --once --keep-alive 3 --qos-durability transient_local` does). Subscribers
+# must ask for transient local too to get such a goal; a volatile subscriber still matches.
+GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Status a late joiner (``pkm goal``, a dashboard) must see at once: the last one is kept.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -70,9 +84,14 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.BEST_EFFORT)
 
+# A recorder's acknowledgements (a few per 10 steps): only the newest matters.
+ACK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+
 # name -> (message type "pkg/msg/Type", QoS); the table above, for tools and tests.
 TOPICS = {
-    GOAL: ("geometry_msgs/msg/PointStamped", EVENTS_QOS),
+    GOAL: ("geometry_msgs/msg/PointStamped", GOAL_QOS),
     JOINT_STATES: ("sensor_msgs/msg/JointState", STREAM_QOS),
     END_EFFECTOR: ("geometry_msgs/msg/PointStamped", STREAM_QOS),
     CONSTRAINT_FORCES: ("geometry_msgs/msg/Vector3Stamped", STREAM_QOS),
@@ -85,6 +104,30 @@ TOPICS = {
     CLOCK: ("rosgraph_msgs/msg/Clock", CLOCK_QOS),
     DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", EVENTS_QOS),
 }
+
+
+
+def ack_value(step_ns: int | None, ready: bool) -> str:
+    """The value of a recorder's acknowledgement (a KeyValue; key = the recorder's node name):
+    JSON ``{"step_ns": stamp of the last step held on every stream topic or null, "ready":
+    its joint_states subscription has matched a publisher}``; ``"bye"`` when it stops."""
+    import json
+    return json.dumps({"step_ns": step_ns, "ready": bool(ready)})
+
+
+def parse_ack(value: str, h: float) -> tuple[int, bool] | None:
+    """(step k, ready) of an acknowledgement (k = -1: none yet), None for ``"bye"``; ValueError
+    for anything else."""
+    import json
+    if value == "bye":
+        return None
+    try:
+        doc = json.loads(value)
+        ns, ready = doc["step_ns"], bool(doc["ready"])
+        return (-1 if ns is None else round(int(ns) * 1e-9 / h)), ready
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"bad acknowledgement {value[:80]!r}: {exc}") from None
+
 
 # ---------------------------------------------------------------------------- executors
 # How a node process (or the single-process graph) is spun: part of the launch contract,
@@ -169,6 +212,20 @@ def run_node(node_class, name: str, args=None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def set_realtime_priority(prio: int, logger) -> bool:
+    """SCHED_FIFO priority ``prio`` for every thread of this process (later ones inherit it);
+    False (with a warning on ``logger``) where the system does not permit it."""
+    import os
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(prio))
+    except (OSError, AttributeError) as exc:
+        logger.warn(f"plant.realtime_priority = {prio}: not permitted here ({exc}); normal scheduling")
+        return False
+    logger.info(f"realtime scheduling: SCHED_FIFO priority {prio}")
+    return True
 
 
 def executor_from_args(args=None):

@@ -1,18 +1,16 @@
 """The plant node: the five-bar, stepped in lockstep with its peers or on a wall-clock timer.
 
-lockstep: publish the state of step k (stamp t_k = k h), wait for the effort_command
-stamped t_k, integrate one period, publish step k+1. A missing answer is waited for
-``plant.lockstep_timeout`` s, then the state is re-published (and again), with a log line;
-the loop resumes when a peer answers. realtime: a steady timer integrates each period with
-the latest command held; torques go to zero after ``plant.command_timeout`` s without one.
+A shell: the protocol decisions are :class:`pkm_msgs_py.protocol.Lockstep` (pairing,
+watchdog, recorders' window) and :class:`~pkm_msgs_py.protocol.TickClock` (realtime periods,
+jitter, missed periods); the physics is :class:`pkm_plant.plant.Plant`. docs/graph.md has
+the protocol.
 """
 
-import os
 import sys
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -22,41 +20,26 @@ from visualization_msgs.msg import MarkerArray
 
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import markers as mk
+from pkm_msgs_py import protocol as pr
 from pkm_msgs_py import topics as tp
 from pkm_plant import integrators as itg
+from pkm_plant.plant_params import parameters
 from pkm_plant.plant import Plant, PlantFault
 from pkm_plant.singularity import check_configuration
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
 
-def parameters(robot):
-    P = cv.ParamSpec
-    return (P("graph.control_rate", 1000.0, "control rate of the graph (Hz)", (1.0, 1e4)),
-            P("plant.mode", "lockstep", "stepping", choices=("lockstep", "realtime")),
-            P("plant.initial_position", list(robot.home), "start point of E, at rest [x, y] (m)"),
-            P("plant.integrator", "ode3", "integration method", choices=tuple(itg.METHODS)),
-            P("plant.dt", 1e-4, "integrator step (s)", (1e-7, 0.05)),
-            P("plant.lockstep_timeout", 1.0, "re-publish a state unanswered for this long (s)",
-              (0.01, 60.0)),
-            P("plant.command_timeout", 0.1, "realtime: zero the torques after this long without "
-              "an effort_command (s)", (0.001, 60.0)),
-            P("plant.publish_every", 10, "end_effector, constraint_forces, /clock every N steps",
-              (1, 10000)),
-            P("plant.realtime_priority", 0, "realtime: SCHED_FIFO priority of the process (0: normal "
-              "scheduling)", (0, 99)),
-            P("plant.markers_rate", 30.0, "mechanism markers on 'markers' (Hz of sim time, 0: off)",
-              (0.0, 1000.0)))
-
-
 class PlantNode(Node):
+    """The five-bar plant: publishes joint_states (and E, λ, /clock, markers), integrates one
+    control period per effort_command (lockstep) or per timer period (realtime)."""
+
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
         self.robot = cv.robot_from_parameters(cv.declare_parameters(self, cv.ROBOT_PARAMS))
         p = cv.declare_parameters(self, parameters(self.robot))
         self.h, self.mode = 1.0 / p["graph.control_rate"], p["plant.mode"]
-        self.every = p["plant.publish_every"]
-        self.timeout, self.cmd_timeout = p["plant.lockstep_timeout"], p["plant.command_timeout"]
+        self.every, self.cmd_timeout = p["plant.publish_every"], p["plant.command_timeout"]
         try:
             settings = itg.IntegratorSettings(method=p["plant.integrator"], dt=p["plant.dt"])
         except ValueError as exc:
@@ -65,16 +48,15 @@ class PlantNode(Node):
             x0 = Plant.rest_state(self.robot, p["plant.initial_position"])
             check_configuration(self.robot, x0[:4], "the initial position")
         except ValueError as exc:
-            raise cv.ParameterError(f"plant.initial_position = {list(p['plant.initial_position'])}: "
-                                    f"{exc}") from None
+            at = list(p["plant.initial_position"])
+            raise cv.ParameterError(f"plant.initial_position = {at}: {exc}") from None
         self.plant = Plant(self.robot, settings, x0=x0)
         Plant(self.robot, settings, x0=x0).step_hold((0.0, 0.0), self.h)   # load the compiled kernels now
-        self.k, self.tau, self.fault, self.started = 0, np.zeros(2), None, False
+        self.lock = pr.Lockstep(p["plant.lockstep_timeout"], recorder_timeout=p["plant.recorder_timeout"])
+        self.clock, self.latency = pr.TickClock(self.h), pr.LatencyLog()
+        self.k, self.tau, self.fault, self.msg, self.n_events = 0, np.zeros(2), None, None, 0
         self.tau_cmd, self.cmd_at, self.zeroed = np.zeros(2), None, True
-        self.sent_at, self.last_sent, self.waits, self.waiting = np.zeros(256), 0.0, 0, False
-        self.latency, self.jitter = cv.Percentiles(), cv.Percentiles()
-        self.missed, self.t0, self.msg, self.stats_at = 0, None, None, None
-        self.n_events, self.window, self.drop_log = 0, (time.monotonic(), 0), cv.DropLog(self.get_logger())
+        self.window, self.drop_log = (time.monotonic(), 0), cv.DropLog(self.get_logger())
         pub = self.create_publisher
         self.pub_state = pub(JointState, tp.JOINT_STATES, tp.STREAM_QOS)
         self.pub_ee = pub(PointStamped, tp.END_EFFECTOR, tp.STREAM_QOS)
@@ -91,24 +73,14 @@ class PlantNode(Node):
         if self.mode == "realtime":
             self.timers_.append(self.create_timer(self.h, self.tick, clock=STEADY))
             if p["plant.realtime_priority"]:
-                self.set_priority(p["plant.realtime_priority"])
+                tp.set_realtime_priority(p["plant.realtime_priority"], self.get_logger())
         else:
-            self.timers_.append(self.create_timer(min(0.02, self.timeout / 4), self.watchdog, clock=STEADY))
+            self.create_subscription(KeyValue, tp.RECORDER_ACK, self.on_ack, tp.ACK_QOS)
+            self.timers_.append(self.create_timer(0.02, self.watchdog, clock=STEADY))
         at = tuple(p["plant.initial_position"])
-        self.get_logger().info(f"{self.mode} at {1 / self.h:g} Hz, E at rest at {at},"
-                               f" {settings.method} dt={settings.dt:g} s")
+        self.get_logger().info(f"{self.mode} at {1 / self.h:g} Hz, E at rest at {at}, {settings.method} "
+                               f"dt={settings.dt:g} s")
 
-    def set_priority(self, prio):
-        """SCHED_FIFO for every thread of this process (those made later inherit it)."""
-        try:
-            for tid in os.listdir("/proc/self/task"):
-                os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(prio))
-            self.get_logger().info(f"realtime scheduling: SCHED_FIFO priority {prio}")
-        except (OSError, AttributeError) as exc:
-            self.get_logger().warn(f"plant.realtime_priority = {prio}: not permitted here ({exc}); "
-                                   "normal scheduling")
-
-    # ------------------------------------------------------------------ stepping
     def step(self, tau) -> bool:
         c = itg.make_control(self.plant.settings, tau=(tau[0], tau[1]), tau_max=self.robot.tau_max)
         try:
@@ -133,7 +105,8 @@ class PlantNode(Node):
         stamp, now = cv.step_stamp(self.k, self.h), time.monotonic()
         self.msg = cv.joint_state_msg(stamp, self.plant.x, (self.tau[0], 0.0, self.tau[1], 0.0), self.msg)
         self.pub_state.publish(self.msg)
-        self.sent_at[self.k % 256], self.last_sent, self.started = now, now, True
+        self.latency.sent(self.k, now)
+        self.lock.sent(self.k, now)
         if self.k % self.every == 0:
             self.pub_ee.publish(cv.point_msg(stamp, self.plant.end_effector()))
             self.pub_lam.publish(cv.vector_msg(stamp, self.plant.constraint_forces(self.tau)))
@@ -146,59 +119,62 @@ class PlantNode(Node):
         try:
             k, tau = cv.step_index(msg.header.stamp, self.h), cv.effort_from_msg(msg)
         except cv.MessageError as exc:
-            self.drop_log(f"dropped a message: {exc}")
-            return
+            return self.drop_log(f"dropped a message: {exc}")
         now = time.monotonic()
-        if 0 <= self.k - k < 256:
-            self.latency.add(now - self.sent_at[k % 256])
+        self.latency.answered(k, self.k, now)
         if self.fault or self.mode == "realtime":
             self.tau_cmd, self.cmd_at = tau, now
-        elif k == self.k:
-            if self.waiting:
-                self.get_logger().info(f"lockstep resumed at step {k}")
-                self.waiting = False
-            if self.step(tau):
-                self.publish_state()
+        elif self.lock.answer(k, tau) == "resumed":
+            self.get_logger().info(f"lockstep resumed at step {k}")
+        self.advance()
+
+    def on_ack(self, msg):
+        """A recorder's acknowledgement (pkm_msgs_py.topics.RECORDER_ACK)."""
+        try:
+            name, ack = msg.key, tp.parse_ack(msg.value, self.h)
+        except ValueError as exc:
+            return self.drop_log(f"dropped a message: {tp.RECORDER_ACK}: {exc}")
+        if ack is None:
+            self.lock.recorders.leave(name)
+        elif self.lock.recorders.ack(name, ack[0], ack[1], time.monotonic()):
+            self.get_logger().info(f"recorder {name} caught up: waiting for it again")
+        self.advance()
+
+    def advance(self):
+        """Step while the held answer may be applied (the recorders' window allows it)."""
+        while not self.fault and self.mode == "lockstep" and (tau := self.lock.take(time.monotonic())):
+            if not self.step(np.asarray(tau)):
+                return
+            self.publish_state()
+        for name in self.lock.dropped:
+            self.get_logger().warn(f"recorder {name} has not acknowledged for "
+                                   f"{self.lock.recorders.timeout:g} s: stepping on without it")
 
     def watchdog(self):
         if self.fault:
             return
-        if not self.started:
-            if self.pub_state.get_subscription_count() and self.count_publishers(tp.EFFORT_COMMAND):
-                self.started = True
-                self.get_logger().info("lockstep: peers found, publishing step 0")
-                self.publish_state()
-        elif time.monotonic() - self.last_sent > self.timeout:
-            self.waits += 1
-            self.waiting = True
-            self.get_logger().warn(f"lockstep: no effort_command for step {self.k} (t = "
-                                   f"{self.k * self.h:.4f} s) after {self.timeout:g} s; re-publishing the "
-                                   "state")
+        peers = bool(self.pub_state.get_subscription_count() and self.count_publishers(tp.EFFORT_COMMAND))
+        action = self.lock.poll(time.monotonic(), peers)
+        if action == "start":
+            self.get_logger().info("lockstep: peers found, publishing step 0 (again until it is answered)")
+        elif action == "republish":
+            self.get_logger().warn(f"lockstep: no effort_command for step {self.k} (t = {self.k * self.h:.4f}"
+                                   f" s) after {self.lock.timeout:g} s; re-publishing the state")
+        if action:
             self.publish_state()
+        self.advance()
 
     def tick(self):
         now = time.monotonic()
-        if self.t0 is None:
-            self.t0, self.k0 = now, self.k
-        else:
-            self.jitter.add(abs(now - self.last_tick - self.h))
-        self.last_tick = now
-        due = self.k0 + round((now - self.t0) / self.h) - self.k     # periods due, to the nearest
-        if due > 10:                       # far behind: let simulated time slip, do not spiral
-            self.t0 += (due - 10) * self.h
-            self.missed, due = self.missed + due - 10, 10
-        self.missed += max(due - 1, 0)
+        due = self.clock.due(now, self.k)
         fresh = self.cmd_at is not None and now - self.cmd_at <= self.cmd_timeout
         if fresh and self.zeroed:
             self.get_logger().info("effort_command received: applying it")
         elif not fresh and not self.zeroed:
             self.get_logger().warn(f"no effort_command for {self.cmd_timeout:g} s: torques zeroed")
         self.zeroed = not fresh
-        if fresh and self.stats_at is None:         # timing statistics from 1 s after the loop closed
-            self.stats_at = now + 1.0
-        elif self.stats_at is not None and 0 < self.stats_at <= now:
-            self.jitter, self.latency = cv.Percentiles(), cv.Percentiles()
-            self.missed, self.stats_at = 0, -now                      # < 0: reset at -stats_at
+        if fresh and self.clock.closed(now):
+            self.latency.latency = pr.Percentiles()
         tau = self.tau_cmd if fresh else np.zeros(2)
         for _ in range(due):
             if not self.step(tau):
@@ -206,18 +182,18 @@ class PlantNode(Node):
         if due or self.k == 0:
             self.publish_state()
 
-    # ------------------------------------------------------------------ status
     def publish_diagnostics(self):
         self.drop_log.flush()
-        now, (t_w, k_w) = time.monotonic(), self.window
+        now, (t_w, k_w), c = time.monotonic(), self.window, self.clock
         self.window = (now, self.k)
-        lat, jit = self.latency.summary_us(), self.jitter.summary_us()
+        lat, jit = self.latency.latency.summary_us(), c.jitter.summary_us()
         values = {"mode": self.mode, "step": self.k, "sim_time_s": self.k * self.h,
-                  "rtf": (self.k - k_w) * self.h / max(now - t_w, 1e-9), "lockstep_timeouts": self.waits,
-                  "missed_periods": self.missed, "ticks": jit["n"],
-                  "stats_since_s": now + self.stats_at if (self.stats_at or 0) < 0 else None,
-                  "latency_us_p50": lat["p50"], "latency_us_p99": lat["p99"],
-                  "jitter_us_p50": jit["p50"], "jitter_us_p99": jit["p99"], "jitter_us_max": jit["max"],
+                  "rtf": (self.k - k_w) * self.h / max(now - t_w, 1e-9),
+                  "lockstep_timeouts": self.lock.timeouts,
+                  "recorders": len(self.lock.recorders.live()), "missed_periods": c.missed, "ticks": jit["n"],
+                  "stats_since_s": None if c.stats_since is None else now - c.stats_since,
+                  "latency_us_p50": lat["p50"], "latency_us_p99": lat["p99"], "jitter_us_p50": jit["p50"],
+                  "jitter_us_p99": jit["p99"], "jitter_us_max": jit["max"],
                   "singularity_events": len(self.plant.events), "dropped": self.drop_log.total,
                   "fault": self.fault or ""}
         level, text = (cv.ERROR, f"stopped: {self.fault}") if self.fault else (cv.OK, "running")

@@ -1,0 +1,25 @@
+"""The plant node's parameters (besides the robot description every node declares)."""
+
+from pkm_msgs_py import convert as cv
+from pkm_plant import integrators as itg
+
+
+def parameters(robot):
+    P = cv.ParamSpec
+    return (P("graph.control_rate", 1000.0, "control rate of the graph (Hz)", (1.0, 1e4)),
+            P("plant.mode", "lockstep", "stepping", choices=("lockstep", "realtime")),
+            P("plant.initial_position", list(robot.home), "start point of E, at rest [x, y] (m)"),
+            P("plant.integrator", "ode3", "integration method", choices=tuple(itg.METHODS)),
+            P("plant.dt", 1e-4, "integrator step (s)", (1e-7, 0.05)),
+            P("plant.lockstep_timeout", 1.0, "re-publish a state unanswered for this long (s)",
+              (0.01, 60.0)),
+            P("plant.command_timeout", 0.1, "realtime: zero the torques after this long without "
+              "an effort_command (s)", (0.001, 60.0)),
+            P("plant.recorder_timeout", 5.0, "lockstep: step on without a recorder that has not "
+              "acknowledged for this long (s)", (0.01, 600.0)),
+            P("plant.publish_every", 10, "end_effector, constraint_forces, /clock every N steps",
+              (1, 10000)),
+            P("plant.realtime_priority", 0, "realtime: SCHED_FIFO priority of the process (0: normal "
+              "scheduling)", (0, 99)),
+            P("plant.markers_rate", 30.0, "mechanism markers on 'markers' (Hz of sim time, 0: off)",
+              (0.0, 1000.0)))
