@@ -23,7 +23,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import Marker, MarkerArray
 
 import bringup_scripts
-from bringup_scripts.logs.recorder import default_topics
+from bringup_scripts.logs.recorder import default_topics, extra_topics
 from pkm_msgs_py import markers as mk
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.kinematics import elbows, end_effector, inverse_kinematics
@@ -181,7 +181,8 @@ def test_foxglove_layout_names_existing_topics_and_panels():
     layout = json.loads((ROOT / "foxglove" / "pkm_layout.json").read_text())
     config = layout["configById"]
     assert {k.split("!")[0] for k in config} >= {"3D", "Plot", "Tab"}
-    known = set(default_topics("/pkm"))
+    # live topics, and those only offline recordings carry (energy)
+    known = set(default_topics("/pkm")) | {f"/pkm/{t}" for t in extra_topics()}
     assert set(config["3D!pkm"]["topics"]) <= known
     for key, panel in config.items():
         for path in panel.get("paths", []):

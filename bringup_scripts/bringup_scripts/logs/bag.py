@@ -571,6 +571,13 @@ class BagWriter:
         self._since_checkpoint = 0
         self._last_checkpoint = time.monotonic()
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Set one ``custom_data`` entry (a string); written with the next metadata.yaml
+        (each checkpoint and :meth:`finish`). Ignored once finished."""
+        with self._lock:
+            if not self._finished:
+                self._custom_data[str(key)] = str(value)
+
     def _information(self) -> dict[str, Any]:
         topics = [(t.name, t.type_name, t.profiles, t.type_hash) for t in self._topics.values()]
         return _bag_information(

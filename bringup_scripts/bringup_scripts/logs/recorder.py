@@ -74,11 +74,13 @@ def extra_topics() -> dict[str, tuple[str, object]]:
 
 
 def default_topics(namespace: str = "/pkm") -> dict[str, tuple[str, object]]:
-    """Absolute name -> (type, QoS) of the graph's topics in ``namespace``: the interface table,
-    markers and energy."""
+    """Absolute name -> (type, QoS) of the live graph's topics in ``namespace``: the interface
+    table and markers. Not ``energy``: no node publishes it (offline recordings carry it), and a
+    live recording should not list a topic that nothing sends."""
     from pkm_msgs_py import topics as tp
 
     table = dict(tp.TOPICS, **extra_topics())
+    table.pop(ENERGY)
     return {_resolve(rel, namespace): (type_name, qos) for rel, (type_name, qos) in table.items()}
 
 
@@ -153,12 +155,31 @@ def recorder_node(
     name : str, optional
         Node name (default ``pkm_recorder_<pid>``).
     """
+    import queue
+    import struct
+
+    from diagnostic_msgs.msg import KeyValue
     from rclpy.clock import Clock, ClockType
     from rclpy.event_handler import SubscriptionEventCallbacks
     from rclpy.node import Node
 
+    from pkm_msgs_py import protocol as pr
+    from pkm_msgs_py import topics as tp
+
+    stamp_of = struct.Struct("<iI").unpack_from
+
     class _Recorder(Node):
-        """Raw subscriptions to the wanted topics, each message written with its receive time."""
+        """Raw subscriptions to the wanted topics; each message is queued with its receive time
+        and written by a writer thread, so that the executor only takes messages.
+
+        Lockstep back-pressure: every 10 joint_states and every 0.1 s the recorder publishes on
+        ``recorder/ack`` the last stamp it holds on every stream topic of the control loop
+        (joint_states, reference, effort_command, among those with a matched publisher), and
+        whether joint_states has matched; the lockstep plant runs at most
+        ``protocol.RECORDER_WINDOW`` steps ahead of it. Losses: the middleware's lost-message
+        count per topic (samples the publisher dropped before this reader took them) and the
+        gaps in each stream's stamp sequence, in custom_data ``pkm.losses``.
+        """
 
         def __init__(self):
             super().__init__(
@@ -177,11 +198,70 @@ def recorder_node(
             self.resubscribe: set[str] = set()
             self.rejected: dict[str, int] = {}
             self.warned: set[str] = set()
+            self.queue: queue.SimpleQueue = queue.SimpleQueue()
+            self.lost: dict[str, int] = {}
+            stream = [tp.JOINT_STATES, tp.REFERENCE, tp.EFFORT_COMMAND, tp.END_EFFECTOR,
+                      tp.CONSTRAINT_FORCES, tp.CLOCK]
+            self.gaps = {_resolve(t, namespace): pr.StreamGaps() for t in stream}
+            self.loop_topics = [_resolve(t, namespace) for t in stream[:3]]
+            self.last: dict[str, int] = {}
+            self.matched: list[str] = []
+            self.js_topic, self.js_count = self.loop_topics[0], 0
+            self.writer_thread = threading.Thread(target=self._drain, name="bag-writer", daemon=True)
+            self.writer_thread.start()
             for topic, spec in self.wanted.items():
                 if spec is not None:
                     self._subscribe(topic, spec[0], spec[1], offered=None)
-            self.timer = self.create_timer(0.2, self.discover, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self.pub_ack = None
+            if self.js_topic in self.wanted:
+                ack_topic = _resolve(tp.RECORDER_ACK, namespace)
+                self.pub_ack = self.create_publisher(KeyValue, ack_topic, tp.ACK_QOS)
+                self.ack_timer = self.create_timer(0.1, self._heartbeat, clock=steady)
+            self.timer = self.create_timer(0.2, self.discover, clock=steady)
+            self.loss_timer = self.create_timer(1.0, self._store_losses, clock=steady)
             self.discover()
+
+        # -------------------------------------------------------------- writing
+        def _drain(self) -> None:
+            """The writer thread: write queued messages until the sentinel None."""
+            get, write = self.queue.get, self.writer.write
+            while True:
+                item = get()
+                if item is None:
+                    return
+                try:
+                    write(*item)
+                except BagError as exc:
+                    self._reject(item[0], exc)
+
+        # -------------------------------------------------------------- back-pressure, losses
+        def _ack(self) -> None:
+            if self.pub_ack is None or self.writer.finished:
+                return
+            held = [self.last.get(t) for t in self.matched]
+            step_ns = None if not held or None in held else min(held)
+            ready = self.js_topic in self.matched
+            value = tp.ack_value(step_ns, ready)
+            self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value=value))
+
+        def _heartbeat(self) -> None:
+            subs = self.subs
+            self.matched = [t for t in self.loop_topics if t in subs and subs[t].get_publisher_count()]
+            self._ack()
+
+        def losses(self) -> dict:
+            """``lost`` (the middleware's count per topic), ``gaps`` per stream topic
+            ({missing, gaps, longest} steps, from the stamps) and the totals."""
+            gaps = {t: g.summary() for t, g in self.gaps.items() if g.last is not None}
+            return {"lost": dict(self.lost), "lost_total": sum(self.lost.values()), "gaps": gaps,
+                    "missing_steps_total": sum(g["missing"] for g in gaps.values())}
+
+        def _store_losses(self) -> None:
+            self.writer.set_custom_data("pkm.losses", json.dumps(self.losses()))
+
+        def _on_lost(self, topic: str, info) -> None:
+            self.lost[topic] = int(info.total_count)
 
         # -------------------------------------------------------------- subscriptions
         def _subscribe(self, topic: str, type_name: str, hint, offered) -> None:
@@ -194,7 +274,8 @@ def recorder_node(
                     self.get_logger().warn(f"not recording {topic} ({type_name}): {exc}")
                 return
             qos = _subscription_qos(offered or [], hint)
-            events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self._incompatible(t))
+            events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self._incompatible(t),
+                                                message_lost=lambda info, t=topic: self._on_lost(t, info))
             self.subs[topic] = self.create_subscription(
                 cls, topic, self._callback(topic), qos, raw=True, event_callbacks=events
             )
@@ -208,21 +289,35 @@ def recorder_node(
                 self.resubscribe.add(topic)
 
         def _callback(self, topic: str):
-            write = self.writer.write
+            put, now_ns = self.queue.put, time.time_ns
+            gaps = self.gaps.get(topic)
+            loop = topic in self.loop_topics
+            is_js = topic == self.js_topic
+
+            def account(data) -> None:
+                if len(data) < 12 or data[1] != 1:      # not little-endian CDR with a stamp first
+                    return
+                sec, nsec = stamp_of(data, 4)
+                ns = sec * 1_000_000_000 + nsec
+                gaps.add(ns)
+                if loop:
+                    self.last[topic] = ns
+                    if is_js:
+                        self.js_count += 1
+                        if self.js_count % 10 == 0:
+                            self._ack()
 
             def on_message(data) -> None:
-                try:
-                    write(topic, data, time.time_ns())
-                except BagError as exc:
-                    self._reject(topic, exc)
+                put((topic, data, now_ns()))
+                if gaps is not None:
+                    account(data)
 
             def on_message_info(data, info) -> None:
-                received = info.get("received_timestamp") or time.time_ns()
+                received = info.get("received_timestamp") or now_ns()
                 source = info.get("source_timestamp") or received
-                try:
-                    write(topic, data, int(received), int(source))
-                except BagError as exc:
-                    self._reject(topic, exc)
+                put((topic, data, int(received), int(source)))
+                if gaps is not None:
+                    account(data)
 
             return on_message_info if self.message_info else on_message
 
@@ -258,8 +353,18 @@ def recorder_node(
                     self._subscribe(topic, type_name, spec[1] if spec else None, offered)
 
         def close(self) -> dict[str, int]:
-            """Finish the recording (idempotent); the messages written per topic."""
+            """Finish the recording (idempotent): say goodbye to the plant, write what is
+            queued, store the losses, finish the bag; the messages written per topic."""
             self.timer.cancel()
+            self.loss_timer.cancel()
+            if self.pub_ack is not None and not self.writer.finished:
+                self.ack_timer.cancel()
+                self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value="bye"))
+            if self.writer_thread.is_alive():
+                self.queue.put(None)
+                self.writer_thread.join()
+            if not self.writer.finished:
+                self._store_losses()
             self.writer.finish()
             return self.writer.message_counts
 
