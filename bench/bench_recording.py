@@ -161,6 +161,89 @@ def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 20.0) -> in
     return proc.returncode
 
 
+BLASTER = textwrap.dedent(
+    """
+    import json, os, sys, time
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+    from pkm_msgs_py import convert as cv, topics as tp
+
+    steps, rate, out, ns = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], sys.argv[4]
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("blaster", namespace=ns)
+    topics = ("joint_states", "reference", "effort_command")
+    pubs = [node.create_publisher(JointState, t, tp.STREAM_QOS) for t in topics]
+    end = time.monotonic() + 60
+    while any(p.get_subscription_count() < 1 for p in pubs) and time.monotonic() < end:
+        time.sleep(0.05)
+    time.sleep(1.0)                        # the subscriber's side of discovery
+    x = [0.1, 2.3, 2.7, -0.2, 0.0, 0.0, 0.0, 0.0]
+    t0 = time.monotonic()
+    for k in range(steps):
+        m = cv.joint_state_msg(cv.step_stamp(k, 0.001), x, [0.5, 0.0, -0.5, 0.0])
+        for p in pubs:
+            p.publish(m)
+        pause = t0 + (k + 1) / rate - time.monotonic()
+        if pause > 0:
+            time.sleep(pause)
+    wall = time.monotonic() - t0
+    with open(out + ".tmp", "w") as fh:
+        json.dump({"sent": 3 * steps, "wall_s": wall}, fh)
+    os.replace(out + ".tmp", out)
+    time.sleep(30)
+    """
+)
+
+
+def bench_throughput(tmp: Path, rate: float, seconds: float, domain: int) -> dict:
+    """The recorder (a separate process) against a publisher of joint_states, reference and
+    effort_command at ``rate`` steps/s each (3 x rate msg/s) for ``seconds``: what it recorded,
+    what it lost (sent - recorded) and what it reports lost (custom_data pkm.losses)."""
+    import yaml
+
+    ns, bag, out = "/pkm", tmp / f"throughput_{rate:g}", tmp / f"blast_{rate:g}.json"
+    env = env_for(domain)
+    argv = [PY, "-m", "bringup_scripts.logs.recorder", str(bag), "--namespace", ns, "--quiet"]
+    rec = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
+    steps = int(rate * seconds)
+    pub = None
+    try:
+        rec.stdout.readline()
+        c0 = cpu_seconds(rec.pid)
+        pub = subprocess.Popen([PY, "-c", BLASTER, str(steps), str(rate), str(out), ns], env=env)
+        wait_until(out.exists, seconds * 3 + 90, "the publisher")
+        try:  # the recorder's metadata.yaml is rewritten every second
+            wait_until(lambda: sum(metadata_counts(bag).values()) >= 3 * steps, 5.0, "the last messages")
+        except RuntimeError:
+            pass
+        c1 = cpu_seconds(rec.pid)
+        rc = stop(rec)
+    finally:
+        if pub is not None:
+            stop(pub, signal.SIGKILL)
+        if rec.poll() is None:
+            stop(rec)
+    doc = json.loads(out.read_text())
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    recorded = sum(counts.get(f"{ns}/{t}", 0) for t in ("joint_states", "reference", "effort_command"))
+    losses = json.loads(info["custom_data"].get("pkm.losses", "{}"))
+    return {
+        "target_msg_per_s": 3 * rate,
+        "sent": doc["sent"],
+        "sent_per_s": doc["sent"] / doc["wall_s"],
+        "recorded": recorded,
+        "recorded_per_s": recorded / doc["wall_s"],
+        "lost": doc["sent"] - recorded,
+        "reported_lost": losses.get("lost_total"),
+        "reported_missing_steps": losses.get("missing_steps_total"),
+        "recorder_cpu_pct": 100 * (c1 - c0) / doc["wall_s"],
+        "recorder_exit": rc,
+        "load_1min": os.getloadavg()[0],
+    }
+
+
 def bench_synthetic(tmp: Path, seconds: float, domain: int) -> dict:
     from bringup_scripts.logs import BagReader
 
@@ -465,6 +548,10 @@ def main(argv=None) -> int:
     ap.add_argument("--replay-seconds", type=float, default=60.0, help="length of the replayed recording")
     ap.add_argument("--no-graph", action="store_true", help="skip the realtime graph run")
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
+    ap.add_argument("--throughput-rates", type=float, nargs="*", default=[7000.0], metavar="STEPS_PER_S",
+                    help="recorder throughput cases: steps/s of each of 3 stream topics (default 7000)")
+    ap.add_argument("--throughput-seconds", type=float, default=10.0, help="length of each throughput case")
+    ap.add_argument("--throughput-only", action="store_true", help="run only the throughput cases")
     args = ap.parse_args(argv)
     base = 60 + os.getpid() % 30
     tmp = Path(tempfile.mkdtemp(prefix="bench_recording_"))
@@ -477,6 +564,18 @@ def main(argv=None) -> int:
         }
     }
     try:
+        for rate in args.throughput_rates:
+            print(f"recorder throughput: 3 stream topics at {rate:g} steps/s each, "
+                  f"{args.throughput_seconds:g} s ...", flush=True)  # fmt: skip
+            t = bench_throughput(tmp, rate, args.throughput_seconds, base + 3)
+            doc.setdefault("throughput", []).append(t)
+            print(f"  sent {t['sent']} ({t['sent_per_s']:.0f} msg/s), recorded {t['recorded']} "
+                  f"({t['recorded_per_s']:.0f} msg/s), lost {t['lost']} (the recorder reports "
+                  f"{t['reported_missing_steps']} missing steps, {t['reported_lost']} lost by the "
+                  f"middleware); recorder CPU {t['recorder_cpu_pct']:.0f} %, load {t['load_1min']:.2f}",
+                  flush=True)  # fmt: skip
+        if args.throughput_only:
+            return 0
         print(f"recorder vs a synthetic 1 kHz graph, {args.duration:g} s ...", flush=True)
         doc["synthetic"] = s = bench_synthetic(tmp, args.duration, base)
         print(

@@ -284,14 +284,32 @@ class _GoalClient:
         self.ex = tp.make_executor("events", context=self.ctx)     # keeps up with 1 kHz states
         self.ex.add_node(self.node)
         self.answers, self.states, self.shaper = [], [], None
-        self.node.create_subscription(DiagnosticStatus, tp.GOAL_STATUS,
-                                      lambda m: self.answers.append(cv.status_values(m)), tp.EVENTS_QOS)
+        on_answer = lambda m: self.answers.append(cv.status_values(m))  # noqa: E731
+        self.status_sub = self.node.create_subscription(DiagnosticStatus, tp.GOAL_STATUS, on_answer,
+                                                        tp.EVENTS_QOS)
         self.node.create_subscription(DiagnosticStatus, tp.SHAPER_STATUS,
                                       lambda m: setattr(self, "shaper", cv.status_values(m)), tp.LATCHED_QOS)
         if record_states:
             deep = QoSProfile(depth=10000, reliability=tp.STREAM_QOS.reliability)
             self.node.create_subscription(JointState, tp.JOINT_STATES, self.states.append, deep)
-        self.pub = self.node.create_publisher(PointStamped, tp.GOAL, tp.EVENTS_QOS)
+        self.pub = self.node.create_publisher(PointStamped, tp.GOAL, tp.GOAL_QOS)
+
+    SHAPER = "shaper"           # the shaper node's name (pkm_shaper.shaper_node)
+
+    def shaper_matched(self) -> bool:
+        """The shaper node itself (by name, not any subscriber: a recorder or a bridge may be
+        first) subscribes to goal and publishes goal/status, and both our endpoints have
+        matched every endpoint discovery shows, so neither the goal nor its answer can be
+        published before the other side listens."""
+        ns = self.node.get_namespace()
+        goal, status = self.pub.topic_name, self.status_sub.topic_name
+
+        def shaper_in(infos):
+            return any(i.node_name == self.SHAPER and i.node_namespace == ns for i in infos)
+        subs = self.node.get_subscriptions_info_by_topic(goal)
+        pubs = self.node.get_publishers_info_by_topic(status)
+        return (shaper_in(subs) and shaper_in(pubs) and self.pub.get_subscription_count() >= len(subs)
+                and self.status_sub.get_publisher_count() >= len(pubs))
 
     def spin_until(self, cond, deadline: float, what: str):
         while not cond():
@@ -300,8 +318,8 @@ class _GoalClient:
                                    else "interrupted")
             self.ex.spin_once(timeout_sec=0.05)
 
-    def send(self, p, frame: str) -> int:
-        stamp = time.time_ns()
+    def send(self, p, frame: str, stamp: int | None = None) -> int:
+        stamp = time.time_ns() if stamp is None else stamp
         self.pub.publish(self.cv.point_msg(self.cv.ns_stamp(stamp), p, frame))
         return stamp
 
@@ -390,14 +408,21 @@ def cmd_goal(args) -> int:
     gc = _GoalClient(args.namespace, args.domain_id, args.wait)
     deadline = time.monotonic() + args.timeout
     try:
-        gc.spin_until(lambda: gc.pub.get_subscription_count() > 0, deadline,
-                      f"shaper subscribed to {args.namespace}/goal (is `pkm up` running, same namespace "
+        gc.spin_until(gc.shaper_matched, deadline,
+                      f"shaper node subscribed to {args.namespace}/goal (is `pkm up` running, same namespace "
                       "and domain?)")
         if args.wait:
             gc.spin_until(lambda: gc.states, deadline, f"joint_states on {args.namespace}")
         stamp = gc.send((args.x, args.y), args.frame)
-        gc.spin_until(lambda: gc.answer(stamp, "accepted") or gc.answer(stamp, "rejected"), deadline,
-                      "answer on goal/status")
+        answered = lambda: gc.answer(stamp, "accepted") or gc.answer(stamp, "rejected")  # noqa: E731
+        while True:          # confirmed receipt: the same goal (same stamp) again every 2 s until answered
+            try:
+                gc.spin_until(answered, min(deadline, time.monotonic() + 2.0), "answer on goal/status")
+                break
+            except TimeoutError:
+                if time.monotonic() >= deadline or tp._stop_requested:
+                    raise
+                gc.send((args.x, args.y), args.frame, stamp)
         a = gc.answer(stamp, "accepted")
         if a is None:
             r = gc.answer(stamp, "rejected")

@@ -54,7 +54,7 @@ class PlantNode(Node):
         Plant(self.robot, settings, x0=x0).step_hold((0.0, 0.0), self.h)   # load the compiled kernels now
         self.lock = pr.Lockstep(p["plant.lockstep_timeout"], recorder_timeout=p["plant.recorder_timeout"])
         self.clock, self.latency = pr.TickClock(self.h), pr.LatencyLog()
-        self.k, self.tau, self.fault, self.msg, self.n_events = 0, np.zeros(2), None, None, 0
+        self.k, self.tau, self.fault, self.msg, self.n_events, self.skipped = 0, np.zeros(2), None, None, 0, 0
         self.tau_cmd, self.cmd_at, self.zeroed = np.zeros(2), None, True
         self.window, self.drop_log = (time.monotonic(), 0), cv.DropLog(self.get_logger())
         pub = self.create_publisher
@@ -176,6 +176,7 @@ class PlantNode(Node):
         if fresh and self.clock.closed(now):
             self.latency.latency = pr.Percentiles()
         tau = self.tau_cmd if fresh else np.zeros(2)
+        self.skipped += max(due - 1, 0)            # states integrated but never published
         for _ in range(due):
             if not self.step(tau):
                 return
@@ -190,7 +191,8 @@ class PlantNode(Node):
         values = {"mode": self.mode, "step": self.k, "sim_time_s": self.k * self.h,
                   "rtf": (self.k - k_w) * self.h / max(now - t_w, 1e-9),
                   "lockstep_timeouts": self.lock.timeouts,
-                  "recorders": len(self.lock.recorders.live()), "missed_periods": c.missed, "ticks": jit["n"],
+                  "recorders": len(self.lock.recorders.live()), "missed_periods": c.missed,
+                  "states_skipped": self.skipped, "ticks": jit["n"],
                   "stats_since_s": None if c.stats_since is None else now - c.stats_since,
                   "latency_us_p50": lat["p50"], "latency_us_p99": lat["p99"], "jitter_us_p50": jit["p50"],
                   "jitter_us_p99": jit["p99"], "jitter_us_max": jit["max"],

@@ -77,6 +77,10 @@ def cmd_report(args) -> int:
         plots=not args.no_plots,
     )
     m = doc["metrics"]
+    from bringup_scripts.logs import BagReader
+    from bringup_scripts.logs.losses import loss_lines, recording_losses
+
+    doc["losses"] = recording_losses(BagReader(args.directory))
     if args.json:
         print(json.dumps(doc, default=_default))
         return 0
@@ -95,6 +99,7 @@ def cmd_report(args) -> int:
         )
     else:
         lines.append("  PRE/PRV: no unshaped baseline (pass --baseline DIR)")
+    lines += loss_lines(doc["losses"])
     lines.append(
         f"  wrote {doc['out']}/report.md, report.json"
         + ("" if args.no_plots else f" and {len(doc['plots'])} PNG plots")
@@ -132,6 +137,9 @@ def cmd_info(args) -> int:
         },
         "custom_data": dict(custom),
     }
+    from bringup_scripts.logs.losses import loss_lines, recording_losses
+
+    doc["losses"] = recording_losses(reader)
     if args.json:
         print(json.dumps(doc))
         return 0
@@ -148,6 +156,7 @@ def cmd_info(args) -> int:
         if key in custom:
             text = str(custom[key])
             lines.append(f"  {key}: {text if len(text) < 200 else text[:197] + '...'}")
+    lines += loss_lines(doc["losses"])
     print("\n".join(lines))
     return 0
 

@@ -374,14 +374,44 @@ def check_cdr_layout(type_name: str) -> None:
     _layout(_canonical(type_name))
 
 
+#: (type, length, endianness) -> [(the length fields the walk read as (offset, value), result)]:
+#: the walk's path depends only on the data's size and the values of the length fields it
+#: reads, so a message of the same size with the same values there has the same result.
+#: A recorder at 1 kHz sees the same few shapes over and over; checking ~10 length fields
+#: costs a fraction of the walk.
+_MEASURED: dict[tuple[str, int, int], list[tuple[tuple[tuple[int, int], ...], tuple]]] = {}
+_MEASURED_PER_KEY = 4
+
+
 def _measure(type_name: str, data: bytes) -> tuple[int, list[tuple[int, int]]]:
     """Walk a CDR serialization: its length and its alignment gaps as (start, size)."""
     if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
         raise BagError(f"{type_name}: not a plain CDR encapsulation header: {bytes(data[:4])!r}")
+    key = (type_name, len(data), data[1])
+    known = _MEASURED.get(key)
+    if known:
+        unpack = (_UINT32_LE if data[1] else _UINT32_BE).unpack_from
+        for trace, result in known:
+            if all(unpack(data, 4 + offset)[0] == value for offset, value in trace):
+                return result
+    result, trace = _walk_cdr(type_name, data)
+    entries = _MEASURED.setdefault(key, [])
+    if len(entries) >= _MEASURED_PER_KEY:
+        entries.pop(0)
+    entries.append((trace, result))
+    return result
+
+
+_UINT32_LE, _UINT32_BE = struct.Struct("<I"), struct.Struct(">I")
+
+
+def _walk_cdr(type_name: str, data: bytes) -> tuple[tuple, tuple[tuple[int, int], ...]]:
+    """:func:`_measure` by walking the layout: ((length, gaps), the length fields read)."""
     uint32 = struct.Struct("<I" if data[1] else ">I")
     body = memoryview(data)[4:]
     size = len(body)
     gaps: list[tuple[int, int]] = []
+    reads: list[tuple[int, int]] = []
 
     def align(offset: int, alignment: int) -> int:
         pad = -offset % alignment
@@ -393,7 +423,9 @@ def _measure(type_name: str, data: bytes) -> tuple[int, list[tuple[int, int]]]:
         offset = align(offset, 4)
         if offset + 4 > size:
             raise BagError(f"{type_name}: CDR data ends at byte {size + 4} inside a length field")
-        return uint32.unpack_from(body, offset)[0], offset + 4
+        value = uint32.unpack_from(body, offset)[0]
+        reads.append((offset, value))
+        return value, offset + 4
 
     def walk(layout: tuple[tuple[int, Any, int | None], ...], offset: int) -> int:
         for kind, arg, count in layout:
@@ -418,7 +450,8 @@ def _measure(type_name: str, data: bytes) -> tuple[int, list[tuple[int, int]]]:
                 raise BagError(f"{type_name}: CDR data ends at byte {size + 4}, before the message")
         return offset
 
-    return 4 + walk(_layout(_canonical(type_name)), 0), gaps
+    length = 4 + walk(_layout(_canonical(type_name)), 0)
+    return (length, tuple(gaps)), tuple(reads)
 
 
 def cdr_length(type_name: str, data: bytes) -> int:

@@ -51,8 +51,9 @@ __all__ = [
 ]
 
 #: History depth of every recorder subscription: the recorder must never be the reader
-#: whose queue overflows while it writes a chunk.
-DEPTH = 1000
+#: whose queue overflows while it writes a chunk or the machine is busy (10000 = 1.4 s of a
+#: 7 kHz stream, a few MB).
+DEPTH = 10000
 READY = "recording to"
 #: Relative name of the residual-energy topic (std_msgs/Float64, J).
 ENERGY = "energy"
@@ -176,9 +177,9 @@ def recorder_node(
         ``recorder/ack`` the last stamp it holds on every stream topic of the control loop
         (joint_states, reference, effort_command, among those with a matched publisher), and
         whether joint_states has matched; the lockstep plant runs at most
-        ``protocol.RECORDER_WINDOW`` steps ahead of it. Losses: the middleware's lost-message
-        count per topic (samples the publisher dropped before this reader took them) and the
-        gaps in each stream's stamp sequence, in custom_data ``pkm.losses``.
+        ``protocol.RECORDER_WINDOW`` steps ahead of it. Losses: the gaps in each stream's stamp
+        sequence, in custom_data ``pkm.losses`` (every second and at
+        the end).
         """
 
         def __init__(self):
@@ -199,7 +200,6 @@ def recorder_node(
             self.rejected: dict[str, int] = {}
             self.warned: set[str] = set()
             self.queue: queue.SimpleQueue = queue.SimpleQueue()
-            self.lost: dict[str, int] = {}
             stream = [tp.JOINT_STATES, tp.REFERENCE, tp.EFFORT_COMMAND, tp.END_EFFECTOR,
                       tp.CONSTRAINT_FORCES, tp.CLOCK]
             self.gaps = {_resolve(t, namespace): pr.StreamGaps() for t in stream}
@@ -251,17 +251,14 @@ def recorder_node(
             self._ack()
 
         def losses(self) -> dict:
-            """``lost`` (the middleware's count per topic), ``gaps`` per stream topic
-            ({missing, gaps, longest} steps, from the stamps) and the totals."""
+            """``gaps`` per stream topic ({missing, gaps, longest} steps, from the stamps) and
+            ``missing_steps_total``. In realtime a state the plant never published (a missed
+            period) is missing too; ``logs.losses`` tells the two apart with plant/status."""
             gaps = {t: g.summary() for t, g in self.gaps.items() if g.last is not None}
-            return {"lost": dict(self.lost), "lost_total": sum(self.lost.values()), "gaps": gaps,
-                    "missing_steps_total": sum(g["missing"] for g in gaps.values())}
+            return {"gaps": gaps, "missing_steps_total": sum(g["missing"] for g in gaps.values())}
 
         def _store_losses(self) -> None:
             self.writer.set_custom_data("pkm.losses", json.dumps(self.losses()))
-
-        def _on_lost(self, topic: str, info) -> None:
-            self.lost[topic] = int(info.total_count)
 
         # -------------------------------------------------------------- subscriptions
         def _subscribe(self, topic: str, type_name: str, hint, offered) -> None:
@@ -274,8 +271,9 @@ def recorder_node(
                     self.get_logger().warn(f"not recording {topic} ({type_name}): {exc}")
                 return
             qos = _subscription_qos(offered or [], hint)
-            events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self._incompatible(t),
-                                                message_lost=lambda info, t=topic: self._on_lost(t, info))
+            # No message_lost callback: with the EventsExecutor it deadlocks rmw_fastrtps in Jazzy
+            # (take_event vs on_sample_lost lock-order inversion, ros2/rmw_fastrtps#890).
+            events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self._incompatible(t))
             self.subs[topic] = self.create_subscription(
                 cls, topic, self._callback(topic), qos, raw=True, event_callbacks=events
             )
