@@ -202,7 +202,8 @@ def bench_throughput(tmp: Path, rate: float, seconds: float, domain: int) -> dic
     what it lost (sent - recorded) and what it reports lost (custom_data pkm.losses)."""
     import yaml
 
-    ns, bag, out = "/pkm", tmp / f"throughput_{rate:g}", tmp / f"blast_{rate:g}.json"
+    n = len(list(tmp.glob("throughput_*")))
+    ns, bag, out = "/pkm", tmp / f"throughput_{n}_{rate:g}", tmp / f"blast_{n}_{rate:g}.json"
     env = env_for(domain)
     argv = [PY, "-m", "bringup_scripts.logs.recorder", str(bag), "--namespace", ns, "--quiet"]
     rec = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, text=True)
@@ -236,8 +237,8 @@ def bench_throughput(tmp: Path, rate: float, seconds: float, domain: int) -> dic
         "recorded": recorded,
         "recorded_per_s": recorded / doc["wall_s"],
         "lost": doc["sent"] - recorded,
-        "reported_lost": losses.get("lost_total"),
         "reported_missing_steps": losses.get("missing_steps_total"),
+        "reported_gaps": losses.get("gaps"),
         "recorder_cpu_pct": 100 * (c1 - c0) / doc["wall_s"],
         "recorder_exit": rc,
         "load_1min": os.getloadavg()[0],
@@ -571,8 +572,9 @@ def main(argv=None) -> int:
             doc.setdefault("throughput", []).append(t)
             print(f"  sent {t['sent']} ({t['sent_per_s']:.0f} msg/s), recorded {t['recorded']} "
                   f"({t['recorded_per_s']:.0f} msg/s), lost {t['lost']} (the recorder reports "
-                  f"{t['reported_missing_steps']} missing steps, {t['reported_lost']} lost by the "
-                  f"middleware); recorder CPU {t['recorder_cpu_pct']:.0f} %, load {t['load_1min']:.2f}",
+                  f"{t['reported_missing_steps']} missing steps, longest gap "
+                  f"{max((g['longest'] for g in (t['reported_gaps'] or {}).values()), default=0)}); "
+                  f"recorder CPU {t['recorder_cpu_pct']:.0f} %, load {t['load_1min']:.2f}",
                   flush=True)  # fmt: skip
         if args.throughput_only:
             return 0

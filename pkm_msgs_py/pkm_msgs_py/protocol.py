@@ -339,7 +339,8 @@ class StreamGaps:
         self.last: int | None = None
         self.unique = 0
         self.closed_missing = 0          # from earlier segments
-        self.deltas: dict[int, int] = {}  # stamp difference -> how often
+        self.deltas: dict[int, int] = {}  # stamp difference larger than the period -> how often
+        self.regular = 0                  # differences equal to the period
 
     def add(self, stamp_ns: int) -> None:
         if self.last is None or stamp_ns < self.last:
@@ -349,11 +350,16 @@ class StreamGaps:
             self.unique = 1
             return
         d = stamp_ns - self.last
-        if d == 0:
+        if d == self.period:                     # the common case, kept cheap (1 kHz per topic)
+            self.regular += 1
+        elif d == 0:
             return
-        self.deltas[d] = self.deltas.get(d, 0) + 1
-        if self.period is None or d < self.period:
-            self.period = d
+        elif self.period is None or d < self.period:
+            if self.period is not None:          # what looked regular was a hole
+                self.deltas[self.period] = self.deltas.get(self.period, 0) + self.regular
+            self.period, self.regular = d, 1
+        else:
+            self.deltas[d] = self.deltas.get(d, 0) + 1
         self.last = stamp_ns
         self.unique += 1
 

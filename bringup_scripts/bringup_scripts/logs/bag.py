@@ -548,6 +548,40 @@ class BagWriter:
             ):
                 self._checkpoint()
 
+    def write_batch(self, items) -> list[tuple[str, BagError]]:
+        """Record several messages, each ``(topic, message, log_time_ns[, publish_time_ns])`` as
+        for :meth:`write`, in one critical section (what a recorder's writer thread drains from
+        its queue). A bad item is skipped; the (topic, error) of each is returned."""
+        errors: list[tuple[str, BagError]] = []
+        with self._critical():
+            self._check_open()
+            add, topics = self._mcap.add_message, self._topics
+            for item in items:
+                topic, message, log_ns = item[0], item[1], item[2]
+                try:
+                    entry = topics.get(topic)
+                    if entry is None:
+                        raise BagError(f"topic {topic!r} was not added; known topics: {sorted(topics)}")
+                    log_time = _check_time(log_ns, "log_time_ns")
+                    publish_time = log_time if len(item) < 4 else _check_time(item[3], "publish_time_ns")
+                    data = _serialize(entry, message)
+                except BagError as exc:
+                    errors.append((topic, exc))
+                    continue
+                add(entry.channel_id, log_time, data, publish_time, sequence=entry.count & 0xFFFFFFFF)
+                entry.count += 1
+                if self._start_ns is None or log_time < self._start_ns:
+                    self._start_ns = log_time
+                if self._end_ns is None or log_time > self._end_ns:
+                    self._end_ns = log_time
+                self._since_checkpoint += 1
+            if (
+                self._since_checkpoint >= self._checkpoint_messages
+                or time.monotonic() - self._last_checkpoint >= self._checkpoint_period_s
+            ):
+                self._checkpoint()
+        return errors
+
     def checkpoint(self) -> None:
         """Flush the current chunk to the file and rewrite metadata.yaml with the current counts.
 

@@ -225,15 +225,22 @@ def recorder_node(
         # -------------------------------------------------------------- writing
         def _drain(self) -> None:
             """The writer thread: write queued messages until the sentinel None."""
-            get, write = self.queue.get, self.writer.write
+            get, get_nowait, write = self.queue.get, self.queue.get_nowait, self.writer.write_batch
             while True:
-                item = get()
-                if item is None:
-                    return
+                batch = [get()]
                 try:
-                    write(*item)
-                except BagError as exc:
-                    self._reject(item[0], exc)
+                    while len(batch) < 500 and batch[-1] is not None:
+                        batch.append(get_nowait())
+                except queue.Empty:
+                    pass
+                done = batch[-1] is None
+                try:
+                    for topic, exc in write([b for b in batch if b is not None]):
+                        self._reject(topic, exc)
+                except BagError as exc:           # finished: nothing more can be written
+                    self._reject(batch[0][0] if batch[0] else "", exc)
+                if done:
+                    return
 
         # -------------------------------------------------------------- back-pressure, losses
         def _ack(self) -> None:
