@@ -63,7 +63,7 @@ class Probe:
             self.node.create_subscription(JointState, tp.REFERENCE,
                                           lambda m: self.refs.append((time.monotonic(), tuple(m.position))),
                                           tp.STREAM_QOS)
-        self.goal = self.node.create_publisher(PointStamped, tp.GOAL, tp.EVENTS_QOS)
+        self.goal = self.node.create_publisher(PointStamped, tp.GOAL, tp.GOAL_QOS)
         self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self.stop = False

@@ -251,7 +251,7 @@ class GraphProbe(Probe):
         self.states = self.record(tp.JOINT_STATES, JointState, tp.STREAM_QOS)
         self.refs = self.record(tp.REFERENCE, JointState, tp.STREAM_QOS)
         self.status = self.record(tp.GOAL_STATUS, DiagnosticStatus, tp.EVENTS_QOS)
-        self.goal_pub = self.publisher(tp.GOAL, PointStamped, tp.EVENTS_QOS)
+        self.goal_pub = self.publisher(tp.GOAL, PointStamped, tp.GOAL_QOS)
 
     def wait_running(self, timeout: float = START_TIMEOUT, steps: int = 20):
         wait_for(lambda: last_step(self.states) >= steps and self.goal_pub.get_subscription_count() > 0,

@@ -543,7 +543,7 @@ def run_scenario(robot, start, goal, family: str = "zv", design: str = "mean", d
     drv.create_subscription(JointState, tp.JOINT_STATES, states.append, tp.STREAM_QOS)
     drv.create_subscription(DiagnosticStatus, tp.GOAL_STATUS, lambda m: answers.append(cv.status_values(m)),
                             tp.EVENTS_QOS)
-    pub = drv.create_publisher(PointStamped, tp.GOAL, tp.EVENTS_QOS)
+    pub = drv.create_publisher(PointStamped, tp.GOAL, tp.GOAL_QOS)
     ex.add_node(drv)
     deadline = time.monotonic() + timeout
     try:

@@ -42,9 +42,11 @@ def _plant_skips(reader, namespace: str) -> tuple[list[tuple[int, int]], float |
 def recording_losses(reader) -> dict | None:
     """The losses of a live recording (None when it has no ``pkm.losses``: offline, or older).
 
-    Returns ``{"missing": {topic: steps}, "plant_skipped": steps or None, "lost": {topic:
-    steps}, "lost_total": steps, "longest": {topic: steps}}``; ``lost`` has the control-loop
-    topics with the plant's skips taken off, and every other stream topic as missing.
+    Returns ``{"missing": {topic: steps}, "plant_skipped": steps or None,
+    "plant_skipped_uncertainty": steps or None, "lost": {topic: steps}, "lost_total": steps,
+    "longest": {topic: steps}}``; ``lost`` has the control-loop topics with the plant's skips
+    taken off (an estimate in realtime, to within the uncertainty: plant/status comes once a
+    second), and every other stream topic as missing.
     """
     custom = (reader.metadata or {}).get("custom_data") or {}
     if "pkm.losses" not in custom:
@@ -54,19 +56,35 @@ def recording_losses(reader) -> dict | None:
     namespace = json.loads(custom.get("pkm.namespace", '"/pkm"'))
     skips, h = _plant_skips(reader, namespace)
     js = f"{namespace}/joint_states"
-    span = None
+    span = uncertain = None
     if js in reader.topics and skips and h and gaps.get(js, {}).get("missing"):
         steps = [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) * 1e-9 / h
                  for _, _, _, m in reader.messages([js])]
-        k, s = np.array(skips, dtype=float).T
-        span = float(np.interp(max(steps), k, s) - np.interp(min(steps), k, s)) if steps else None
+        span, uncertain = _skipped_between(skips, min(steps), max(steps)) if steps else (None, None)
     skipped = None if span is None else int(round(span))
     lost = {}
     for topic, g in gaps.items():
         loop = any(topic == f"{namespace}/{t}" for t in _LOOP)
         lost[topic] = max(g["missing"] - (skipped or 0), 0) if loop else g["missing"]
-    return {"missing": {t: g["missing"] for t, g in gaps.items()}, "plant_skipped": skipped, "lost": lost,
+    return {"missing": {t: g["missing"] for t, g in gaps.items()}, "plant_skipped": skipped,
+            "plant_skipped_uncertainty": None if uncertain is None else int(round(uncertain)), "lost": lost,
             "lost_total": sum(lost.values()), "longest": {t: g["longest"] for t, g in gaps.items()}}
+
+
+def _skipped_between(skips: list[tuple[int, int]], k_a: float, k_b: float) -> tuple[float, float]:
+    """States the plant skipped between steps k_a and k_b: the cumulative count (0 at step 0)
+    interpolated between plant/status samples, extrapolated past the last one with the last
+    interval's rate; and the extrapolated part (its uncertainty)."""
+    k, s = np.array([(0, 0)] + [p for p in skips if p[0] > 0], dtype=float).T
+
+    def at(x: float) -> tuple[float, float]:
+        if x <= k[-1] or len(k) < 2:
+            return float(np.interp(x, k, s)), 0.0
+        rate = (s[-1] - s[-2]) / max(k[-1] - k[-2], 1.0)
+        return float(s[-1] + rate * (x - k[-1])), float(rate * (x - k[-1]))
+
+    (a, ua), (b, ub) = at(k_a), at(k_b)
+    return b - a, ua + ub
 
 
 def loss_lines(doc: dict | None) -> list[str]:
@@ -78,8 +96,8 @@ def loss_lines(doc: dict | None) -> list[str]:
                  if doc.get("plant_skipped") else "")
         return [f"  losses: none (every step of every stream topic is in the recording{extra})"]
     lines = [f"  losses: {doc['lost_total']} messages lost by the recorder"
-             + (f" (besides {doc['plant_skipped']} states the plant skipped in realtime)"
-                if doc.get("plant_skipped") else "")]
+             + (f" (besides {doc['plant_skipped']} ± {doc['plant_skipped_uncertainty']} states the plant "
+                "skipped in realtime)" if doc.get("plant_skipped") else "")]
     for topic, n in doc["lost"].items():
         if n:
             lines.append(f"    {topic}: {n} lost (longest gap {doc['longest'][topic]} steps)")
