@@ -178,15 +178,34 @@ def _shaper_goal_durability(pr) -> str:
 POINTS = ((0.7, 1.15), (0.6, 1.15))
 
 
-@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-@pytest.mark.parametrize("n", [pytest.param(3, id="3+3"),
-                               pytest.param(10, id="10+10", marks=pytest.mark.slow)])
-def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscribed(tmp_path, mode, n):
+#: The shaper node as it will be once it subscribes to goal with tp.GOAL_QOS (the lead's change,
+#: pkm_shaper/shaper_node.py line `create_subscription(PointStamped, tp.GOAL, ..., tp.EVENTS_QOS)`):
+#: the same node code with the module attribute it reads pointed at GOAL_QOS.
+GOAL_QOS_SHAPER = ("import sys; from pkm_msgs_py import topics as tp; tp.EVENTS_QOS = tp.GOAL_QOS; "
+                   "from pkm_shaper.shaper_node import main; sys.exit(main())")
+
+
+@pytest.mark.parametrize("mode, shaper, n", [
+    pytest.param("lockstep", "goal-qos", 3, id="lockstep-goal_qos_shaper-3+3"),
+    pytest.param("realtime", "goal-qos", 3, id="realtime-goal_qos_shaper-3+3"),
+    pytest.param("lockstep", "as-is", 3, id="lockstep-shaper_as_is-3+3"),
+    pytest.param("lockstep", "goal-qos", 10, id="lockstep-goal_qos_shaper-10+10", marks=pytest.mark.slow),
+    pytest.param("realtime", "goal-qos", 10, id="realtime-goal_qos_shaper-10+10", marks=pytest.mark.slow),
+    pytest.param("realtime", "as-is", 10, id="realtime-shaper_as_is-10+10", marks=pytest.mark.slow),
+])
+def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscribed(tmp_path, mode, shaper, n):
+    from rosutil import PRESET
     bag = tmp_path / "bag"
     with Graph(tmp_path) as g:
         rec = _recorder(g, bag)
         mode_args = ["-p", f"plant.mode:={mode}"]
-        start_graph(g, plant=mode_args, controller=mode_args, shaper=mode_args)
+        if shaper == "as-is":
+            start_graph(g, plant=mode_args, controller=mode_args, shaper=mode_args)
+        else:
+            g.start("plant", *mode_args)
+            g.start("controller", *mode_args)
+            g.spawn("shaper", [sys.executable, "-c", GOAL_QOS_SHAPER, "--executor", "events", "--ros-args",
+                               "--params-file", str(PRESET), "-r", f"__ns:={g.ns}", *mode_args])
         with GraphProbe(g) as pr:
             pr.wait_running()
             # 1. pkm goal, a process each (a few at a time)
@@ -219,6 +238,9 @@ def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscrib
                          what="an answer to every published-once goal")
                 reached = set(a["goal_stamp_ns"] for a in answers(pr.status))
             accepted = {a["goal_stamp_ns"] for a in answers(pr.status, "accepted")}
+            print(f"\n{mode}/{shaper}: pkm goal {len(set(sent_cli) & accepted)} of {n} accepted; published "
+                  f"once {len(set(stamps) & reached)} of {n} reached the shaper; subscribers at publish "
+                  f"{sorted(matched.values())}")
         assert rec.stop() == 0, rec.log()
     assert set(sent_cli) <= accepted, "pkm goal: every goal answered accepted"
     recorded = {stamp_ns(m.header.stamp) for m in _goal_msgs(bag, f"{g.ns}/goal")}

@@ -320,6 +320,7 @@ class _GoalClient:
 
     def send(self, p, frame: str, stamp: int | None = None) -> int:
         stamp = time.time_ns() if stamp is None else stamp
+        self.sent = True
         self.pub.publish(self.cv.point_msg(self.cv.ns_stamp(stamp), p, frame))
         return stamp
 
@@ -328,6 +329,16 @@ class _GoalClient:
                     None)
 
     def close(self):
+        """Before leaving, let every goal subscriber discovery shows (a recorder, a bridge) get the
+        goal: our transient-local history goes with the node. Bounded: at most 2.5 s."""
+        if getattr(self, "sent", False):
+            from rclpy.duration import Duration
+            end = time.monotonic() + 2.0
+            topic = self.pub.topic_name
+            while (self.pub.get_subscription_count() < len(self.node.get_subscriptions_info_by_topic(topic))
+                   and time.monotonic() < end and not self.tp._stop_requested):
+                self.ex.spin_once(timeout_sec=0.05)
+            self.pub.wait_for_all_acked(Duration(seconds=max(end - time.monotonic(), 0.0) + 0.5))
         self.node.destroy_node()
         self.ctx.try_shutdown()
 
