@@ -138,7 +138,7 @@ def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp
 
 
 # ---------------------------------------------------------------------------- goals
-#: The README's line: ros2 topic pub --once --keep-alive 3 --qos-reliability reliable
+#: The README's line: ros2 topic pub --once --keep-alive 5 --qos-reliability reliable
 #: --qos-durability transient_local (depth: the minimum, 1).
 def _readme_qos():
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -225,7 +225,7 @@ def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscrib
             matched: dict[int, int] = {}
             for batch in range(0, n, 5):
                 ts = [threading.Thread(target=_publish_once, args=(g.domain, f"{g.ns}/goal", *POINTS[i % 2],
-                                                                   stamps[i], 3.0, matched))
+                                                                   stamps[i], 5.0, matched))
                       for i in range(batch, min(n, batch + 5))]
                 for t in ts:
                     t.start()

@@ -71,7 +71,7 @@ EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 # Goals: reliable and transient local, so that a goal published once reaches a shaper whose
 # side of discovery completes after the publish (a publisher that sends once when its first
 # subscriber matches -- often a recorder or a bridge -- and stays a few seconds, as
-# `ros2 topic pub --once --keep-alive 3 --qos-durability transient_local` does). Subscribers
+# `ros2 topic pub --once --keep-alive 5 --qos-durability transient_local` does). Subscribers
 # must ask for transient local too to get such a goal; a volatile subscriber still matches.
 GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
