@@ -191,3 +191,32 @@ def test_cdr_length_refuses_cut_off_and_non_cdr_bytes():
             cdr_length("sensor_msgs/msg/JointState", data[:cut])
     with pytest.raises(BagError, match="encapsulation"):
         cdr_length("sensor_msgs/msg/JointState", b"\x07\x01\x00\x00" + data[4:])
+
+
+def test_measuring_is_memoized_only_for_messages_of_the_same_shape():
+    """The walk is cached on (type, size, the length fields it read): a message of the same
+    size whose length fields differ (names 'ab','c' vs 'a','bc'; a different frame) must be
+    walked again and give its own, correct result."""
+    from bringup_scripts.logs import msgdefs
+
+    def js(names, frame=""):
+        m = JointState(name=names, position=[0.5] * len(names))
+        m.header.frame_id = frame
+        return bytes(serialize_message(m))
+
+    t = "sensor_msgs/msg/JointState"
+    msgdefs._MEASURED.clear()
+    a, b = js(["ab", "c"]), js(["a", "bc"])
+    assert len(a) == len(b) and a != b
+    fresh_a = msgdefs._walk_cdr(t, a)[0]
+    fresh_b = msgdefs._walk_cdr(t, b)[0]
+    assert exact_cdr(t, a) == exact_cdr(t, a)                       # second call from the cache
+    assert msgdefs._measure(t, a) == fresh_a and msgdefs._measure(t, b) == fresh_b
+    assert len(msgdefs._MEASURED[(t, len(a), a[1])]) == 2           # two shapes, two entries
+    c, d = js(["abc"], "wxyz"), js(["abcdefg"], "")                 # same size, other layout
+    if len(c) == len(d):
+        assert msgdefs._measure(t, d) == msgdefs._walk_cdr(t, d)[0]
+    for _ in range(10):                                             # bounded per key
+        msgdefs._measure(t, js([random.choice("xyz") * random.randint(1, 3) for _ in range(2)]))
+    assert all(len(v) <= msgdefs._MEASURED_PER_KEY for v in msgdefs._MEASURED.values())
+    assert cdr_length(t, a + b"\0\0\0") == fresh_a[0]              # stray bytes: another size, walked
