@@ -129,6 +129,9 @@ def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp
     # the recorder's running gap count is exactly what the bag lacks between its first and last step
     assert losses["missing"][js] == len(set(range(min(recorded), max(recorded) + 1)) - recorded), losses
     slack = losses["plant_skipped_uncertainty"] + max(20, 0.05 * truth)         # plant/status is 1 Hz
+    print(f"\nstall: joint_states lost {truth} (probe), reported {losses['lost'][js]} (missing "
+          f"{losses['missing'][js]}, plant skipped {skipped_by_plant}, estimated {losses['plant_skipped']} ± "
+          f"{losses['plant_skipped_uncertainty']}); per topic {losses['lost']}")
     assert losses["lost"][js] == pytest.approx(truth, abs=slack), (truth, skipped_by_plant, losses)
     for t in ("reference", "effort_command"):      # their own gaps (the controller skips states too)
         assert losses["lost"][f"{g.ns}/{t}"] > 0, (t, losses)
