@@ -208,8 +208,12 @@ class RecorderWindow:
         return self._block(waiting, now)
 
     def allows(self, k: int, now: float) -> tuple[bool, list[str]]:
-        """(may the plant publish step k, recorders just left behind because they blocked it)."""
-        blocking = [n for n in self.live() if self.recorders[n].step < k - self.window]
+        """(may the plant publish step k, recorders just left behind because they blocked it).
+
+        Every live recorder must hold step max(k - window, 0): step 0 first of all, so that a
+        recorder whose match came after the first publication gets it (re-published) too."""
+        need = max(k - self.window, 0)
+        blocking = [n for n in self.live() if self.recorders[n].step < need]
         return self._block(blocking, now)
 
     def _block(self, names: list[str], now: float) -> tuple[bool, list[str]]:
@@ -233,7 +237,8 @@ class Lockstep:
     k + 1. ``poll`` is the watchdog: ``"start"`` when the peers are there, ``"republish"``
     when the state went unanswered for ``timeout`` s (a warning: the loop had run), and
     ``"retry"`` for the quiet re-publishing of step 0 every ``startup_period`` s while the
-    loop has never closed (a peer that starts late, e.g. the shaper, is waited for).
+    loop has never closed (a peer that starts late, e.g. the shaper, is waited for) or a
+    recorder has not acknowledged it.
     """
 
     def __init__(self, timeout: float, window: int = RECORDER_WINDOW, recorder_timeout: float = 5.0,
@@ -279,9 +284,10 @@ class Lockstep:
                 return None
             ok, self.dropped = self.recorders.ready(now)
             return "start" if ok else None
-        if self.pending is not None:          # answered; waiting for a recorder (take() decides)
-            return None
         idle = now - self.last_sent
+        if self.pending is not None:          # answered; waiting for a recorder (take() decides)
+            # step 0 again for a recorder that has not got it (its match came after the publish)
+            return "retry" if self.k == 0 and idle > self.startup_period else None
         if not self.closed:
             return "retry" if idle > self.startup_period else None
         if idle > self.timeout:

@@ -67,18 +67,26 @@ def test_lockstep_pairs_only_the_answer_to_the_outstanding_state():
 
 
 def test_lockstep_runs_at_most_a_window_ahead_of_a_recorder():
-    ls = pr.Lockstep(timeout=1.0, window=3, recorder_timeout=5.0)
+    ls = pr.Lockstep(timeout=1.0, window=3, recorder_timeout=5.0, startup_period=0.2)
     ls.recorders.ack("rec", -1, True, 0.0)
-    for k in range(2):                                # steps 1, 2 allowed with nothing acknowledged
-        ls.sent(k, 0.0)
-        ls.answer(k, (0, 0))
-        assert ls.take(0.0) is not None
-    ls.sent(2, 0.0)
-    ls.answer(2, (0, 0))
-    assert ls.take(0.1) is None                       # step 3 needs an ack of step 0
+    ls.sent(0, 0.0)
+    ls.answer(0, (0, 0))
+    assert ls.take(0.0) is None                       # step 0 first: the recorder must hold it
+    assert ls.poll(0.1, True) is None
+    assert ls.poll(0.3, True) == "retry"              # step 0 again, for a recorder that missed it
+    ls.sent(0, 0.3)
+    ls.recorders.ack("rec", 0, True, 0.35)
+    for k in range(3):                                # steps 1..3 need step 0 only (window 3)
+        if k:
+            ls.sent(k, 0.4)
+            ls.answer(k, (0, 0))
+        assert ls.take(0.4) is not None, k
+    ls.sent(3, 0.4)
+    ls.answer(3, (0, 0))
+    assert ls.take(0.5) is None                       # step 4 needs an ack of step 1
     assert ls.poll(3.0, True) is None                 # answered: no re-publication while held
-    ls.recorders.ack("rec", 0, True, 0.2)
-    assert ls.take(0.2) is not None
+    ls.recorders.ack("rec", 1, True, 0.6)
+    assert ls.take(0.6) is not None
 
 
 def test_recorder_that_stops_acknowledging_is_left_behind_then_rejoins():
