@@ -71,8 +71,19 @@ def test_lockstep_recording_under_load_holds_every_step(tmp_path, steps):
         rec = _recorder(g, bag)
         for i in range(2):
             g.spawn(f"burn{i}", [sys.executable, "-c", "while True: pass"])
-        procs = start_graph(g)
         with GraphProbe(g) as pr:
+            from diagnostic_msgs.msg import DiagnosticArray
+
+            from pkm_msgs_py import topics as tp
+            from pkm_msgs_py.convert import status_values
+            diags = pr.record(tp.DIAGNOSTICS, DiagnosticArray, tp.EVENTS_QOS)
+            procs = {"plant": g.start("plant")}
+            # the plant must know the recorder before it can step (a recorder it has not yet
+            # discovered when it publishes step 0 is not waited for: docs/recording.md)
+            wait_for(lambda: any(st.name == f"{g.ns}/plant" and status_values(st).get("recorders") == 1
+                                 for _, m in list(diags) for st in m.status), 60,
+                     what="the plant to see the recorder")
+            procs.update(controller=g.start("controller"), shaper=g.start("shaper"))
             pr.wait_running()
             pr.reply(pr.send_goal(0.7, 1.15))             # a move, so that the streams change
             pr.wait_step(steps, timeout=600)
