@@ -4,12 +4,14 @@ without NaN/inf."""
 
 from __future__ import annotations
 
+import json
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-__all__ = ["json_default", "finite_or_none"]
+__all__ = ["json_default", "finite_or_none", "json_value"]
 
 
 def json_default(o: Any) -> Any:
@@ -24,12 +26,31 @@ def json_default(o: Any) -> Any:
     raise TypeError(f"{type(o).__name__} is not JSON serialisable")
 
 
-def finite_or_none(o: Any) -> Any:
-    """A copy of a JSON document with non-finite floats as None (strict JSON has no inf/NaN)."""
-    if isinstance(o, dict):
-        return {k: finite_or_none(v) for k, v in o.items()}
+def finite_or_none(o: Any, round_ns: bool = False) -> Any:
+    """A copy of a JSON document with non-finite floats as None (strict JSON has no inf/NaN).
+
+    round_ns: a float that is a time on the ns grid up to float noise is rounded to 9
+    decimals (106.35300000000001 -> 106.353; only values within 1e-12 relative of the
+    rounded one change, so nothing else does)."""
+    if isinstance(o, Mapping):
+        return {str(k): finite_or_none(v, round_ns) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [finite_or_none(v) for v in o]
+        return [finite_or_none(v, round_ns) for v in o]
+    if isinstance(o, np.ndarray):
+        return finite_or_none(o.tolist(), round_ns)
     if isinstance(o, (float, np.floating)):
-        return float(o) if math.isfinite(o) else None
+        f = float(o)
+        if not math.isfinite(f):
+            return None
+        if round_ns:
+            r = round(f, 9)
+            return r if abs(r - f) <= 1e-12 * abs(f) else f
+        return f
     return o
+
+
+def json_value(v: Any) -> str:
+    """Strict JSON of a status value: NaN and +-Infinity as null (RFC 8259 has neither),
+    times on the ns grid without float noise (:func:`finite_or_none` with round_ns)."""
+    return json.dumps(finite_or_none(v, True), default=lambda o: finite_or_none(json_default(o), True),
+                      allow_nan=False)

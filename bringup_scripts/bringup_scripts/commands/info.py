@@ -34,6 +34,9 @@ def run(args: argparse.Namespace) -> int:
         },
         "custom_data": dict(custom),
     }
+    from bringup_scripts.logs.losses import loss_lines, recording_losses
+
+    doc["losses"] = recording_losses(reader)
     if args.json:
         print(json.dumps(doc))
         return 0
@@ -50,5 +53,6 @@ def run(args: argparse.Namespace) -> int:
         if key in custom:
             text = str(custom[key])
             lines.append(f"  {key}: {text if len(text) < 200 else text[:197] + '...'}")
+    lines += loss_lines(doc["losses"])
     print("\n".join(lines))
     return 0

@@ -50,6 +50,10 @@ def run(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
     )
     m = doc["metrics"]
+    from bringup_scripts.logs import BagReader
+    from bringup_scripts.logs.losses import loss_lines, recording_losses
+
+    doc["losses"] = recording_losses(BagReader(args.directory))
     if args.json:
         print(json.dumps(doc, default=json_default))
         return 0
@@ -68,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         )
     else:
         lines.append("  PRE/PRV: no unshaped baseline (pass --baseline DIR)")
+    lines += loss_lines(doc["losses"])
     lines.append(
         f"  wrote {doc['out']}/report.md, report.json"
         + ("" if args.no_plots else f" and {len(doc['plots'])} PNG plots")
