@@ -81,7 +81,7 @@ def parse_profile(profile: str) -> tuple[str, float]:
         val = float(arg)
     except ValueError:
         val = float("nan")
-    if kind == "multistep" and val == int(val) and 1 <= val <= 50:
+    if kind == "multistep" and math.isfinite(val) and val == int(val) and 1 <= val <= 50:
         return "multistep", int(val)
     if kind == "ramp" and math.isfinite(val) and 0 < val <= 60:
         return "ramp", val

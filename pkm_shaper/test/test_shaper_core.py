@@ -1,0 +1,162 @@
+"""The shaper node's logic without ROS (pkm_shaper.shaper_core): goals, events, settings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pkm_msgs_py.errors import ParameterError
+from pkm_msgs_py.robot import load_preset
+from pkm_plant.kinematics import inverse_kinematics
+from pkm_shaper.shaper_core import ShaperCore
+
+ROBOT = load_preset("paper")
+VALUES = {"graph.control_rate": 1000.0, "plant.mode": "lockstep", "shaper.family": "zv",
+          "shaper.modes": "all", "shaper.design": "refined", "shaper.design_max_evaluations": 60,
+          "shaper.design_budget_ms": 40.0, "shaper.profile": "step", "shaper.v_tol": 0.05,
+          "shaper.max_goal_rate": 10.0, "shaper.goal_bounds": [-1.0, -1.0, 2.0, 2.0],
+          "shaper.goal_tolerance": 5e-4, "shaper.settle_time": 0.2, "shaper.move_timeout": 10.0}
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def _core(**changes):
+    clock = Clock()
+    return ShaperCore(ROBOT, dict(VALUES, **changes), clock=clock), clock
+
+
+def _rest(point):
+    return np.concatenate([inverse_kinematics(ROBOT, point), np.zeros(4)])
+
+
+def test_goal_events_in_order_and_the_design_is_announced():
+    core, clock = _core()
+    assert core.goal((0.7, 1.15), 1).state == "rejected"          # no joint_states yet: not_ready
+    events, _ = _simulated(core, _rest((0.6, 1.15)), (0.7, 1.15), 1500)
+    names = [e.state for _, e in events]
+    assert names == ["started", "designed", "done"], names
+    (k_start, started), (k_design, designed), (k_done, done) = events
+    assert k_start == 1 and started.values["t_start"] == pytest.approx(1e-3)
+    assert k_design == 1 + 40           # the first impulse is design_budget_ms after the goal is applied
+    assert designed.level == 0 and designed.values["fallback"] is False
+    assert designed.values["design"]["status"] in ("refined", "partial")
+    assert done.values["error_m"] < 2e-3 and k_done * 1e-3 >= core.ref.last_impulse_time() + 0.2 - 1e-9
+    st = core.status()
+    assert st["last_design"]["evaluations"] <= 60 and st["goals"]["accepted"] == 1 and st["fault"] is None
+
+
+def test_a_budget_of_one_evaluation_falls_back_and_says_so_at_warn():
+    core, _ = _core(**{"shaper.design_max_evaluations": 1})
+    x = _rest((0.2, 0.6))
+    core.step(0, x)
+    core.goal((0.5, 1.15), 1)
+    events = [e for k in range(1, 100) for e in core.step(k, x)[2]]
+    designed = next(e for e in events if e.state == "designed")
+    assert designed.level == 1 and designed.values["fallback"] is True
+    assert designed.values["reason_design"] == "evaluations" and designed.values["pre_predicted_pct"] > 5
+
+
+def test_flood_out_of_range_and_unreachable_goals_are_rejected_with_their_reason():
+    core, clock = _core(**{"shaper.max_goal_rate": 2.0})
+    core.step(0, _rest((0.6, 1.15)))
+    assert core.goal((5.0, 5.0), 1).values["reason"] == "out_of_range"
+    assert core.goal((1.9, 1.9), 2).values["reason"] == "unreachable"
+    assert core.goal((0.61, 1.15), 3).values["reason"] == "flood"      # 2 tokens spent above
+    clock.t += 1.0
+    assert core.goal((0.61, 1.15), 4).state == "accepted"
+
+
+@pytest.mark.parametrize("key,value", [("shaper.family", "zz"), ("shaper.modes", "both"),
+                                       ("shaper.design", "best"), ("shaper.profile", "multistep:x")])
+def test_bad_settings_name_the_full_parameter(key, value):
+    core, _ = _core()
+    with pytest.raises(ParameterError, match=key.replace(".", r"\.")):
+        core.check({key: value})
+    with pytest.raises(ParameterError, match=key.replace(".", r"\.")):
+        ShaperCore(ROBOT, dict(VALUES, **{key: value}))
+
+
+def test_new_settings_apply_from_the_next_goal():
+    core, _ = _core()
+    x = _rest((0.6, 1.15))
+    core.step(0, x)
+    core.goal((0.7, 1.15), 1)
+    core.step(1, x)
+    core.change({"shaper.family": "zvd", "shaper.design": "mean"})
+    for k in range(2, 30):
+        core.step(k, x)
+    assert core.config.design == "refined"            # the refined move's design is still pending
+    for k in range(30, 60):
+        core.step(k, x)
+    assert (core.config.family, core.config.design) == ("zvd", "mean")
+    core.goal((0.65, 1.15), 2)
+    core.step(60, x)
+    assert core.ref.history[0]["family"] == "zv" and core.ref.history[-1]["family"] == "zvd"
+
+def _simulated(core, x0, goal, n, control_rate=1000.0):
+    """Step the core against the offline plant (sampled PD), the way the lockstep graph does."""
+    from pkm_controller.pd import PDController, PDGains
+    from pkm_plant import integrators as itg
+    from pkm_plant.plant import Plant
+
+    plant = Plant(ROBOT, itg.IntegratorSettings(method="rk4", dt=1e-3), x0=x0)
+    pd, h, events = PDController(PDGains.from_robot(ROBOT)), 1.0 / control_rate, []
+    for k in range(n):
+        r, rd, ev, _ = core.step(k, plant.x.copy())
+        events += [(k, e) for e in ev]
+        if k == 0 and goal is not None:
+            core.goal(goal, 7)
+        tau = pd.compute(r, rd, plant.x[[0, 2]], plant.x[[4, 6]])
+        plant.step_hold(tau, h)
+    return events, plant
+
+
+def test_done_only_once_e_is_in_the_goal_band_and_failed_when_it_never_gets_there():
+    core, _ = _core()
+    events, plant = _simulated(core, _rest((0.2, 0.6)), (0.5, 1.15), 1200)
+    done = [(k, e) for k, e in events if e.state == "done"]
+    assert len(done) == 1
+    k_done, ev = done[0]
+    assert ev.values["error_m"] <= max(5e-4, 0.02 * np.hypot(0.3, 0.55))
+    t_end = core.ref.last_impulse_time()
+    assert k_done * 1e-3 >= t_end + 0.2 - 1e-9           # held in the band for settle_time
+    # a robot whose torques cannot reach (saturated at 0.05 N m): never in the band -> failed
+    weak = ROBOT.replace(tau_max=(0.05, 0.05))
+    core = ShaperCore(weak, dict(VALUES, **{"shaper.move_timeout": 0.5, "shaper.design": "mean"}))
+    global_robot = ROBOT
+    try:
+        globals()["ROBOT"] = weak
+        events, _ = _simulated(core, _rest((0.6, 1.15)), (0.7, 1.15), 2000)
+    finally:
+        globals()["ROBOT"] = global_robot
+    failed = [e for _, e in events if e.state == "failed"]
+    assert failed and failed[0].level == 2 and failed[0].values["reason"] == "not_settled"
+    assert "mm from the goal" in failed[0].values["why"]
+    assert not [e for _, e in events if e.state == "done"]
+
+
+def test_other_assembly_mode_is_a_fault_goals_are_refused_and_it_clears_when_back():
+    core, _ = _core()
+    x = _rest((0.6, 1.15))
+    core.step(0, x)
+    core.goal((0.7, 1.15), 1)
+    core.step(1, x)
+    from pkm_plant.kinematics import forward_kinematics
+    other = forward_kinematics(ROBOT, x[0], x[2], -int(np.sign(np.sin(x[1] - x[3]))))
+    _, _, events, changed = core.step(2, np.concatenate([other, np.zeros(4)]))
+    assert changed and core.fault is not None and "assembly mode" in core.fault
+    failed = [e for e in events if e.state == "failed"]
+    assert failed and failed[0].values["reason"] == "mode"
+    ev = core.goal((0.65, 1.15), 2)
+    assert ev.state == "rejected" and ev.values["reason"] == "assembly_mode"
+    assert core.status()["fault"] == core.fault
+    # back in the configured mode (a plant restarted at a known configuration): goals again
+    core.step(0, x)
+    assert core.fault is None
+    assert core.goal((0.65, 1.15), 3).state == "accepted"
