@@ -18,6 +18,7 @@ metrics, with the unshaped baseline and the offline prediction of the same move.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import signal
@@ -443,7 +444,13 @@ def cmd_goal(args) -> int:
               file=sys.stderr if args.json else sys.stdout, flush=True)
         gc.spin_until(lambda: gc.answer(stamp, "started"), deadline, "start of the move")
         started = gc.answer(stamp, "started")
-        gc.spin_until(lambda: gc.answer(stamp, "done"), deadline, "end of the shaped command")
+        gc.spin_until(lambda: gc.answer(stamp, "done") or gc.answer(stamp, "failed"), deadline,
+                      "end of the move (done or failed)")
+        failed = gc.answer(stamp, "failed")
+        if failed is not None:            # E never held the goal band, or the robot changed modes
+            emit(args, {"state": "failed", **failed},
+                 f"goal ({args.x:g}, {args.y:g}) failed: {failed.get('reason')}: {failed.get('why', '')}")
+            return 1
         h = 1.0 / float((gc.shaper or {}).get("control_rate", 1000.0))
         settle = _settled(robot, gc.states, (args.x, args.y), started, h, args.settle)
         gc.spin_until(settle, deadline, f"settling (2 % band held {args.settle:g} s)")
@@ -460,7 +467,11 @@ def cmd_goal(args) -> int:
         emit(args, doc, _report_text(doc))
         return 0
     except TimeoutError as exc:
-        print(f"pkm goal: {exc}" + ("" if tp._stop_requested else f" ({args.timeout:g} s)"), file=sys.stderr)
+        why = f"{exc}" + ("" if tp._stop_requested else f" ({args.timeout:g} s)")
+        if args.json:
+            print(json.dumps({"state": "timeout", "error": why}))
+        else:
+            print(f"pkm goal: {why}", file=sys.stderr)
         return 1
     finally:
         gc.close()
