@@ -89,12 +89,15 @@ def test_truncated_recording_in_a_real_process(good, tmp_path, command):
 
 def test_recover_then_report(good, tmp_path, capsys):
     bag = _damage(good, tmp_path, "truncated", keep=0.97)  # the summary and footer cut off
-    assert cli.main(["recover", str(bag)]) == 0
-    assert "re-indexed" in capsys.readouterr().out
-    assert cli.main(["info", str(bag), "--json"]) == 0
+    before = bag.joinpath(next(bag.glob("*.mcap")).name).read_bytes()
+    out = tmp_path / "recovered"
+    assert cli.main(["recover", str(bag), "--out", str(out)]) == 0
+    assert f"into {out}" in capsys.readouterr().out
+    assert next(bag.glob("*.mcap")).read_bytes() == before  # the input is never rewritten
+    assert cli.main(["info", str(out), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert not info["truncated"] and 0 < info["messages"]
-    assert cli.main(["report", str(bag), "--out", str(tmp_path / "r"), "--no-plots"]) == 0
+    assert info["ok"] and not info["truncated"] and 0 < info["messages"]
+    assert cli.main(["report", str(out), "--out", str(tmp_path / "r"), "--no-plots"]) == 0
 
 
 def test_missing_recording(tmp_path, capsys):

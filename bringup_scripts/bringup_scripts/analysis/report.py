@@ -68,12 +68,23 @@ class ReportError(ValueError):
 
 # ----------------------------------------------------------------------------- reading
 def open_bag(path) -> BagReader:
-    """A BagReader of a complete recording; BagError (one line) for a missing, corrupt or cut file."""
+    """A BagReader of a complete, intact recording; BagError (one line, pointing to ``pkm
+    recover``) for a missing, damaged (a chunk's CRC fails) or cut file.
+
+    Every chunk's CRC is checked first (logs.integrity.check), so a report is never made of a
+    recording with damaged bytes, and a damaged one is refused before any of it is decoded.
+    """
+    from bringup_scripts.logs.integrity import check, damage_line
+
+    result = check(path)
+    if result.damaged:
+        raise BagError(damage_line(result, path))
     reader = BagReader(path)
-    if reader.truncated:
+    if reader.truncated or result.truncated:
         why = (reader.warning or "no footer").splitlines()[0]
         raise BagError(
-            f"{path}: the recording is truncated ({why}); `pkm recover {path}` re-indexes the complete part"
+            f"{path}: the recording is truncated ({why}); `pkm recover {path}` salvages the complete "
+            "part into a new recording"
         )
     return reader
 

@@ -1,13 +1,22 @@
-"""``pkm info DIR``: topics, counts and duration of a recording (truncated ones too)."""
+"""``pkm info DIR``: topics, counts and duration of a recording, and whether it is intact.
+
+Every chunk's CRC is checked (and the data section's and summary's where the writer stored
+them): a damaged or truncated recording is listed as far as it reads, its damaged chunks
+named (index, byte offset, log-time range, messages lost), and the exit status is 1.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 
+from bringup_scripts.commands.common import error_line
+
 NAME = "info"
-HELP = "topics, counts and duration of a recording"
-PARSER = {"description": "What a recording holds (reads truncated files too, and says so)."}
+HELP = "topics, counts and duration of a recording; checks every CRC"
+PARSER = {"description": "What a recording holds and whether it is intact: every chunk's CRC is "
+          "checked; a damaged or truncated recording is listed as far as it reads, its damaged chunks "
+          "named, and the exit status is 1 (`pkm recover DIR` salvages the intact part)."}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -16,39 +25,63 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.logs import BagReader
+    from bringup_scripts.logs import BagError, BagReader
+    from bringup_scripts.logs.integrity import check
 
-    reader = BagReader(args.directory)
-    custom = (reader.metadata or {}).get("custom_data") or {}
-    start, end = reader.start_ns, reader.end_ns
+    result = check(args.directory)          # BagError (exit 2) only when nothing can be read
+    reader, read_error = None, None
+    try:
+        reader = BagReader(args.directory)
+    except BagError as exc:
+        read_error = error_line(exc)
+    intact = result.topic_counts()
+    if reader is not None:
+        topics = {name: {"type": info.type_name,
+                         "count": info.count if result.ok else intact.get(name, 0)}
+                  for name, info in reader.topics.items()}
+        custom = (reader.metadata or {}).get("custom_data") or {}
+        start, end = reader.start_ns, reader.end_ns
+        files = [str(f) for f in reader.files]
+    else:
+        types = result.topic_types()
+        topics = {name: {"type": types.get(name), "count": n} for name, n in intact.items()}
+        custom = (result.metadata or {}).get("custom_data") or {}
+        start = end = None
+        files = [str(f.path) for f in result.files]
+    messages = sum(t["count"] for t in topics.values())
+    problems = result.problems()
     doc = {
         "path": str(args.directory),
-        "files": [str(f) for f in reader.files],
-        "truncated": reader.truncated,
-        "warning": reader.warning,
-        "messages": reader.message_count,
+        "files": files,
+        "ok": result.ok,
+        "truncated": result.truncated,
+        "damaged": result.damaged,
+        "warning": reader.warning if reader is not None else read_error,
+        "messages": messages,
         "start_ns": start,
-        "duration_s": (end - start) / 1e9 if start is not None else 0.0,
-        "topics": {
-            name: {"type": info.type_name, "count": info.count} for name, info in reader.topics.items()
-        },
+        "duration_s": (end - start) / 1e9 if start is not None and end is not None else 0.0,
+        "topics": topics,
+        "integrity": result.to_dict(),
         "custom_data": dict(custom),
     }
+    status = 0 if result.ok else 1
     if args.json:
         print(json.dumps(doc))
-        return 0
-    lines = [
-        f"{args.directory}: {reader.message_count} messages, {doc['duration_s']:.3f} s"
-        + (" (TRUNCATED: run `pkm recover`)" if reader.truncated else "")
-    ]
-    if reader.warning:
+        return status
+    state = "" if result.ok else (" (DAMAGED" if result.damaged else " (TRUNCATED") + \
+        f": counts are the intact messages; `pkm recover {args.directory}` salvages them)"
+    lines = [f"{args.directory}: {messages} messages, {doc['duration_s']:.3f} s{state}"]
+    if read_error:
+        lines.append(f"  warning: {read_error}")
+    elif reader.warning:
         lines += [f"  warning: {w}" for w in reader.warning.splitlines()]
-    width = max((len(n) for n in reader.topics), default=10)
-    for name, info in reader.topics.items():
-        lines.append(f"  {name:<{width}}  {info.count:8d}  {info.type_name}")
-    for key in ("pkm.source", "pkm.scenario", "pkm.shaper"):
+    lines += [f"  damaged: {p}" for p in problems]
+    width = max((len(n) for n in topics), default=10)
+    for name, t in topics.items():
+        lines.append(f"  {name:<{width}}  {t['count']:8d}  {t['type'] or '?'}")
+    for key in ("pkm.source", "pkm.scenario", "pkm.shaper", "pkm.recovered_from"):
         if key in custom:
             text = str(custom[key])
             lines.append(f"  {key}: {text if len(text) < 200 else text[:197] + '...'}")
     print("\n".join(lines))
-    return 0
+    return status
