@@ -35,19 +35,17 @@ def run(args: argparse.Namespace) -> int:
     except BagError as exc:
         read_error = error_line(exc)
     intact = result.topic_counts()
-    if reader is not None:
-        topics = {name: {"type": info.type_name,
-                         "count": info.count if result.ok else intact.get(name, 0)}
-                  for name, info in reader.topics.items()}
-        custom = (reader.metadata or {}).get("custom_data") or {}
+    if reader is not None and result.ok:
+        topics = {name: {"type": info.type_name, "count": info.count} for name, info in reader.topics.items()}
         start, end = reader.start_ns, reader.end_ns
-        files = [str(f) for f in reader.files]
-    else:
+    else:   # what the byte-by-byte check read: the intact messages only
         types = result.topic_types()
-        topics = {name: {"type": types.get(name), "count": n} for name, n in intact.items()}
-        custom = (result.metadata or {}).get("custom_data") or {}
-        start = end = None
-        files = [str(f.path) for f in result.files]
+        names = list(types) + [n for n in intact if n not in types]
+        topics = {name: {"type": types.get(name), "count": intact.get(name, 0)} for name in names}
+        start, end = result.start_ns, result.end_ns
+    metadata = reader.metadata if reader is not None else result.metadata
+    custom = (metadata or {}).get("custom_data") or {}
+    files = [str(f) for f in reader.files] if reader is not None else [str(f.path) for f in result.files]
     messages = sum(t["count"] for t in topics.values())
     problems = result.problems()
     doc = {

@@ -37,13 +37,13 @@ def run(args: argparse.Namespace) -> int:
         return 0
     res = salvage(args.directory, args.out)
     got, lost = sum(res.recovered.values()), sum(res.lost.values())
-    approx = "" if res.lost_exact else " at least"
+    approx = "" if res.lost_exact else " known (more may have gone with the cut end)"
     doc = {"path": args.directory, "ok": False, "output": str(res.output), "recovered": res.recovered,
            "lost": res.lost, "lost_exact": res.lost_exact, "problems": res.check.problems()}
     if args.json:
         print(json.dumps(doc))
         return 0
-    lines = [f"{args.directory}: recovered {got} messages into {res.output},{approx} {lost} lost"]
+    lines = [f"{args.directory}: recovered {got} messages into {res.output}, {lost} lost{approx}"]
     lines += [f"  damaged: {p}" for p in res.check.problems()]
     names = list(res.recovered) + [t for t in res.lost if t not in res.recovered]
     width = max((len(n) for n in names), default=10)

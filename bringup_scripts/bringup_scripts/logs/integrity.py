@@ -99,6 +99,9 @@ class FileCheck:
     """Every intact message, in file order (only with ``keep_messages``)."""
     counts: dict[int, int] = field(default_factory=dict)
     """Intact messages per channel id."""
+    start_ns: int | None = None
+    end_ns: int | None = None
+    """Log-time range of the intact messages."""
 
     @property
     def damaged_chunks(self) -> list[ChunkCheck]:
@@ -144,6 +147,16 @@ class RecordingCheck:
                 name = ch.topic if ch else _metadata_topic(self.metadata, cid) or f"channel {cid}"
                 out[name] = out.get(name, 0) + n
         return out
+
+    @property
+    def start_ns(self) -> int | None:
+        times = [f.start_ns for f in self.files if f.start_ns is not None]
+        return min(times) if times else None
+
+    @property
+    def end_ns(self) -> int | None:
+        times = [f.end_ns for f in self.files if f.end_ns is not None]
+        return max(times) if times else None
 
     def topic_types(self) -> dict[str, str]:
         """Message type per topic, from the channel and schema records that survived."""
@@ -375,6 +388,9 @@ def _walk(data, size: int, fc: FileCheck, index_offsets: list[int], keep: bool) 
             fc.channels.setdefault(record.id, record)
         elif isinstance(record, Message):
             fc.counts[record.channel_id] = fc.counts.get(record.channel_id, 0) + 1
+            t = record.log_time
+            fc.start_ns = t if fc.start_ns is None or t < fc.start_ns else fc.start_ns
+            fc.end_ns = t if fc.end_ns is None or t > fc.end_ns else fc.end_ns
             if keep:
                 fc.messages.append(record)
 
