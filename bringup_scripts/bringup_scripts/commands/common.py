@@ -11,13 +11,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
 __all__ = ["error_line", "point", "control_rate", "positive", "number", "ros_namespace", "domain_id",
            "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "shaper_config", "emit",
-           "move_index", "add_recording_robot_args", "robot_or_none", "add_point_args", "process_main"]
+           "move_index", "add_recording_robot_args", "robot_or_none", "add_point_args", "process_main",
+           "add_budget_args", "check_budget", "cap_workers", "usable_cpus", "note", "DEFAULT_MAX_STEPS",
+           "MAX_STEPS_ENV", "STAGES"]
 
 
 def error_line(exc: BaseException) -> str:
@@ -236,6 +239,77 @@ def add_recording_robot_args(p: argparse.ArgumentParser) -> None:
 def robot_or_none(args: argparse.Namespace):
     """The robot named by --preset/--params, or None: the recording's own."""
     return load_robot(args) if (args.params or args.preset) else None
+
+
+# ----------------------------------------------------------------------------- budgets
+#: Integrator steps a command may run without --max-steps (or $PKM_MAX_STEPS): at 3-8 us per
+#: step on this machine's cores, 2e8 is 10-30 minutes of one core; the paper's table with the
+#: reference integrator is 3.5e7, the default robustness study 3.5e7.
+DEFAULT_MAX_STEPS = 200_000_000
+MAX_STEPS_ENV = "PKM_MAX_STEPS"
+#: Right-hand-side evaluations per step (the adaptive integrator's DOP853: 12).
+STAGES = {"ode3": 3, "rk4": 4, "adaptive": 12}
+
+
+def _steps_limit(text: str) -> int:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of steps") from None
+    if not (math.isfinite(v) and 1 <= v <= 1e18) or v != int(v):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number of steps >= 1")
+    return int(v)
+
+
+def add_budget_args(p: argparse.ArgumentParser) -> None:
+    """--max-steps N: the integrator-step budget (default $PKM_MAX_STEPS or 2e8)."""
+    p.add_argument("--max-steps", type=_steps_limit, default=None, metavar="N",
+                   help=f"refuse to start a run estimated at more than N integrator steps in all "
+                   f"(default ${MAX_STEPS_ENV} or {DEFAULT_MAX_STEPS:.0e})")
+
+
+def check_budget(args: argparse.Namespace, steps: float, detail: str) -> None:
+    """Raise ValueError (one line: the estimate and how to allow it) if ``steps`` is over the budget
+    of --max-steps, else $PKM_MAX_STEPS, else :data:`DEFAULT_MAX_STEPS`."""
+    limit, source = getattr(args, "max_steps", None), "--max-steps"
+    if limit is None:
+        env = os.environ.get(MAX_STEPS_ENV)
+        if env:
+            try:
+                limit, source = _steps_limit(env), f"${MAX_STEPS_ENV}"
+            except argparse.ArgumentTypeError as exc:
+                raise ValueError(f"{MAX_STEPS_ENV}={env}: {exc}") from None
+        else:
+            limit, source = DEFAULT_MAX_STEPS, "the default budget"
+    if steps > limit:
+        raise ValueError(f"about {steps:.2g} integrator steps ({detail}), over {source} of {limit:.2g}; "
+                         f"pass --max-steps N or set {MAX_STEPS_ENV}=N to run it anyway")
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask; os.cpu_count where there is none)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def note(args: argparse.Namespace, text: str) -> None:
+    """One line ``pkm COMMAND: note: ...`` on stderr (stdout stays the result, also with --json)."""
+    name = " ".join(x for x in (getattr(args, "command", None), getattr(args, "study", None)) if x)
+    print(f"pkm {name}: note: {text}" if name else f"note: {text}", file=sys.stderr)
+
+
+def cap_workers(args: argparse.Namespace, workers: int, option: str = "--workers") -> int:
+    """``workers`` if it is 1..the usable CPUs; more is capped there with a one-line note;
+    below 1 is a ValueError."""
+    if workers < 1:
+        raise ValueError(f"{option} {workers}: expected a number of processes >= 1")
+    cpus = usable_cpus()
+    if workers > cpus:
+        note(args, f"{option} {workers}: capped at {cpus}, the CPUs this process may use")
+        return cpus
+    return workers
 
 
 # ----------------------------------------------------------------------------- processes

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from bringup_scripts.commands.common import add_sim_args, emit, load_robot, point, positive, scenario_from, \
-    shaper_config
+from bringup_scripts.commands.common import STAGES, add_budget_args, add_sim_args, check_budget, emit, \
+    load_robot, point, positive, scenario_from, shaper_config
 
 NAME = "simulate"
 HELP = "simulate one move offline (unshaped or shaped)"
@@ -30,6 +30,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--plot", metavar="FILE.png", help="write a PNG of angles, path, torques, energy")
     p.add_argument("--record", metavar="DIR", help="also write the run as a rosbag2/MCAP recording")
+    add_budget_args(p)
+
+
+def estimate_steps(args: argparse.Namespace) -> tuple[float, str]:
+    """Integrator steps of the run (a shaped move also runs its unshaped baseline) and how."""
+    import math
+
+    runs = 1 if args.shaper == "none" else 2
+    per_run = math.ceil(args.duration / args.dt)
+    plural = "s" if runs > 1 else ""
+    return runs * per_run, (f"{runs} run{plural} x {args.duration:g} s / dt {args.dt:g} s; "
+                            f"{args.integrator}, {STAGES[args.integrator]} stages a step")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from pkm_msgs_py.robot import load_params_file
     from pkm_shaper.model_based import RefineSettings
 
+    check_budget(args, *estimate_steps(args))
     robot = load_robot(args)
     plant = load_params_file(args.plant_params) if args.plant_params else robot
     sc = scenario_from(args, args.start, args.goal)

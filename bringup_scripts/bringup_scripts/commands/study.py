@@ -10,7 +10,8 @@ import argparse
 import json
 from pathlib import Path
 
-from bringup_scripts.commands.common import add_robot_args, load_robot
+from bringup_scripts.commands.common import add_budget_args, add_robot_args, cap_workers, check_budget, \
+    load_robot
 
 NAME = "study"
 HELP = "the paper's studies: table, map, robustness, vs-trajectory"
@@ -41,7 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="integrate with the paper's ode3 at 1e-4 s instead of RK4 at 1e-3 s (the default "
         "here: < 1e-6 rad from it, PRE within 0.002 pp, about 6x faster)",
     )
-    t.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    t.add_argument("--workers", type=int, default=2, help="processes (default 2; at most the CPU count)")
+    add_budget_args(t)
     t.add_argument("--no-plots", action="store_true", help="skip the response plots")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -110,14 +112,17 @@ def run_table(args: argparse.Namespace) -> int:
         if f not in SHAPERS:
             raise ValueError(f"--families: {f!r} is not one of {', '.join(SHAPERS)}")
     settings = IntegratorSettings() if args.reference else STUDY_SETTINGS
+    profiles = tuple(args.profiles.split(","))
+    workers = cap_workers(args, args.workers)
+    check_budget(args, *table_estimate(len(moves), len(fams), len(profiles), settings.dt))
     doc = table(
         robot,
         Path(args.out),
         moves,
         fams,
-        profiles=tuple(args.profiles.split(",")),
+        profiles=profiles,
         settings=settings,
-        workers=max(1, args.workers),
+        workers=workers,
         plots=not args.no_plots,
     )
     if args.json:
@@ -133,6 +138,27 @@ def run_table(args: argparse.Namespace) -> int:
             + ("" if args.no_plots else ", response_*.png")
         )
     return 0
+
+
+#: Simulated seconds per run the estimates assume: a table run lasts max(6, 1.1 T_c + 2) s,
+#: a robustness run the longest shaper + 2 s; 10 s bounds both for the paper's moves.
+RUN_SECONDS = 10.0
+
+
+def table_estimate(moves: int, families: int, profiles: int, dt: float) -> tuple[float, str]:
+    """Integrator steps of the table study (an upper estimate) and how it is made."""
+    from bringup_scripts.analysis.table import LINEAR_DESIGNS
+    from pkm_shaper.planning import MODE_SETS
+
+    runs = moves * (families * len(MODE_SETS) * len(LINEAR_DESIGNS) * profiles + 2)
+    return runs * RUN_SECONDS / dt, f"{runs} runs x up to {RUN_SECONDS:g} s / dt {dt:g} s"
+
+
+def robustness_estimate(runs: int, families: int, dt: float) -> tuple[float, str]:
+    """Integrator steps of the robustness study's Monte Carlo (an upper estimate) and how."""
+    n = runs * (1 + families)
+    return n * RUN_SECONDS / dt, (f"{runs} samples x {1 + families} runs x up to {RUN_SECONDS:g} s "
+                                  f"/ dt {dt:g} s")
 
 
 def _grid_study(args: argparse.Namespace, study, lo: int, hi: int) -> dict | None:
@@ -193,7 +219,8 @@ def add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--move", default="B", choices=tuple(TRAJECTORIES), help="trajectory (default B)")
     parser.add_argument("--perturbation", type=float, default=0.1,
                         help="half-width p of the factor U(1-p, 1+p) on m1, m2, J1, J2, mp (default 0.1)")
-    parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    parser.add_argument("--workers", type=int, default=2, help="processes (default 2; at most the CPU count)")
+    add_budget_args(parser)
     parser.add_argument("--no-integrator-check", action="store_true",
                         help="skip the check of RK4 1 ms against ode3 0.1 ms")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -207,7 +234,12 @@ def robustness_study(args: argparse.Namespace, robot) -> int:
     from pkm_msgs_py.json_values import finite_or_none, json_default
     from pkm_shaper.shapers import SHAPERS
 
+    from bringup_scripts.analysis.robustness import FAST
+
     families = tuple(f.strip() for f in args.families.split(",") if f.strip())
+    workers = cap_workers(args, args.workers)
+    if 1 <= args.runs <= 1_000_000:   # outside, the study's own check names the bad value
+        check_budget(args, *robustness_estimate(args.runs, len(families), FAST.dt))
     bar = None
 
     def progress(done, total):
@@ -217,7 +249,7 @@ def robustness_study(args: argparse.Namespace, robot) -> int:
         bar.update(done - bar.n)
 
     doc = robustness(robot, args.out, n_runs=args.runs, seed=args.seed, families=families, move=args.move,
-                     perturbation=args.perturbation, progress=progress, workers=args.workers,
+                     perturbation=args.perturbation, progress=progress, workers=workers,
                      check_integrator=not args.no_integrator_check)
     if args.json:
         out = {k: v for k, v in doc.items() if k not in ("samples", "factors")}
