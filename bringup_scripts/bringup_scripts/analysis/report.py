@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from bringup_scripts.analysis.metrics import comparison_metrics, move_metrics
+from bringup_scripts.files import write_text_atomic
 from bringup_scripts.formatting import fmt
 from bringup_scripts.logs import BagError, BagReader
 from pkm_msgs_py.convert import stamp_ns, status_values
@@ -957,8 +958,8 @@ def write_report(
     if plots:
         title = f"{src.name}: move {idx} to ({run.goal[0]:.3g}, {run.goal[1]:.3g}) m, robot {rob.name}"
         doc["plots"] = [str(p) for p in _plots(rec, run, base_run, t_s, rob, out, title)]
-    (out / "report.json").write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
-    (out / "report.md").write_text(_markdown(doc))
+    write_text_atomic(out / "report.json", json.dumps(doc, indent=1, default=json_default) + "\n")
+    write_text_atomic(out / "report.md", _markdown(doc))
     doc["out"] = str(out)
     return doc
 

@@ -427,8 +427,9 @@ def _write_samples_csv(mc: dict, factors: np.ndarray, families, path: Path) -> N
     cols = ["sample", *PERTURBED, "f_ratio_low", "f_ratio_high"]
     for f in families:
         cols += [f"{f}_pre_pct", f"{f}_prv_pct", f"{f}_rv_m", f"{f}_rv_unshaped_m"]
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
+    from bringup_scripts.files import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
         for i, (s, fac) in enumerate(zip(mc["samples"], factors)):
@@ -437,13 +438,12 @@ def _write_samples_csv(mc: dict, factors: np.ndarray, families, path: Path) -> N
                 m = s["families"][f]
                 row += [m["pre_pct"], m["prv_pct"], f"{m['rv_m']:.17g}", f"{m['rv_unshaped_m']:.17g}"]
             w.writerow(row)
-    tmp.replace(path)
 
 
 def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    from bringup_scripts.files import write_text_atomic
+
+    write_text_atomic(path, text)
 
 
 def _check(families, move, n_runs, perturbation, workers):

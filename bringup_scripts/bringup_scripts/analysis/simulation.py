@@ -93,11 +93,11 @@ def write_trace(r: RunResult, path: str | Path, rate: float | None = None) -> Pa
         else:
             tq = np.arange(0.0, r.t[-1] + 1e-12, 1.0 / rate)
             cols = np.column_stack([tq] + [np.interp(tq, r.t, cols[:, k]) for k in range(1, cols.shape[1])])
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", newline="") as fh:
+    from bringup_scripts.files import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(TRACE_COLUMNS)
         for row in cols:
             w.writerow([f"{v:.17g}" for v in row])
-    tmp.replace(path)
     return path

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bringup_scripts.files import write_text_atomic
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.integrators import IntegratorSettings
 
@@ -138,7 +139,7 @@ def run_map(robot: RobotDescription, out_dir: Path, n: int = 200, quiet: bool = 
             ),
         }
     doc = {"grid": n, "wall_s": wall, "png": str(png), "npz": str(out_dir / "map.npz"), "lines": lines}
-    (out_dir / "map.json").write_text(json.dumps(doc, indent=1))
+    write_text_atomic(out_dir / "map.json", json.dumps(doc, indent=1))
     return doc
 
 
@@ -225,5 +226,5 @@ def run_geometry(
         "preset": here,
         "png": str(png),
     }
-    (out_dir / "geometry.json").write_text(json.dumps(doc, indent=1))
+    write_text_atomic(out_dir / "geometry.json", json.dumps(doc, indent=1))
     return doc

@@ -175,9 +175,11 @@ def run_table(
         "summary": summary,
         "rows": rows,
     }
-    (out_dir / "table.json").write_text(json.dumps(doc, indent=1))
+    from bringup_scripts.files import write_text_atomic
+
+    write_text_atomic(out_dir / "table.json", json.dumps(doc, indent=1))
     _write_csv(rows, out_dir / "table.csv")
-    (out_dir / "table.md").write_text(_markdown(doc))
+    write_text_atomic(out_dir / "table.md", _markdown(doc))
     if plots:
         doc["plots"] = [str(p) for p in _response_plots(robot, settings, moves, out_dir)]
     return doc
@@ -322,7 +324,9 @@ def _write_csv(rows, path):
         "energy_common_J",
         "error",
     ]
-    with open(path, "w", newline="") as fh:
+    from bringup_scripts.files import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
         for r in rows:

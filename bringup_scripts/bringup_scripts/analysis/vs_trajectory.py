@@ -318,10 +318,10 @@ def run_vs_trajectory(robot: RobotDescription, out_dir, moves=("A", "B", "C"), p
                      for mv, r in results.items()},
            "files": {"markdown": str(out_dir / "vs_trajectory.md"),
                      "json": str(out_dir / "vs_trajectory.json"), "png": pngs}}
+    from bringup_scripts.files import write_text_atomic
+
     for path, text in ((out_dir / "vs_trajectory.md", _markdown(doc)),
                        (out_dir / "vs_trajectory.json", json.dumps(finite_or_none(doc), indent=1))):
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        write_text_atomic(path, text)
     doc["results"] = results
     return doc
