@@ -16,7 +16,8 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-__all__ = ["error_line", "point", "control_rate", "positive", "number", "ros_namespace", "domain_id",
+__all__ = ["error_line", "point", "coordinate", "MAX_COORDINATE_M",
+           "control_rate", "positive", "number", "ros_namespace", "domain_id",
            "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "shaper_config", "emit",
            "move_index", "add_recording_robot_args", "robot_or_none", "add_point_args", "process_main",
            "add_budget_args", "check_budget", "cap_workers", "usable_cpus", "note", "DEFAULT_MAX_STEPS",
@@ -29,6 +30,11 @@ def error_line(exc: BaseException) -> str:
 
 
 # ----------------------------------------------------------------------------- argument types
+#: |x|, |y| above this (m) are not a point of any five-bar this package models: refused as
+#: arguments, before a kinematics formula squares them into an overflow.
+MAX_COORDINATE_M = 1000.0
+
+
 def point(text: str) -> tuple[float, float]:
     """Parse 'X,Y' (m)."""
     parts = text.replace(" ", "").split(",")
@@ -40,7 +46,19 @@ def point(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(f"{text!r} is not a point X,Y (two numbers in m)") from None
     if not (math.isfinite(x) and math.isfinite(y)):
         raise argparse.ArgumentTypeError(f"{text!r}: coordinates must be finite")
+    if max(abs(x), abs(y)) > MAX_COORDINATE_M:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: not a physical point (|x|, |y| <= {MAX_COORDINATE_M:g} m)")
     return (x, y)
+
+
+def coordinate(text: str) -> float:
+    """A finite coordinate in m, |v| <= MAX_COORDINATE_M."""
+    v = number(text)
+    if abs(v) > MAX_COORDINATE_M:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: not a physical coordinate (|v| <= {MAX_COORDINATE_M:g} m)")
+    return v
 
 
 def control_rate(text: str) -> float | None:
@@ -100,8 +118,8 @@ def domain_id(text: str) -> int:
 
 def add_point_args(p: argparse.ArgumentParser, what: str) -> None:
     """Positional X Y (m) of ``what``."""
-    p.add_argument("x", type=number, help=f"x of {what} (m)")
-    p.add_argument("y", type=number, help=f"y of {what} (m)")
+    p.add_argument("x", type=coordinate, help=f"x of {what} (m)")
+    p.add_argument("y", type=coordinate, help=f"y of {what} (m)")
 
 
 # ----------------------------------------------------------------------------- common options

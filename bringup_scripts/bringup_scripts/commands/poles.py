@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+import sys
+
 from bringup_scripts.commands.common import add_point_args, add_robot_args, emit, load_robot
 
 NAME = "poles"
@@ -31,15 +33,33 @@ def run(args: argparse.Namespace) -> int:
     from pkm_plant.singularity import measures
     from pkm_shaper.modal import modes_at_point
 
+    from pkm_plant.kinematics import inverse_kinematics
+
     robot = load_robot(args)
-    q, ms = modes_at_point(robot, (args.x, args.y), method=args.method)
+    q = inverse_kinematics(robot, (args.x, args.y))
     meas = measures(robot, q)
+    where = f"E = ({args.x:g}, {args.y:g}) m"
+    if meas.parallel < robot.min_parallel_sin:
+        warning = (f"{where} is at a parallel singularity: |sin(φ1-φ2)| = {meas.parallel:.3g} < margin "
+                   f"{robot.min_parallel_sin:g}; the linearised loop degenerates there, its poles are not "
+                   "meaningful")
+    else:
+        warning = None
+    try:
+        q, ms = modes_at_point(robot, (args.x, args.y), method=args.method)
+    except ValueError:
+        if warning is None:
+            raise
+        raise ValueError(f"{warning} (there it has no two oscillatory modes)") from None
+    if warning:
+        print(f"pkm poles: warning: {warning}", file=sys.stderr)
     doc = {
         "point": [args.x, args.y],
         "q": q.tolist(),
         "working_mode": list(robot.working_mode),
         "modes": [m.to_dict() for m in ms],
         "conditioning": meas.to_dict(),
+        "warning": warning,
     }
     text = [
         f"E = ({args.x:g}, {args.y:g}) m, working mode {robot.working_mode}, preset {robot.name}",
