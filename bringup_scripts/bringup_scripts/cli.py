@@ -13,6 +13,7 @@ with no argument), so that ``pkm --help`` imports no numerical or ROS library.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Sequence
 from types import ModuleType
@@ -54,12 +55,42 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return ap
 
 
+#: A value that starts with '-' and is a list of numbers ("-0.285,0.05", "-1e-3,0.6").
+_NEGATIVE_LIST = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*,")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--goal -0.285,0.05`` -> ``--goal=-0.285,0.05``: argparse takes a token that starts with
+    '-' and is not a plain negative number for an option, so a point with a negative x after
+    an option would be "expected one argument". Only a long option without '=' followed by a
+    negative number list is joined; everything after ``--`` is left alone."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--":
+            return out + list(argv[i:])
+        if (tok.startswith("--") and "=" not in tok and i + 1 < len(argv)
+                and _NEGATIVE_LIST.match(argv[i + 1])):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
+    argv = join_negative_values(sys.argv[1:] if argv is None else argv)
     ap = build_parser(argv[0] if argv and not argv[0].startswith("-") else "")
     args = ap.parse_args(argv)
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:   # the reader of stdout went away (`pkm info DIR | head`): not an error
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print(f"pkm {args.command}: interrupted", file=sys.stderr)
         return 130
