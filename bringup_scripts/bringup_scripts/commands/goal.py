@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
+import json
+import sys
 
-from bringup_scripts.commands.common import add_point_args, add_robot_args, domain_id, positive, ros_namespace
+from bringup_scripts.commands.common import add_point_args, add_robot_args, domain_id, error_line, positive, \
+    ros_namespace
 
 NAME = "goal"
 HELP = "send a goal to a running graph"
@@ -32,7 +37,69 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+class _ErrorFilter(io.TextIOBase):
+    """stderr while ``--json`` runs: lines ``pkm goal: ...`` (the failure) are kept for the JSON
+    object, the others (progress) pass through."""
+
+    def __init__(self, target) -> None:
+        self.target, self.kept, self._line = target, [], ""
+
+    def write(self, text: str) -> int:
+        self._line += text
+        while "\n" in self._line:
+            line, self._line = self._line.split("\n", 1)
+            if line.startswith("pkm goal:"):
+                self.kept.append(line.removeprefix("pkm goal:").strip())
+            else:
+                self.target.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        self.target.flush()
+
+    def fileno(self) -> int:   # faulthandler (rclpy's EventsExecutor) writes to the real stderr
+        return self.target.fileno()
+
+
+class _Captured(io.StringIO):
+    """stdout while ``--json`` runs: kept to be merged into one JSON object."""
+
+    def __init__(self, target) -> None:
+        super().__init__()
+        self.target = target
+
+    def fileno(self) -> int:
+        return self.target.fileno()
+
+
 def run(args: argparse.Namespace) -> int:
     from bringup_scripts.graph import cmd_goal
 
-    return cmd_goal(args)
+    if not args.json:
+        return cmd_goal(args)
+    # --json: whatever happens, stdout is one JSON object; a failure has an "error" field
+    out, err = _Captured(sys.stdout), _ErrorFilter(sys.stderr)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            rc = cmd_goal(args)
+    except (ValueError, OSError, RuntimeError) as exc:
+        rc, err.kept = 2, [*err.kept, error_line(exc)]
+    text = out.getvalue().strip()
+    if rc == 0:
+        print(text)
+        return 0
+    try:
+        doc = json.loads(text) if text else {}
+    except ValueError:
+        doc = {"output": text}
+    if not isinstance(doc, dict):
+        doc = {"answer": doc}
+    if "error" not in doc:
+        if err.kept:
+            doc["error"] = "; ".join(err.kept)
+        elif doc.get("reason"):
+            doc["error"] = f"rejected: {doc['reason']}: {doc.get('why', '')}".rstrip(": ")
+        else:
+            doc["error"] = f"failed (exit status {rc})"
+    print(json.dumps({"goal": [args.x, args.y], "ok": False, **doc}))
+    return rc
