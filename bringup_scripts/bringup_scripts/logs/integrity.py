@@ -479,6 +479,8 @@ def _walk(data, size: int, fc: FileCheck, index_offsets: list[int], keep: bool) 
                 if got != stored:
                     fc.problems.append(f"data section fails its CRC (0x{got:08x}, expected 0x{stored:08x})")
             in_summary = True
+            if fc.footer:   # the summary was read (and its CRC checked) by _read_summary
+                return
         elif opcode == Opcode.FOOTER:
             return
         elif opcode == 0 or (Opcode.DATA_END < opcode < 0x80):
