@@ -49,12 +49,17 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     sub.required = True
     for module in COMMANDS:
         p = sub.add_parser(module.NAME, help=module.HELP, **module.PARSER)
+        # argparse takes '-1e-3' (a negative number with an exponent) for an option; no pkm option
+        # looks like a number, so every negative number is a value (`pkm poles 0.5 -1e-3`)
+        p._negative_number_matcher = _NEGATIVE_NUMBER
         if command is None or command == module.NAME:
             module.add_arguments(p)
         p.set_defaults(func=module.run)
     return ap
 
 
+#: A negative number, also with an exponent.
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
 #: A value that starts with '-' and is a list of numbers ("-0.285,0.05", "-1e-3,0.6").
 _NEGATIVE_LIST = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*,")
 
