@@ -448,7 +448,8 @@ def cmd_goal(args) -> int:
                       "end of the move (done or failed)")
         failed = gc.answer(stamp, "failed")
         if failed is not None:            # E never held the goal band, or the robot changed modes
-            emit(args, {"state": "failed", **failed},
+            emit(args, {**failed, "state": "failed",
+                        "error": f"failed: {failed.get('reason')}: {failed.get('why', '')}"},
                  f"goal ({args.x:g}, {args.y:g}) failed: {failed.get('reason')}: {failed.get('why', '')}")
             return 1
         h = 1.0 / float((gc.shaper or {}).get("control_rate", 1000.0))

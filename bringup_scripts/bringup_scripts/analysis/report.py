@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from bringup_scripts.analysis.metrics import comparison_metrics, move_metrics
+from bringup_scripts.files import write_text_atomic
 from bringup_scripts.formatting import fmt
 from bringup_scripts.logs import BagError, BagReader
 from pkm_msgs_py.convert import stamp_ns, status_values
@@ -68,12 +69,23 @@ class ReportError(ValueError):
 
 # ----------------------------------------------------------------------------- reading
 def open_bag(path) -> BagReader:
-    """A BagReader of a complete recording; BagError (one line) for a missing, corrupt or cut file."""
+    """A BagReader of a complete, intact recording; BagError (one line, pointing to ``pkm
+    recover``) for a missing, damaged (a chunk's CRC fails) or cut file.
+
+    Every chunk's CRC is checked first (logs.integrity.check), so a report is never made of a
+    recording with damaged bytes, and a damaged one is refused before any of it is decoded.
+    """
+    from bringup_scripts.logs.integrity import check, damage_line
+
+    result = check(path)
+    if result.damaged:
+        raise BagError(damage_line(result, path))
     reader = BagReader(path)
-    if reader.truncated:
+    if reader.truncated or result.truncated:
         why = (reader.warning or "no footer").splitlines()[0]
         raise BagError(
-            f"{path}: the recording is truncated ({why}); `pkm recover {path}` re-indexes the complete part"
+            f"{path}: the recording is truncated ({why}); `pkm recover {path}` salvages the complete "
+            "part into a new recording"
         )
     return reader
 
@@ -946,8 +958,8 @@ def write_report(
     if plots:
         title = f"{src.name}: move {idx} to ({run.goal[0]:.3g}, {run.goal[1]:.3g}) m, robot {rob.name}"
         doc["plots"] = [str(p) for p in _plots(rec, run, base_run, t_s, rob, out, title)]
-    (out / "report.json").write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
-    (out / "report.md").write_text(_markdown(doc))
+    write_text_atomic(out / "report.json", json.dumps(doc, indent=1, default=json_default) + "\n")
+    write_text_atomic(out / "report.md", _markdown(doc))
     doc["out"] = str(out)
     return doc
 
