@@ -27,7 +27,7 @@ from pkm_msgs_py.robot import load_preset
 from pkm_shaper.planning import ShaperConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rosutil import (H, PRESET, Graph, GraphProbe, last_step, start_graph, step,  # noqa: E402
+from rosutil import (H, PRESET, Graph, GraphProbe, answers, last_step, start_graph, step,  # noqa: E402
                      wait_for)
 
 pytestmark = pytest.mark.ros
@@ -169,3 +169,50 @@ def test_plant_that_diverges_stops_itself_with_the_reason(tmp_path):
         assert "stopped" in err.message and ("diverged" in err.message or "loop closure" in err.message)
         assert plant.alive()
         assert plant.stop(signal.SIGINT) == 0
+
+
+@pytest.mark.parametrize("at_s", [0.2, 0.4, 0.8])
+def test_realtime_controller_outage_mid_move_safe_stop_then_the_next_goal_ends_on_it(tmp_path, at_s):
+    """Realtime, the controller stopped (SIGSTOP) for 3 s during a move: the plant brakes the
+    joints (plant/status WARN, safe stop) instead of letting the mechanism coast; after SIGCONT
+    the next goal either ends with E on it (done) or, if the robot left its assembly mode, the
+    fault is on the statuses and the goal is refused."""
+    import signal
+    import time
+
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from pkm_plant.kinematics import end_effector
+    robot = load_preset("paper")
+    with Graph(tmp_path) as g, GraphProbe(g) as pr:
+        plant_status = pr.record(tp.PLANT_STATUS, DiagnosticStatus, tp.LATCHED_QOS)
+        rt = ["-p", "plant.mode:=realtime"]
+        procs = start_graph(g, plant=rt, controller=rt, shaper=rt)
+        pr.wait_running()
+        wait_for(lambda: "joint_states received" in procs["controller"].log(), 30, what="the closed loop")
+        pr.answer(pr.send_goal(0.7, 1.15), "started")
+        time.sleep(at_s)
+        procs["controller"].send(signal.SIGSTOP)
+        try:
+            wait_for(lambda: any(cv.status_values(m).get("safe_stop") == "brake"
+                                 for _, m in list(plant_status)), 10, what="the safe stop on plant/status")
+            levels = {m.level for _, m in list(plant_status)}
+            time.sleep(2.5)
+        finally:
+            procs["controller"].send(signal.SIGCONT)
+        assert bytes([1]) in levels or 1 in levels, levels                  # WARN while braking
+        time.sleep(1.0)
+        stamp = pr.send_goal(0.6, 1.15)
+        a = pr.reply(stamp)
+        if a["state"] == "accepted":
+            end = wait_for(lambda: next((x for x in answers(pr.status) if x.get("goal_stamp_ns") == stamp
+                                         and x.get("state") in ("done", "failed")), None), 30,
+                           what="done or failed")
+            x_last = np.array(list(pr.states)[-1][1].position)
+            if end["state"] == "done":
+                assert np.linalg.norm(end_effector(robot, x_last) - (0.6, 1.15)) < 5e-3
+            else:
+                assert end["reason"] in ("mode", "not_settled")
+        else:
+            assert a["reason"] in ("assembly_mode", "working_mode"), a
+        assert all(p.alive() for p in procs.values())

@@ -23,6 +23,7 @@ from pkm_msgs_py import markers as mk
 from pkm_msgs_py import protocol as pr
 from pkm_msgs_py import topics as tp
 from pkm_plant import integrators as itg
+from pkm_plant.health import Health, modes_of, safe_stop_control
 from pkm_plant.plant_params import parameters
 from pkm_plant.plant import Plant, PlantFault
 from pkm_plant.singularity import check_configuration
@@ -55,7 +56,9 @@ class PlantNode(Node):
         self.lock = pr.Lockstep(p["plant.lockstep_timeout"], recorder_timeout=p["plant.recorder_timeout"])
         self.clock, self.latency = pr.TickClock(self.h), pr.LatencyLog()
         self.k, self.tau, self.fault, self.msg, self.n_events, self.skipped = 0, np.zeros(2), None, None, 0, 0
-        self.tau_cmd, self.cmd_at, self.zeroed = np.zeros(2), None, True
+        self.tau_cmd, self.cmd_at, self.last_tick = np.zeros(2), None, None
+        self.on_timeout, self.brake = p["plant.on_timeout"], p["plant.brake_damping"]
+        self.health = Health(modes_of(x0[:4]), self.cmd_timeout)
         self.window, self.drop_log = (time.monotonic(), 0), cv.DropLog(self.get_logger())
         pub = self.create_publisher
         self.pub_state = pub(JointState, tp.JOINT_STATES, tp.STREAM_QOS)
@@ -81,8 +84,8 @@ class PlantNode(Node):
         self.get_logger().info(f"{self.mode} at {1 / self.h:g} Hz, E at rest at {at}, {settings.method} "
                                f"dt={settings.dt:g} s")
 
-    def step(self, tau) -> bool:
-        c = itg.make_control(tau=(tau[0], tau[1]), tau_max=self.robot.tau_max)
+    def step(self, tau, c=None) -> bool:
+        c = itg.make_control(tau=(tau[0], tau[1]), tau_max=self.robot.tau_max) if c is None else c
         try:
             self.plant.advance((self.k + 1) * self.h, c)   # t_{k+1} = (k+1) h exactly, as the runner
         except PlantFault as exc:
@@ -93,7 +96,16 @@ class PlantNode(Node):
             self.publish_diagnostics()
             return False
         self.k += 1
+        if tau is None:                       # a safe stop: the torques it applies now
+            tau = np.asarray(itg.torques(self.k * self.h, self.plant.x, c)[:2])
         self.tau = np.clip(tau, -np.asarray(self.robot.tau_max), self.robot.tau_max)
+        if self.health.state(self.plant.x[:4], self.k * self.h):
+            if self.health.mode_fault:
+                self.get_logger().error(f"{self.health.mode_fault}: the robot is not where the model "
+                                        "thinks; goals are refused until it is back (docs/faults.md)")
+            else:
+                self.get_logger().info("back in the configured assembly and working modes")
+            self.publish_diagnostics()
         for ev in self.plant.events[self.n_events:]:
             self.get_logger().warn(f"singularity crossing ({ev.kind}) at t = {ev.time:.6f} s, "
                                    f"measure before {ev.value_before:.3g}")
@@ -168,17 +180,22 @@ class PlantNode(Node):
         now = time.monotonic()
         due = self.clock.due(now, self.k)
         fresh = self.cmd_at is not None and now - self.cmd_at <= self.cmd_timeout
-        if fresh and self.zeroed:
-            self.get_logger().info("effort_command received: applying it")
-        elif not fresh and not self.zeroed:
-            self.get_logger().warn(f"no effort_command for {self.cmd_timeout:g} s: torques zeroed")
-        self.zeroed = not fresh
+        self.health.tick(0.0 if self.last_tick is None else now - self.last_tick, due, now)
+        self.last_tick = now
+        line = self.health.command(fresh, self.on_timeout, now - self.cmd_at) if self.cmd_at else None
+        if line:
+            if fresh:
+                self.get_logger().info(line)
+            else:
+                self.get_logger().warn(line)
+            self.publish_diagnostics()
         if fresh and self.clock.closed(now):
             self.latency.latency = pr.Percentiles()
-        tau = self.tau_cmd if fresh else np.zeros(2)
         self.skipped += max(due - 1, 0)            # states integrated but never published
         for _ in range(due):
-            if not self.step(tau):
+            stop = None if fresh or self.cmd_at is None else \
+                safe_stop_control(self.on_timeout, self.plant.x, self.tau_cmd, self.brake, self.robot.tau_max)
+            if not self.step(self.tau_cmd if stop is None else None, stop):
                 return
         if due or self.k == 0:
             self.publish_state()
@@ -198,7 +215,11 @@ class PlantNode(Node):
                   "jitter_us_p99": jit["p99"], "jitter_us_max": jit["max"],
                   "singularity_events": len(self.plant.events), "dropped": self.drop_log.total,
                   "fault": self.fault or ""}
-        level, text = (cv.ERROR, f"stopped: {self.fault}") if self.fault else (cv.OK, "running")
+        self.health.close_window(now)
+        level, text, health = self.health.level(now)
+        values.update(health)
+        if self.fault:
+            level, text = cv.ERROR, f"stopped: {self.fault}"
         st = cv.status_msg(self.get_fully_qualified_name(), level, text, values, "pkm_plant")
         self.pub_status.publish(st)
         self.pub_diag.publish(cv.diagnostics(self.get_clock().now().to_msg(), st))

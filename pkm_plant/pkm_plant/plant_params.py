@@ -13,8 +13,13 @@ def parameters(robot):
             P("plant.dt", 1e-4, "integrator step (s)", (1e-7, 0.05)),
             P("plant.lockstep_timeout", 1.0, "re-publish a state unanswered for this long (s)",
               (0.01, 60.0)),
-            P("plant.command_timeout", 0.1, "realtime: zero the torques after this long without "
-              "an effort_command (s)", (0.001, 60.0)),
+            P("plant.command_timeout", 0.1, "realtime: the safe stop (plant.on_timeout) after this "
+              "long without an effort_command (s)", (0.001, 60.0)),
+            P("plant.on_timeout", "brake", "realtime: safe stop after command_timeout without an "
+              "effort_command: brake (damping), zero (torque) or hold (the last command)",
+              choices=("brake", "zero", "hold")),
+            P("plant.brake_damping", 2.0, "realtime: damping of the safe-stop brake on each actuated "
+              "joint (N m s/rad)", (0.0, 1e4)),
             P("plant.recorder_timeout", 5.0, "lockstep: step on without a recorder that has not "
               "acknowledged for this long (s)", (0.01, 600.0)),
             P("plant.publish_every", 10, "end_effector, constraint_forces, /clock every N steps",
