@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from bringup_scripts.processes import die_with_parent
+
 from bringup_scripts.commands.common import emit, load_robot
 from bringup_scripts.formatting import fmt
 
@@ -74,7 +76,44 @@ def _overrides(args) -> dict:
 def _params_file(args) -> Path:
     from pkm_msgs_py.robot import preset_path
     load_robot(args)                          # a bad file fails here, naming the key
-    return Path(args.params) if args.params else preset_path(args.preset)
+    path = Path(args.params) if args.params else preset_path(args.preset)
+    unknown = unknown_parameters(path)
+    if unknown:
+        raise ValueError(f"{path}: {unknown[0]}: not a parameter of any node (unknown: {', '.join(unknown)})")
+    return path
+
+
+def known_parameters(robot=None) -> set[str]:
+    """Every parameter name a node of the graph declares (the robot's and each node's own)."""
+    from pkm_controller.controller_node import PARAMETERS
+    from pkm_msgs_py import convert as cv
+    from pkm_msgs_py.robot import load_preset
+    from pkm_plant.plant_params import parameters as plant_parameters
+    from pkm_shaper.shaper_node import parameters as shaper_parameters
+    robot = robot or load_preset("paper")
+    specs = (*cv.ROBOT_PARAMS, *PARAMETERS, *plant_parameters(robot), *shaper_parameters(robot))
+    return {s.name for s in specs} | {"use_sim_time"}
+
+
+def unknown_parameters(params_file) -> list[str]:
+    """Keys of a params file that no node of the graph declares (what the nodes would refuse),
+    in the sections the graph reads (robot, control, limits, graph, plant, controller, shaper)."""
+    from pkm_msgs_py.topics import SHARED_SECTIONS
+    doc = yaml.safe_load(Path(params_file).read_text()) or {}
+    keys: set[str] = set()
+    for section in doc.values() if isinstance(doc, dict) else ():
+        params = (section or {}).get("ros__parameters", {}) if isinstance(section, dict) else {}
+
+        def walk(prefix, value):
+            if isinstance(value, dict):
+                for k, v in value.items():
+                    walk(f"{prefix}.{k}" if prefix else str(k), v)
+            else:
+                keys.add(prefix)
+        walk("", params)
+    ours = SHARED_SECTIONS + ("plant", "controller", "shaper")
+    known = known_parameters()
+    return sorted(k for k in keys if k.split(".", 1)[0] in ours and k not in known)
 
 
 # ----------------------------------------------------------------------------- composition
@@ -159,11 +198,6 @@ class _Monitor:
 
 
 # ----------------------------------------------------------------------------- pkm up
-def _die_with_parent():                       # in the child, between fork and exec
-    import ctypes
-    ctypes.CDLL(None).prctl(1, signal.SIGTERM)    # PR_SET_PDEATHSIG
-
-
 def _stop_children(children: dict) -> dict:
     for p in children.values():
         if p.poll() is None:
@@ -185,6 +219,11 @@ def cmd_up(args) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     from pkm_msgs_py import topics as tp
+    if args.record and Path(args.record).exists() and (not Path(args.record).is_dir()
+                                                       or any(Path(args.record).iterdir())):
+        print(f"pkm up: --record {args.record}: exists and is not empty; refusing to overwrite it "
+              "(nothing was started)", file=sys.stderr)
+        return 2
     ros_args = ros_arguments(_params_file(args), args.namespace, _overrides(args))
     plant_args = ros_args
     if args.plant_params:
@@ -217,7 +256,7 @@ def cmd_up(args) -> int:
             argv = [sys.executable, "-m", mod, "--executor", args.executor,
                     *(plant_args if name == "plant" else ros_args)]
             children[name] = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, start_new_session=True,
-                                              preexec_fn=_die_with_parent)
+                                              preexec_fn=die_with_parent)
             print(f"[pkm up] started {name} (pid {children[name].pid})", flush=True)
         from rclpy.context import Context
         ctx, nodes = Context(), []

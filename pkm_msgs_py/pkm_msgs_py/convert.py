@@ -252,6 +252,22 @@ class ParamSpec:
             raise ParameterError(f"{self.name} = {value!r}: expected one of {', '.join(self.choices)}")
 
 
+def _integers_as_floats(node, spec: ParamSpec) -> None:
+    """A params file's ``m1: 1`` or ``base1: [1, 0]`` for a parameter declared as a float
+    (list): take it as that float, as a user means it (rclpy would refuse the type)."""
+    from rclpy.parameter import Parameter
+    given = node._parameter_overrides.get(spec.name)
+    if given is None or isinstance(spec.default, bool):
+        return
+    if isinstance(spec.default, float) and given.type_ == Parameter.Type.INTEGER:
+        node._parameter_overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE,
+                                                         float(given.value))
+    elif (given.type_ == Parameter.Type.INTEGER_ARRAY and isinstance(spec.default, (list, tuple))
+          and spec.default and all(isinstance(v, float) for v in spec.default)):
+        node._parameter_overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE_ARRAY,
+                                                         [float(v) for v in given.value])
+
+
 def declare_parameters(node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
     """Declare each spec on ``node``; their values (params file or default) by name.
 
@@ -261,6 +277,7 @@ def declare_parameters(node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
                                   ParameterException)
     out: dict[str, Any] = {}
     for s in specs:
+        _integers_as_floats(node, s)
         try:
             value = node.declare_parameter(s.name, s.default, s.descriptor()).value
         except InvalidParameterValueException:

@@ -28,6 +28,8 @@ acknowledgement of the last step it holds, the lockstep plant's back-pressure (d
 
 from __future__ import annotations
 
+import sys
+
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 __all__ = ["JOINT_NAMES", "ACTUATED_JOINTS", "WORLD_FRAME", "DEFAULT_NAMESPACE", "GOAL",
@@ -194,14 +196,32 @@ def run_node(node_class, name: str, args=None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     from pkm_msgs_py.errors import ParameterError
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    bad = params_file_problem(sys.argv if args is None else args)
+    if bad:
+        print(f"[FATAL] [{name}]: {bad}", file=sys.stderr, flush=True)
+        return 2
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001  (rclpy's RCLError: a params file it cannot read)
+        text = str(exc).split(", at /", 1)[0].replace("failed to initialize rcl: ", "")
+        print(f"[FATAL] [{name}]: {text}", file=sys.stderr, flush=True)
+        return 2
     stop_on_signals()
     try:
         node = node_class()
+        unknown = undeclared_parameters(node, name)
+        if unknown:
+            node.destroy_node()
+            raise ParameterError(f"{unknown[0]}: not a parameter of the {name} node (nor of the robot); "
+                                 f"unknown: {', '.join(unknown)}")
     except ParameterError as exc:
         rclpy.logging.get_logger(name).fatal(f"bad parameter {exc}")
         rclpy.try_shutdown()
         return 2
+    except KeyboardInterrupt:              # Ctrl-C while the node starts: one line, no traceback
+        print(f"[{name}] interrupted while starting", file=sys.stderr, flush=True)
+        rclpy.try_shutdown()
+        return 130
     executor = executor_from_args(args)
     try:
         executor.add_node(node)
@@ -212,6 +232,42 @@ def run_node(node_class, name: str, args=None) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def params_file_problem(argv) -> str | None:
+    """What is wrong with a ``--params-file`` of these arguments (missing, not YAML, not a
+    mapping), in one line; None when each one reads. Checked before rclpy sees them."""
+    import yaml
+    for i, a in enumerate(argv):
+        if a != "--params-file" or i + 1 >= len(argv):
+            continue
+        path = argv[i + 1]
+        try:
+            with open(path) as fh:
+                doc = yaml.safe_load(fh)
+        except OSError as exc:
+            return f"--params-file {path}: {exc.strerror or exc}"
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            where = f" (line {mark.line + 1})" if mark is not None else ""
+            return f"--params-file {path}: not YAML{where}: {getattr(exc, 'problem', None) or exc}"
+        if not isinstance(doc, dict):
+            return (f"--params-file {path}: expected a mapping of node names to ros__parameters, "
+                    f"got a {type(doc).__name__}")
+    return None
+
+
+# Sections every node reads (the robot description, the graph's rate); a node also owns its own.
+SHARED_SECTIONS = ("robot", "control", "limits", "graph")
+
+
+def undeclared_parameters(node, own_section: str) -> list[str]:
+    """Parameters given to ``node`` (params file, -p) in a shared section or its own section
+    that it does not declare: misspelt or unknown keys, which would otherwise be ignored.
+    Other nodes' sections are theirs to check (one params file feeds every node)."""
+    sections = SHARED_SECTIONS + (own_section,)
+    return sorted(k for k in node._parameter_overrides
+                  if k.split(".", 1)[0] in sections and not node.has_parameter(k))
 
 
 def set_realtime_priority(prio: int, logger) -> bool:

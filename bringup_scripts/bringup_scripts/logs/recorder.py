@@ -485,7 +485,9 @@ def start_recorder(
         argv.append("--all")
     if compression:
         argv += ["--compression", compression]
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
+    from bringup_scripts.processes import die_with_parent
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+                            preexec_fn=die_with_parent)     # SIGTERM (closes the file) if we die
     line: list[str] = []
     reader = threading.Thread(target=lambda: line.append(proc.stdout.readline()), daemon=True)
     reader.start()
