@@ -61,7 +61,8 @@ def test_an_integer_where_a_float_is_declared_is_taken_as_the_float(tmp_path):
     p = _yaml(tmp_path, "p.yaml", "/**:\n  ros__parameters:\n    robot: {m1: 1, base1: [1, 0]}\n")
     env = ros_env(new_domain())
     argv = [sys.executable, "-m", NODES["controller"], "--ros-args", "--params-file", str(p)]
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            cwd=ROOT)
     try:
         line = wait_for(lambda: proc.poll() is not None or proc.stdout.readline(), 60, what="the node's log")
         assert proc.poll() is None, line
