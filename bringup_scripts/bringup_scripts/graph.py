@@ -367,10 +367,11 @@ class _GoalClient:
 
     def close(self):
         """Before leaving, let every goal subscriber discovery shows (a recorder, a bridge) get the
-        goal: our transient-local history goes with the node. Bounded: at most 2.5 s."""
+        goal: our transient-local history goes with the node. Bounded: at most 5.5 s (a loaded
+        machine can take seconds to discover a late subscriber)."""
         if getattr(self, "sent", False):
             from rclpy.duration import Duration
-            end = time.monotonic() + 2.0
+            end = time.monotonic() + 5.0
             topic = self.pub.topic_name
             while (self.pub.get_subscription_count() < len(self.node.get_subscriptions_info_by_topic(topic))
                    and time.monotonic() < end and not self.tp._stop_requested):

@@ -174,7 +174,7 @@ def recorder_node(
         Lockstep back-pressure: every 10 joint_states and every 0.1 s the recorder publishes on
         ``recorder/ack`` the last stamp it holds on every stream topic of the control loop
         (joint_states, reference, effort_command, among those with a matched publisher), and
-        whether joint_states has matched; the lockstep plant runs at most
+        whether all three have matched; the lockstep plant runs at most
         ``protocol.RECORDER_WINDOW`` steps ahead of it. Losses: the gaps in each stream's stamp
         sequence, in custom_data ``pkm.losses`` (every second and at
         the end).
@@ -246,7 +246,9 @@ def recorder_node(
                 return
             held = [self.last.get(t) for t in self.matched]
             step_ns = None if not held or None in held else min(held)
-            ready = self.js_topic in self.matched
+            # ready once every control-loop topic it records has a matched publisher: a topic
+            # matched late (a shaper started last) would otherwise lose its first steps
+            ready = all(t in self.matched for t in self.loop_topics if t in self.wanted)
             value = tp.ack_value(step_ns, ready)
             self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value=value))
 
