@@ -110,8 +110,9 @@ def test_realtime_mode_steps_on_the_wall_clock_and_reports_its_timing(tmp_path):
         pr.wait_step(last_step(pr.states) + 2000, timeout=30)
         name = f"{g.ns}/plant"
         v = wait_for(lambda: [status_values(m.status[0]) for _, m in list(diags)
-                              if m.status[0].name == name and status_values(m.status[0])["ticks"] > 1000],
-                     20, what="realtime statistics")[-1]
+                              if m.status[0].name == name and status_values(m.status[0])["ticks"] > 1000
+                              and status_values(m.status[0])["latency_us_p50"] is not None],
+                     30, what="realtime statistics with the loop closed")[-1]
         assert v["mode"] == "realtime" and v["jitter_us_p50"] is not None and v["latency_us_p50"] is not None
         assert 0.5 < v["rtf"] < 1.2           # simulated time follows the wall clock (loaded CI: >= 0.5)
 

@@ -89,6 +89,7 @@ def test_realtime_controller_killed_plant_zeroes_the_torques_and_says_so(tmp_pat
         wait_for(lambda: "joint_states received" in procs["controller"].log(), 20, what="the closed loop")
         stamp = pr.send_goal(0.7, 1.15)
         pr.answer(stamp, "started")
+        wait_for(lambda: np.abs(pr.states[-1][1].effort).max() > 0, 30, what="the loop closed (torques)")
         pr.wait_step(last_step(pr.states) + 100)
         procs["controller"].popen.kill()
         procs["controller"].wait(5)
@@ -192,6 +193,7 @@ def test_realtime_controller_outage_mid_move_safe_stop_then_the_next_goal_ends_o
         pr.wait_running()
         wait_for(lambda: "joint_states received" in procs["controller"].log(), 30, what="the closed loop")
         pr.answer(pr.send_goal(0.7, 1.15), "started")
+        wait_for(lambda: np.abs(pr.states[-1][1].effort).max() > 0, 30, what="the loop closed (torques)")
         time.sleep(at_s)
         procs["controller"].send(signal.SIGSTOP)
         try:

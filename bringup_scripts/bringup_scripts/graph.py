@@ -371,9 +371,12 @@ class _GoalClient:
         machine can take seconds to discover a late subscriber)."""
         if getattr(self, "sent", False):
             from rclpy.duration import Duration
-            end = time.monotonic() + 5.0
+            now = time.monotonic()
+            end, settle = now + 5.0, now + 1.0     # 1 s for subscribers discovery has not shown yet
             topic = self.pub.topic_name
-            while (self.pub.get_subscription_count() < len(self.node.get_subscriptions_info_by_topic(topic))
+            while ((time.monotonic() < settle
+                    or self.pub.get_subscription_count()
+                    < len(self.node.get_subscriptions_info_by_topic(topic)))
                    and time.monotonic() < end and not self.tp._stop_requested):
                 self.ex.spin_once(timeout_sec=0.05)
             self.pub.wait_for_all_acked(Duration(seconds=max(end - time.monotonic(), 0.0) + 0.5))

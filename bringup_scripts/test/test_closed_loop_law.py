@@ -2,12 +2,12 @@
 
 The plant (pkm_plant.integrators) evaluates a position-servo actuator at every stage for
 the continuous control timing; the controller (pkm_controller.pd) owns the PD law of the
-sampled timing. Neither package imports the other, so this test, in the composition root,
-holds them together: the same torque and saturation flag, bit for bit, on random inputs,
-alone and through the integrator's torque function with a reference moving in time.
+sampled timing. Neither package imports the other: both take the formula from
+pkm_msgs_py.control_law. This test, in the composition root, checks that the integrator's
+torque function composes it as the controller does (reference moving in time, feed-forward),
+bit for bit on random inputs.
 """
 
-import math
 
 import numpy as np
 
@@ -15,14 +15,8 @@ from pkm_controller.pd import pd_torque
 from pkm_plant import integrators as itg
 
 
-def test_servo_actuator_is_the_pd_law_bit_for_bit():
-    rng = np.random.default_rng(3)
-    for _ in range(2000):
-        kp, kd = rng.uniform(0, 200), rng.uniform(0, 10)
-        tau_max = float(rng.choice([rng.uniform(0.05, 30), math.inf]))
-        args = (kp, kd, tau_max, *rng.normal(0, 2, 4))
-        assert itg.servo_torque(*args) == pd_torque(*args)
-        assert itg.servo_torque.py_func(*args) == pd_torque.py_func(*args)
+def test_controller_and_actuator_take_the_one_law():
+    assert itg.servo_torque is pd_torque
 
 
 def test_integrator_torques_in_pd_mode_are_the_pd_law_about_the_moving_reference():

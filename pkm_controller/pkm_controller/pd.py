@@ -5,8 +5,9 @@
 :func:`pd_torque` is the controller's law: the controller node and the sampled offline
 loop call it through :class:`PDController`. The plant's integrator evaluates the same law
 at every stage for the *continuous* control timing (the paper's Simulink setting) as its
-position-servo actuator (``pkm_plant.integrators.servo_torque``: the plant does not import
-the controller); a test checks the two give the same torque to the last bit.
+position-servo actuator (``pkm_plant.integrators.servo_torque``): one formula,
+``pkm_msgs_py.control_law.saturated_pd``, which both packages import (neither imports the
+other).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pkm_msgs_py.jit import njit
+from pkm_msgs_py.control_law import saturated_pd
 
 __all__ = ["pd_torque", "PDController", "PDGains", "ControllerError"]
 
@@ -24,15 +25,8 @@ class ControllerError(ValueError):
     """Bad gains, limits or inputs to the PD law; the message names the value."""
 
 
-@njit
-def pd_torque(kp, kd, tau_max, ref, ref_dot, theta, theta_dot):
-    """Saturated PD torque of one joint (N m); returns (tau, saturated)."""
-    tau = kp * (ref - theta) + kd * (ref_dot - theta_dot)
-    if tau > tau_max:
-        return tau_max, True
-    if tau < -tau_max:
-        return -tau_max, True
-    return tau, False
+# The law itself: pkm_msgs_py.control_law (the plant's servo actuator evaluates the same one).
+pd_torque = saturated_pd
 
 
 @dataclass(frozen=True)

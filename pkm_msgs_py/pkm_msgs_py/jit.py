@@ -21,7 +21,7 @@ __all__ = ["njit", "CACHE_DIR", "KERNEL_MODULES"]
 
 # Every module with @njit(cache=True) functions (their sources form the cache key).
 KERNEL_MODULES = ("pkm_plant.dynamics", "pkm_plant.integrators", "pkm_controller.pd", "pkm_shaper.modal",
-                  "pkm_shaper.prediction",
+                  "pkm_shaper.prediction", "pkm_msgs_py.control_law",
                   "bringup_scripts.runner", "pkm_msgs_py.jit")
 
 

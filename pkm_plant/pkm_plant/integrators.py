@@ -18,8 +18,8 @@ separate settings vector (``SET_*``, :meth:`IntegratorSettings.vector`):
   r(t) = r0 + v (t - t_r) (the continuous control timing of the paper's Simulink model).
   Like a physics engine's position actuator (MuJoCo's ``<position kp kv>``), it is part of
   the simulated plant, with gains the caller composes from the controller's
-  (``pkm_controller.pd.PDGains``); the plant does not import the controller. A test checks
-  that it gives :func:`pkm_controller.pd.pd_torque` to the last bit.
+  (``pkm_controller.pd.PDGains``); the plant does not import the controller: both take the
+  law from ``pkm_msgs_py.control_law``.
 
 Singularity crossings (sign changes of sin(phi1 - phi2) and sin(theta_j - phi_j)) are
 detected step by step and reported with their time; they are not fatal. The kernel stops
@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from pkm_msgs_py.jit import njit
 
+from pkm_msgs_py.control_law import saturated_pd
 from pkm_plant.dynamics import accel, constraint, project
 
 __all__ = ["IntegratorSettings", "IntegratorError", "make_control", "integrate_kernel", "rhs",
@@ -118,15 +119,8 @@ def make_control(*, tau=(0.0, 0.0), kp=(0.0, 0.0), kd=(0.0, 0.0),
     return c
 
 
-@njit
-def servo_torque(kp, kd, tau_max, ref, ref_dot, theta, theta_dot):
-    """Position-servo actuator of one joint (N m): (sat(Kp e + Kd e_dot), saturated)."""
-    tau = kp * (ref - theta) + kd * (ref_dot - theta_dot)
-    if tau > tau_max:
-        return tau_max, True
-    if tau < -tau_max:
-        return -tau_max, True
-    return tau, False
+# Position-servo actuator of one joint: the saturated PD law of the effort interface.
+servo_torque = saturated_pd
 
 
 @njit
