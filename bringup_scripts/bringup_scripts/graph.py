@@ -304,6 +304,7 @@ class _GoalClient:
     """Publishes goals into a graph and records its answers (and, for --wait, its states)."""
 
     def __init__(self, namespace: str, domain_id: int | None, record_states: bool):
+        self.t_created = time.monotonic()
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
         from geometry_msgs.msg import PointStamped
@@ -372,7 +373,9 @@ class _GoalClient:
         if getattr(self, "sent", False):
             from rclpy.duration import Duration
             now = time.monotonic()
-            end, settle = now + 5.0, now + 1.0     # 1 s for subscribers discovery has not shown yet
+            # discovery shows the graph's other subscribers within a few seconds of joining it:
+            # stay at least 3 s from our start (and 0.5 s after sending) so a recorder gets the goal
+            end, settle = now + 5.0, max(self.t_created + 3.0, now + 0.5)
             topic = self.pub.topic_name
             while ((time.monotonic() < settle
                     or self.pub.get_subscription_count()
