@@ -282,7 +282,8 @@ def cmd_up(args) -> int:
                 rc = 1
                 break
         why = {signal.SIGINT: "SIGINT", signal.SIGTERM: "SIGTERM"}.get(
-            tp._stop_requested[0] if tp._stop_requested else None, "the end of --duration")
+            tp._stop_requested[0] if tp._stop_requested else None,
+            "a node exited" if rc else "the end of --duration")
         print(f"[pkm up] stopping ({why}); last state: {mon.line()}", flush=True)
     finally:
         if recorder is not None:
