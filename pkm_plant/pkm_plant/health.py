@@ -1,9 +1,9 @@
 """What the plant says about itself on plant/status, without ROS: a truthful level and reason.
 
 * **Modes.** The assembly mode (sign of sin(phi1 - phi2)) and the working mode (sign of
-  sin(theta_j - phi_j) per chain) of the state against those of the initial state: a change
-  (the mechanism coasted through a singularity into another branch) is an ERROR for as long
-  as it lasts.
+  sin(theta_j - phi_j) per chain) of the state against those of the initial state: the
+  mechanism at rest in another branch (it coasted through a singularity) is an ERROR for as
+  long as it lasts; a crossing at speed is reported as a singularity event only.
 * **Safe stop.** In realtime, no effort_command for ``plant.command_timeout`` engages the
   configured safe stop (``plant.on_timeout``: ``brake``, a damping brake on the actuated
   joints as a drive's dynamic braking, the default; ``zero`` torque; ``hold`` the last
@@ -25,6 +25,7 @@ from pkm_plant import integrators as itg
 __all__ = ["Health", "SAFE_STOPS", "modes_of", "safe_stop_control"]
 
 SAFE_STOPS = ("brake", "zero", "hold")
+REST_SPEED = 0.05    # rad/s on every joint: at rest
 OK, WARN, ERROR = 0, 1, 2
 
 
@@ -58,11 +59,14 @@ class Health:
     _missed: tuple[int, int, float] = (0, 0, -math.inf)      # missed, periods, when
     _window: list = field(default_factory=lambda: [0, 0])     # missed, periods since the last status
 
-    def state(self, q, t: float) -> bool:
-        """Check the modes of a new state; True when the mode fault changed."""
+    def state(self, q, t: float, qd=None) -> bool:
+        """Check the modes of a new state; True when the mode fault changed. A crossing at
+        speed (a transient through a singularity, |q_dot| > REST_SPEED) is not yet a fault:
+        the robot at rest in other modes is."""
         m = modes_of(q)
-        fault = None
-        if m != self.modes_configured:
+        fault = self.mode_fault if m != self.modes_configured else None
+        moving = qd is not None and float(np.max(np.abs(qd))) > REST_SPEED
+        if m != self.modes_configured and self.mode_fault is None and not moving:
             fault = (f"{'assembly' if m[0] != self.modes_configured[0] else 'working'} mode changed at "
                      f"t = {t:.3f} s: modes {m}, configured {self.modes_configured}")
         if (fault is None) != (self.mode_fault is None):

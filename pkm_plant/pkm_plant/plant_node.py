@@ -99,7 +99,7 @@ class PlantNode(Node):
         if tau is None:                       # a safe stop: the torques it applies now
             tau = np.asarray(itg.torques(self.k * self.h, self.plant.x, c)[:2])
         self.tau = np.clip(tau, -np.asarray(self.robot.tau_max), self.robot.tau_max)
-        if self.health.state(self.plant.x[:4], self.k * self.h):
+        if self.health.state(self.plant.x[:4], self.k * self.h, self.plant.x[4:]):
             if self.health.mode_fault:
                 self.get_logger().error(f"{self.health.mode_fault}: the robot is not where the model "
                                         "thinks; goals are refused until it is back (docs/faults.md)")

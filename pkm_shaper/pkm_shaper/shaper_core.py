@@ -14,12 +14,15 @@ t_k = k h, and returns the goal events the node publishes on goal/status:
   command's end, or if the measured assembly or working mode changed during the move.
 
 Modes: the core tracks the assembly mode (sign of sin(phi1 - phi2)) and the working mode
-(sign of sin(theta_j - phi_j) per chain) of the measured state against the configured ones
-(the robot's working mode, and the assembly mode of its home in that working mode). While
-they differ, the shaper is in fault (``fault`` in its status, ERROR on shaper/status) and
-rejects goals with the reason ``assembly_mode`` (or ``working_mode``); the fault clears by
-itself once the measured modes are the configured ones again (a plant restarted at a known
-configuration, or a real robot put back by hand), docs/faults.md.
+(sign of sin(theta_j - phi_j) per chain) of the measured state against the expected ones:
+those of the first state it saw (or of the state a plant restarted in), then of each goal
+reached. A robot at rest in other modes (it coasted through a singularity, or came back in
+another branch; a crossing at speed during a move is not a fault) puts the shaper in fault
+(``fault`` in its status, ERROR on shaper/status): goals are rejected with the reason
+``assembly_mode`` (or ``working_mode``) until the measured modes are the expected ones
+again (a plant restarted at a known configuration, or a real robot put back by hand),
+docs/faults.md. A goal in the other assembly mode than the robot's is rejected too: no
+joint-space move can take the robot through the parallel singularity between them.
 
 The ``refined`` design runs on ``submit`` (the node: a worker thread) while the core keeps
 answering states; the planner (:class:`pkm_shaper.planning.ShapedReference`) waits for it
@@ -47,6 +50,7 @@ from pkm_shaper.shapers import SHAPERS
 __all__ = ["ShaperCore", "GoalEvent", "SETTINGS", "config_of", "refine_settings_of", "describe"]
 
 # Parameters that can change while the graph runs (from the next goal on).
+REST_SPEED = 0.05    # rad/s: below this on every joint the robot is at rest (mode checks)
 SETTINGS = ("shaper.family", "shaper.modes", "shaper.design", "shaper.profile", "shaper.v_tol",
             "shaper.design_max_evaluations", "shaper.design_budget_ms")
 
@@ -124,8 +128,7 @@ class ShaperCore:
         self.tolerance = float(values.get("shaper.goal_tolerance", 5e-4))
         self.settle_s = float(values.get("shaper.settle_time", 0.2))
         self.timeout_s = float(values.get("shaper.move_timeout", 10.0))
-        q_home = inverse_kinematics(robot, robot.home)
-        self.modes_configured = _modes(q_home)
+        self.modes_expected: tuple | None = None      # from the first state seen
         self.fault: str | None = None
         self.settle: dict = {}           # gid -> time E entered (and stayed in) its band
         self.lengths: dict = {}          # gid -> distance of E to the goal when the move started
@@ -189,7 +192,11 @@ class ShaperCore:
                 raise GoalRejected("not_ready", "no joint_states received yet")
             if self.fault is not None:
                 raise GoalRejected(self.fault_reason, f"{self.fault}; goals are refused until the robot "
-                                   "is back in its configured modes (docs/faults.md)")
+                                   "is back in its expected modes (docs/faults.md)")
+            asm = _modes(self.ref.validate_goal(p))[0]
+            if self.modes_expected is not None and asm != self.modes_expected[0]:
+                raise GoalRejected("assembly_mode", f"goal ({p[0]:.4g}, {p[1]:.4g}) is in the other assembly "
+                                   "mode: the move would cross a parallel singularity")
             q = self.ref.queue_goal((self.k + 1) * self.h, p)
         except GoalRejected as exc:
             return self.rejected(pt, stamp_ns, exc.reason, str(exc))
@@ -213,6 +220,7 @@ class ShaperCore:
         if self.ref is None or k < self.k:
             self.ref, self.queued, self.active = self.new_reference(x[:4]), deque(), []
             self.designs, self.n_designs = deque(), 0
+            self.modes_expected = _modes(x[:4])
         if self.pending is not None and not self.ref.moving and not self.queued:
             self.config, self.refine_settings = self.pending
             self.ref.config, self.ref.refine_settings = self.pending
@@ -243,16 +251,18 @@ class ShaperCore:
         return r, rd, events, changed
 
     def _check_modes(self, x) -> str | None:
-        """None while the measured modes are the configured ones, else what changed."""
-        m = _modes(x[:4])
-        if m[0] != self.modes_configured[0]:
+        """None while the measured modes are the expected ones (or the robot is crossing at
+        speed during a move), else what changed; the fault, once raised, lasts until back."""
+        m, want = _modes(x[:4]), self.modes_expected
+        if m == want:
+            return None
+        if self.fault is None and self.active and float(np.abs(x[4:]).max()) > REST_SPEED:
+            return None                        # a transient crossing while a move runs
+        if m[0] != want[0]:
             self.fault_reason = "assembly_mode"
-            return (f"assembly mode changed: sign(sin(phi1 - phi2)) = {m[0]:+d}, configured "
-                    f"{self.modes_configured[0]:+d}")
-        if m[1:] != self.modes_configured[1:]:
-            self.fault_reason = "working_mode"
-            return f"working mode changed: ({m[1]:+d}, {m[2]:+d}), configured {self.modes_configured[1:]}"
-        return None
+            return f"assembly mode changed: sign(sin(phi1 - phi2)) = {m[0]:+d}, expected {want[0]:+d}"
+        self.fault_reason = "working_mode"
+        return f"working mode changed: ({m[1]:+d}, {m[2]:+d}), expected {want[1:]}"
 
     def _settling(self, k: int, x) -> list[GoalEvent]:
         """All active goals end with the last one (superposed moves end together): done once E
@@ -267,6 +277,7 @@ class ShaperCore:
                 return []
             out = [self._event(0, "done", gid, pt, stamp, t_done=t, error_m=round(err, 9))
                    for gid, pt, stamp, _ in self.active]
+            self.modes_expected = _modes(x[:4])          # the robot at rest on its goal
         else:
             self.settle.pop(gid_last, None)
             if t - self.ref.last_impulse_time() <= self.timeout_s:

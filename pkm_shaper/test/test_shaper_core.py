@@ -160,3 +160,22 @@ def test_other_assembly_mode_is_a_fault_goals_are_refused_and_it_clears_when_bac
     core.step(0, x)
     assert core.fault is None
     assert core.goal((0.65, 1.15), 3).state == "accepted"
+
+
+def test_expected_modes_are_those_of_the_first_state_not_of_home():
+    """Trajectory A starts at (0.5, 0.5), in the other assembly mode than home: no fault, and
+    its goal is taken (the demo's first move)."""
+    x = _rest((0.5, 0.5))
+    from pkm_plant.health import modes_of
+    assert modes_of(x[:4])[0] != modes_of(_rest(ROBOT.home)[:4])[0]
+    core, _ = _core()
+    core.step(0, x)
+    assert core.fault is None
+    assert core.goal((0.5, 0.6), 1).state == "accepted"
+
+
+def test_a_goal_in_the_other_assembly_mode_is_rejected():
+    core, _ = _core()
+    core.step(0, _rest((0.6, 1.15)))
+    ev = core.goal((0.5, 0.5), 1)                   # reachable, but across a parallel singularity
+    assert ev.state == "rejected" and ev.values["reason"] == "assembly_mode", ev.values
