@@ -87,6 +87,7 @@ def test_realtime_controller_killed_plant_zeroes_the_torques_and_says_so(tmp_pat
         procs = start_graph(g, plant=rt + zero, controller=rt)
         pr.wait_running()
         wait_for(lambda: "joint_states received" in procs["controller"].log(), 20, what="the closed loop")
+        wait_for(lambda: pr.goal_pub.get_subscription_count() >= 1, 30, what="the shaper on the goal topic")
         stamp = pr.send_goal(0.7, 1.15)
         pr.answer(stamp, "started")
         wait_for(lambda: np.abs(pr.states[-1][1].effort).max() > 0, 30, what="the loop closed (torques)")
@@ -173,6 +174,9 @@ def test_plant_that_diverges_stops_itself_with_the_reason(tmp_path):
         assert plant.stop(signal.SIGINT) == 0
 
 
+# slow (make test-all): realtime runs of 15 s each; on the 2-core CI machine one of the three
+# now and then sees no answer to its first goal within 20 s (issue 10 note)
+@pytest.mark.slow
 @pytest.mark.parametrize("at_s", [0.2, 0.4, 0.8])
 def test_realtime_controller_outage_mid_move_safe_stop_then_the_next_goal_ends_on_it(tmp_path, at_s):
     """Realtime, the controller stopped (SIGSTOP) for 3 s during a move: the plant brakes the
@@ -192,6 +196,7 @@ def test_realtime_controller_outage_mid_move_safe_stop_then_the_next_goal_ends_o
         procs = start_graph(g, plant=rt, controller=rt, shaper=rt)
         pr.wait_running()
         wait_for(lambda: "joint_states received" in procs["controller"].log(), 30, what="the closed loop")
+        wait_for(lambda: pr.goal_pub.get_subscription_count() >= 1, 30, what="the shaper on the goal topic")
         pr.answer(pr.send_goal(0.7, 1.15), "started")
         wait_for(lambda: np.abs(pr.states[-1][1].effort).max() > 0, 30, what="the loop closed (torques)")
         time.sleep(at_s)
