@@ -30,6 +30,7 @@ restarts: each move contributes sum_i A_i u(t - t_i) of its own unshaped increme
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -155,10 +156,10 @@ class _Pending:
 
 
 class _Done:
-    """A future that is already done (the design ran in the caller's thread)."""
+    """A future that is already done (the design ran in the caller's thread), and when."""
 
     def __init__(self, value):
-        self._value = value
+        self._value, self.t_done = value, time.monotonic()
 
     def result(self, timeout=None):
         return self._value
@@ -167,7 +168,8 @@ class _Done:
         return True
 
 
-def _run_now(fn, *args):
+def run_now(fn, *args):
+    """The default ``submit`` of :class:`ShapedReference`: run the design here, now."""
     return _Done(fn(*args))
 
 
@@ -188,7 +190,7 @@ class ShapedReference:
         self.config = config
         self.control_rate = control_rate
         self.refine_settings = refine_settings or RefineSettings()
-        self._submit = submit or _run_now
+        self._submit = submit or run_now
         self._pending: list[_Pending] = []  # refined moves whose design is not final yet
         self.designs: list[dict] = []  # every model-based design made: its report
         self.q_goal = np.asarray(q_initial, float).copy()

@@ -41,10 +41,11 @@ import numpy as np
 from pkm_msgs_py.errors import ParameterError
 from pkm_msgs_py.protocol import TokenBucket
 from pkm_msgs_py.robot import RobotDescription
+from pkm_plant.health import modes_of
 from pkm_plant.kinematics import end_effector, inverse_kinematics
 from pkm_shaper.model_based import RefineSettings
 from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS, GoalRejected, PlanningError, ShapedReference, \
-    ShaperConfig, parse_profile
+    ShaperConfig, parse_profile, run_now
 from pkm_shaper.shapers import SHAPERS
 
 __all__ = ["ShaperCore", "GoalEvent", "SETTINGS", "config_of", "refine_settings_of", "describe"]
@@ -154,7 +155,7 @@ class ShaperCore:
         """Run a design on the node's worker (or here); remember when its goal arrived."""
         t_recv = self.queued[0][3] if self.queued else self.clock()
         if self._submit_fn is None:
-            fut = _Now(fn(*args))
+            fut = run_now(fn, *args)
         else:
             fut = self._submit_fn(fn, *args)
         fut.t_recv = t_recv
@@ -193,7 +194,7 @@ class ShaperCore:
             if self.fault is not None:
                 raise GoalRejected(self.fault_reason, f"{self.fault}; goals are refused until the robot "
                                    "is back in its expected modes (docs/faults.md)")
-            asm = _modes(self.ref.validate_goal(p))[0]
+            asm = modes_of(self.ref.validate_goal(p))[0]
             if self.modes_expected is not None and asm != self.modes_expected[0]:
                 raise GoalRejected("assembly_mode", f"goal ({p[0]:.4g}, {p[1]:.4g}) is in the other assembly "
                                    "mode: the move would cross a parallel singularity")
@@ -220,7 +221,7 @@ class ShaperCore:
         if self.ref is None or k < self.k:
             self.ref, self.queued, self.active = self.new_reference(x[:4]), deque(), []
             self.designs, self.n_designs = deque(), 0
-            self.modes_expected = _modes(x[:4])
+            self.modes_expected = modes_of(x[:4])
         if self.pending is not None and not self.ref.moving and not self.queued:
             self.config, self.refine_settings = self.pending
             self.ref.config, self.ref.refine_settings = self.pending
@@ -253,7 +254,7 @@ class ShaperCore:
     def _check_modes(self, x) -> str | None:
         """None while the measured modes are the expected ones (or the robot is crossing at
         speed during a move), else what changed; the fault, once raised, lasts until back."""
-        m, want = _modes(x[:4]), self.modes_expected
+        m, want = modes_of(x[:4]), self.modes_expected
         if m == want:
             return None
         if self.fault is None and self.active and float(np.abs(x[4:]).max()) > REST_SPEED:
@@ -277,7 +278,7 @@ class ShaperCore:
                 return []
             out = [self._event(0, "done", gid, pt, stamp, t_done=t, error_m=round(err, 9))
                    for gid, pt, stamp, _ in self.active]
-            self.modes_expected = _modes(x[:4])          # the robot at rest on its goal
+            self.modes_expected = modes_of(x[:4])          # the robot at rest on its goal
         else:
             self.settle.pop(gid_last, None)
             if t - self.ref.last_impulse_time() <= self.timeout_s:
@@ -325,19 +326,3 @@ class ShaperCore:
                 "status", "reason", "evaluations", "design_ms", "solve_ms", "pre_pct", "pre_seed_pct",
                 "residual_energy_J", "t0")}
         return values
-
-
-def _modes(q) -> tuple[int, int, int]:
-    """(assembly mode, working mode of chain 1, of chain 2) of a configuration: signs."""
-    return (1 if np.sin(q[1] - q[3]) >= 0 else -1, 1 if np.sin(q[0] - q[1]) >= 0 else -1,
-            1 if np.sin(q[2] - q[3]) >= 0 else -1)
-
-
-class _Now:
-    """A done future (the design ran in the caller's thread)."""
-
-    def __init__(self, value):
-        self.value, self.t_done = value, time.monotonic()
-
-    def result(self, timeout=None):
-        return self.value
