@@ -79,6 +79,9 @@ def test_lockstep_shaper_killed_controller_holds_the_last_reference(tmp_path):
         assert procs["plant"].alive() and procs["controller"].alive()
 
 
+# slow (make test-all), like the outage runs: on the 2-core CI machine a realtime graph in the
+# full suite now and then gets no answer to its first goal within 20 s (issue 10 note)
+@pytest.mark.slow
 def test_realtime_controller_killed_plant_zeroes_the_torques_and_says_so(tmp_path):
     """plant.on_timeout = zero: the torques go to zero, the plant says so, a new controller resumes."""
     with Graph(tmp_path) as g, GraphProbe(g) as pr:
