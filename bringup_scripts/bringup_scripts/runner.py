@@ -28,7 +28,7 @@ from pkm_msgs_py.jit import njit
 from pkm_controller.pd import PDController, PDGains
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant import integrators as itg
-from pkm_plant.dynamics import kinetic_energy, platform_position
+from pkm_plant.dynamics import kinetic_energy, sincos4
 from pkm_plant.kinematics import constraint_residual, inverse_kinematics
 from pkm_plant.plant import Plant, SingularityEvent
 
@@ -127,14 +127,6 @@ def _kinetic_series(q, qd, p):
     return out
 
 
-@njit
-def _ee_series(q, p):
-    out = np.empty((q.shape[0], 2))
-    for i in range(q.shape[0]):
-        out[i] = platform_position(q[i], p)
-    return out
-
-
 def energy_series(robot: RobotDescription, q, qd, theta_goal) -> np.ndarray:
     """E(t) = 1/2 qd^T M(q) qd + 1/2 e^T Kp e, e = theta_goal - theta (design 7), in J."""
     q = np.ascontiguousarray(q, float)
@@ -142,6 +134,16 @@ def energy_series(robot: RobotDescription, q, qd, theta_goal) -> np.ndarray:
     e = np.asarray(theta_goal, float)[None, :] - q[:, [0, 2]]
     kp = np.asarray(robot.kp, float)
     return _kinetic_series(q, qd, robot.params_array()) + 0.5 * (e**2 * kp).sum(axis=1)
+
+
+def _output_times(scenario: Scenario) -> np.ndarray:
+    """The output sample times after t = 0: k / trace_rate up to the duration, and the duration."""
+    T = scenario.duration
+    n_out = int(math.floor(T * scenario.trace_rate + 1e-9))
+    t_out = np.arange(1, n_out + 1) / scenario.trace_rate
+    if t_out.size == 0 or t_out[-1] < T - 1e-12:
+        t_out = np.append(t_out, T)
+    return t_out
 
 
 def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=None) -> RunResult:
@@ -157,22 +159,30 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
 
         reference = SignalReference(PiecewiseLinear.step(scenario.goal_time, q_start[[0, 2]], q_goal[[0, 2]]))
     T = scenario.duration
-    n_out = int(math.floor(T * scenario.trace_rate + 1e-9))
-    t_out = np.arange(1, n_out + 1) / scenario.trace_rate
-    if t_out.size == 0 or t_out[-1] < T - 1e-12:
-        t_out = np.append(t_out, T)
-    ts, xs, auxs, refs, refds = [np.zeros(1)], [plant.x[None].copy()], [], [], []
+    t_out = _output_times(scenario)
+    # the whole series, preallocated: row 0 is t = 0, the kernel writes rows 1.. in place
+    n = t_out.size + 1
+    t_all = np.empty(n)
+    t_all[0] = 0.0
+    x_all = np.empty((n, 8))
+    aux = np.empty((n, itg.N_AUX))
+    ref = np.empty((n, 2))
+    ref_dot = np.empty((n, 2))
+    x_all[0] = plant.x
     r0, rd0 = (
         reference.sample(0.0, plant.x) if scenario.control_rate else reference.segment(0.0, plant.x)[1:3]
     )
     gains = PDGains.from_robot(robot)
     pd0 = PDController(gains)
     tau0 = pd0.compute(r0, rd0, plant.x[[0, 2]], plant.x[[4, 6]])
-    lam0 = plant.constraint_forces(tau0)
-    res0 = float(np.abs(constraint_residual(robot, plant.q)).max())
-    auxs.append(np.array([[tau0[0], tau0[1], lam0[0], lam0[1], res0, *pd0.saturated]], dtype=float))
-    refs.append(np.asarray(r0, float)[None])
-    refds.append(np.asarray(rd0, float)[None])
+    c0 = itg.make_control(tau=(tau0[0], tau0[1]), tau_max=(math.inf, math.inf))
+    itg.record_row(0.0, plant.x, sincos4(*plant.x[:4]), plant.p, c0, plant.settings.vector(), aux, 0)
+    aux[0, itg.AUX_LAM1:itg.AUX_LAM2 + 1] = plant.constraint_forces(tau0)
+    aux[0, itg.AUX_RESIDUAL] = float(np.abs(constraint_residual(robot, plant.q)).max())
+    aux[0, itg.AUX_SAT1:itg.AUX_SAT2 + 1] = pd0.saturated
+    ref[0] = r0
+    ref_dot[0] = rd0
+    row = 1
     if scenario.control_rate is None:
         t = 0.0
         base = itg.make_control(kp=robot.kp, kd=robot.kd, tau_max=robot.tau_max, pd=True)
@@ -186,53 +196,50 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
             c[itg.CTL_V1], c[itg.CTL_V2] = v
             c[itg.CTL_TR] = t_ref
             i0, i1 = np.searchsorted(t_out, [t + 1e-12, t_end + 1e-12])
-            rec = t_out[i0:i1]
-            tt, xx, aa = plant.advance(t_end, c, rec)
-            ts.append(tt)
-            xs.append(xx)
-            auxs.append(aa)
-            refs.append(r[None, :] + v[None, :] * (tt[:, None] - t_ref))
-            refds.append(np.repeat(v[None, :], len(tt), axis=0))
+            tt, _, _ = plant.advance(t_end, c, t_out[i0:i1], out=(x_all[row:], aux[row:]))
+            k = row + len(tt)
+            t_all[row:k] = tt
+            ref[row:k] = r[None, :] + v[None, :] * (tt[:, None] - t_ref)
+            ref_dot[row:k] = v[None, :]
+            row = k
             t = t_end
             if progress:
                 progress(t / T)
     else:
         pd = PDController(gains)
         h = 1.0 / scenario.control_rate
-        n = int(round(T * scenario.control_rate))
-        for k in range(n):
-            t_k = k * h
+        n_periods = int(round(T * scenario.control_rate))
+        c = itg.make_control(tau_max=robot.tau_max)
+        for k_period in range(n_periods):
+            t_k = k_period * h
             r, rd = reference.sample(t_k, plant.x)
             tau = pd.compute(r, rd, plant.x[[0, 2]], plant.x[[4, 6]])
-            c = itg.make_control(tau=(tau[0], tau[1]), tau_max=robot.tau_max)
-            t_next = (k + 1) * h
+            c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau[0], tau[1]
+            t_next = (k_period + 1) * h
             i0, i1 = np.searchsorted(t_out, [t_k + 1e-12, t_next + 1e-12])
-            rec = t_out[i0:i1]
-            tt, xx, aa = plant.advance(t_next, c, rec)
-            ts.append(tt)
-            xs.append(xx)
-            auxs.append(aa)
-            refs.append(np.repeat(np.asarray(r, float)[None], len(tt), axis=0))
-            refds.append(np.repeat(np.asarray(rd, float)[None], len(tt), axis=0))
-            if progress and k % 500 == 0:
+            tt, _, _ = plant.advance(t_next, c, t_out[i0:i1], out=(x_all[row:], aux[row:]))
+            k = row + len(tt)
+            t_all[row:k] = tt
+            ref[row:k] = r
+            ref_dot[row:k] = rd
+            row = k
+            if progress and k_period % 500 == 0:
                 progress(t_next / T)
-    t = np.concatenate(ts)
-    x = np.concatenate(xs)
-    aux = np.concatenate(auxs)
-    q, qd = x[:, :4], x[:, 4:]
-    p = robot.params_array()
+    t_all, x_all, aux, ref, ref_dot = t_all[:row], x_all[:row], aux[:row], ref[:row], ref_dot[:row]
+    q, qd = x_all[:, :4], x_all[:, 4:]
+    e = q_goal[[0, 2]][None, :] - q[:, [0, 2]]
     return RunResult(
-        t=t,
+        t=t_all,
         q=q,
         qd=qd,
         tau=aux[:, :2],
-        ref=np.concatenate(refs),
-        ref_dot=np.concatenate(refds),
-        ee=_ee_series(np.ascontiguousarray(q), p),
+        ref=ref,
+        ref_dot=ref_dot,
+        ee=aux[:, itg.AUX_EE_X:itg.AUX_EE_Y + 1],
         lam=aux[:, 2:4],
         residual=aux[:, 4],
         saturated=aux[:, 5:7] > 0.5,
-        energy=energy_series(robot, q, qd, q_goal[[0, 2]]),
+        energy=aux[:, itg.AUX_KINETIC] + 0.5 * (e**2 * np.asarray(robot.kp, float)).sum(axis=1),
         q_start=q_start,
         q_goal=q_goal,
         start=np.asarray(scenario.start, float),

@@ -17,7 +17,7 @@ import importlib.util
 import os
 from pathlib import Path
 
-__all__ = ["njit", "CACHE_DIR", "KERNEL_MODULES"]
+__all__ = ["njit", "fixed_tuple", "CACHE_DIR", "KERNEL_MODULES"]
 
 # Every module with @njit(cache=True) functions (their sources form the cache key).
 KERNEL_MODULES = ("pkm_plant.dynamics", "pkm_plant.integrators", "pkm_controller.pd", "pkm_shaper.modal",
@@ -57,3 +57,11 @@ def njit(*args, **kwargs):
     """numba.njit with ``cache=True`` by default."""
     kwargs.setdefault("cache", True)
     return numba.njit(*args, **kwargs)
+
+
+if numba.config.DISABLE_JIT:
+    def fixed_tuple(array, n):
+        """tuple(array[:n]) (plain Python when numba is disabled)."""
+        return tuple(array[:n])
+else:
+    from numba.np.unsafe.ndarray import to_fixed_tuple as fixed_tuple  # noqa: F401

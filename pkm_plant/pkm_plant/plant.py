@@ -14,7 +14,7 @@ from scipy.integrate import solve_ivp
 
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant import integrators as itg
-from pkm_plant.dynamics import accel, kinetic_energy, platform_position, project
+from pkm_plant.dynamics import accel, kinetic_energy, platform_position, project, sincos4
 from pkm_plant.kinematics import inverse_kinematics
 
 __all__ = ["Plant", "PlantFault", "SingularityEvent"]
@@ -83,11 +83,13 @@ class Plant:
         return self._acc[4:].copy()
 
     # --------------------------------------------------------------- stepping
-    def advance(self, t_end: float, control: np.ndarray, record_times=None) -> tuple:
+    def advance(self, t_end: float, control: np.ndarray, record_times=None, out=None) -> tuple:
         """Integrate to ``t_end`` under the control vector (see :func:`integrators.make_control`).
 
         record_times: increasing times in (t, t_end] at which to record the state.
-        Returns (t (N,), x (N, 8), aux (N, 7)) of the recorded samples.
+        Returns (t (N,), x (N, 8), aux (N, N_AUX)) of the recorded samples (aux columns:
+        ``integrators.AUX_*``). ``out``: optional (x, aux) arrays with room for the samples,
+        written in place and returned as views (the runner's preallocated series).
 
         Raises
         ------
@@ -98,7 +100,12 @@ class Plant:
             raise ValueError(f"t_end = {t_end!r} is before the plant time {self.t!r}")
         rec = np.asarray(record_times if record_times is not None else [], dtype=float)
         if self.settings.method == "adaptive":
-            return self._advance_adaptive(t_end, control, rec)
+            tt, xx, aa = self._advance_adaptive(t_end, control, rec)
+            if out is None:
+                return tt, xx, aa
+            out[0][:len(tt)] = xx
+            out[1][:len(tt)] = aa
+            return tt, out[0][:len(tt)], out[1][:len(tt)]
         tol = 1e-12 * max(1.0, abs(t_end))
         rec = rec[(rec > self.t + tol) & (rec < t_end - tol)]
         stops = np.append(rec, t_end)
@@ -106,8 +113,12 @@ class Plant:
         flags[-1] = record_times is not None and len(record_times) > 0 and \
             abs(float(np.asarray(record_times)[-1]) - t_end) <= tol
         n = int(flags.sum())
-        out_x = np.empty((n, 8))
-        out_aux = np.empty((n, 7))
+        if out is None:
+            out_x, out_aux = np.empty((n, 8)), np.empty((n, itg.N_AUX))
+        else:
+            out_x, out_aux = out
+            if out_x.shape[0] < n or out_aux.shape[0] < n:
+                raise ValueError(f"out arrays hold {out_x.shape[0]} rows, {n} samples to record")
         self._state[:] = (0.0, self.max_drift, 0.0, 0.0)
         status, t_reached = itg.integrate_kernel(self.x, self.t, stops, flags, self.settings.dt,
                                                  itg.METHODS[self.settings.method], self.p, control, self._s,
@@ -165,12 +176,9 @@ class Plant:
             meas_prev = m
         self.x = xe
         self.t = float(t_end)
-        aux = np.zeros((len(rec), 7))
+        aux = np.zeros((len(rec), itg.N_AUX))
         out_x = xs if len(rec) else np.zeros((0, 8))
         for k in range(len(rec)):
-            tau1, tau2, s1, s2 = itg.torques(rec[k], out_x[k], control)
-            accel(out_x[k, :4], out_x[k, 4:], tau1, tau2, p, s.alpha, s.beta, self._acc)
-            from pkm_plant.dynamics import constraint
-            C = constraint(out_x[k, :4], p)
-            aux[k] = (tau1, tau2, self._acc[4], self._acc[5], np.abs(C).max(), s1, s2)
+            xk = out_x[k]
+            itg.record_row(rec[k], xk, sincos4(xk[0], xk[1], xk[2], xk[3]), p, control, self._s, aux, k)
         return (sol.t.copy() if len(rec) else np.zeros(0)), out_x, aux

@@ -34,7 +34,6 @@ from pkm_msgs_py.jit import njit
 
 from pkm_controller.pd import pd_torque
 from pkm_plant import integrators as itg
-from pkm_plant.dynamics import project
 
 __all__ = ["predict_kernel", "STATUS_OK", "STATUS_FAILED"]
 
@@ -83,26 +82,18 @@ def _reference(t, base_t, base_r0, base_v, base_init, imp_t, imp_a, delta, ramp_
 
 
 @njit(nogil=True)
-def _integrate(x, t, t_end, dt, method, p, c, s, iters, k1, k2, k3, k4, y, acc):
-    """Fixed steps from t to t_end (ceil of the span over dt), projected; False on failure."""
-    span = t_end - t
-    if span <= 0.0:
+def _integrate(x, t, t_end, dt, method, p, c, s, work):
+    """Fixed steps from t to t_end (ceil of the span over dt), projected; False on failure.
+
+    work: (stops, record flags, out_x, out_aux, events, state, K, y) of integrate_stops."""
+    if t_end - t <= 0.0:
         return True
-    n = int(math.ceil(span / dt - 1e-9))
-    if n < 1:
-        n = 1
-    hh = span / n
-    for j in range(n):
-        tj = t + j * hh
-        hj = (t_end - tj) if j == n - 1 else hh
-        itg._step(method, tj, hj, x, p, c, s, k1, k2, k3, k4, y, acc)
-        d = project(x, p, iters) if iters > 0 else 0.0
-        if d > itg.CONSTRAINT_LIMIT_M:
-            return False
-        for i in range(8):
-            if not math.isfinite(x[i]):
-                return False
-    return True
+    stops, record, out_x, out_aux, events, state, K, y = work
+    stops[0] = t_end
+    state[0], state[1], state[2] = 0.0, 0.0, 0.0
+    status, _ = itg.integrate_stops(x, t, stops, record, dt, method, p, c, s, out_x, out_aux, events, state,
+                                    K, y)
+    return status == itg.STATUS_OK
 
 
 @njit(nogil=True)
@@ -114,12 +105,9 @@ def predict_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_t, imp_
     rec_t: increasing times in (t0, t_end] at which the state is copied into out_x rows
     (sampled timing: taken at the first sample at or after each). Returns a status.
     """
-    k1 = np.empty(8)
-    k2 = np.empty(8)
-    k3 = np.empty(8)
-    k4 = np.empty(8)
-    y = np.empty(8)
-    acc = np.empty(6)
+    # integrate_stops' arrays: one stop per call, nothing recorded, crossings not reported
+    work = (np.empty(1), np.zeros(1, dtype=np.bool_), np.empty((0, 8)), np.empty((0, itg.N_AUX)),
+            np.empty((0, 3)), np.zeros(4), np.empty((itg.MAX_STAGES, 8)), np.empty(8))
     ref = np.empty(4)
     c = np.zeros(itg.N_CTL)
     c[itg.CTL_KP1], c[itg.CTL_KP2] = gains[0], gains[1]
@@ -138,7 +126,7 @@ def predict_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_t, imp_
             tau1, _ = pd_torque(gains[0], gains[2], gains[4], ref[0], ref[2], x[0], x[4])
             tau2, _ = pd_torque(gains[1], gains[3], gains[5], ref[1], ref[3], x[2], x[6])
             c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau1, tau2
-            if not _integrate(x, tk, tk + h, dt, method, p, c, s, iters, k1, k2, k3, k4, y, acc):
+            if not _integrate(x, tk, tk + h, dt, method, p, c, s, work):
                 return STATUS_FAILED
             while irec < rec_t.shape[0] and rec_t[irec] <= tk + h + 1e-12:
                 for i in range(8):
@@ -173,7 +161,7 @@ def predict_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_t, imp_
             c[itg.CTL_R1], c[itg.CTL_R2] = ref[0], ref[1]
             c[itg.CTL_V1], c[itg.CTL_V2] = ref[2], ref[3]
             c[itg.CTL_TR] = t
-            if not _integrate(x, t, te, dt, method, p, c, s, iters, k1, k2, k3, k4, y, acc):
+            if not _integrate(x, t, te, dt, method, p, c, s, work):
                 return STATUS_FAILED
             t = te
         while irec < rec_t.shape[0] and rec_t[irec] <= t + 1e-12:

@@ -146,9 +146,10 @@ def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
     p.add_argument("--dt", type=positive, default=1e-4, help="integrator step in s (default 1e-4)")
     p.add_argument(
         "--integrator",
-        choices=("ode3", "rk4", "adaptive"),
+        choices=("ode3", "rk4", "ode5", "adaptive"),
         default="ode3",
-        help="ode3 = Bogacki-Shampine fixed step (the paper's), rk4, or adaptive DOP853",
+        help="ode3 = Bogacki-Shampine fixed step (the paper's), rk4, ode5 = Dormand-Prince 5 fixed step "
+        "(< 1e-6 rad on C at --dt 4e-3), or adaptive DOP853",
     )
     p.add_argument(
         "--control-rate",
@@ -266,7 +267,7 @@ def robot_or_none(args: argparse.Namespace):
 DEFAULT_MAX_STEPS = 200_000_000
 MAX_STEPS_ENV = "PKM_MAX_STEPS"
 #: Right-hand-side evaluations per step (the adaptive integrator's DOP853: 12).
-STAGES = {"ode3": 3, "rk4": 4, "adaptive": 12}
+STAGES = {"ode3": 3, "rk4": 4, "ode5": 6, "adaptive": 12}
 
 
 def _steps_limit(text: str) -> int:
