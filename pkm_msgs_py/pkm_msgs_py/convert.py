@@ -308,6 +308,11 @@ _ROBOT_DOC = {
     "robot.platform_inertia": ("rigid platform inertia on chain 1's distal link (kg m^2)", (0.0, 1e4)),
     "robot.working_mode": ("elbow branch s1, s2 of each chain's inverse kinematics (-1 or +1)", None),
     "robot.home": ("home position of E [x, y] (m)", None),
+    "robot.friction_viscous": ("viscous friction per joint [theta1, phi1, theta2, phi2] (N m s/rad; "
+                               "the elbows' on phi_j - theta_j)", None),
+    "robot.friction_coulomb": ("Coulomb friction per joint [theta1, phi1, theta2, phi2] (N m; "
+                               "the elbows' on phi_j - theta_j)", None),
+    "robot.friction_velocity_eps": ("Coulomb smoothing: F_c tanh(w / eps), eps in rad/s", (1e-9, 1e3)),
     "control.kp": ("PD stiffness per actuated joint (N m/rad)", None),
     "control.kd": ("PD damping per actuated joint (N m s/rad)", None),
     "control.tau_max": ("|tau| limit per actuator (N m, .inf: none)", None),

@@ -37,6 +37,10 @@ def _pair(v: Any) -> tuple[float, float]:
     return (float(v[0]), float(v[1]))
 
 
+def _quad(v: Any) -> tuple[float, float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]), float(v[3]))
+
+
 @dataclass(frozen=True)
 class RobotDescription:
     """Geometry, inertia, PD gains, limits and working mode of a planar five-bar.
@@ -44,6 +48,14 @@ class RobotDescription:
     Lengths in m, masses in kg, inertias in kg m^2 (about the link's mass centre), gains
     in N m/rad and N m s/rad, torques in N m. Both chains share the link parameters.
     Coordinates q = [theta1, phi1, theta2, phi2] are absolute angles from +x.
+
+    Joint friction (all zero by default: the ideal plant), one entry per joint in the order
+    [theta1, phi1, theta2, phi2]: the base joint of chain j (its relative rotation is
+    theta_j, against the ground) and the elbow of chain j (its relative rotation is
+    phi_j - theta_j, between the proximal and the distal link; the reaction acts on the
+    proximal link). ``friction_viscous`` in N m s/rad, ``friction_coulomb`` in N m, the
+    Coulomb term smoothed as F_c tanh(w / friction_velocity_eps) (rad/s) about zero joint
+    velocity w. docs/plant-effects.md has the model.
     """
 
     base1: tuple[float, float] = (1.0, 0.0)
@@ -66,9 +78,20 @@ class RobotDescription:
     min_parallel_sin: float = 0.05
     min_serial_sin: float = 0.05
     min_jacobian_ratio: float = 0.02
+    friction_viscous: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    friction_coulomb: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    friction_velocity_eps: float = 1e-3
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
+        for key in _QUADS:              # lists and arrays (replace(friction_viscous=...)) as tuples
+            v = getattr(self, key)
+            if not isinstance(v, tuple):
+                try:
+                    object.__setattr__(self, key, tuple(float(x) for x in v))
+                except (TypeError, ValueError):
+                    raise RobotDescriptionError(f"robot.{key} = {v!r}: expected four numbers "
+                                                "[theta1, phi1, theta2, phi2]") from None
         _validate(self)
 
     # ------------------------------------------------------------------ views
@@ -85,7 +108,15 @@ class RobotDescription:
         p[P_L1], p[P_L2], p[P_LC1], p[P_LC2] = self.L1, self.L2, self.lc1, self.lc2
         p[P_M1], p[P_M2], p[P_J1], p[P_J2] = self.m1, self.m2, self.J1, self.J2
         p[P_MP], p[P_IP] = self.mp, self.platform_inertia
+        p[P_FV:P_FV + 4] = self.friction_viscous
+        p[P_FC:P_FC + 4] = self.friction_coulomb
+        p[P_FEPS] = self.friction_velocity_eps
         return p
+
+    @property
+    def has_friction(self) -> bool:
+        """True when any joint has viscous or Coulomb friction."""
+        return any(self.friction_viscous) or any(self.friction_coulomb)
 
     def replace(self, **changes: Any) -> "RobotDescription":
         """A copy with some fields changed (validated again)."""
@@ -105,15 +136,20 @@ class RobotDescription:
 # Indices into params_array(): fixed so that compiled kernels can use them as constants.
 P_B1X, P_B1Y, P_B2X, P_B2Y, P_L1, P_L2, P_LC1, P_LC2 = range(8)
 P_M1, P_M2, P_J1, P_J2, P_MP, P_IP = range(8, 14)
-N_PARAMS = 14
+# Joint friction, joints in the order [theta1, phi1, theta2, phi2] (see RobotDescription):
+# viscous p[P_FV + i] (N m s/rad), Coulomb p[P_FC + i] (N m), smoothing velocity p[P_FEPS] (rad/s).
+P_FV, P_FC, P_FEPS = 14, 18, 22
+N_PARAMS = 23
 
 _ROBOT_KEYS = ("base1", "base2", "L1", "L2", "lc1", "lc2", "m1", "m2", "J1", "J2", "mp",
-               "platform_inertia", "working_mode", "home")
+               "platform_inertia", "working_mode", "home", "friction_viscous", "friction_coulomb",
+               "friction_velocity_eps")
 _CONTROL_KEYS = ("kp", "kd", "tau_max")
 _LIMIT_KEYS = ("min_parallel_sin", "min_serial_sin", "min_jacobian_ratio")
 _SECTION = {**{k: "robot" for k in _ROBOT_KEYS}, **{k: "control" for k in _CONTROL_KEYS},
             **{k: "limits" for k in _LIMIT_KEYS}}
 _PAIRS = {"base1", "base2", "home", "kp", "kd", "tau_max", "working_mode"}
+_QUADS = {"friction_viscous", "friction_coulomb"}
 
 
 def _validate(r: RobotDescription) -> None:
@@ -146,6 +182,14 @@ def _validate(r: RobotDescription) -> None:
         raise bad("tau_max", r.tau_max, "expected two torque limits > 0 N m (.inf for none)")
     if len(r.working_mode) != 2 or any(s not in (-1, 1) for s in r.working_mode):
         raise bad("working_mode", r.working_mode, "each entry must be -1 or +1")
+    for key in _QUADS:
+        v = getattr(r, key)
+        if len(v) != 4 or not all(math.isfinite(x) and x >= 0 for x in v):
+            raise bad(key, v, "expected four finite friction coefficients >= 0 "
+                      "[theta1, phi1, theta2, phi2]")
+    if not (math.isfinite(r.friction_velocity_eps) and r.friction_velocity_eps > 0):
+        raise bad("friction_velocity_eps", r.friction_velocity_eps,
+                  "the Coulomb smoothing velocity must be a finite number > 0 rad/s")
     for key in _LIMIT_KEYS:
         v = getattr(r, key)
         if not (math.isfinite(v) and 0 <= v < 1):
@@ -242,11 +286,16 @@ def from_flat(flat: Mapping[str, Any], name: str = "custom") -> RobotDescription
                 if isinstance(value, (str, bytes)) or len(value) != 2:
                     raise ValueError
                 kwargs[short] = _pair(value)
+            elif short in _QUADS:
+                if isinstance(value, (str, bytes)) or len(value) != 4:
+                    raise ValueError
+                kwargs[short] = _quad(value)
             else:
                 if isinstance(value, (bool, str, list, tuple, dict)) or value is None:
                     raise ValueError
                 kwargs[short] = float(value)
         except (TypeError, ValueError):
-            want = "a list of two numbers" if short in _PAIRS else "a number"
+            want = ("a list of two numbers" if short in _PAIRS else
+                    "a list of four numbers [theta1, phi1, theta2, phi2]" if short in _QUADS else "a number")
             raise RobotDescriptionError(f"{key} = {value!r}: expected {want}") from None
     return RobotDescription(name=name, **kwargs)

@@ -12,6 +12,10 @@ Python when numba is disabled (``NUMBA_DISABLE_JIT=1``).
 Drift control: Baumgarte terms (alpha, beta) in the constraint acceleration, and
 :func:`project` onto C = 0, B qd = 0 after a step.
 
+Joint friction (off by default): viscous and smoothed Coulomb torques at the two base joints
+(on theta_j) and the two elbows (on phi_j - theta_j), entering the generalised forces; see
+:func:`friction_forces` and docs/plant-effects.md.
+
 Parameter vector: ``RobotDescription.params_array()`` (indices ``P_*`` in pkm_msgs_py.robot).
 """
 
@@ -22,11 +26,19 @@ import math
 import numpy as np
 from pkm_msgs_py.jit import njit
 
-from pkm_msgs_py.robot import (P_B1X, P_B1Y, P_B2X, P_B2Y, P_IP, P_J1, P_J2, P_L1, P_L2, P_LC1,
-                               P_LC2, P_M1, P_M2, P_MP)
+from pkm_msgs_py.robot import (P_B1X, P_B1Y, P_B2X, P_B2Y, P_FC, P_FEPS, P_FV, P_IP, P_J1, P_J2, P_L1,
+                               P_L2, P_LC1, P_LC2, P_M1, P_M2, P_MP)
 
 __all__ = ["mass_matrix", "coriolis", "constraint", "constraint_jacobian", "constraint_bdot_qd",
-           "accel", "project", "kinetic_energy", "platform_position"]
+           "accel", "project", "kinetic_energy", "platform_position", "joint_velocities",
+           "friction_forces", "friction_power", "JOINT_MAP"]
+
+# Joint-relative velocities w = JOINT_MAP qd of the four frictional joints: the base joints
+# turn by theta_j (against the ground), the elbows by phi_j - theta_j (distal against
+# proximal link). A joint torque t_i acts on the link beyond the joint with its reaction
+# on the link before it, so the generalised forces are JOINT_MAP^T t.
+JOINT_MAP = np.array([[1.0, 0.0, 0.0, 0.0], [-1.0, 1.0, 0.0, 0.0],
+                      [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, -1.0, 1.0]])
 
 
 @njit
@@ -111,18 +123,57 @@ def constraint_bdot_qd(q, qd, p):
 
 
 @njit
+def _joint_friction(w, fv, fc, eps):
+    """Friction torque (N m) of one joint at relative velocity w (rad/s): -fv w - fc tanh(w/eps)."""
+    t = -fv * w
+    if fc != 0.0:
+        t -= fc * math.tanh(w / eps)
+    return t
+
+
+@njit
+def joint_velocities(qd):
+    """w (4,) = JOINT_MAP qd: base joints theta_j', elbows phi_j' - theta_j' (rad/s)."""
+    return np.array([qd[0], qd[1] - qd[0], qd[2], qd[3] - qd[2]])
+
+
+@njit
+def friction_forces(qd, p):
+    """Generalised friction forces Q_f (4,) in q's coordinates (N m): JOINT_MAP^T t(w)."""
+    eps = p[P_FEPS]
+    t0 = _joint_friction(qd[0], p[P_FV], p[P_FC], eps)
+    t1 = _joint_friction(qd[1] - qd[0], p[P_FV + 1], p[P_FC + 1], eps)
+    t2 = _joint_friction(qd[2], p[P_FV + 2], p[P_FC + 2], eps)
+    t3 = _joint_friction(qd[3] - qd[2], p[P_FV + 3], p[P_FC + 3], eps)
+    return np.array([t0 - t1, t1, t2 - t3, t3])
+
+
+@njit
+def friction_power(qd, p):
+    """Power of the friction forces, Q_f . qd = t . w <= 0 (W): minus the dissipated power."""
+    Q = friction_forces(qd, p)
+    return Q[0] * qd[0] + Q[1] * qd[1] + Q[2] * qd[2] + Q[3] * qd[3]
+
+
+@njit
 def accel(q, qd, tau1, tau2, p, alpha, beta, out):
     """Constrained accelerations: fills ``out[0:4]`` = qdd and ``out[4:6]`` = lambda.
 
     Solves M qdd + H = tau - B^T lambda with B qdd = -Bdot qd - 2 alpha B qd - beta^2 C
     (Baumgarte; alpha = beta = 0 gives the exact index-1 form) by block elimination:
-    lambda = W^-1 (B M^-1 (tau - H) - gamma), W = B M^-1 B^T. tau acts on theta1, theta2.
+    lambda = W^-1 (B M^-1 (tau - H) - gamma), W = B M^-1 B^T. tau acts on theta1, theta2;
+    the joint friction (:func:`friction_forces`, zero in the ideal plant) adds to tau - H.
     """
     A11, A12, A22, C11, C12, C22, h1, h2 = _blocks(q, p)
-    f0 = tau1 - h1 * qd[1] ** 2
-    f1 = h1 * qd[0] ** 2
-    f2 = tau2 - h2 * qd[3] ** 2
-    f3 = h2 * qd[2] ** 2
+    eps = p[P_FEPS]
+    t0 = _joint_friction(qd[0], p[P_FV], p[P_FC], eps)
+    t1 = _joint_friction(qd[1] - qd[0], p[P_FV + 1], p[P_FC + 1], eps)
+    t2 = _joint_friction(qd[2], p[P_FV + 2], p[P_FC + 2], eps)
+    t3 = _joint_friction(qd[3] - qd[2], p[P_FV + 3], p[P_FC + 3], eps)
+    f0 = tau1 - h1 * qd[1] ** 2 + (t0 - t1)
+    f1 = h1 * qd[0] ** 2 + t1
+    f2 = tau2 - h2 * qd[3] ** 2 + (t2 - t3)
+    f3 = h2 * qd[2] ** 2 + t3
     # inverses of the two 2x2 blocks
     da = A11 * A22 - A12 * A12
     dc = C11 * C22 - C12 * C12

@@ -24,6 +24,11 @@
       platform_inertia: 0.0      # kg m^2, rigid platform fixed to chain 1's distal link
       working_mode: [-1, 1]      # s1, s2: elbow branch of each chain's inverse kinematics
       home: [0.6, 1.15]          # m, default initial position of E (start of trajectory B)
+      # Joint friction, [theta1, phi1, theta2, phi2]: base joint j on theta_j, elbow j on
+      # phi_j - theta_j (docs/plant-effects.md). Zero: the ideal plant of the paper.
+      friction_viscous: [0.0, 0.0, 0.0, 0.0]   # N m s/rad
+      friction_coulomb: [0.0, 0.0, 0.0, 0.0]   # N m, smoothed as F_c tanh(w / eps)
+      friction_velocity_eps: 0.001             # rad/s, eps of the Coulomb smoothing
     control:
       kp: [50.0, 50.0]           # N m/rad
       kd: [1.0, 1.0]             # N m s/rad
