@@ -254,6 +254,32 @@ def params_file_problem(argv) -> str | None:
         if not isinstance(doc, dict):
             return (f"--params-file {path}: expected a mapping of node names to ros__parameters, "
                     f"got a {type(doc).__name__}")
+        mixed = _mixed_number_list(doc)
+        if mixed:
+            key, value = mixed
+            return (f"--params-file {path}: {key} = {value}: integers and floats in one list (a ROS 2 "
+                    "parameter list has one type; write 0.0 for 0)")
+    return None
+
+
+def _mixed_number_list(doc):
+    """(dotted key, list) of the first parameter list mixing ints and floats (rcl refuses it), or None."""
+    def walk(value, key):
+        if isinstance(value, dict):
+            for k, v in value.items():
+                found = walk(v, f"{key}.{k}" if key else str(k))
+                if found:
+                    return found
+        elif isinstance(value, list):
+            kinds = {type(v) for v in value if isinstance(v, (int, float)) and not isinstance(v, bool)}
+            if kinds == {int, float}:
+                return key, value
+        return None
+    for body in doc.values():
+        if isinstance(body, dict) and isinstance(body.get("ros__parameters"), dict):
+            found = walk(body["ros__parameters"], "")
+            if found:
+                return found
     return None
 
 

@@ -76,3 +76,22 @@ def test_unknown_preset():
 def test_description_is_validated_on_replace():
     with pytest.raises(RobotDescriptionError, match="mp"):
         RobotDescription().replace(mp=-1.0)
+
+
+def test_params_file_with_friction_reads_and_a_mixed_list_is_named(tmp_path):
+    """The friction keys pass the params-file loader; a list like [0.01, 0, 0.03, 0], which
+    rcl refuses (one type per list), is named before rclpy sees it."""
+    from pkm_msgs_py.topics import params_file_problem
+    ok = tmp_path / "rough.yaml"
+    ok.write_text("/**:\n  ros__parameters:\n    robot:\n      friction_viscous: [0.01, 0.02, 0.03, 0.04]\n"
+                  "      friction_coulomb: [0.01, 0.0, 0.03, 0.0]\n      friction_velocity_eps: 0.002\n")
+    r = load_params_file(ok)
+    assert r.friction_viscous == (0.01, 0.02, 0.03, 0.04) and r.friction_coulomb == (0.01, 0.0, 0.03, 0.0)
+    assert r.friction_velocity_eps == 0.002
+    assert params_file_problem(["--params-file", str(ok)]) is None
+    mixed = tmp_path / "mixed.yaml"
+    mixed.write_text(ok.read_text().replace("[0.01, 0.0, 0.03, 0.0]", "[0.01, 0, 0.03, 0]"))
+    assert load_params_file(mixed).friction_coulomb == (0.01, 0.0, 0.03, 0.0)
+    assert params_file_problem(["--params-file", str(mixed)]) == (
+        f"--params-file {mixed}: robot.friction_coulomb = [0.01, 0, 0.03, 0]: integers and floats in one "
+        "list (a ROS 2 parameter list has one type; write 0.0 for 0)")
