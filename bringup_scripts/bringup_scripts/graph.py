@@ -97,7 +97,7 @@ def known_parameters(robot=None) -> set[str]:
 
 def unknown_parameters(params_file) -> list[str]:
     """Keys of a params file that no node of the graph declares (what the nodes would refuse),
-    in the sections the graph reads (robot, control, limits, graph, plant, controller, shaper)."""
+    in the sections the graph reads (robot, control, limits, graph, plant, sensor, controller, shaper)."""
     from pkm_msgs_py.topics import SHARED_SECTIONS
     doc = yaml.safe_load(Path(params_file).read_text()) or {}
     keys: set[str] = set()
@@ -111,7 +111,7 @@ def unknown_parameters(params_file) -> list[str]:
             else:
                 keys.add(prefix)
         walk("", params)
-    ours = SHARED_SECTIONS + ("plant", "controller", "shaper")
+    ours = SHARED_SECTIONS + ("plant", "sensor", "controller", "shaper")
     known = known_parameters()
     return sorted(k for k in keys if k.split(".", 1)[0] in ours and k not in known)
 

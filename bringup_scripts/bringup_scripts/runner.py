@@ -31,6 +31,7 @@ from pkm_plant import integrators as itg
 from pkm_plant.dynamics import kinetic_energy, platform_position
 from pkm_plant.kinematics import constraint_residual, inverse_kinematics
 from pkm_plant.plant import Plant, SingularityEvent
+from pkm_plant.sensor import SensorModel, SensorSettings
 
 __all__ = ["Scenario", "RunResult", "SignalReference", "run", "energy_series", "RunnerError"]
 
@@ -113,6 +114,11 @@ class RunResult:
     robot: RobotDescription
     scenario: Scenario
     shaper: dict | None = None
+    # sampled timing with a sensor model: what the controller and shaper read at each control
+    # instant t_k (the joint_states a robot publishes), and the torque that answered it
+    measured_t: np.ndarray | None = None     # (K,) s
+    measured_x: np.ndarray | None = None     # (K, 8) [q_meas, qd_meas]
+    measured_tau: np.ndarray | None = None   # (K, 2) N m, held over [t_k, t_k+1)
 
     @property
     def theta(self) -> np.ndarray:
@@ -144,11 +150,20 @@ def energy_series(robot: RobotDescription, q, qd, theta_goal) -> np.ndarray:
     return _kinetic_series(q, qd, robot.params_array()) + 0.5 * (e**2 * kp).sum(axis=1)
 
 
-def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=None) -> RunResult:
+def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=None,
+        sensor: SensorSettings | None = None) -> RunResult:
     """Simulate ``scenario``; ``reference`` defaults to the unshaped step start -> goal at t = 0.
 
     progress : optional callable(fraction) called now and then on long runs.
+    sensor : the robot's joint sensors (pkm_plant.sensor). In sampled timing the reference
+        and the PD law read the measured state at each t_k, as in the graph, and the run
+        keeps it (``measured_*``); continuous PD is the ideal servo inside the integrator and
+        reads the true state, so sensor effects there are refused (RunnerError).
     """
+    meter = SensorModel(sensor) if sensor is not None else None
+    if meter is not None and sensor.enabled and scenario.control_rate is None:
+        raise RunnerError("sensor effects (noise, quantisation) act on the state a sampled controller reads; "
+                          "continuous PD reads the true state: give a control rate")
     plant = Plant(robot, scenario.integrator, x0=Plant.rest_state(robot, scenario.start))
     q_start = plant.q.copy()
     q_goal = inverse_kinematics(robot, scenario.goal, near=q_start)
@@ -162,8 +177,9 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
     if t_out.size == 0 or t_out[-1] < T - 1e-12:
         t_out = np.append(t_out, T)
     ts, xs, auxs, refs, refds = [np.zeros(1)], [plant.x[None].copy()], [], [], []
+    x_seen = plant.x if meter is None else meter.measure_state(0.0, plant.x)
     r0, rd0 = (
-        reference.sample(0.0, plant.x) if scenario.control_rate else reference.segment(0.0, plant.x)[1:3]
+        reference.sample(0.0, x_seen) if scenario.control_rate else reference.segment(0.0, plant.x)[1:3]
     )
     gains = PDGains.from_robot(robot)
     pd0 = PDController(gains)
@@ -200,10 +216,14 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
         pd = PDController(gains)
         h = 1.0 / scenario.control_rate
         n = int(round(T * scenario.control_rate))
+        seen = []
         for k in range(n):
             t_k = k * h
-            r, rd = reference.sample(t_k, plant.x)
-            tau = pd.compute(r, rd, plant.x[[0, 2]], plant.x[[4, 6]])
+            x_k = plant.x if meter is None else meter.measure_state(t_k, plant.x)
+            r, rd = reference.sample(t_k, x_k)
+            tau = pd.compute(r, rd, x_k[[0, 2]], x_k[[4, 6]])
+            if meter is not None:
+                seen.append((t_k, x_k, tau[0], tau[1]))
             c = itg.make_control(tau=(tau[0], tau[1]), tau_max=robot.tau_max)
             t_next = (k + 1) * h
             i0, i1 = np.searchsorted(t_out, [t_k + 1e-12, t_next + 1e-12])
@@ -216,6 +236,10 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
             refds.append(np.repeat(np.asarray(rd, float)[None], len(tt), axis=0))
             if progress and k % 500 == 0:
                 progress(t_next / T)
+    measured = {}
+    if meter is not None and scenario.control_rate is not None:
+        measured = dict(measured_t=np.array([m[0] for m in seen]), measured_x=np.array([m[1] for m in seen]),
+                        measured_tau=np.array([m[2:] for m in seen], dtype=float))
     t = np.concatenate(ts)
     x = np.concatenate(xs)
     aux = np.concatenate(auxs)
@@ -241,4 +265,5 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
         max_drift=plant.max_drift,
         robot=robot,
         scenario=scenario,
+        **measured,
     )

@@ -24,6 +24,7 @@ __all__ = [
     "PRESETS",
     "load_preset",
     "load_params_file",
+    "load_flat_params",
     "from_flat",
     "preset_path",
 ]
@@ -245,14 +246,8 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def load_params_file(path: str | Path, name: str | None = None,
-                     ignore_unknown_sections: bool = True) -> RobotDescription:
-    """Read a robot description from a ROS 2 params file.
-
-    Only the ``robot``, ``control`` and ``limits`` sections are read; other top-level
-    sections (node settings such as ``shaper.*``) are left to the nodes when
-    ``ignore_unknown_sections`` is true. Missing keys take the ``paper`` preset's value.
-    """
+def load_flat_params(path: str | Path) -> dict[str, Any]:
+    """Every parameter of a ROS 2 params file as dotted keys (``{"robot.L1": 0.65, ..}``)."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -262,7 +257,20 @@ def load_params_file(path: str | Path, name: str | None = None,
         doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise RobotDescriptionError(f"params file {str(path)!r}: not valid YAML ({exc})") from None
-    flat = _flatten(_ros_parameters(doc, str(path)))
+    return _flatten(_ros_parameters(doc, str(path)))
+
+
+def load_params_file(path: str | Path, name: str | None = None,
+                     ignore_unknown_sections: bool = True) -> RobotDescription:
+    """Read a robot description from a ROS 2 params file.
+
+    Only the ``robot``, ``control`` and ``limits`` sections are read; other top-level
+    sections (node settings such as ``shaper.*``, the plant's ``sensor.*``) are left to
+    the nodes when ``ignore_unknown_sections`` is true. Missing keys take the ``paper``
+    preset's value.
+    """
+    path = Path(path)
+    flat = load_flat_params(path)
     if ignore_unknown_sections:
         flat = {k: v for k, v in flat.items() if k.split(".", 1)[0] in ("robot", "control", "limits")}
     return from_flat(flat, name=name or path.stem)

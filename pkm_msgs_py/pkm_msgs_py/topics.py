@@ -283,15 +283,17 @@ def _mixed_number_list(doc):
     return None
 
 
-# Sections every node reads (the robot description, the graph's rate); a node also owns its own.
+# Sections every node reads (the robot description, the graph's rate); a node also owns its own
+# (the one named after it, and the plant the ``sensor`` section of its joint sensors).
 SHARED_SECTIONS = ("robot", "control", "limits", "graph")
+OWN_SECTIONS = {"plant": ("plant", "sensor")}
 
 
 def undeclared_parameters(node, own_section: str) -> list[str]:
     """Parameters given to ``node`` (params file, -p) in a shared section or its own section
     that it does not declare: misspelt or unknown keys, which would otherwise be ignored.
     Other nodes' sections are theirs to check (one params file feeds every node)."""
-    sections = SHARED_SECTIONS + (own_section,)
+    sections = SHARED_SECTIONS + OWN_SECTIONS.get(own_section, (own_section,))
     return sorted(k for k in node._parameter_overrides
                   if k.split(".", 1)[0] in sections and not node.has_parameter(k))
 

@@ -24,8 +24,9 @@ from pkm_msgs_py import protocol as pr
 from pkm_msgs_py import topics as tp
 from pkm_plant import integrators as itg
 from pkm_plant.health import Health, modes_of, safe_stop_control
-from pkm_plant.plant_params import parameters
+from pkm_plant.plant_params import parameters, sensor_settings
 from pkm_plant.plant import Plant, PlantFault
+from pkm_plant.sensor import SensorModel
 from pkm_plant.singularity import check_configuration
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
@@ -52,6 +53,7 @@ class PlantNode(Node):
             at = list(p["plant.initial_position"])
             raise cv.ParameterError(f"plant.initial_position = {at}: {exc}") from None
         self.plant = Plant(self.robot, settings, x0=x0)
+        self.sensor = SensorModel(sensor_settings(p))       # what joint_states reports of the state
         Plant(self.robot, settings, x0=x0).step_hold((0.0, 0.0), self.h)   # load the compiled kernels now
         self.lock = pr.Lockstep(p["plant.lockstep_timeout"], recorder_timeout=p["plant.recorder_timeout"])
         self.clock, self.latency = pr.TickClock(self.h), pr.LatencyLog()
@@ -82,7 +84,7 @@ class PlantNode(Node):
             self.timers_.append(self.create_timer(0.02, self.watchdog, clock=STEADY))
         at = tuple(p["plant.initial_position"])
         self.get_logger().info(f"{self.mode} at {1 / self.h:g} Hz, E at rest at {at}, {settings.method} "
-                               f"dt={settings.dt:g} s")
+                               f"dt={settings.dt:g} s" + _effects(self.robot, self.sensor.settings))
 
     def step(self, tau, c=None) -> bool:
         c = itg.make_control(tau=(tau[0], tau[1]), tau_max=self.robot.tau_max) if c is None else c
@@ -115,7 +117,8 @@ class PlantNode(Node):
 
     def publish_state(self):
         stamp, now = cv.step_stamp(self.k, self.h), time.monotonic()
-        self.msg = cv.joint_state_msg(stamp, self.plant.x, (self.tau[0], 0.0, self.tau[1], 0.0), self.msg)
+        seen = self.sensor.measure_state(self.k * self.h, self.plant.x)
+        self.msg = cv.joint_state_msg(stamp, seen, (self.tau[0], 0.0, self.tau[1], 0.0), self.msg)
         self.pub_state.publish(self.msg)
         self.latency.sent(self.k, now)
         self.lock.sent(self.k, now)
@@ -223,6 +226,18 @@ class PlantNode(Node):
         st = cv.status_msg(self.get_fully_qualified_name(), level, text, values, "pkm_plant")
         self.pub_status.publish(st)
         self.pub_diag.publish(cv.diagnostics(self.get_clock().now().to_msg(), st))
+
+
+def _effects(robot, sensor) -> str:
+    """The non-ideal effects in force, for the start-up line ('' for the ideal plant)."""
+    parts = []
+    if robot.has_friction:
+        parts.append(f"friction viscous {list(robot.friction_viscous)} N m s/rad, Coulomb "
+                     f"{list(robot.friction_coulomb)} N m")
+    if sensor.enabled:
+        parts.append(f"sensor noise {sensor.position_noise_std:g} rad, resolution "
+                     f"{sensor.encoder_resolution:g} rad, seed {sensor.seed}")
+    return "".join(f"; {p}" for p in parts)
 
 
 def main(args=None):

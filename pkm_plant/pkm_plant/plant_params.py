@@ -1,4 +1,8 @@
-"""The plant node's parameters (besides the robot description every node declares)."""
+"""The plant node's parameters (besides the robot description every node declares).
+
+Sections ``plant`` (stepping, integration, publishing) and ``sensor`` (what its joint
+sensors report: pkm_plant.sensor; a plant-only params file carries them).
+"""
 
 from pkm_msgs_py import convert as cv
 from pkm_plant import integrators as itg
@@ -27,4 +31,15 @@ def parameters(robot):
             P("plant.realtime_priority", 0, "realtime: SCHED_FIFO priority of the process (0: normal "
               "scheduling)", (0, 99)),
             P("plant.markers_rate", 30.0, "mechanism markers on 'markers' (Hz of sim time, 0: off)",
-              (0.0, 1000.0)))
+              (0.0, 1000.0)),
+            P("sensor.position_noise_std", 0.0, "joint_states: Gaussian position noise per joint, "
+              "standard deviation (rad, 0: none)", (0.0, 1.0)),
+            P("sensor.encoder_resolution", 0.0, "joint_states: encoder quantisation step (rad, 0: none; "
+              "velocity then from the quantised positions)", (0.0, 1.0)),
+            P("sensor.seed", 0, "seed of the position noise", (0, 2**31 - 1)))
+
+
+def sensor_settings(values):
+    """SensorSettings from the declared ``sensor.*`` values."""
+    from pkm_plant.sensor import SensorSettings
+    return SensorSettings.from_flat({k: v for k, v in values.items() if k.startswith("sensor.")})

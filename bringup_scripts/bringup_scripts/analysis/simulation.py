@@ -13,6 +13,7 @@ from bringup_scripts.analysis.metrics import comparison_metrics, move_metrics
 from bringup_scripts.runner import RunResult, Scenario, run
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.kinematics import inverse_kinematics
+from pkm_plant.sensor import SensorSettings
 from pkm_plant.singularity import check_configuration
 from pkm_shaper.model_based import RefineSettings
 from pkm_shaper.planning import ShapedReference, ShaperConfig
@@ -42,18 +43,20 @@ def _final(r: RunResult) -> dict:
 def simulate_move(robot: RobotDescription, scenario: Scenario, config: ShaperConfig | None = None,
                   unshaped: RunResult | None = None, common_time: float | None = None, *,
                   plant_robot: RobotDescription | None = None,
-                  refine_settings: RefineSettings | None = None) -> MoveOutcome:
+                  refine_settings: RefineSettings | None = None,
+                  plant_sensor: SensorSettings | None = None) -> MoveOutcome:
     """Run the unshaped step (the baseline) and, if ``config`` shapes, the shaped move.
 
     robot: the model the shaper designs with; plant_robot: the robot simulated (default the
-    same). refine_settings: the budget of the ``refined`` design.
+    same). refine_settings: the budget of the ``refined`` design. plant_sensor: the simulated
+    robot's joint sensors (what the sampled controller and shaper read; runner.run).
     Raises the cores' ValueErrors (unreachable or singular start/goal, bad settings).
     """
     plant_robot = plant_robot or robot
     q0 = inverse_kinematics(robot, scenario.start)
     check_configuration(robot, q0, f"start ({scenario.start[0]:.4g}, {scenario.start[1]:.4g})")
     if unshaped is None:
-        unshaped = run(plant_robot, scenario)
+        unshaped = run(plant_robot, scenario, sensor=plant_sensor)
     doc = {"preset": robot.name, "start": list(scenario.start), "goal": list(scenario.goal),
            "duration_s": scenario.duration,
            "control": "continuous" if scenario.control_rate is None else f"{scenario.control_rate:g} Hz",
@@ -66,7 +69,7 @@ def simulate_move(robot: RobotDescription, scenario: Scenario, config: ShaperCon
     ref = ShapedReference(robot, config, unshaped.q_start, control_rate=scenario.control_rate,
                           refine_settings=refine_settings)
     ref.queue_goal(scenario.goal_time, scenario.goal)
-    shaped = run(plant_robot, scenario, ref)
+    shaped = run(plant_robot, scenario, ref, sensor=plant_sensor)
     imp = ref.impulses()
     t_s = ref.last_impulse_time()
     shaped.shaper = {"family": config.family, "modes": config.modes, "design": config.design,

@@ -183,7 +183,8 @@ def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
         p.add_argument(
             "--plant-params", metavar="FILE", default=None,
             help="params file of the simulated robot when it differs from the model the shaper "
-            "designs with (--params / --preset)",
+            "designs with (--params / --preset); its robot.friction_* and sensor.* (noise, encoder "
+            "resolution; they need --control-rate) are the plant's (docs/plant-effects.md)",
         )
         p.add_argument(
             "--profile", default="step", help="unshaped reference: step, multistep:N or ramp:T (default step)"

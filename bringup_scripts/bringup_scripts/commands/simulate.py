@@ -49,16 +49,23 @@ def run(args: argparse.Namespace) -> int:
     from bringup_scripts.formatting import fmt
 
     from pkm_msgs_py.robot import load_params_file
+    from pkm_plant.sensor import load_sensor_settings
     from pkm_shaper.model_based import RefineSettings
 
     check_budget(args, *estimate_steps(args))
     robot = load_robot(args)
     plant = load_params_file(args.plant_params) if args.plant_params else robot
+    plant_file = args.plant_params or args.params          # the plant's joint sensors: its file's sensor.*
+    sensor = load_sensor_settings(plant_file) if plant_file else None
     sc = scenario_from(args, args.start, args.goal)
+    if sensor is not None and sensor.enabled and sc.control_rate is None:
+        raise ValueError(f"{plant_file}: sensor noise/quantisation act on the state a sampled controller "
+                         "reads; continuous PD reads the true state: add --control-rate HZ")
     cfg = shaper_config(args)
     budget = {k: v for k, v in (("max_evaluations", args.design_evaluations),
                                 ("lead_s", args.design_lead)) if v is not None}
-    out = simulate_move(robot, sc, cfg, plant_robot=plant, refine_settings=RefineSettings(**budget))
+    out = simulate_move(robot, sc, cfg, plant_robot=plant, refine_settings=RefineSettings(**budget),
+                        plant_sensor=sensor)
     r = out.main
     if args.trace:
         write_trace(r, args.trace)

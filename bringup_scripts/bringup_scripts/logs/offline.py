@@ -7,7 +7,8 @@ message layouts (pkm_msgs_py.convert), so that ``pkm report``, ``pkm compare``,
 header stamp = simulated time in integer ns (round(t 1e9)); the recording starts at 0.
 
 Topics (under the namespace, default ``/pkm``), at every sample of the run (its trace rate):
-``joint_states`` (q, q̇, effort [τ1, 0, τ2, 0] as the plant publishes it), ``end_effector``,
+``joint_states`` (q, q̇, effort [τ1, 0, τ2, 0] as the plant publishes it; with the plant's
+joint sensors, pkm_plant.sensor, the readings at the control instants), ``end_effector``,
 ``reference``, ``effort_command``, ``constraint_forces`` and ``/clock``; ``goal`` (one
 PointStamped at the scenario's goal time); ``goal/status`` (accepted, started with the plan,
 done) and ``shaper/status`` (the shaper node's DiagnosticStatus key/values: at the start of
@@ -292,10 +293,12 @@ def record_run(
     def add(t_ns: int, rel: str, msg) -> None:
         msgs.append((t_ns, len(msgs), rel, msg))
 
+    seen = {} if run.measured_x is None else {_ns(t): x for t, x in zip(run.measured_t, run.measured_x)}
     for i, t in enumerate(run.t):
         k_ns = _ns(t)
         stamp = cv.ns_stamp(k_ns)
-        x = np.concatenate([run.q[i], run.qd[i]])
+        x = seen.get(k_ns)
+        x = np.concatenate([run.q[i], run.qd[i]]) if x is None else x
         add(k_ns, "joint_states", cv.joint_state_msg(stamp, x, (run.tau[i, 0], 0.0, run.tau[i, 1], 0.0)))
         add(k_ns, "end_effector", cv.point_msg(stamp, run.ee[i]))
         add(k_ns, "reference", cv.reference_msg(stamp, run.ref[i], run.ref_dot[i]))
