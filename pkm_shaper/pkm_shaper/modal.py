@@ -3,18 +3,22 @@
 About an equilibrium q0 (at rest, lambda0 = 0, so the centrifugal terms and d(B^T lambda)/dq
 vanish) the closed loop is
 
-    M(q0) dq'' + Kd~ dq' + Kp~ dq + B(q0)^T dlambda = 0,    B(q0) dq = 0,
+    M(q0) dq'' + D dq' + Kp~ dq + B(q0)^T dlambda = 0,    B(q0) dq = 0,
 
-with Kp~ = diag(kp1, 0, kp2, 0), Kd~ = diag(kd1, 0, kd2, 0). Two ways to its poles, which
-must agree:
+with Kp~ = diag(kp1, 0, kp2, 0) and D = Kd~ + Dv, Kd~ = diag(kd1, 0, kd2, 0) the PD damping
+and Dv = T^T diag(fv) T the joints' viscous friction (:func:`damping_matrix`; T =
+pkm_plant.dynamics.JOINT_MAP maps qd to the joint velocities theta_j', phi_j' - theta_j', so
+an elbow's friction couples theta_j and phi_j). Coulomb friction is not linearised: it is
+zero at rest and its smoothed slope F_c / eps there is an artefact of the smoothing, not a
+damping of the oscillation (docs/plant-effects.md). Two ways to the poles, which must agree:
 
 (a) :func:`poles_descriptor`: the descriptor pencil of eq. (9)/(10) in x = [dq, dq', dlambda]
     (10 states), solved as a generalised eigenproblem; the 6 infinite eigenvalues of the
     constraint rows are discarded.
 (b) :func:`poles_reduced`: reduction to the actuated coordinates through the null space
-    N of B(q0) (dq = N dtheta): Mr = N^T M N, Kd, Kp on a 2-DOF system; its 4 poles are
-    the roots of det(Mr s^2 + Kd s + Kp) = 0 (compiled, a few microseconds; vectorised
-    over many configurations by :func:`modes_many`).
+    N of B(q0) (dq = N dtheta): Mr = N^T M N, Dr = N^T D N, Kp on a 2-DOF system; its 4
+    poles are the roots of det(Mr s^2 + Dr s + Kp) = 0 (compiled, a few microseconds;
+    vectorised over many configurations by :func:`modes_many`).
 
 Modes are sorted by natural frequency: ``low`` then ``high``. f_hz = omega_n / (2 pi).
 """
@@ -28,8 +32,8 @@ import numpy as np
 import scipy.linalg
 from pkm_msgs_py.jit import njit
 
-from pkm_msgs_py.robot import RobotDescription
-from pkm_plant.dynamics import constraint_jacobian, mass_matrix
+from pkm_msgs_py.robot import P_FV, RobotDescription
+from pkm_plant.dynamics import JOINT_MAP, constraint_jacobian, mass_matrix
 from pkm_plant.kinematics import inverse_kinematics, inverse_kinematics_many
 
 __all__ = [
@@ -43,6 +47,7 @@ __all__ = [
     "modes_many",
     "reduced_matrices",
     "reduced_state_space",
+    "damping_matrix",
     "MODE_LABELS",
 ]
 
@@ -86,6 +91,33 @@ def _gains(robot: RobotDescription):
     return np.asarray(robot.kp, float), np.asarray(robot.kd, float)
 
 
+def damping_matrix(robot: RobotDescription) -> np.ndarray:
+    """D (4, 4) = diag(kd1, 0, kd2, 0) + T^T diag(fv) T: PD damping and viscous joint friction
+    in q's coordinates (N m s/rad); T = JOINT_MAP (base joints theta_j, elbows phi_j - theta_j)."""
+    kd = np.asarray(robot.kd, float)
+    return np.diag([kd[0], 0.0, kd[1], 0.0]) + JOINT_MAP.T @ np.diag(robot.friction_viscous) @ JOINT_MAP
+
+
+@njit
+def _reduced_damping(N, p, kd1, kd2):
+    """Dr = N^T D N (2, 2) with D of :func:`damping_matrix`, N's actuated rows the identity.
+
+    Per unit actuated velocity the base joints turn by the rows of the identity, elbow j by
+    u_j = N[2j+1] - N[2j], so Dr = diag(kd1 + fv_theta1, kd2 + fv_theta2) + sum_j fv_phij u_j^T u_j.
+    """
+    Dr = np.zeros((2, 2))
+    Dr[0, 0] = kd1 + p[P_FV]
+    Dr[1, 1] = kd2 + p[P_FV + 2]
+    for j in range(2):
+        b = p[P_FV + 2 * j + 1]
+        u0, u1 = N[2 * j + 1, 0] - N[2 * j, 0], N[2 * j + 1, 1] - N[2 * j, 1]
+        Dr[0, 0] += b * u0 * u0
+        Dr[0, 1] += b * u0 * u1
+        Dr[1, 1] += b * u1 * u1
+    Dr[1, 0] = Dr[0, 1]
+    return Dr
+
+
 @njit
 def _nullspace(B):
     """N (4, 2) with B N = 0 and N's actuated rows (0, 2) the identity."""
@@ -117,12 +149,14 @@ def _poles_reduced_kernel(q, p, kp1, kp2, kd1, kd2):
     Mr, N, det = _reduced_mass(q, p)
     if abs(det) <= 1e-12:
         return np.zeros(4, dtype=np.complex128), Mr, det
-    # det(Mr s^2 + D s + K) = a4 s^4 + a3 s^3 + a2 s^2 + a1 s + a0 (D, K diagonal)
+    # det(Mr s^2 + Dr s + K) = a4 s^4 + a3 s^3 + a2 s^2 + a1 s + a0 (Dr symmetric, K diagonal)
+    Dr = _reduced_damping(N, p, kd1, kd2)
     m11, m12, m22 = Mr[0, 0], Mr[0, 1], Mr[1, 1]
+    d11, d12, d22 = Dr[0, 0], Dr[0, 1], Dr[1, 1]
     a4 = m11 * m22 - m12 * m12
-    a3 = m11 * kd2 + m22 * kd1
-    a2 = m11 * kp2 + m22 * kp1 + kd1 * kd2
-    a1 = kd1 * kp2 + kd2 * kp1
+    a3 = m11 * d22 + m22 * d11 - 2.0 * m12 * d12
+    a2 = m11 * kp2 + m22 * kp1 + d11 * d22 - d12 * d12
+    a1 = d11 * kp2 + d22 * kp1
     a0 = kp1 * kp2
     comp = np.zeros((4, 4))
     comp[0, 0] = -a3 / a4
@@ -136,15 +170,17 @@ def _poles_reduced_kernel(q, p, kp1, kp2, kd1, kd2):
 
 
 def reduced_matrices(robot: RobotDescription, q) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(Mr, Kd, Kp, N): the 2-DOF closed loop in the actuated coordinates at q."""
-    Mr, N, det = _reduced_mass(np.asarray(q, float), robot.params_array())
+    """(Mr, Dr, Kp, N): the 2-DOF closed loop in the actuated coordinates at q (Dr = N^T D N:
+    PD damping and viscous joint friction)."""
+    p = robot.params_array()
+    Mr, N, det = _reduced_mass(np.asarray(q, float), p)
     if not abs(det) > 1e-12:
         raise ModalError(
             f"q = {np.round(q, 6).tolist()}: B's passive columns are singular "
             "(parallel singularity), no reduction to the actuated coordinates"
         )
     kp, kd = _gains(robot)
-    return Mr, np.diag(kd), np.diag(kp), N
+    return Mr, _reduced_damping(N, p, float(kd[0]), float(kd[1])), np.diag(kp), N
 
 
 def reduced_state_space(robot: RobotDescription, q) -> tuple[np.ndarray, np.ndarray]:
@@ -184,21 +220,25 @@ def poles_descriptor(robot: RobotDescription, q) -> np.ndarray:
     """The finite closed-loop poles (complex, 1/s) by method (a), the descriptor pencil.
 
     E x' = A x with x = [dq, dv, dlambda], E = diag(I, M, 0),
-    A = [[0, I, 0], [-Kp~, -Kd~, -B^T], [B, 0, 0]]; infinite eigenvalues are dropped.
+    A = [[0, I, 0], [-Kp~, -D, -B^T], [B, 0, 0]] (D: :func:`damping_matrix`). The pencil has
+    exactly 4 finite eigenvalues (2 degrees of freedom) and 6 infinite ones in Jordan chains of
+    the index-3 constraint; in floating point those come out as huge (|s| ~ 1e5..1e8 1/s) or
+    infinite values (with passive-joint damping they are perturbed most), so the 4 smallest
+    in magnitude are the poles.
     """
     q = np.asarray(q, float)
     p = robot.params_array()
     M = mass_matrix(q, p)
     B = constraint_jacobian(q, p)
-    kp, kd = _gains(robot)
+    kp, _ = _gains(robot)
     Kp = np.diag([kp[0], 0, kp[1], 0])
-    Kd = np.diag([kd[0], 0, kd[1], 0])
+    Kd = damping_matrix(robot)
     Z = np.zeros
     A = np.block([[Z((4, 4)), np.eye(4), Z((4, 2))], [-Kp, -Kd, -B.T], [B, Z((2, 4)), Z((2, 2))]])
     E = np.block([[np.eye(4), Z((4, 4)), Z((4, 2))], [Z((4, 4)), M, Z((4, 2))], [Z((2, 10))]])
     alpha, beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
-    scale = np.abs(alpha) + np.abs(beta)
-    finite = np.abs(beta) > 1e-9 * scale
+    # |s| = |alpha / beta| through the chordal ratio |beta| / (|alpha| + |beta|), which is 0 for s = inf
+    finite = np.argsort(-np.abs(beta) / (np.abs(alpha) + np.abs(beta)), kind="stable")[:4]
     ev = alpha[finite] / beta[finite]
     return ev[np.argsort(np.abs(ev))]
 
@@ -307,14 +347,16 @@ def modes_many(robot: RobotDescription, points: np.ndarray) -> dict[str, np.ndar
     M[:, 2, 3] = M[:, 3, 2] = k * np.cos(th2 - ph2)
     del p
     Mr = np.einsum("nia,nij,njb->nab", N, M, N)
-    kp, kd = _gains(robot)
+    Dr = np.einsum("nia,ij,njb->nab", N, damping_matrix(robot), N)
+    kp, _ = _gains(robot)
     m11, m12, m22 = Mr[:, 0, 0], Mr[:, 0, 1], Mr[:, 1, 1]
+    d11, d12, d22 = Dr[:, 0, 0], Dr[:, 0, 1], Dr[:, 1, 1]
     a4 = m11 * m22 - m12**2
     a4 = np.where(good, a4, 1.0)
     comp = np.zeros((n, 4, 4))
-    comp[:, 0, 0] = -(m11 * kd[1] + m22 * kd[0]) / a4
-    comp[:, 0, 1] = -(m11 * kp[1] + m22 * kp[0] + kd[0] * kd[1]) / a4
-    comp[:, 0, 2] = -(kd[0] * kp[1] + kd[1] * kp[0]) / a4
+    comp[:, 0, 0] = -(m11 * d22 + m22 * d11 - 2 * m12 * d12) / a4
+    comp[:, 0, 1] = -(m11 * kp[1] + m22 * kp[0] + d11 * d22 - d12**2) / a4
+    comp[:, 0, 2] = -(d11 * kp[1] + d22 * kp[0]) / a4
     comp[:, 0, 3] = -(kp[0] * kp[1]) / a4
     comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
     ev = np.linalg.eigvals(comp)
