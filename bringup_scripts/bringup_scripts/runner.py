@@ -167,17 +167,17 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
     plant = Plant(robot, scenario.integrator, x0=Plant.rest_state(robot, scenario.start))
     q_start = plant.q.copy()
     q_goal = inverse_kinematics(robot, scenario.goal, near=q_start)
-    if reference is None:
+    x_seen = plant.x if meter is None else meter.measure_state(0.0, plant.x)
+    if reference is None:    # held at the start as measured (the graph's shaper holds its first reading)
         from pkm_shaper.signals import PiecewiseLinear
 
-        reference = SignalReference(PiecewiseLinear.step(scenario.goal_time, q_start[[0, 2]], q_goal[[0, 2]]))
+        reference = SignalReference(PiecewiseLinear.step(scenario.goal_time, x_seen[[0, 2]], q_goal[[0, 2]]))
     T = scenario.duration
     n_out = int(math.floor(T * scenario.trace_rate + 1e-9))
     t_out = np.arange(1, n_out + 1) / scenario.trace_rate
     if t_out.size == 0 or t_out[-1] < T - 1e-12:
         t_out = np.append(t_out, T)
     ts, xs, auxs, refs, refds = [np.zeros(1)], [plant.x[None].copy()], [], [], []
-    x_seen = plant.x if meter is None else meter.measure_state(0.0, plant.x)
     r0, rd0 = (
         reference.sample(0.0, x_seen) if scenario.control_rate else reference.segment(0.0, plant.x)[1:3]
     )

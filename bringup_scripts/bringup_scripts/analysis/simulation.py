@@ -66,7 +66,9 @@ def simulate_move(robot: RobotDescription, scenario: Scenario, config: ShaperCon
         doc["final"] = _final(unshaped)
         doc["metrics"] = move_metrics(unshaped)
         return MoveOutcome(None, unshaped, None, doc)
-    ref = ShapedReference(robot, config, unshaped.q_start, control_rate=scenario.control_rate,
+    # the shaper holds the start as first measured (with the plant's sensors: its first reading)
+    q_hold = unshaped.q_start if unshaped.measured_x is None else unshaped.measured_x[0, :4]
+    ref = ShapedReference(robot, config, q_hold, control_rate=scenario.control_rate,
                           refine_settings=refine_settings)
     ref.queue_goal(scenario.goal_time, scenario.goal)
     shaped = run(plant_robot, scenario, ref, sensor=plant_sensor)
