@@ -17,6 +17,10 @@ disabled (``NUMBA_DISABLE_JIT=1``).
 Drift control: Baumgarte terms (alpha, beta) in the constraint acceleration, and
 :func:`project` onto C = 0, B qd = 0 after a step.
 
+Joint friction (off by default): viscous and smoothed Coulomb torques at the two base joints
+(on theta_j) and the two elbows (on phi_j - theta_j), entering the generalised forces; see
+:func:`friction_forces` and docs/plant-effects.md.
+
 Parameter vector: ``RobotDescription.params_array()`` (indices ``P_*`` in pkm_msgs_py.robot).
 """
 
@@ -27,12 +31,20 @@ import math
 import numpy as np
 from pkm_msgs_py.jit import njit
 
-from pkm_msgs_py.robot import (P_B1X, P_B1Y, P_B2X, P_B2Y, P_IP, P_J1, P_J2, P_L1, P_L2, P_LC1,
-                               P_LC2, P_M1, P_M2, P_MP)
+from pkm_msgs_py.robot import (P_B1X, P_B1Y, P_B2X, P_B2Y, P_FC, P_FEPS, P_FV, P_IP, P_J1, P_J2, P_L1,
+                               P_L2, P_LC1, P_LC2, P_M1, P_M2, P_MP)
 
 __all__ = ["mass_matrix", "coriolis", "constraint", "constraint_jacobian", "constraint_bdot_qd",
-           "accel", "project", "kinetic_energy", "platform_position", "sincos4", "accel_trig",
+           "accel", "project", "kinetic_energy", "platform_position", "joint_velocities",
+           "friction_forces", "friction_power", "JOINT_MAP", "sincos4", "accel_trig",
            "project_trig", "project_scalar", "constraint_norm_trig", "platform_trig", "kinetic_trig"]
+
+# Joint-relative velocities w = JOINT_MAP qd of the four frictional joints: the base joints
+# turn by theta_j (against the ground), the elbows by phi_j - theta_j (distal against
+# proximal link). A joint torque t_i acts on the link beyond the joint with its reaction
+# on the link before it, so the generalised forces are JOINT_MAP^T t.
+JOINT_MAP = np.array([[1.0, 0.0, 0.0, 0.0], [-1.0, 1.0, 0.0, 0.0],
+                      [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, -1.0, 1.0]])
 
 
 @njit
@@ -133,12 +145,53 @@ def constraint_bdot_qd(q, qd, p):
 
 
 @njit
+def _joint_friction(w, fv, fc, eps):
+    """Friction torque (N m) of one joint at relative velocity w (rad/s): -fv w - fc tanh(w/eps)."""
+    t = -fv * w
+    if fc != 0.0:
+        t -= fc * math.tanh(w / eps)
+    return t
+
+
+@njit
+def joint_velocities(qd):
+    """w (4,) = JOINT_MAP qd: base joints theta_j', elbows phi_j' - theta_j' (rad/s)."""
+    return np.array([qd[0], qd[1] - qd[0], qd[2], qd[3] - qd[2]])
+
+
+@njit
+def _friction_scalar(qd0, qd1, qd2, qd3, p):
+    """Generalised friction forces Q_f = JOINT_MAP^T t(w) as four scalars (N m)."""
+    eps = p[P_FEPS]
+    t0 = _joint_friction(qd0, p[P_FV], p[P_FC], eps)
+    t1 = _joint_friction(qd1 - qd0, p[P_FV + 1], p[P_FC + 1], eps)
+    t2 = _joint_friction(qd2, p[P_FV + 2], p[P_FC + 2], eps)
+    t3 = _joint_friction(qd3 - qd2, p[P_FV + 3], p[P_FC + 3], eps)
+    return t0 - t1, t1, t2 - t3, t3
+
+
+@njit
+def friction_forces(qd, p):
+    """Generalised friction forces Q_f (4,) in q's coordinates (N m): JOINT_MAP^T t(w)."""
+    f0, f1, f2, f3 = _friction_scalar(qd[0], qd[1], qd[2], qd[3], p)
+    return np.array([f0, f1, f2, f3])
+
+
+@njit
+def friction_power(qd, p):
+    """Power of the friction forces, Q_f . qd = t . w <= 0 (W): minus the dissipated power."""
+    Q = friction_forces(qd, p)
+    return Q[0] * qd[0] + Q[1] * qd[1] + Q[2] * qd[2] + Q[3] * qd[3]
+
+
+@njit
 def accel(q, qd, tau1, tau2, p, alpha, beta, out):
     """Constrained accelerations: fills ``out[0:4]`` = qdd and ``out[4:6]`` = lambda.
 
     Solves M qdd + H = tau - B^T lambda with B qdd = -Bdot qd - 2 alpha B qd - beta^2 C
     (Baumgarte; alpha = beta = 0 gives the exact index-1 form) by block elimination:
-    lambda = W^-1 (B M^-1 (tau - H) - gamma), W = B M^-1 B^T. tau acts on theta1, theta2.
+    lambda = W^-1 (B M^-1 (tau - H) - gamma), W = B M^-1 B^T. tau acts on theta1, theta2;
+    the joint friction (:func:`friction_forces`, zero in the ideal plant) adds to tau - H.
     The formulas are :func:`accel_trig`'s (the integrators call it directly).
     """
     a = accel_trig(qd[0], qd[1], qd[2], qd[3], sincos4(q[0], q[1], q[2], q[3]), tau1, tau2, p, alpha, beta)
@@ -153,11 +206,12 @@ def accel_trig(qd0, qd1, qd2, qd3, tr, tau1, tau2, p, alpha, beta):
     integrators' right-hand side."""
     s0, c0, s1, c1, s2, c2, s3, c3 = tr
     A11, A12, A22, C11, C12, C22, h1, h2 = _blocks_trig(tr, p)
-    # generalised forces f = tau - H (tau on theta1, theta2)
-    f0 = tau1 - h1 * qd1 * qd1
-    f1 = h1 * qd0 * qd0
-    f2 = tau2 - h2 * qd3 * qd3
-    f3 = h2 * qd2 * qd2
+    # generalised forces f = tau - H + Q_f (tau on theta1, theta2; Q_f the joint friction)
+    q0f, q1f, q2f, q3f = _friction_scalar(qd0, qd1, qd2, qd3, p)
+    f0 = tau1 - h1 * qd1 * qd1 + q0f
+    f1 = h1 * qd0 * qd0 + q1f
+    f2 = tau2 - h2 * qd3 * qd3 + q2f
+    f3 = h2 * qd2 * qd2 + q3f
     # inverses of the two 2x2 blocks
     da = A11 * A22 - A12 * A12
     dc = C11 * C22 - C12 * C12
