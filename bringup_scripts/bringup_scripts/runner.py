@@ -23,17 +23,19 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pkm_msgs_py.jit import njit
+from pkm_msgs_py.jit import fixed_tuple, njit
 
 from pkm_controller.pd import PDController, PDGains
-from pkm_msgs_py.robot import RobotDescription
+from pkm_msgs_py.robot import N_PARAMS, RobotDescription
 from pkm_plant import integrators as itg
+from pkm_plant.integrators import N_CTL
 from pkm_plant.dynamics import kinetic_energy, sincos4
 from pkm_plant.kinematics import constraint_residual, inverse_kinematics
 from pkm_plant.plant import Plant, SingularityEvent
 from pkm_plant.sensor import SensorModel, SensorSettings
 
-__all__ = ["Scenario", "RunResult", "SignalReference", "run", "energy_series", "RunnerError"]
+__all__ = ["Scenario", "RunResult", "SignalReference", "run", "run_batch", "BATCH_METRICS", "energy_series",
+           "RunnerError"]
 
 
 class RunnerError(ValueError):
@@ -274,3 +276,261 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
         scenario=scenario,
         **measured,
     )
+
+
+# ----------------------------------------------------------------------------- batch
+#: Columns of run_batch's "gains" input: kp1, kp2, kd1, kd2, tau_max1, tau_max2.
+BATCH_METRICS = ("status", "t_fail", "final_x", "q_start", "q_goal", "overshoot_pct", "settling_time_s",
+                 "peak_torque", "max_constraint_residual_m", "final_error_m", "saturated_fraction",
+                 "singularity_crossings", "energy_at_query_J", "residual_vibration_m", "query_time_s")
+
+
+@njit
+def _settling(t, ee, n, gx, gy, tol):
+    """metrics.settling_time on rows 0..n-1 of (t, ee): 0 if never outside, NaN if outside at the end."""
+    last = -1
+    for k in range(n):
+        if math.hypot(ee[k, 0] - gx, ee[k, 1] - gy) > tol:
+            last = k
+    if last < 0:
+        return 0.0
+    if last == n - 1:
+        return np.nan
+    d0 = math.hypot(ee[last, 0] - gx, ee[last, 1] - gy) - tol
+    d1 = math.hypot(ee[last + 1, 0] - gx, ee[last + 1, 1] - gy) - tol
+    return t[last] + (t[last + 1] - t[last]) * d0 / (d0 - d1)
+
+
+@njit
+def _batch_kernel(X0, P, G, knot_t, knot_r0, knot_v, n_knots, initial, theta_goal, cart_start, cart_goal,
+                  t_query, t_out, duration, dt, method, s, status, t_fail, final_x, overshoot, settling,
+                  peak_tau, max_res, final_err, sat_frac, n_events, e_query, rv):
+    """Every run of :func:`run_batch` in one call: the runner's continuous loop (segments of the
+    piecewise-linear references, output samples at t_out) and the metrics of
+    bringup_scripts.analysis.metrics computed from the samples, per run r (row of each input)."""
+    n_out = t_out.shape[0]
+    cap = n_out + 1
+    out_x = np.empty((cap, 8))
+    out_aux = np.empty((cap, itg.N_AUX))
+    t_rows = np.empty(cap)
+    energy = np.empty(cap)
+    stops = np.empty(cap)
+    flags = np.empty(cap, dtype=np.bool_)
+    events = np.empty((itg.MAX_EVENTS, 3))
+    state = np.empty(4)
+    K = np.empty((itg.MAX_STAGES, 8))
+    y = np.empty(8)
+    c = np.zeros(itg.N_CTL)
+    x = np.empty(8)
+    for r in range(X0.shape[0]):
+        p = P[r]
+        for k in range(8):
+            x[k] = X0[r, k]
+        kp1, kp2, kd1, kd2, tm1, tm2 = G[r, 0], G[r, 1], G[r, 2], G[r, 3], G[r, 4], G[r, 5]
+        nk = n_knots[r]
+        # the segment at t = 0 (SignalReference.segment): knots <= 0 decide
+        k0 = -1
+        while k0 + 1 < nk and knot_t[r, k0 + 1] <= 0.0:
+            k0 += 1
+        if k0 < 0:
+            r1, r2, v1, v2 = initial[r, 0], initial[r, 1], 0.0, 0.0
+        else:
+            r1, r2, v1, v2 = knot_r0[r, k0, 0], knot_r0[r, k0, 1], knot_v[r, k0, 0], knot_v[r, k0, 1]
+        # row 0 (t = 0): the PD torque from the state at rest, as the runner's first sample
+        tau1, s1 = itg.servo_torque(kp1, kd1, tm1, r1, v1, x[0], x[4])
+        tau2, s2 = itg.servo_torque(kp2, kd2, tm2, r2, v2, x[2], x[6])
+        c[:] = 0.0
+        c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau1, tau2
+        c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = np.inf, np.inf
+        tr = sincos4(x[0], x[1], x[2], x[3])
+        v0 = itg.record_values(0.0, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], tr,
+                               fixed_tuple(p, N_PARAMS), fixed_tuple(c, N_CTL), False, 0.0, 0.0)
+        for k in range(8):
+            out_x[0, k] = x[k]
+        for k in range(itg.N_AUX):
+            out_aux[0, k] = v0[k]
+        out_aux[0, itg.AUX_SAT1] = 1.0 if s1 else 0.0
+        out_aux[0, itg.AUX_SAT2] = 1.0 if s2 else 0.0
+        t_rows[0] = 0.0
+        # the PD servo about each segment's linear reference
+        c[:] = 0.0
+        c[itg.CTL_MODE] = itg.MODE_PD
+        c[itg.CTL_KP1], c[itg.CTL_KP2], c[itg.CTL_KD1], c[itg.CTL_KD2] = kp1, kp2, kd1, kd2
+        c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = tm1, tm2
+        state[0], state[1], state[2], state[3] = 0.0, 0.0, 1.0, 0.0
+        t = 0.0
+        i_out = 0
+        st = 0
+        kseg = k0
+        while t < duration - 1e-12:
+            if kseg < 0:
+                t_ref, c1, c2, w1, w2 = t, initial[r, 0], initial[r, 1], 0.0, 0.0
+            else:
+                t_ref = knot_t[r, kseg]
+                c1, c2 = knot_r0[r, kseg, 0], knot_r0[r, kseg, 1]
+                w1, w2 = knot_v[r, kseg, 0], knot_v[r, kseg, 1]
+            t_next = knot_t[r, kseg + 1] if kseg + 1 < nk else np.inf
+            t_end = min(t_next, duration)
+            c[itg.CTL_R1], c[itg.CTL_R2], c[itg.CTL_V1], c[itg.CTL_V2], c[itg.CTL_TR] = c1, c2, w1, w2, t_ref
+            # stops as Plant.advance builds them: samples strictly inside, then t_end
+            tol = 1e-12 * max(1.0, abs(t_end))
+            m = 0
+            while i_out < n_out and t_out[i_out] < t_end + 1e-12:
+                tk = t_out[i_out]
+                if tk >= t + 1e-12 and tk > t + tol and tk < t_end - tol:
+                    stops[m] = tk
+                    flags[m] = True
+                    m += 1
+                i_out += 1
+            stops[m] = t_end
+            flags[m] = i_out > 0 and abs(t_out[i_out - 1] - t_end) <= tol and t_out[i_out - 1] >= t + 1e-12
+            m += 1
+            n0 = int(state[2])
+            st, _ = itg.integrate_stops(x, t, stops[:m], flags[:m], dt, method, p, c, s, out_x, out_aux,
+                                        events, state, K, y)
+            nrec = int(state[2])
+            j = n0
+            for k in range(m):
+                if flags[k] and j < nrec:
+                    t_rows[j] = stops[k]
+                    j += 1
+            if st != itg.STATUS_OK:
+                break
+            t = t_end
+            kseg += 1
+        status[r] = st
+        t_fail[r] = state[3] if st != itg.STATUS_OK else np.nan
+        n = int(state[2])
+        n_events[r] = int(state[0])
+        for k in range(8):
+            final_x[r, k] = x[k]
+        # metrics (bringup_scripts.analysis.metrics), on rows 0..n-1
+        gx, gy = cart_goal[r, 0], cart_goal[r, 1]
+        for jnt in range(2):
+            col = 0 if jnt == 0 else 2
+            d = theta_goal[r, jnt] - out_x[0, col]
+            if abs(d) < 1e-12:
+                overshoot[r, jnt] = 0.0
+            else:
+                sg = 1.0 if d > 0 else -1.0
+                mx = -np.inf
+                for k in range(n):
+                    v = sg * (out_x[k, col] - theta_goal[r, jnt])
+                    if v > mx:
+                        mx = v
+                overshoot[r, jnt] = max(100.0 * mx / abs(d), 0.0)
+            pk = 0.0
+            sat = 0.0
+            for k in range(n):
+                pk = max(pk, abs(out_aux[k, itg.AUX_TAU1 + jnt]))
+                sat += out_aux[k, itg.AUX_SAT1 + jnt]
+            peak_tau[r, jnt] = pk
+            sat_frac[r, jnt] = sat / n
+        band = 0.02 * math.hypot(gx - cart_start[r, 0], gy - cart_start[r, 1])
+        settling[r] = _settling(t_rows, out_aux[:, itg.AUX_EE_X:itg.AUX_EE_Y + 1], n, gx, gy, band)
+        mres = state[1]
+        for k in range(n):
+            mres = max(mres, out_aux[k, itg.AUX_RESIDUAL])
+        max_res[r] = mres
+        final_err[r] = math.hypot(out_aux[n - 1, itg.AUX_EE_X] - gx, out_aux[n - 1, itg.AUX_EE_Y] - gy)
+        for k in range(n):
+            e1 = theta_goal[r, 0] - out_x[k, 0]
+            e2 = theta_goal[r, 1] - out_x[k, 2]
+            energy[k] = out_aux[k, itg.AUX_KINETIC] + 0.5 * (e1 * e1 * G[r, 0] + e2 * e2 * G[r, 1])
+        tq = t_query[r]
+        e_query[r] = np.interp(tq, t_rows[:n], energy[:n]) if math.isfinite(tq) else np.nan
+        if math.isfinite(tq):
+            mv = -1.0
+            for k in range(n):
+                if t_rows[k] >= tq - 1e-12:
+                    mv = max(mv, math.hypot(out_aux[k, itg.AUX_EE_X] - gx, out_aux[k, itg.AUX_EE_Y] - gy))
+            rv[r] = mv if mv >= 0.0 else np.nan
+        else:
+            rv[r] = np.nan
+        if st != itg.STATUS_OK:
+            for a in (settling, max_res, final_err, e_query, rv):
+                a[r] = np.nan
+
+
+def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str, np.ndarray]:
+    """Many continuous-PD runs in one compiled call; their metrics as arrays (one row per run).
+
+    robots : a RobotDescription or a sequence of them (one per run); scenarios : a Scenario or a
+    sequence. Every scenario must use continuous PD (``control_rate=None``) with the same
+    duration, trace rate and integrator (one call shares them). references : None or, per run,
+    None (the unshaped step at ``goal_time``, as :func:`run`) or a piecewise-linear signal of the
+    actuated angles (pkm_shaper.signals.PiecewiseLinear, what :class:`SignalReference` wraps).
+    query_times : per run, a time (s) for ``energy_at_query_J`` (E interpolated there, as
+    metrics.value_at) and ``residual_vibration_m`` (max |p_E - p_goal| from then on), e.g. the
+    shaper's last impulse for PRE and PRV; NaN (default) skips them.
+
+    Returns a dict of arrays (BATCH_METRICS): status (0 ok, else the plant fault; the metrics of a
+    failed run are NaN), t_fail, final_x (N, 8), q_start, q_goal (N, 4), and the move metrics of
+    bringup_scripts.analysis.metrics: overshoot_pct (N, 2), settling_time_s (NaN: not settled),
+    peak_torque (N, 2), max_constraint_residual_m, final_error_m, saturated_fraction (N, 2),
+    singularity_crossings (counts). Each run equals :func:`run` of the same robot, scenario and
+    reference (same samples, same metrics to round-off).
+    """
+    from pkm_shaper.signals import PiecewiseLinear
+
+    many = (list, tuple)
+    n = len(robots) if isinstance(robots, many) else (len(scenarios) if isinstance(scenarios, many) else 1)
+    robots = list(robots) if isinstance(robots, (list, tuple)) else [robots] * n
+    scenarios = list(scenarios) if isinstance(scenarios, (list, tuple)) else [scenarios] * n
+    references = [None] * n if references is None else list(references)
+    for name, seq in (("robots", robots), ("scenarios", scenarios), ("references", references)):
+        if len(seq) != n:
+            raise RunnerError(f"{name}: {len(seq)} given for {n} runs")
+    sc0 = scenarios[0]
+    for i, sc in enumerate(scenarios):
+        if sc.control_rate is not None:
+            raise RunnerError(f"scenarios[{i}].control_rate = {sc.control_rate!r}: run_batch runs "
+                              "continuous PD (use run for sampled timing)")
+        for key in ("duration", "trace_rate", "integrator"):
+            if getattr(sc, key) != getattr(sc0, key):
+                raise RunnerError(f"scenarios[{i}].{key} = {getattr(sc, key)!r}: every run of a batch shares "
+                                  f"scenarios[0]'s ({getattr(sc0, key)!r})")
+    if sc0.integrator.method == "adaptive":
+        raise RunnerError("integrator = 'adaptive': run_batch runs the fixed-step methods")
+    tq = np.full(n, np.nan) if query_times is None else np.asarray(query_times, float).reshape(n)
+    X0 = np.empty((n, 8))
+    q_goal = np.empty((n, 4))
+    P = np.empty((n, len(robots[0].params_array())))
+    G = np.empty((n, 6))
+    sigs = []
+    for i, (rb, sc, ref) in enumerate(zip(robots, scenarios, references)):
+        X0[i] = Plant.rest_state(rb, sc.start)
+        q_goal[i] = inverse_kinematics(rb, sc.goal, near=X0[i, :4])
+        P[i] = rb.params_array()
+        G[i] = (*rb.kp, *rb.kd, *rb.tau_max)
+        sigs.append(ref if ref is not None
+                    else PiecewiseLinear.step(sc.goal_time, X0[i, [0, 2]], q_goal[i, [0, 2]]))
+    kmax = max(1, max(s.t.size for s in sigs))
+    knot_t = np.full((n, kmax), np.inf)
+    knot_r0 = np.zeros((n, kmax, 2))
+    knot_v = np.zeros((n, kmax, 2))
+    n_knots = np.zeros(n, dtype=np.int64)
+    initial = np.empty((n, 2))
+    for i, sg in enumerate(sigs):
+        if sg.n_channels != 2:
+            raise RunnerError(f"references[{i}]: {sg.n_channels} channels, expected 2 (theta1, theta2)")
+        k = sg.t.size
+        knot_t[i, :k], knot_r0[i, :k], knot_v[i, :k], n_knots[i] = sg.t, sg.r0, sg.v, k
+        initial[i] = sg.initial
+    out = {"status": np.zeros(n, dtype=np.int64), "t_fail": np.empty(n), "final_x": np.empty((n, 8)),
+           "overshoot_pct": np.empty((n, 2)), "settling_time_s": np.empty(n), "peak_torque": np.empty((n, 2)),
+           "max_constraint_residual_m": np.empty(n), "final_error_m": np.empty(n),
+           "saturated_fraction": np.empty((n, 2)),
+           "singularity_crossings": np.zeros(n, dtype=np.int64),
+           "energy_at_query_J": np.empty(n), "residual_vibration_m": np.empty(n)}
+    starts = np.array([sc.start for sc in scenarios], float)
+    goals = np.array([sc.goal for sc in scenarios], float)
+    theta_goal = np.ascontiguousarray(q_goal[:, [0, 2]])
+    _batch_kernel(X0, P, G, knot_t, knot_r0, knot_v, n_knots, initial, theta_goal, starts, goals, tq,
+                  _output_times(sc0), float(sc0.duration), float(sc0.integrator.dt),
+                  itg.METHODS[sc0.integrator.method], sc0.integrator.vector(), out["status"], out["t_fail"],
+                  out["final_x"], out["overshoot_pct"], out["settling_time_s"], out["peak_torque"],
+                  out["max_constraint_residual_m"], out["final_error_m"], out["saturated_fraction"],
+                  out["singularity_crossings"], out["energy_at_query_J"], out["residual_vibration_m"])
+    out.update(q_start=X0[:, :4].copy(), q_goal=q_goal, query_time_s=tq)
+    return out

@@ -207,3 +207,22 @@ def test_bad_integrator_settings_name_the_value():
         itg.IntegratorSettings(method="euler")
     with pytest.raises(itg.IntegratorError, match="dt = "):
         itg.IntegratorSettings(dt=-1.0)
+
+
+@pytest.mark.parametrize("method, order", [("ode3", 3), ("rk4", 4), ("ode5", 5)])
+def test_fixed_step_methods_converge_at_their_order(method, order):
+    """Halving the step divides the error by ~2^order (a wrong tableau entry drops the order)."""
+    x0 = Plant.rest_state(ROBOT, (0.6, 1.15))
+    goal = inverse_kinematics(ROBOT, (0.7, 1.15), near=x0[:4])
+    c = itg.make_control(kp=ROBOT.kp, kd=ROBOT.kd, tau_max=ROBOT.tau_max, pd=True, ref=goal[[0, 2]])
+
+    def final(m, dt):
+        pl = Plant(ROBOT, itg.IntegratorSettings(m, dt, projection_iterations=0), x0=x0)
+        pl.advance(0.4, c)
+        return pl.x[:4]
+
+    ref = final("ode5", 2.5e-4)
+    h = 8e-3 if order == 5 else 4e-3
+    e1 = np.abs(final(method, h) - ref).max()
+    e2 = np.abs(final(method, h / 2) - ref).max()
+    assert 2 ** (order - 0.6) < e1 / e2 < 2 ** (order + 0.6), (e1, e2, e1 / e2)

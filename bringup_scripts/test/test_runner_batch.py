@@ -1,0 +1,77 @@
+"""runner.run_batch: many runs in one compiled call give what run + analysis.metrics give."""
+
+import numpy as np
+import pytest
+
+from bringup_scripts.analysis.metrics import move_metrics, residual_vibration_m, value_at
+from bringup_scripts.analysis.robustness import (design_shapers, perturbed_robot, sample_factors,
+                                                 shaped_reference)
+from bringup_scripts.runner import RunnerError, Scenario, SignalReference, run, run_batch
+from pkm_msgs_py.robot import load_preset
+from pkm_plant.integrators import IntegratorSettings
+
+ROBOT = load_preset("paper")
+FAST = IntegratorSettings("rk4", 1e-3, record_constraint_forces=False)
+
+
+def _compare(robots, scenarios, refs, tq):
+    b = run_batch(robots, scenarios, refs, tq)
+    for i, rb in enumerate(robots):
+        sc = scenarios[i] if isinstance(scenarios, list) else scenarios
+        r = run(rb, sc, None if refs[i] is None else SignalReference(refs[i]))
+        m = move_metrics(r)
+        assert b["status"][i] == 0
+        # the same samples, so the same state bit for bit
+        np.testing.assert_array_equal(b["final_x"][i], np.r_[r.q[-1], r.qd[-1]])
+        np.testing.assert_array_equal(b["q_start"][i], r.q_start)
+        np.testing.assert_array_equal(b["q_goal"][i], r.q_goal)
+        np.testing.assert_allclose(b["overshoot_pct"][i], m["overshoot_pct"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b["peak_torque"][i], m["peak_torque"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(b["saturated_fraction"][i], m["saturated_fraction"], rtol=0, atol=0)
+        ts = m["settling_time_s"]
+        if ts is None:
+            assert np.isnan(b["settling_time_s"][i])
+        else:
+            assert b["settling_time_s"][i] == pytest.approx(ts, abs=1e-12)
+        assert b["max_constraint_residual_m"][i] == pytest.approx(m["max_constraint_residual_m"], abs=1e-15)
+        assert b["final_error_m"][i] == pytest.approx(m["final_error_m"], abs=1e-15)
+        assert b["singularity_crossings"][i] == len(m["singularity_crossings"])
+        if np.isfinite(tq[i]):
+            e_run = value_at(r.t, r.energy, tq[i])
+            rv_run = residual_vibration_m(r.t, r.ee, r.goal, tq[i])
+            assert b["energy_at_query_J"][i] == pytest.approx(e_run, rel=1e-12, abs=1e-15)
+            assert b["residual_vibration_m"][i] == pytest.approx(rv_run, abs=1e-15)
+    return b
+
+
+def test_batch_of_perturbed_robots_shaped_and_unshaped_equals_the_runner_and_its_metrics():
+    robots = [perturbed_robot(ROBOT, f) for f in sample_factors(6, 0.2, 7)]
+    sc = Scenario((0.6, 1.15), (0.7, 1.15), duration=4.0, integrator=FAST)
+    seq = design_shapers(ROBOT, "B", ["zvd"])["shapers"]["zvd"]["multi"]
+    q0 = run(ROBOT, Scenario(sc.start, sc.goal, duration=0.01)).q_start
+    qg = run(ROBOT, Scenario(sc.start, sc.goal, duration=0.01)).q_goal
+    refs = [None if i % 2 == 0 else shaped_reference(q0, qg, seq) for i in range(len(robots))]
+    tq = np.array([np.nan if i == 0 else float(seq.times[-1]) for i in range(len(robots))])
+    b = _compare(robots, sc, refs, tq)
+    # the shaped runs ring less after the last impulse than the unshaped runs of the same robot
+    assert np.all(b["residual_vibration_m"][3::2] < b["residual_vibration_m"][2::2])
+
+
+def test_batch_through_parallel_singularities_and_different_moves_and_methods():
+    # C crosses two parallel singularities; A starts in the other assembly mode's neighbourhood
+    moves = [((0.2, 0.6), (0.5, 1.15)), ((0.5, 0.5), (0.5, 0.6)), ((0.6, 1.15), (0.7, 1.15))]
+    for method, dt in (("ode5", 4e-3), ("ode3", 5e-4)):
+        scs = [Scenario(s, g, duration=3.0, trace_rate=min(1000.0, 1 / dt),
+                        integrator=IntegratorSettings(method, dt)) for s, g in moves]
+        b = _compare([ROBOT] * 3, scs, [None] * 3, np.full(3, 1.0))
+        assert b["singularity_crossings"][0] >= 2
+
+
+def test_batch_refuses_what_one_call_cannot_share_naming_the_value():
+    a = Scenario((0.6, 1.15), (0.7, 1.15), duration=2.0, integrator=FAST)
+    with pytest.raises(RunnerError, match=r"scenarios\[1\]\.duration = 3\.0"):
+        run_batch([ROBOT, ROBOT], [a, Scenario(a.start, a.goal, duration=3.0, integrator=FAST)])
+    with pytest.raises(RunnerError, match=r"control_rate = 1000\.0"):
+        run_batch(ROBOT, [Scenario(a.start, a.goal, control_rate=1000.0)])
+    with pytest.raises(RunnerError, match="references: 1 given for 2 runs"):
+        run_batch([ROBOT, ROBOT], a, [None])
