@@ -7,17 +7,22 @@ the cache directory is keyed by a hash of every source file that holds compiled 
 so any edit compiles afresh (once), and an unchanged workspace starts from the cache.
 
 Import this module before numba is used (every kernel module does: ``from
-pkm_msgs_py.jit import njit``). ``NUMBA_CACHE_DIR`` set by the user wins.
+pkm_msgs_py.jit import njit``). ``NUMBA_CACHE_DIR`` set by the user wins. numba itself is
+imported only when a kernel is first called (:class:`Kernel`), so a command that never runs
+one (``pkm --help``, ``pkm poles`` with :func:`interpreted`) does not pay for it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import hashlib
 import importlib.util
 import os
+import threading
 from pathlib import Path
 
-__all__ = ["njit", "fixed_tuple", "CACHE_DIR", "KERNEL_MODULES"]
+__all__ = ["njit", "fixed_tuple", "interpreted", "Kernel", "CACHE_DIR", "KERNEL_MODULES"]
 
 # Every module with @njit(cache=True) functions (their sources form the cache key).
 KERNEL_MODULES = ("pkm_plant.dynamics", "pkm_plant.integrators", "pkm_controller.pd", "pkm_shaper.modal",
@@ -46,22 +51,94 @@ def _cache_dir() -> str:
 
 
 CACHE_DIR = os.environ.setdefault("NUMBA_CACHE_DIR", _cache_dir())
+#: NUMBA_DISABLE_JIT=1: every kernel runs as plain Python (numba's own switch, read here so
+#: that importing this module does not import numba).
+DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 
-import numba  # noqa: E402  (after NUMBA_CACHE_DIR is set)
+_interpreted = threading.local()
 
-if getattr(numba.config, "CACHE_DIR", None) != CACHE_DIR:      # numba was imported before us
-    numba.config.reload_config()
+
+def _numba():
+    """numba, imported on the first compilation (after NUMBA_CACHE_DIR is set)."""
+    import numba
+
+    if getattr(numba.config, "CACHE_DIR", None) != CACHE_DIR:      # numba was imported before us
+        numba.config.reload_config()
+    return numba
+
+
+class Kernel:
+    """A function compiled by numba on its first call, not at import.
+
+    Importing a module of kernels costs nothing (numba's import is ~0.3 s, more than a whole
+    ``pkm poles``); the first call from Python compiles it (or loads it from the disk cache).
+    Inside another kernel it is typed as the numba dispatcher it stands for
+    (``_numba_type_``), so kernels call kernels as usual. Within :func:`interpreted` calls run
+    the Python function (for a one-off evaluation that would not repay loading the compiler).
+    """
+
+    def __init__(self, py_func, options: dict):
+        self.py_func = py_func
+        self._options = options
+        self._dispatcher = None
+        functools.update_wrapper(self, py_func)
+
+    @property
+    def dispatcher(self):
+        if self._dispatcher is None:
+            self._dispatcher = _numba().njit(**self._options)(self.py_func)
+        return self._dispatcher
+
+    @property
+    def _numba_type_(self):
+        return self.dispatcher._numba_type_
+
+    def __call__(self, *args, **kwargs):
+        if DISABLED or getattr(_interpreted, "on", False):
+            return self.py_func(*args, **kwargs)
+        return self.dispatcher(*args, **kwargs)
+
+    def __getattr__(self, name):          # signatures, inspect_types, ... of the dispatcher
+        if name.startswith("__") or name in ("_options", "_dispatcher", "py_func"):
+            raise AttributeError(name)
+        return getattr(self.dispatcher, name)
+
+    def __repr__(self) -> str:
+        return f"<pkm kernel {self.py_func.__module__}.{self.py_func.__qualname__}>"
+
+
+@contextlib.contextmanager
+def interpreted():
+    """Run kernels called in this block (and the kernels they call) as plain Python."""
+    before = getattr(_interpreted, "on", False)
+    _interpreted.on = True
+    try:
+        yield
+    finally:
+        _interpreted.on = before
 
 
 def njit(*args, **kwargs):
-    """numba.njit with ``cache=True`` by default."""
+    """numba.njit with ``cache=True`` by default, compiled on first use (:class:`Kernel`)."""
     kwargs.setdefault("cache", True)
-    return numba.njit(*args, **kwargs)
+    if len(args) == 1 and callable(args[0]):
+        return Kernel(args[0], kwargs)
+    return lambda fn: Kernel(fn, kwargs)
 
 
-if numba.config.DISABLE_JIT:
-    def fixed_tuple(array, n):
-        """tuple(array[:n]) (plain Python when numba is disabled)."""
+class _FixedTuple:
+    """tuple(array[:n]) for a compile-time n: numba's to_fixed_tuple inside kernels (loaded
+    with numba), the plain tuple in Python."""
+
+    @property
+    def _numba_type_(self):
+        from numba.core.registry import cpu_target
+        from numba.np.unsafe.ndarray import to_fixed_tuple
+
+        return cpu_target.typing_context.resolve_value_type(to_fixed_tuple)
+
+    def __call__(self, array, n):
         return tuple(array[:n])
-else:
-    from numba.np.unsafe.ndarray import to_fixed_tuple as fixed_tuple  # noqa: F401
+
+
+fixed_tuple = _FixedTuple()

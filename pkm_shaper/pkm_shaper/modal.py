@@ -29,7 +29,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from pkm_msgs_py.jit import njit
 
 from pkm_msgs_py.robot import P_FV, RobotDescription
@@ -236,6 +235,8 @@ def poles_descriptor(robot: RobotDescription, q) -> np.ndarray:
     Z = np.zeros
     A = np.block([[Z((4, 4)), np.eye(4), Z((4, 2))], [-Kp, -Kd, -B.T], [B, Z((2, 4)), Z((2, 2))]])
     E = np.block([[np.eye(4), Z((4, 4)), Z((4, 2))], [Z((4, 4)), M, Z((4, 2))], [Z((2, 10))]])
+    import scipy.linalg   # here, not at import: `pkm poles` (the reduced method) never needs it
+
     alpha, beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
     # |s| = |alpha / beta| through the chordal ratio |beta| / (|alpha| + |beta|), which is 0 for s = inf
     finite = np.argsort(-np.abs(beta) / (np.abs(alpha) + np.abs(beta)), kind="stable")[:4]

@@ -30,11 +30,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from bringup_scripts.formatting import fmt
+    from pkm_msgs_py.jit import interpreted
     from pkm_plant.singularity import measures
     from pkm_shaper.modal import modes_at_point
 
     from pkm_plant.kinematics import inverse_kinematics
 
+    with interpreted():    # one point: the kernels as Python are faster than loading the compiler
+        return _run(args, fmt, measures, modes_at_point, inverse_kinematics)
+
+
+def _run(args, fmt, measures, modes_at_point, inverse_kinematics) -> int:
     robot = load_robot(args)
     q = inverse_kinematics(robot, (args.x, args.y))
     meas = measures(robot, q)
