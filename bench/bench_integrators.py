@@ -6,7 +6,7 @@ One invocation measures, on the unshaped step C (0.2, 0.6) -> (0.5, 1.15), 6 s, 
 
 * the runner with ode3 at 1e-4 s (the reference setting) and RK4 at 1e-4 s;
 * a search for the fastest fixed-step setting whose max angle error is < 1e-6 rad
-  (RK4 at 5e-3 ... 1e-3 s, ode3 at 1e-3 ... 2.5e-4 s);
+  (ode5 at 5e-3 ... 2e-3 s, RK4 at 5e-3 ... 1e-3 s, ode3 at 1e-3 ... 2.5e-4 s);
 * MuJoCo RK4 at 1e-4 s on the MJCF generated from the same preset
   (bringup_scripts.analysis.mujoco_model), recording at 1 kHz like the runner, and its bare
   C stepping loop (no recording) as the fairest MuJoCo figure;
@@ -14,8 +14,10 @@ One invocation measures, on the unshaped step C (0.2, 0.6) -> (0.5, 1.15), 6 s, 
 each timed end to end (best of N repetitions after a warm-up that loads or compiles the
 numba kernels), with real-time factor, max angle error against a converged reference
 (scipy DOP853, rtol 1e-12, atol 1e-14) and speed-up against MuJoCo. Then a batch of 1000
-runs of move B with link masses and inertias perturbed by +-10 % (seeded), with the fastest
-setting, serially and on all CPUs, and a profile of where a run's time goes.
+runs of move B with link masses and inertias perturbed by +-10 % (seeded): with the fastest
+setting and with the studies' setting (RK4 1 ms, 1 kHz), as a loop of ``runner.run`` and as
+``runner.run_batch`` (one compiled call per chunk, metrics in the kernel), in 1 process and on
+all CPUs; and a profile of where a run's time goes.
 
 The runner splits every step at the output samples, so a step longer than the trace
 interval is impossible: a setting with dt > 1 ms runs with trace_rate = 1/dt and its error is
@@ -48,7 +50,7 @@ for _pkg in ("pkm_msgs_py", "pkm_plant", "pkm_controller", "pkm_shaper", "bringu
     if str(ROOT / _pkg) not in sys.path:
         sys.path.insert(0, str(ROOT / _pkg))
 
-from bringup_scripts.runner import Scenario, run  # noqa: E402
+from bringup_scripts.runner import Scenario, run, run_batch  # noqa: E402
 from pkm_msgs_py.robot import load_preset  # noqa: E402
 from pkm_plant.integrators import IntegratorSettings  # noqa: E402
 from pkm_plant.plant import PlantFault  # noqa: E402
@@ -58,17 +60,23 @@ MOVE_B = ((0.6, 1.15), (0.7, 1.15))
 DURATION = 6.0
 TOL_RAD = 1e-6
 REF_RATE = 4000.0          # converged reference sampled at 4 kHz: holds every candidate's samples
-CANDIDATES = [("rk4", 5e-3), ("rk4", 2.5e-3), ("rk4", 2e-3), ("rk4", 1.25e-3), ("rk4", 1e-3),
+CANDIDATES = [("ode5", 5e-3), ("ode5", 4e-3), ("ode5", 2.5e-3), ("ode5", 2e-3),
+              ("rk4", 5e-3), ("rk4", 2.5e-3), ("rk4", 2e-3), ("rk4", 1.25e-3), ("rk4", 1e-3),
               ("ode3", 1e-3), ("ode3", 5e-4), ("ode3", 2.5e-4)]
+#: The studies' setting (analysis.robustness.FAST, analysis.studies.STUDY_SETTINGS).
+STUDY = ("rk4", 1e-3)
 BASELINES = [("ode3", 1e-4), ("rk4", 1e-4)]
 
 
 def best_of(fn, reps: int) -> tuple[float, object]:
-    best, out = math.inf, None
+    """(best wall time, result); best_of.cpu holds the best process CPU time of the same runs."""
+    best, best_cpu, out = math.inf, math.inf, None
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         best = min(best, time.perf_counter() - t0)
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    best_of.cpu = best_cpu
     return best, out
 
 
@@ -121,32 +129,38 @@ def _perturbed(robot, n: int, seed: int):
             for a, b, c, d in f]
 
 
-def _batch_chunk(args):
-    robots, method, dt = args
+def _batch_scenario(method: str, dt: float) -> Scenario:
     # the robustness study's workload: it reads states and energy, never the multipliers
-    sc = scenario(MOVE_B, method, dt, trace_rate=1000.0)
-    sc = replace(sc, integrator=replace(sc.integrator, record_constraint_forces=False))
+    sc = scenario(MOVE_B, method, dt)
+    return replace(sc, integrator=replace(sc.integrator, record_constraint_forces=False))
+
+
+def _batch_chunk(args):
+    robots, method, dt, api = args
+    sc = _batch_scenario(method, dt)
+    if api == "run_batch":
+        return run_batch(robots, sc)["final_x"][:, :4]
     out = np.empty((len(robots), 4))
     for i, r in enumerate(robots):
         out[i] = run(r, sc).q[-1]
     return out
 
 
-def batch(robot, n: int, method: str, dt: float, seed: int, workers: int) -> tuple[float, np.ndarray]:
+def batch(robot, n: int, method: str, dt: float, seed: int, workers: int, api: str = "run") -> tuple:
+    """(wall s, CPU s of this process, final q (n, 4)) of n perturbed runs of B."""
     robots = _perturbed(robot, n, seed)
     t0 = time.perf_counter()
     c0 = time.process_time()
     if workers <= 1:
-        q_end = _batch_chunk((robots, method, dt))
-        batch.cpu_s = time.process_time() - c0
+        q_end = _batch_chunk((robots, method, dt, api))
     else:
         chunks = [robots[k::workers] for k in range(workers)]
         with mp.get_context("fork").Pool(workers) as pool:
-            parts = pool.map(_batch_chunk, [(c, method, dt) for c in chunks])
+            parts = pool.map(_batch_chunk, [(c, method, dt, api) for c in chunks])
         q_end = np.empty((n, 4))
         for k, part in enumerate(parts):
             q_end[k::workers] = part
-    return time.perf_counter() - t0, q_end
+    return time.perf_counter() - t0, time.process_time() - c0, q_end
 
 
 def _kernel_ms(robot, sc: Scenario, n: int) -> tuple[float, float]:
@@ -167,22 +181,26 @@ def _kernel_ms(robot, sc: Scenario, n: int) -> tuple[float, float]:
     return 1e3 * kernel / n, 1e3 * total / n
 
 
-def profile_runs(robot, method: str, dt: float, n: int = 50) -> dict:
-    """Where one run of B goes (diagnostic): whole run, kernel, and the kernel's parts from
+def profile_runs(robot, method: str, dt: float, n: int = 30) -> dict:
+    """Where one run of C goes (diagnostic): whole run, kernel, and the kernel's parts from
     variants (no per-step projection; output every 100 ms instead of every 1 ms)."""
     def sc(**kw):
         trace = kw.pop("trace_rate", 1000.0)
-        return Scenario(MOVE_B[0], MOVE_B[1], duration=DURATION,
+        return Scenario(MOVE_C[0], MOVE_C[1], duration=DURATION,
                         integrator=IntegratorSettings(method=method, dt=dt, **kw), trace_rate=trace)
 
     full = sc()
-    w_full, _ = best_of(lambda: run(robot, full), 5)
+    w_full, _ = best_of(lambda: run(robot, full), 7)
     k_full, _ = _kernel_ms(robot, full, n)
     k_noproj, _ = _kernel_ms(robot, sc(projection_iterations=0), n)
     k_sparse, _ = _kernel_ms(robot, sc(trace_rate=10.0), n)
-    return {"runs": n, "run_ms": 1e3 * w_full, "kernel_ms": k_full, "python_ms": 1e3 * w_full - k_full,
-            "projection_ms": k_full - k_noproj, "records_ms": k_full - k_sparse,
-            "stages_ms": k_full - (k_full - k_noproj) - (k_full - k_sparse)}
+    k_bare, _ = _kernel_ms(robot, sc(trace_rate=10.0, projection_iterations=0), n)
+    from pkm_plant.integrators import FIXED_STEP, METHODS
+    evals = round(DURATION / dt) * FIXED_STEP[METHODS[method]][0]
+    return {"runs": n, "setting": f"{method} {dt:g} s", "run_ms": 1e3 * w_full, "kernel_ms": k_full,
+            "python_ms": 1e3 * w_full - k_full, "projection_ms": k_full - k_noproj,
+            "records_ms": k_full - k_sparse, "stages_ms": k_full - (k_full - k_noproj) - (k_full - k_sparse),
+            "evaluations": evals, "us_per_evaluation": 1e3 * k_bare / evals}
 
 
 # ----------------------------------------------------------------------------- main
@@ -208,6 +226,7 @@ def main(argv=None) -> int:
         run(robot, scenario(MOVE_C, method, 1e-3))
     run(robot, Scenario(MOVE_B[0], MOVE_B[1], duration=0.1,
                         integrator=IntegratorSettings("rk4", 1e-3, projection_iterations=0)))
+    run_batch([robot, robot], _batch_scenario("rk4", 1e-3))
 
     t0 = time.perf_counter()
     ref = run(robot, Scenario(MOVE_C[0], MOVE_C[1], duration=DURATION,
@@ -222,7 +241,7 @@ def main(argv=None) -> int:
         err = angle_error(q, t, ref) if q is not None else None
         rows.append({"setting": label, "kind": kind, "method": method, "dt": dt,
                      "trace_rate": trace_rate, "steps": int(round(DURATION / dt)), "wall_s": wall,
-                     "rtf": DURATION / wall, "max_err_rad": err})
+                     "cpu_s": best_of.cpu, "rtf": DURATION / wall, "max_err_rad": err})
         return rows[-1]
 
     for method, dt in BASELINES:
@@ -270,23 +289,33 @@ def main(argv=None) -> int:
         print("mujoco not installed: MuJoCo rows skipped", file=sys.stderr)
 
     mj_best = min((r for r in (mj, mj_c) if r), key=lambda r: r["wall_s"], default=None)
+    mj_best_cpu = min((r for r in (mj, mj_c) if r), key=lambda r: r["cpu_s"], default=None)
     for r in rows:
         r["speedup_vs_mujoco"] = (mj_best["wall_s"] / r["wall_s"]) if mj_best else None
+        r["speedup_cpu_vs_mujoco"] = (mj_best_cpu["cpu_s"] / r["cpu_s"]) if mj_best_cpu else None
 
     # ------------------------------------------------------------------ batch
     bres = {}
     if fastest and n_batch > 0:
-        m, dt = fastest["method"], fastest["dt"]
-        w1, q1 = batch(robot, n_batch, m, dt, args.seed, 1)
-        bres = {"runs": n_batch, "setting": f"{m} {dt:g} s", "serial_s": w1, "serial_cpu_s": batch.cpu_s,
-                "per_run_ms": 1e3 * w1 / n_batch,
-                "spread_theta_rad": float(np.ptp(q1[:, [0, 2]], axis=0).max())}
-        if args.workers > 1:
-            wp, qp = batch(robot, n_batch, m, dt, args.seed, args.workers)
-            bres.update(workers=args.workers, parallel_s=wp)
-            if not np.array_equal(qp, q1):
-                raise RuntimeError("parallel batch differs from the serial one")
-        bres["profile"] = profile_runs(robot, m, dt)
+        settings = [(fastest["method"], fastest["dt"]), STUDY]
+        bres = {"runs": n_batch, "workers": args.workers, "cases": []}
+        for m, dt in settings:
+            q_ref = None
+            for api in ("run", "run_batch"):
+                for workers in ((1, args.workers) if args.workers > 1 else (1,)):
+                    if api == "run" and workers > 1:
+                        continue
+                    wall, cpu, q = batch(robot, n_batch, m, dt, args.seed, workers, api)
+                    if q_ref is None:
+                        q_ref = q
+                    elif not np.array_equal(q, q_ref):
+                        raise RuntimeError(f"{api} on {workers} processes differs from the run loop")
+                    bres["cases"].append({"setting": f"{m} {dt:g} s", "trace_rate": min(1000.0, 1.0 / dt),
+                                          "api": api, "workers": workers, "wall_s": wall,
+                                          "cpu_s": cpu if workers == 1 else None,
+                                          "per_run_ms": 1e3 * wall / n_batch})
+            bres.setdefault("spread_theta_rad", float(np.ptp(q_ref[:, [0, 2]], axis=0).max()))
+        bres["profile"] = profile_runs(robot, *STUDY)
 
     # ------------------------------------------------------------------ report
     info["loadavg_end"] = _loadavg()
@@ -297,65 +326,72 @@ def main(argv=None) -> int:
     print(f"Unshaped step C {MOVE_C[0]} -> {MOVE_C[1]}, {DURATION:g} s simulated, continuous PD; "
           f"wall time best of {reps} after warm-up.")
     print()
-    print("| setting | steps | trace | wall time | real-time factor | max angle error | < 1e-6 rad "
-          "| speed-up vs MuJoCo |")
-    print("|---|---:|---:|---:|---:|---:|:---:|---:|")
+    print("| setting | steps | trace | wall time | CPU time | real-time factor | max angle error "
+          "| < 1e-6 rad | speed-up vs MuJoCo (wall / CPU) |")
+    print("|---|---:|---:|---:|---:|---:|---:|:---:|---:|")
     for r in rows:
         name = r["setting"] + (" **(fastest < 1e-6)**" if r["kind"] == "fastest" else "")
         err = r["max_err_rad"]
         tr = f"{r['trace_rate']:g} Hz" if r["trace_rate"] else "end only"
-        sp = f"{r['speedup_vs_mujoco']:.1f}x" if r["speedup_vs_mujoco"] else "-"
-        print(f"| {name} | {r['steps']} | {tr} | {1e3 * r['wall_s']:.1f} ms | {r['rtf']:.0f}x | "
-              f"{err:.2e} rad | {'yes' if err < TOL_RAD else 'no'} | {sp} |")
+        sp = (f"{r['speedup_vs_mujoco']:.1f}x / {r['speedup_cpu_vs_mujoco']:.1f}x" if r["speedup_vs_mujoco"]
+              else "-")
+        print(f"| {name} | {r['steps']} | {tr} | {1e3 * r['wall_s']:.2f} ms | {1e3 * r['cpu_s']:.2f} ms | "
+              f"{r['rtf']:.0f}x | {err:.2e} rad | {'yes' if err < TOL_RAD else 'no'} | {sp} |")
     print()
     targets = []
     if fastest and mj_best:
-        s = mj_best["wall_s"] / fastest["wall_s"]
-        status = ("NOT met" if s < 30 else "met, stretch met" if s >= 100 else "met, stretch not met")
-        targets.append((f"fastest < 1e-6 rad ({fastest['setting']}) vs MuJoCo RK4 1e-4 s (faster figure)",
-                        f"{s:.1f}x", ">= 30x (stretch 100x)", status))
+        sp = mj_best["wall_s"] / fastest["wall_s"]
+        sc_ = mj_best_cpu["cpu_s"] / fastest["cpu_s"]
+        status = ("NOT met" if sp < 300 else "met, stretch met" if sp >= 400 else "met, stretch not met")
+        targets.append((f"fastest < 1e-6 rad ({fastest['setting']}) vs MuJoCo RK4 1e-4 s (faster figure), "
+                        "wall time", f"{sp:.0f}x (CPU time: {sc_:.0f}x)", ">= 300x (stretch 400x)", status))
     base = rows[0]
     targets.append(("ode3 1e-4 s real-time factor", f"{base['rtf']:.0f}x", ">= 10x",
                     "met" if base["rtf"] >= 10 else "NOT met"))
     if bres:
-        limit = 10.0 * bres["runs"] / 1000
-        wanted = "< 10 s" if bres["runs"] == 1000 else f"< {limit:g} s (pro rata)"
-        targets.append((f"batch {bres['runs']} x B ({bres['setting']}), 1 process",
-                        f"{bres['serial_s']:.2f} s",
-                        wanted, "met" if bres["serial_s"] < limit else "NOT met"))
-        if "parallel_s" in bres:
-            p = bres["parallel_s"]
-            targets.append((f"batch {bres['runs']} x B, {bres['workers']} processes", f"{p:.2f} s", wanted,
-                            "met" if p < limit else "NOT met"))
+        limit = 2.0 * bres["runs"] / 1000
+        wanted = "< 2 s" if bres["runs"] == 1000 else f"< {limit:g} s (pro rata)"
+        for c in bres["cases"]:
+            if c["api"] == "run_batch":
+                procs = f"{c['workers']} process{'es' if c['workers'] > 1 else ''}"
+                targets.append((f"Monte Carlo {bres['runs']} x B ({c['setting']}, run_batch), {procs}",
+                                f"{c['wall_s']:.2f} s", wanted, "met" if c["wall_s"] < limit else "NOT met"))
     print("| target | measured | wanted | status |")
     print("|---|---:|---:|---|")
     for t in targets:
         print("| " + " | ".join(t) + " |")
     if bres:
         pf = bres["profile"]
-        par = (f", {bres['parallel_s']:.2f} s on {bres['workers']} processes" if "parallel_s" in bres else "")
         print()
-        print(f"Batch: {bres['runs']} runs of B, m1, m2, J1, J2 each x U(0.9, 1.1) (seed {args.seed}), "
-              f"{bres['setting']}, 1 kHz trace: {bres['serial_s']:.2f} s in 1 process "
-              f"({bres['per_run_ms']:.2f} ms/run; process CPU time {bres['serial_cpu_s']:.2f} s){par}; "
-              f"all runs completed, spread of the final theta "
-              f"over the batch {bres['spread_theta_rad']:.2e} rad.")
+        print(f"Monte Carlo: {bres['runs']} runs of B, m1, m2, J1, J2 each x U(0.9, 1.1) (seed {args.seed}); "
+              f"every variant gives the same final states bit for bit; spread of the final theta over the "
+              f"batch {bres['spread_theta_rad']:.2e} rad.")
         print()
-        print(f"Where one run's time goes (B, {bres['setting']}; {pf['run_ms']:.2f} ms/run best of 5):")
+        print("| setting | trace | API | processes | wall time | CPU time (1 process) | per run |")
+        print("|---|---:|---|---:|---:|---:|---:|")
+        for c in bres["cases"]:
+            cpu = f"{c['cpu_s']:.2f} s" if c["cpu_s"] is not None else "-"
+            print(f"| {c['setting']} | {c['trace_rate']:g} Hz | `{c['api']}` | {c['workers']} | "
+                  f"{c['wall_s']:.2f} s | {cpu} | {c['per_run_ms']:.2f} ms |")
+        print()
+        print(f"Where one run's time goes (C, {pf['setting']}, 1 kHz trace; {pf['run_ms']:.2f} ms/run "
+              "best of 7):")
         print()
         print("| part | ms/run | how measured |")
         print("|---|---:|---|")
-        print(f"| whole `run()` | {pf['run_ms']:.2f} | best of 5 |")
+        print(f"| whole `run()` | {pf['run_ms']:.2f} | best of 7 |")
         print(f"| runner Python outside the kernel (Plant, IK, reference, output series) | "
               f"{pf['python_ms']:.2f} | run - kernel |")
         print(f"| compiled kernel (`integrate_kernel`) | {pf['kernel_ms']:.2f} | "
               f"cProfile, mean of {pf['runs']} runs |")
         print(f"| - projection onto C = 0, B qd = 0 after each step | {pf['projection_ms']:.2f} | "
               f"kernel - kernel(projection_iterations=0) |")
-        print(f"| - 6000 output records (one more accel + constraint each) | {pf['records_ms']:.2f} | "
+        print(f"| - 6000 output records (torques, lambda, E, energy) | {pf['records_ms']:.2f} | "
               f"kernel - kernel(trace 10 Hz) |")
-        print(f"| - RK stages (4 accel per step), PD, singularity checks | {pf['stages_ms']:.2f} | "
-              f"the rest |")
+        print(f"| - RK stages, PD, singularity checks | {pf['stages_ms']:.2f} | the rest |")
+        print(f"| per right-hand-side evaluation (with the step's bookkeeping) | "
+              f"{1e3 * pf['us_per_evaluation']:.0f} ns | kernel(trace 10 Hz, no projection) / "
+              f"{pf['evaluations']} evaluations |")
     doc = {"machine": info, "reps": reps,
            "move": {"start": MOVE_C[0], "goal": MOVE_C[1], "duration": DURATION},
            "reference_wall_s": ref_wall, "rows": rows,
