@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pkm_msgs_py.jit import fixed_tuple, njit
 
-from pkm_controller.pd import PDController, PDGains
+from pkm_controller.pd import PDController, PDGains, pd_torque
 from pkm_msgs_py.robot import N_PARAMS, RobotDescription
 from pkm_plant import integrators as itg
 from pkm_plant.integrators import N_CTL
@@ -223,6 +223,12 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
             t = t_end
             if progress:
                 progress(t / T)
+    elif (meter is None and progress is None and type(reference) is SignalReference
+          and scenario.integrator.method != "adaptive"):
+        # a known signal and the true state: the whole sampled loop in one compiled call
+        row = _run_sampled_compiled(plant, robot, scenario, reference.signal, t_out, t_all, x_all, aux, ref,
+                                    ref_dot)
+        seen = []
     else:
         pd = PDController(gains)
         h = 1.0 / scenario.control_rate
@@ -276,6 +282,100 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
         scenario=scenario,
         **measured,
     )
+
+
+# ----------------------------------------------------------------------------- sampled, compiled
+@njit
+def _period_stops(t, t_end, t_out, i_out, stops, flags):
+    """The stops of one interval as Plant.advance builds them from the output times t_out[i_out:]
+    in [t + 1e-12, t_end + 1e-12): the samples strictly inside, then t_end (recorded if it is
+    a sample). Returns (number of stops, the next i_out)."""
+    tol = 1e-12 * max(1.0, abs(t_end))
+    m = 0
+    i0 = i_out
+    while i_out < t_out.shape[0] and t_out[i_out] < t_end + 1e-12:
+        tk = t_out[i_out]
+        if tk > t + tol and tk < t_end - tol:
+            stops[m] = tk
+            flags[m] = True
+            m += 1
+        i_out += 1
+    stops[m] = t_end
+    flags[m] = i_out > i0 and abs(t_out[i_out - 1] - t_end) <= tol
+    return m + 1, i_out
+
+
+@njit
+def _sampled_kernel(x, h, n_periods, r_k, rd_k, gains, t_out, dt, method, p, s, out_x, out_aux, events, state,
+                    t_rows, ref, ref_dot):
+    """The runner's sampled loop for a known reference: at each t_k = k h the PD law
+    (pkm_controller.pd_torque) from the state and (r_k[k], rd_k[k]), the torque held over the
+    period, output rows from state[2] on. Returns (status, periods done); status 3: a
+    non-finite reference or state reached the PD law."""
+    n_out = t_out.shape[0]
+    stops = np.empty(n_out + 1)
+    flags = np.zeros(n_out + 1, dtype=np.bool_)
+    K = np.empty((itg.MAX_STAGES, 8))
+    y = np.empty(8)
+    c = np.zeros(N_CTL)
+    c[itg.CTL_MODE] = itg.MODE_HOLD
+    c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = gains[4], gains[5]
+    i_out = 0
+    # the samples at or before t = 0 are the runner's row 0
+    while i_out < n_out and t_out[i_out] < 1e-12:
+        i_out += 1
+    for k in range(n_periods):
+        t_k = k * h
+        t_next = (k + 1) * h
+        for v in (r_k[k, 0], r_k[k, 1], rd_k[k, 0], rd_k[k, 1], x[0], x[2], x[4], x[6]):
+            if not math.isfinite(v):
+                return 3, k
+        tau1, _ = pd_torque(gains[0], gains[2], gains[4], r_k[k, 0], rd_k[k, 0], x[0], x[4])
+        tau2, _ = pd_torque(gains[1], gains[3], gains[5], r_k[k, 1], rd_k[k, 1], x[2], x[6])
+        c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau1, tau2
+        m, i_out = _period_stops(t_k, t_next, t_out, i_out, stops, flags)
+        n0 = int(state[2])
+        st, _ = itg.integrate_stops(x, t_k, stops[:m], flags[:m], dt, method, p, c, s, out_x, out_aux, events,
+                                    state, K, y)
+        j = n0
+        for i in range(m):
+            if flags[i] and j < int(state[2]):
+                t_rows[j] = stops[i]
+                ref[j, 0], ref[j, 1] = r_k[k, 0], r_k[k, 1]
+                ref_dot[j, 0], ref_dot[j, 1] = rd_k[k, 0], rd_k[k, 1]
+                j += 1
+        if st != itg.STATUS_OK:
+            return st, k
+    return itg.STATUS_OK, n_periods
+
+
+def _run_sampled_compiled(plant, robot, scenario, signal, t_out, t_all, x_all, aux, ref, ref_dot) -> int:
+    """The sampled loop of :func:`run` for a SignalReference in one compiled call (the same
+    calls in the same order as the Python loop: the same series bit for bit). Returns the
+    number of rows written (row 0 included)."""
+    from pkm_controller.pd import ControllerError
+
+    h = 1.0 / scenario.control_rate
+    n_periods = int(round(scenario.duration * scenario.control_rate))
+    t_k = np.arange(n_periods) * h
+    r_k = np.ascontiguousarray(signal.value(t_k), float).reshape(n_periods, 2)
+    rd_k = np.ascontiguousarray(signal.slope(t_k), float).reshape(n_periods, 2)
+    gains = np.array([*robot.kp, *robot.kd, *robot.tau_max], float)
+    state = np.array([0.0, plant.max_drift, 1.0, 0.0])
+    events = np.zeros((16 * itg.MAX_EVENTS, 3))      # the Python loop keeps MAX_EVENTS per period
+    method = itg.METHODS[plant.settings.method]
+    status, k = _sampled_kernel(plant.x, h, n_periods, r_k, rd_k, gains, t_out, plant.settings.dt, method,
+                                plant.p, plant.settings.vector(), x_all, aux, events, state, t_all, ref,
+                                ref_dot)
+    plant.collect_events(events, int(state[0]))
+    plant.max_drift = float(state[1])
+    if status == 3:
+        raise ControllerError(f"ref, ref_dot or the state at t = {k * h:g} s: not finite")
+    if status != itg.STATUS_OK:
+        plant.t = float(state[3])
+        raise plant.fault(status)
+    plant.t = float(scenario.duration)
+    return int(state[2])
 
 
 # ----------------------------------------------------------------------------- batch

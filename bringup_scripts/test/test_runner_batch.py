@@ -75,3 +75,21 @@ def test_batch_refuses_what_one_call_cannot_share_naming_the_value():
         run_batch(ROBOT, [Scenario(a.start, a.goal, control_rate=1000.0)])
     with pytest.raises(RunnerError, match="references: 1 given for 2 runs"):
         run_batch([ROBOT, ROBOT], a, [None])
+
+
+@pytest.mark.parametrize("tau_max", [np.inf, 2.0])
+def test_sampled_timing_compiled_loop_equals_the_python_loop(tau_max):
+    """A known reference and the true state run the sampled loop in one compiled call; with a
+    progress callback the runner takes its Python loop (the graph's calls): the same series."""
+    robot = ROBOT.replace(tau_max=(tau_max, tau_max))
+    seq = design_shapers(ROBOT, "B", ["zv"])["shapers"]["zv"]["multi"]
+    base = run(robot, Scenario((0.2, 0.6), (0.5, 1.15), duration=0.01))
+    for ref in (None, SignalReference(shaped_reference(base.q_start, base.q_goal, seq))):
+        sc = Scenario((0.2, 0.6), (0.5, 1.15), duration=2.5, control_rate=500.0, trace_rate=1000.0,
+                      integrator=IntegratorSettings("rk4", 1e-3))
+        fast = run(robot, sc, ref)
+        slow = run(robot, sc, ref, progress=lambda f: None)
+        for name in ("t", "q", "qd", "tau", "ref", "ref_dot", "ee", "lam", "residual", "saturated", "energy"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+        assert fast.events == slow.events and len(fast.events) >= 2
+        assert fast.max_drift == slow.max_drift

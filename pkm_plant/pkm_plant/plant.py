@@ -123,15 +123,13 @@ class Plant:
         status, t_reached = itg.integrate_kernel(self.x, self.t, stops, flags, self.settings.dt,
                                                  itg.METHODS[self.settings.method], self.p, control, self._s,
                                                  out_x, out_aux, self._events, self._state)
-        self._collect_events()
+        self.collect_events(self._events, int(self._state[0]))
         self.max_drift = float(self._state[1])
         nrec = int(self._state[2])
         t_out = stops[flags][:nrec]
         if status != itg.STATUS_OK:
             self.t = float(self._state[3])
-            why = ("the state became non-finite (diverged)" if status == itg.STATUS_NONFINITE else
-                   f"a step drifted off the loop closure by more than {itg.CONSTRAINT_LIMIT_M:g} m")
-            raise PlantFault(f"plant stopped at t = {self.t:.6f} s: {why}")
+            raise self.fault(status)
         self.t = float(t_end)
         return t_out, out_x[:nrec], out_aux[:nrec]
 
@@ -142,10 +140,16 @@ class Plant:
                              tau_max=self.robot.tau_max)
         self.advance(self.t + period, c)
 
-    def _collect_events(self) -> None:
-        n = int(self._state[0])
-        for k in range(min(n, itg.MAX_EVENTS)):
-            t, kind, v = self._events[k]
+    def fault(self, status: int) -> PlantFault:
+        """The PlantFault of a kernel status (at the plant's time, which the caller has set)."""
+        why = ("the state became non-finite (diverged)" if status == itg.STATUS_NONFINITE else
+               f"a step drifted off the loop closure by more than {itg.CONSTRAINT_LIMIT_M:g} m")
+        return PlantFault(f"plant stopped at t = {self.t:.6f} s: {why}")
+
+    def collect_events(self, events: np.ndarray, n: int) -> None:
+        """Append the first n rows [time, kind, value before] of a kernel's events array."""
+        for k in range(min(n, events.shape[0])):
+            t, kind, v = events[k]
             self.events.append(SingularityEvent(float(t), itg.EVENT_NAMES[int(kind)], float(v)))
 
     def _advance_adaptive(self, t_end, control, rec):
