@@ -597,26 +597,31 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
     q_goal = np.empty((n, 4))
     P = np.empty((n, len(robots[0].params_array())))
     G = np.empty((n, 6))
-    sigs = []
-    for i, (rb, sc, ref) in enumerate(zip(robots, scenarios, references)):
-        X0[i] = Plant.rest_state(rb, sc.start)
-        q_goal[i] = inverse_kinematics(rb, sc.goal, near=X0[i, :4])
+    ik = {}      # the IK of a move depends on the geometry only (a Monte Carlo over inertias shares it)
+    for i, (rb, sc) in enumerate(zip(robots, scenarios)):
+        key = (rb.base1, rb.base2, rb.L1, rb.L2, rb.working_mode, tuple(sc.start), tuple(sc.goal))
+        if key not in ik:
+            x0 = Plant.rest_state(rb, sc.start)
+            ik[key] = (x0, inverse_kinematics(rb, sc.goal, near=x0[:4]))
+        X0[i], q_goal[i] = ik[key]
         P[i] = rb.params_array()
         G[i] = (*rb.kp, *rb.kd, *rb.tau_max)
-        sigs.append(ref if ref is not None
-                    else PiecewiseLinear.step(sc.goal_time, X0[i, [0, 2]], q_goal[i, [0, 2]]))
-    kmax = max(1, max(s.t.size for s in sigs))
+    for i, ref in enumerate(references):
+        if ref is not None and (not isinstance(ref, PiecewiseLinear) or ref.n_channels != 2):
+            raise RunnerError(f"references[{i}]: expected a PiecewiseLinear of (theta1, theta2) or None")
+    kmax = max([1] + [ref.t.size for ref in references if ref is not None])
     knot_t = np.full((n, kmax), np.inf)
     knot_r0 = np.zeros((n, kmax, 2))
     knot_v = np.zeros((n, kmax, 2))
-    n_knots = np.zeros(n, dtype=np.int64)
+    n_knots = np.ones(n, dtype=np.int64)
     initial = np.empty((n, 2))
-    for i, sg in enumerate(sigs):
-        if sg.n_channels != 2:
-            raise RunnerError(f"references[{i}]: {sg.n_channels} channels, expected 2 (theta1, theta2)")
-        k = sg.t.size
-        knot_t[i, :k], knot_r0[i, :k], knot_v[i, :k], n_knots[i] = sg.t, sg.r0, sg.v, k
-        initial[i] = sg.initial
+    for i, (sc, ref) in enumerate(zip(scenarios, references)):
+        if ref is None:       # run's default: PiecewiseLinear.step(goal_time, theta_start, theta_goal)
+            knot_t[i, 0], knot_r0[i, 0], initial[i] = sc.goal_time, q_goal[i, [0, 2]], X0[i, [0, 2]]
+            continue
+        k = ref.t.size
+        knot_t[i, :k], knot_r0[i, :k], knot_v[i, :k], n_knots[i] = ref.t, ref.r0, ref.v, k
+        initial[i] = ref.initial
     out = {"status": np.zeros(n, dtype=np.int64), "t_fail": np.empty(n), "final_x": np.empty((n, 8)),
            "overshoot_pct": np.empty((n, 2)), "settling_time_s": np.empty(n), "peak_torque": np.empty((n, 2)),
            "max_constraint_residual_m": np.empty(n), "final_error_m": np.empty(n),
