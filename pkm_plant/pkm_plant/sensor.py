@@ -111,6 +111,15 @@ class SensorModel:
         """Back to before the first sample (the noise sequence restarts from the seed)."""
         self._rng = np.random.default_rng(self.settings.seed)
         self._last: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._z, self._i = np.zeros(0), 0      # standard normals drawn ahead, in blocks
+
+    def _normals(self) -> np.ndarray:
+        """The next 4 standard normals of the seeded stream (drawn 1024 at a time: the same
+        stream as drawing 4 at a time)."""
+        if self._i + 4 > self._z.size:
+            self._z, self._i = self._rng.standard_normal(1024), 0
+        self._i += 4
+        return self._z[self._i - 4:self._i]
 
     def measure(self, t: float, q, qd) -> tuple[np.ndarray, np.ndarray]:
         """The readings (q_meas (4,) rad, qd_meas (4,) rad/s) of the true q, qd at time t (s)."""
@@ -125,7 +134,7 @@ class SensorModel:
                 return last[1].copy(), last[2].copy()
             if not t > last[0]:
                 raise SensorError(f"sample time t = {t!r} s is before the previous sample {last[0]!r} s")
-        qm = q + self._rng.normal(0.0, s.position_noise_std, 4) if s.position_noise_std > 0 else q.copy()
+        qm = q + s.position_noise_std * self._normals() if s.position_noise_std > 0 else q.copy()
         r = s.encoder_resolution
         if r > 0:
             qm = r * np.round(qm / r)
