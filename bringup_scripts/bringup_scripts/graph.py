@@ -75,8 +75,10 @@ def _overrides(args) -> dict:
 
 def _params_file(args) -> Path:
     from pkm_msgs_py.robot import preset_path
+    from pkm_plant.sensor import load_sensor_settings
     load_robot(args)                          # a bad file fails here, naming the key
     path = Path(args.params) if args.params else preset_path(args.preset)
+    load_sensor_settings(path)                # and its plant's sensor section
     unknown = unknown_parameters(path)
     if unknown:
         raise ValueError(f"{path}: {unknown[0]}: not a parameter of any node (unknown: {', '.join(unknown)})")
@@ -232,8 +234,10 @@ def cmd_up(args) -> int:
                   file=sys.stderr)
             return 2
         from pkm_msgs_py.robot import load_params_file
+        from pkm_plant.sensor import load_sensor_settings
         try:
             load_params_file(args.plant_params)
+            load_sensor_settings(args.plant_params)
         except (OSError, ValueError) as exc:
             print(f"pkm up: --plant-params {args.plant_params}: {exc}", file=sys.stderr)
             return 2

@@ -75,3 +75,33 @@ def test_offline_recording_carries_the_readings(tmp_path):
     assert x.shape == (k + 1, 8)
     np.testing.assert_array_equal(x[:k], r.measured_x)
     assert np.abs(x[:k, :4] - r.q[:k]).max() > 0
+
+
+def test_simulate_reads_the_plants_friction_and_sensors_and_names_bad_ones(tmp_path, capsys):
+    """pkm simulate --plant-params: friction and sensor.* are the plant's; sensor effects need
+    a control rate; a bad sensor value is one line naming it, exit 2."""
+    import json
+
+    import yaml
+
+    from bringup_scripts.cli import main
+    from bringup_scripts.graph import _params_file_of
+    true = ROBOT.replace(friction_viscous=(0.02, 0.01, 0.02, 0.01))
+    f = _params_file_of(true, tmp_path)
+    doc = yaml.safe_load(f.read_text())
+    doc["/**"]["ros__parameters"]["sensor"] = {"position_noise_std": 2e-5, "encoder_resolution": 2.4e-5}
+    f.write_text(yaml.safe_dump(doc))
+    base = ["simulate", "--start", "0.6,1.15", "--goal", "0.7,1.15", "--duration", "1", "--json"]
+    assert main(base + ["--control-rate", "1000"]) == 0
+    ideal = json.loads(capsys.readouterr().out)
+    assert main(base + ["--control-rate", "1000", "--plant-params", str(f)]) == 0
+    rough = json.loads(capsys.readouterr().out)
+    assert rough["final"]["q"] != ideal["final"]["q"]
+    assert main(base + ["--plant-params", str(f)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--control-rate" in err[0] and str(f) in err[0]
+    doc["/**"]["ros__parameters"]["sensor"]["encoder_resolution"] = -1.0
+    f.write_text(yaml.safe_dump(doc))
+    assert main(base + ["--control-rate", "1000", "--plant-params", str(f)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sensor.encoder_resolution = -1.0" in err[0]
