@@ -31,7 +31,7 @@ from pkm_msgs_py.robot import (P_B1X, P_B1Y, P_B2X, P_B2Y, P_FC, P_FEPS, P_FV, P
 
 __all__ = ["mass_matrix", "coriolis", "constraint", "constraint_jacobian", "constraint_bdot_qd",
            "accel", "project", "kinetic_energy", "platform_position", "joint_velocities",
-           "friction_forces", "friction_power", "JOINT_MAP"]
+           "friction_forces", "friction_power", "friction_regressor", "JOINT_MAP"]
 
 # Joint-relative velocities w = JOINT_MAP qd of the four frictional joints: the base joints
 # turn by theta_j (against the ground), the elbows by phi_j - theta_j (distal against
@@ -284,3 +284,18 @@ def kinetic_energy(q, qd, p):
     A11, A12, A22, C11, C12, C22, _, _ = _blocks(q, p)
     return 0.5 * (A11 * qd[0] ** 2 + 2 * A12 * qd[0] * qd[1] + A22 * qd[1] ** 2
                   + C11 * qd[2] ** 2 + 2 * C12 * qd[2] * qd[3] + C22 * qd[3] ** 2)
+
+
+def friction_regressor(qd, eps: float) -> np.ndarray:
+    """Y (..., 4, 8) with Q_f = Y @ [fv (4), fc (4)]: the friction model, linear in its
+    coefficients for a given smoothing velocity eps (rad/s); qd (..., 4) in rad/s.
+
+    Y = JOINT_MAP^T [-diag(w), -diag(tanh(w / eps))], w = JOINT_MAP qd (what identification
+    regresses on; :func:`friction_forces` is the same model for one state).
+    """
+    w = np.asarray(qd, float) @ JOINT_MAP.T
+    cols = np.concatenate([-w, -np.tanh(w / eps)], axis=-1)          # (..., 8): t_i per unit coefficient
+    Y = np.zeros(w.shape[:-1] + (4, 8))
+    for i in range(8):
+        Y[..., :, i] = JOINT_MAP[i % 4] * cols[..., i, None]         # column i of Q = T^T t
+    return Y

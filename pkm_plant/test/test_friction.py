@@ -8,7 +8,8 @@ from scipy.integrate import cumulative_simpson
 
 from pkm_msgs_py.robot import N_PARAMS, P_FC, P_FEPS, P_FV, RobotDescriptionError, from_flat, load_preset
 from pkm_plant import integrators as itg
-from pkm_plant.dynamics import accel, coriolis, friction_forces, friction_power, kinetic_energy, mass_matrix
+from pkm_plant.dynamics import (accel, coriolis, friction_forces, friction_power, friction_regressor,
+                                kinetic_energy, mass_matrix)
 from pkm_plant.kinematics import consistent_velocity, constraint_jacobian, inverse_kinematics
 from pkm_plant.plant import Plant
 
@@ -148,3 +149,15 @@ def test_friction_round_trips_through_the_flat_parameters():
     assert flat["robot.friction_viscous"] == list(FV) and flat["robot.friction_coulomb"] == list(FC)
     assert from_flat(flat) == ROUGH
     assert ROBOT.replace(friction_viscous=np.array(FV)).friction_viscous == FV   # arrays become tuples
+
+
+def test_friction_regressor_is_the_friction_model_linear_in_its_coefficients():
+    rng = np.random.default_rng(5)
+    p = ROUGH.params_array()
+    qd = rng.normal(scale=0.02, size=(40, 4))
+    Y = friction_regressor(qd, ROUGH.friction_velocity_eps)
+    theta = np.concatenate([FV, FC])
+    want = np.array([friction_forces(v, p) for v in qd])
+    np.testing.assert_allclose(Y @ theta, want, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(friction_regressor(qd[0], ROUGH.friction_velocity_eps) @ theta, want[0],
+                               rtol=0, atol=1e-15)
