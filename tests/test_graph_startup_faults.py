@@ -8,10 +8,10 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 sys.path.insert(0, str(Path(__file__).parent))
 from rosutil import NODES, ROOT, new_domain, ros_env, wait_for  # noqa: E402
@@ -106,7 +106,8 @@ def test_sigkill_of_pkm_up_record_takes_the_nodes_and_the_recorder_with_it(tmp_p
     kids: list[int] = []
     try:
         wait_for(lambda: "recording to" in (proc.stdout.readline() or ""), 120, what="the recorder")
-        time.sleep(2.0)
+        # a checkpoint (every second) that counted messages: the graph runs, whatever the load
+        wait_for(lambda: _recorded(rec) > 0, 120, interval=0.2, what="a checkpoint with messages")
         kids = _children(proc.pid)
         assert len(kids) >= 4, kids                      # plant, controller, shaper, recorder
         os.kill(proc.pid, signal.SIGKILL)
@@ -119,6 +120,18 @@ def test_sigkill_of_pkm_up_record_takes_the_nodes_and_the_recorder_with_it(tmp_p
     from rosbags.highlevel import AnyReader
     with AnyReader([rec]) as reader:
         assert reader.message_count > 0
+
+
+def _recorded(directory: Path) -> int:
+    """Messages counted by the last checkpoint's metadata.yaml (0 before the first one)."""
+    try:
+        info = yaml.safe_load((directory / "metadata.yaml").read_text())
+    except (OSError, yaml.YAMLError):
+        return 0
+    try:
+        return int(info["rosbag2_bagfile_information"]["message_count"])
+    except (TypeError, KeyError, ValueError):
+        return 0
 
 
 def _alive(pid: int) -> bool:
