@@ -1,0 +1,717 @@
+"""Identification of the five-bar's inertial parameters, joint friction and modes from recordings.
+
+The constrained dynamics (pkm_plant.dynamics, paper eqs. 12-18, joint friction from DESIGN §11)
+
+    M(q) q'' + H(q, q') - Q_f(q') = tau - B(q)^T lambda
+
+are linear in the *base parameters* ``pi`` once the geometry (L1, L2, lc1, lc2, bases) is known:
+
+    pi = [a_theta, a_phi, k, m_p, I_p, fv_1..4, fc_1..4]
+    a_theta = m1 lc1^2 + J1 + m2 L1^2,   a_phi = m2 lc2^2 + J2,   k = m2 L1 lc2,
+
+so that M q'' + H - Q_f = Y(q, q', q'') pi (:func:`regressor`). The multipliers lambda are
+eliminated with an orthonormal basis N(q) of the null space of B (B N = 0): N^T B^T = 0, so
+
+    N(q)^T Y(q, q', q'') pi = N(q)^T tau_full,        tau_full = [tau1, 0, tau2, 0],
+
+two equations per sample, linear in pi: an ordinary least-squares problem
+(:func:`estimate`). The six physical inertial parameters map onto five base parameters:
+m2 (from k), J2 (from a_phi), m_p and I_p are identifiable one by one, m1 and J1 only as
+m1 lc1^2 + J1 (:func:`tuned_robot` keeps m1 at its nominal value). Joint velocities and
+accelerations come from zero-phase filtered differentiation (:func:`derivatives`: a
+Butterworth low-pass run forwards and backwards, scipy.signal.filtfilt, then a
+Savitzky-Golay derivative); the torques pass through the same filter.
+
+The modes of each move's free decay (the unshaped step's response once the reference stands
+still) come from the eigenvalues of a shift-invariant Hankel realisation of the joint
+velocities (the eigensystem realisation algorithm, :func:`decay_modes`) and are set against
+the poles of a model at the goal (pkm_shaper.modal).
+
+No ROS and no argparse: ``pkm identify`` and ``pkm calibrate`` (bringup_scripts.commands) call
+:func:`identify`; recordings are read by :func:`series_from_recording`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pkm_msgs_py.robot import RobotDescription
+
+__all__ = [
+    "IdentificationError",
+    "JointSeries",
+    "IdentificationSettings",
+    "Estimate",
+    "DecayModes",
+    "Identification",
+    "PARAMETERS",
+    "JOINTS",
+    "base_parameters",
+    "regressor",
+    "nullspace_basis",
+    "derivatives",
+    "estimate",
+    "tuned_robot",
+    "decay_modes",
+    "identify",
+    "series_from_recording",
+]
+
+JOINTS = ("theta1", "phi1", "theta2", "phi2")
+#: The base parameters (the regressor's columns) with their units: every combination of the
+#: inertial parameters the constrained dynamics depend on, and the joint friction.
+PARAMETERS = (
+    ("a_theta", "kg m^2"),             # m1 lc1^2 + J1 + (m2 + mp/2) L1^2
+    ("a_phi", "kg m^2"),               # m2 lc2^2 + J2 + mp L2^2 / 2
+    ("k", "kg m^2"),                   # (m2 lc2 + mp L2 / 2) L1
+    ("platform_inertia", "kg m^2"),
+    *((f"friction_viscous.{j}", "N m s/rad") for j in JOINTS),
+    *((f"friction_coulomb.{j}", "N m") for j in JOINTS),
+)
+N_BASE = len(PARAMETERS)
+_NAMES = tuple(n for n, _ in PARAMETERS)
+# joint-relative velocities w = JOINT_MAP qd (pkm_plant.dynamics.JOINT_MAP): the base joints turn
+# by theta_j, the elbows by phi_j - theta_j; joint torques t act as JOINT_MAP^T t
+_JOINT_MAP = np.array([[1.0, 0.0, 0.0, 0.0], [-1.0, 1.0, 0.0, 0.0],
+                       [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, -1.0, 1.0]])
+#: Low-pass cut-off (Hz) of the differentiation filter when the positions are noisy.
+DEFAULT_CUTOFF_HZ = 12.0
+
+
+class IdentificationError(ValueError):
+    """A recording cannot be identified from (too short, no motion, not exciting); one line."""
+
+
+# ----------------------------------------------------------------------------- data
+@dataclass(frozen=True)
+class JointSeries:
+    """One contiguous stretch of joint states (a recording, or a part of one between gaps).
+
+    t : (n,) s, equally spaced; q : (n, 4) rad, [theta1, phi1, theta2, phi2] as published;
+    effort : (n, 2) N m, the actuator torques as published with each state;
+    effort_timing : ``"held"`` (each sample's torque is the one held over the period that
+    ends at its stamp: the graph's plant and the sampled offline runner) or ``"sampled"``
+    (the torque at the stamp itself: the continuous-PD offline runner, a drive that reports
+    its present torque); move_starts : times (s) at which a goal (a reference step) was
+    applied; goals : the goal points (m) of those moves.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    effort: np.ndarray
+    effort_timing: str = "held"
+    move_starts: tuple[float, ...] = ()
+    goals: tuple[tuple[float, float], ...] = ()
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if self.effort_timing not in ("held", "sampled"):
+            raise IdentificationError(f"effort_timing = {self.effort_timing!r}: expected 'held' or 'sampled'")
+        n = len(self.t)
+        if np.shape(self.q) != (n, 4) or np.shape(self.effort) != (n, 2):
+            raise IdentificationError(
+                f"{self.source or 'series'}: q {np.shape(self.q)} and effort {np.shape(self.effort)} do not "
+                f"match t ({n},): need (n, 4) positions and (n, 2) torques")
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if len(self.t) > 1 else 0.0
+
+
+@dataclass(frozen=True)
+class IdentificationSettings:
+    """How :func:`identify` treats the data.
+
+    cutoff_hz : low-pass cut-off of the differentiation filter (Hz); None: none for
+        noise-free positions (detected), else DEFAULT_CUTOFF_HZ.
+    guard_s : samples this close (s) to a move start (a reference step: the torque jumps) or
+        to a gap are left out of the fit; None: 3 / cutoff (0 s plus the stencil when unfiltered).
+    min_parallel_sin : samples nearer a parallel singularity are left out (N ill-defined).
+    decay_skip_s : the first part of each move left out of the decay fit (the large, nonlinear
+        transient), s; decay_rate_hz : the decay fit's sample rate.
+    condition_limit : a scaled regressor with a condition number above this is "not
+        exciting enough" (IdentificationError naming the weakest combination).
+    """
+
+    cutoff_hz: float | None = None
+    guard_s: float | None = None
+    min_parallel_sin: float = 0.05
+    decay_skip_s: float = 0.4
+    decay_rate_hz: float = 50.0
+    condition_limit: float = 1e7
+    nonnegative: bool = True
+
+    def __post_init__(self) -> None:
+        if self.cutoff_hz is not None and not (math.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
+            raise IdentificationError(f"cutoff_hz = {self.cutoff_hz!r}: expected a frequency > 0 Hz")
+
+
+# ----------------------------------------------------------------------------- the model, linear in pi
+#: The dynamics' own inertial parameters, as pkm_plant.dynamics._blocks combines them.
+FULL_PARAMETERS = ("a_theta", "a_phi", "k", "mp", "platform_inertia")
+
+
+def full_parameters(robot: RobotDescription) -> np.ndarray:
+    """[m1 lc1^2 + J1 + m2 L1^2, m2 lc2^2 + J2, m2 L1 lc2, mp, I_p, fv (4), fc (4)] (13,)."""
+    r = robot
+    fv = getattr(r, "friction_viscous", (0.0,) * 4)
+    fc = getattr(r, "friction_coulomb", (0.0,) * 4)
+    return np.array([r.m1 * r.lc1**2 + r.J1 + r.m2 * r.L1**2, r.m2 * r.lc2**2 + r.J2, r.m2 * r.L1 * r.lc2,
+                     r.mp, r.platform_inertia, *fv, *fc], dtype=float)
+
+
+def base_parameters(robot: RobotDescription) -> np.ndarray:
+    """The base parameters (N_BASE,) of a robot description (PARAMETERS).
+
+    The platform point mass m_p on chain 1's tip E is also on chain 2's tip (the loop is
+    closed there), and both chains share their link parameters: moving a mass x from chain
+    1's tip to chain 2's changes nothing, i.e. (a_theta, a_phi, k, m_p) and
+    (a_theta + x L1^2, a_phi + x L2^2, k + x L1 L2, m_p - 2x) give the same constrained
+    motion. The invariant combinations put half of m_p on each chain.
+    """
+    f = full_parameters(robot)
+    L1, L2 = robot.L1, robot.L2
+    mp = f[3]
+    return np.array([f[0] + 0.5 * mp * L1 * L1, f[1] + 0.5 * mp * L2 * L2, f[2] + 0.5 * mp * L1 * L2, f[4],
+                     *f[5:]])
+
+
+def _smoothing_velocity(robot: RobotDescription) -> float:
+    return float(getattr(robot, "friction_velocity_eps", 1e-3))
+
+
+def regressor(robot: RobotDescription, q, qd, qdd) -> np.ndarray:
+    """Y (n, 4, 13) with Y full_parameters(robot) = M(q) q'' + H(q, q') - Q_f(q'), sample by sample.
+
+    Same terms as pkm_plant.dynamics._blocks / coriolis / friction_forces: chain j a double
+    pendulum in absolute angles, the platform mass on chain 1's distal tip, friction on the
+    joint-relative velocities (Coulomb smoothed as tanh(w / eps), eps the robot's
+    ``friction_velocity_eps``).
+    """
+    q, qd, qdd = (np.atleast_2d(np.asarray(a, float)) for a in (q, qd, qdd))
+    n = q.shape[0]
+    L1, L2 = robot.L1, robot.L2
+    d1, d2 = q[:, 0] - q[:, 1], q[:, 2] - q[:, 3]
+    c1, s1, c2, s2 = np.cos(d1), np.sin(d1), np.cos(d2), np.sin(d2)
+    Y = np.zeros((n, 4, 13))
+    Y[:, 0, 0], Y[:, 2, 0] = qdd[:, 0], qdd[:, 2]
+    Y[:, 1, 1], Y[:, 3, 1] = qdd[:, 1], qdd[:, 3]
+    k0 = c1 * qdd[:, 1] + s1 * qd[:, 1] ** 2          # chain 1, row theta1: d/dk of A12 phi1'' + h1 phi1'^2
+    k1 = c1 * qdd[:, 0] - s1 * qd[:, 0] ** 2          # chain 1, row phi1
+    Y[:, 0, 2], Y[:, 1, 2] = k0, k1
+    Y[:, 2, 2] = c2 * qdd[:, 3] + s2 * qd[:, 3] ** 2
+    Y[:, 3, 2] = c2 * qdd[:, 2] - s2 * qd[:, 2] ** 2
+    Y[:, 0, 3] = L1 * L1 * qdd[:, 0] + L1 * L2 * k0   # the point mass at E, on chain 1
+    Y[:, 1, 3] = L2 * L2 * qdd[:, 1] + L1 * L2 * k1
+    Y[:, 1, 4] = qdd[:, 1]
+    w = qd @ _JOINT_MAP.T
+    sw = np.tanh(w / _smoothing_velocity(robot))
+    for i in range(4):
+        Y[:, :, 5 + i] = w[:, i, None] * _JOINT_MAP[i][None, :]      # -Q_f: +JOINT_MAP^T (fv w)
+        Y[:, :, 9 + i] = sw[:, i, None] * _JOINT_MAP[i][None, :]
+    return Y
+
+
+#: Columns of the full regressor that make the base regressor (m_p's is dropped: see
+#: base_parameters; with m_p = 0 the other columns carry the half-masses).
+_BASE_COLUMNS = [0, 1, 2, 4, *range(5, 13)]
+
+
+def base_regressor(robot: RobotDescription, q, qd, qdd) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N^T Y_base (n, 2, N_BASE), N (n, 4, 2), |sin(phi1 - phi2)| (n,)): the reduced equations'
+    regressor, N^T Y_base base_parameters(robot) = N^T tau_full on the robot's motions."""
+    N, par = nullspace_basis(robot, q)
+    Y = regressor(robot, q, qd, qdd)[:, :, _BASE_COLUMNS]
+    return np.einsum("nia,nip->nap", N, Y), N, par
+
+
+def nullspace_basis(robot: RobotDescription, q) -> tuple[np.ndarray, np.ndarray]:
+    """(N (n, 4, 2) orthonormal with B(q) N = 0, |sin(phi1 - phi2)| (n,)) for every sample."""
+    q = np.atleast_2d(np.asarray(q, float))
+    L1, L2 = robot.L1, robot.L2
+    th1, ph1, th2, ph2 = q.T
+    b00, b01, b02, b03 = L1 * np.sin(th1), L2 * np.sin(ph1), -L1 * np.sin(th2), -L2 * np.sin(ph2)
+    b10, b11, b12, b13 = -L1 * np.cos(th1), -L2 * np.cos(ph1), L1 * np.cos(th2), L2 * np.cos(ph2)
+    det = b01 * b13 - b03 * b11
+    safe = np.where(np.abs(det) > 1e-12, det, 1.0)
+    N = np.zeros((len(q), 4, 2))
+    N[:, 0, 0] = 1.0
+    N[:, 2, 1] = 1.0
+    for k, (a0, a1) in enumerate(((b00, b10), (b02, b12))):      # phi = -Bp^-1 Ba theta
+        N[:, 1, k] = -(b13 * a0 - b03 * a1) / safe
+        N[:, 3, k] = -(-b11 * a0 + b01 * a1) / safe
+    Q, _ = np.linalg.qr(N)                                       # orthonormal, same column space
+    return Q, np.abs(np.sin(ph1 - ph2))
+
+
+# ----------------------------------------------------------------------------- derivatives
+def position_noise(q: np.ndarray) -> float:
+    """Rough std (rad) of what does not look smooth in q: the residual of a local sextic fit
+    (a Savitzky-Golay filter of 15 samples), scaled to the noise of one sample; robust (the
+    median absolute residual) so that the few kinks at reference steps do not count."""
+    from scipy.signal import savgol_filter
+
+    if len(q) < 31:
+        return 0.0
+    r = q - savgol_filter(q, 15, 6, axis=0)
+    # a white sequence keeps 1 - h0 of its variance through (1 - SG); h0 = SG's centre weight
+    h0 = savgol_filter(np.eye(31)[15], 15, 6)[15]
+    mad = np.median(np.abs(r[8:-8] - np.median(r[8:-8], axis=0)), axis=0)
+    return float(1.4826 * mad.max() / math.sqrt(max(1.0 - h0, 1e-9)))
+
+
+def derivatives(dt: float, q: np.ndarray, tau: np.ndarray | None = None, cutoff_hz: float | None = None):
+    """(q, q', q'', tau) smoothed alike: zero-phase Butterworth low-pass (order 4, filtfilt)
+    at ``cutoff_hz`` (None: no low-pass) of q and tau, then Savitzky-Golay derivatives of
+    the filtered q (9 samples, degree 6: exact to (omega dt)^5 on the smooth signal)."""
+    from scipy.signal import butter, filtfilt, savgol_filter
+
+    q = np.asarray(q, float)
+    if cutoff_hz is not None:
+        nyq = 0.5 / dt
+        if not cutoff_hz < 0.9 * nyq:
+            raise IdentificationError(f"cutoff_hz = {cutoff_hz:g}: must be below 0.9 x the Nyquist "
+                                      f"frequency {nyq:g} Hz of the recording")
+        b, a = butter(4, cutoff_hz / nyq)
+        pad = min(len(q) - 1, 3 * max(len(a), len(b)) + int(2.0 / (cutoff_hz * dt)))
+        q = filtfilt(b, a, q, axis=0, padtype="odd", padlen=pad)
+        if tau is not None:
+            tau = filtfilt(b, a, np.asarray(tau, float), axis=0, padtype="odd", padlen=pad)
+    qf = savgol_filter(q, 9, 6, axis=0)
+    qd = savgol_filter(q, 9, 6, deriv=1, delta=dt, axis=0)
+    qdd = savgol_filter(q, 9, 6, deriv=2, delta=dt, axis=0)
+    return qf, qd, qdd, tau
+
+
+# ----------------------------------------------------------------------------- least squares
+@dataclass
+class Estimate:
+    """Least-squares estimate of pi with its statistics.
+
+    values, std : (N_BASE,); ci95 : 1.96 std; residual_rms (N m) of the reduced equations and
+    rms of the torques they fit; samples used; singular values of the column-scaled
+    regressor and its condition number; bounded: parameters held at their lower bound 0.
+    """
+
+    values: np.ndarray
+    std: np.ndarray
+    residual_rms: float
+    torque_rms: float
+    samples: int
+    singular_values: np.ndarray
+    condition: float
+    correlation_length: float
+    bounded: list[str] = field(default_factory=list)
+
+    @property
+    def ci95(self) -> np.ndarray:
+        return 1.96 * self.std
+
+    def to_dict(self) -> dict:
+        return {
+            "parameters": {n: {"value": float(v), "std": float(s), "ci95": float(1.96 * s), "unit": u}
+                           for (n, u), v, s in zip(PARAMETERS, self.values, self.std)},
+            "residual_rms_Nm": self.residual_rms,
+            "torque_rms_Nm": self.torque_rms,
+            "fit_pct": 100.0 * self.residual_rms / self.torque_rms if self.torque_rms > 0 else None,
+            "samples": self.samples,
+            "condition": self.condition,
+            "correlation_length_samples": self.correlation_length,
+            "held_at_zero": list(self.bounded),
+        }
+
+
+def _equations(robot: RobotDescription, s: JointSeries, settings: IdentificationSettings, cutoff):
+    """(W (2m, N_BASE), y (2m,), derivative series) of one series: the reduced equations."""
+    n = len(s.t)
+    dt = float(np.median(np.diff(s.t)))
+    tau = np.asarray(s.effort, float)
+    if s.effort_timing == "held":      # effort[k] held over (t_{k-1}, t_k]: the torque at t_k is the
+        tau = np.vstack([0.5 * (tau[:-1] + tau[1:]), tau[-1:]])    # mean of both sides
+    q, qd, qdd, tau_f = derivatives(dt, s.q, tau, cutoff)
+    guard = settings.guard_s if settings.guard_s is not None else (3.0 / cutoff if cutoff else 0.0)
+    g = max(int(math.ceil(guard / dt)), 0) + 5          # + the stencil's half width (+1)
+    use = np.ones(n, bool)
+    use[:g] = use[n - g:] = False
+    if s.effort_timing == "held":
+        use[-g - 1:] = False
+    for t0 in s.move_starts:
+        k = int(np.searchsorted(s.t, t0 - 1e-9))
+        use[max(k - g - 1, 0):k + g + 1] = False
+    par = np.abs(np.sin(q[:, 1] - q[:, 3]))
+    use &= par > settings.min_parallel_sin
+    R, Nu, _ = base_regressor(robot, q[use], qd[use], qdd[use])
+    tau_full = np.zeros((int(use.sum()), 4))
+    tau_full[:, 0], tau_full[:, 2] = tau_f[use, 0], tau_f[use, 1]
+    W = R.reshape(-1, N_BASE)
+    y = np.einsum("nia,ni->na", Nu, tau_full).reshape(-1)
+    return W, y, (q, qd, qdd, tau_f, use, dt)
+
+
+def _correlation_length(r: np.ndarray, max_lag: int = 400) -> float:
+    """1 + 2 sum of the residuals' autocorrelation up to its first zero (>= 1): how many
+    samples one independent sample is worth (the filter correlates neighbours)."""
+    r = r - r.mean()
+    n = len(r)
+    if n < 8 or not float(r @ r) > 0:
+        return 1.0
+    f = np.fft.rfft(r, 2 * n)
+    ac = np.fft.irfft(f * np.conj(f))[: min(max_lag, n // 4)]
+    rho = ac / ac[0]
+    neg = np.flatnonzero(rho[1:] <= 0)
+    end = int(neg[0]) + 1 if len(neg) else len(rho)
+    return float(1.0 + 2.0 * rho[1:end].sum())
+
+
+def estimate(W: np.ndarray, y: np.ndarray, settings: IdentificationSettings | None = None,
+             stride: int = 2) -> Estimate:
+    """Least-squares pi of W pi = y (rows in pairs: the two reduced equations of a sample).
+
+    The columns are scaled to unit norm; the solve goes through the normal equations'
+    Cholesky factor (12 x 12: the long W is read twice, never decomposed). A condition number
+    of the scaled W above ``settings.condition_limit`` is an IdentificationError naming the
+    combination of parameters the data cannot tell apart. With ``settings.nonnegative`` (the
+    default) inertias and friction coefficients that come out negative are held at 0 (a
+    bounded solve, scipy.optimize.lsq_linear, on the same factor) and listed in ``bounded``.
+    The covariance is sigma^2 (W^T W)^-1, sigma^2 from the residuals, times their correlation
+    length (neighbouring samples of a filtered signal are not independent).
+    """
+    from scipy.optimize import lsq_linear
+
+    settings = settings or IdentificationSettings()
+    m, p = W.shape
+    if m < 4 * p:
+        raise IdentificationError(f"too short: {m // stride} usable samples for {p} parameters "
+                                  f"(need at least {2 * p}; record longer moves)")
+    scale = np.linalg.norm(W, axis=0)
+    dead = scale <= 1e-12 * max(scale.max(), 1e-300)
+    if dead.any():
+        names = ", ".join(_NAMES[i] for i in np.flatnonzero(dead))
+        raise IdentificationError(f"not exciting enough: the recording does not move what {names} act on "
+                                  "(no motion: record moves of several sizes)")
+    Ws = W / scale
+    G = Ws.T @ Ws
+    b = Ws.T @ y
+    ev, V = np.linalg.eigh(G)
+    sv = np.sqrt(np.clip(ev[::-1], 0, None))
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
+    if not cond < settings.condition_limit:
+        v = V[:, 0]
+        big = np.argsort(-np.abs(v))[:3]
+        combo = " ".join(f"{v[i] / np.abs(v[big[0]]):+.2f} {_NAMES[i]}" for i in big if abs(v[i]) > 0.05)
+        raise IdentificationError(
+            f"not exciting enough: the data cannot separate {combo} (condition number {cond:.3g} > "
+            f"{settings.condition_limit:.3g}); add moves of other sizes and directions")
+    L = np.linalg.cholesky(G)
+    z = np.linalg.solve(L, b)                       # min |Ws x - y|  <=>  min |L^T x - z| (+ const)
+    xs = np.linalg.solve(L.T, z)
+    bounded: list[str] = []
+    if settings.nonnegative and (xs < 0).any():
+        res = lsq_linear(L.T, z, bounds=(np.zeros(p), np.full(p, np.inf)), method="bvls")
+        xs = res.x
+        bounded = [_NAMES[i] for i in np.flatnonzero(res.active_mask != 0)]
+    x = xs / scale
+    r = y - W @ x
+    dof = max(m - p, 1)
+    sigma2 = float(r @ r) / dof
+    corr = _correlation_length(r[0::stride]) if stride else 1.0
+    Gi = np.linalg.inv(G)
+    std = np.sqrt(np.clip(np.diag(Gi) * sigma2 * corr, 0, None)) / scale
+    return Estimate(values=x, std=std, residual_rms=float(np.sqrt(np.mean(r**2))),
+                    torque_rms=float(np.sqrt(np.mean(y**2))), samples=m // stride, singular_values=sv,
+                    condition=cond, correlation_length=corr, bounded=bounded)
+
+
+# ----------------------------------------------------------------------------- the tuned robot
+#: The physical inertial parameters the base parameters a_theta, a_phi, k combine.
+INERTIAL = ("m1", "m2", "J1", "J2", "mp")
+
+
+def _combination_matrix(robot: RobotDescription) -> np.ndarray:
+    """T (3, 5): [a_theta, a_phi, k] = T [m1, m2, J1, J2, mp] (base_parameters)."""
+    L1, L2, lc1, lc2 = robot.L1, robot.L2, robot.lc1, robot.lc2
+    return np.array([[lc1 * lc1, L1 * L1, 1.0, 0.0, 0.5 * L1 * L1],
+                     [0.0, lc2 * lc2, 0.0, 1.0, 0.5 * L2 * L2],
+                     [0.0, L1 * lc2, 0.0, 0.0, 0.5 * L1 * L2]])
+
+
+def tuned_robot(nominal: RobotDescription, beta: np.ndarray, name: str = "tuned") -> tuple[RobotDescription, dict]:
+    """The robot description with the identified base parameters, and how each value was set.
+
+    The five masses and inertias m1, m2, J1, J2, m_p enter the dynamics only through the three
+    combinations a_theta, a_phi, k (two directions are not identifiable). The tuned values
+    are the ones closest to the nominal values that reproduce the identified combinations:
+    the minimum of sum(((p_i - p_nom,i) / p_nom,i)^2) subject to T p = [a_theta, a_phi, k]
+    (a closed form; a parameter that would come out negative is held at 0 and the rest solved
+    again). So a robot equal to its nominal model is returned unchanged, and a change of
+    payload is spread over m2, J2, J1 and m_p the way that changes each least. I_p and the
+    friction are identified one by one. Lengths, bases, gains, limits as in ``nominal``.
+    """
+    r = nominal
+    T = _combination_matrix(r)
+    target = np.asarray(beta[:3], float)
+    p0 = np.array([getattr(r, k) for k in INERTIAL], float)
+    scale = np.where(p0 > 0, p0, max(float(p0.max()), 1e-3) * 0.1)
+    free = np.ones(5, bool)
+    p = p0.copy()
+    for _ in range(5):
+        D2 = np.diag(scale[free] ** 2)
+        Tf = T[:, free]
+        rhs = target - T[:, ~free] @ np.zeros((~free).sum())
+        p = np.zeros(5)
+        p[free] = p0[free] + D2 @ Tf.T @ np.linalg.solve(Tf @ D2 @ Tf.T, rhs - Tf @ p0[free])
+        if (p >= 0).all():
+            break
+        free &= p > 0
+        if free.sum() < 3:
+            raise IdentificationError("the identified a_theta, a_phi, k = "
+                                      f"{', '.join(f'{v:.4g}' for v in target)} kg m^2 fit no robot with "
+                                      "non-negative masses and inertias (check the recording's torques and units)")
+    how = {k: ("held at 0 (the closest values would be negative)" if not free[i] else
+               "closest to nominal reproducing a_theta, a_phi, k") for i, k in enumerate(INERTIAL)}
+    ip = float(beta[3])
+    if ip < 0:
+        raise IdentificationError(f"robot.platform_inertia = {ip:.4g}: the identified value is negative")
+    kw = {k: float(v) for k, v in zip(INERTIAL, p)}
+    kw["platform_inertia"] = ip
+    how["platform_inertia"] = "identified"
+    if hasattr(r, "friction_viscous"):
+        kw["friction_viscous"] = tuple(float(v) for v in beta[4:8])
+        kw["friction_coulomb"] = tuple(float(v) for v in beta[8:12])
+        how["friction_viscous"] = how["friction_coulomb"] = "identified"
+    tuned = r.replace(**kw)
+    object.__setattr__(tuned, "name", name)
+    return tuned, how
+
+
+# ----------------------------------------------------------------------------- free decays
+@dataclass
+class DecayModes:
+    """Modes seen in one move's free decay: goal, window, (f_hz, zeta) sorted by frequency."""
+
+    index: int
+    goal: tuple[float, float]
+    t0: float
+    t1: float
+    f_hz: list[float]
+    zeta: list[float]
+    fit_pct: float | None = None
+    model: dict = field(default_factory=dict)
+    note: str = ""
+
+    def to_dict(self) -> dict:
+        return {"move": self.index, "goal": list(self.goal), "window_s": [self.t0, self.t1],
+                "identified": [{"f_hz": f, "zeta": z} for f, z in zip(self.f_hz, self.zeta)],
+                "fit_pct": self.fit_pct, "model": self.model, "note": self.note}
+
+
+def decay_modes(dt: float, y: np.ndarray, order: int = 4, rows: int | None = None) -> tuple[np.ndarray, float]:
+    """Continuous-time poles (1/s) of a free response y (n, channels) sampled every dt s.
+
+    The eigensystem realisation algorithm on the response itself (a free response of
+    x' = A x, y = C x is y_k = C A^k x_0): the block Hankel matrix H0 = [y_{i+j}] and its shift
+    H1, the rank-``order`` SVD H0 = U S V^T, A = S^-1/2 U^T H1 V S^-1/2, s = log(eig A) / dt.
+    Returns (poles, fit %: the rms of what the realisation leaves of y, in % of y's rms).
+    """
+    y = np.asarray(y, float)
+    if y.ndim == 1:
+        y = y[:, None]
+    n, m = y.shape
+    rows = rows or max(order + 2, min(n // 3, 40))
+    cols = n - rows
+    if cols < order + 2:
+        raise IdentificationError(f"free decay too short: {n} samples for a model of order {order}")
+    H = np.empty((rows * m, cols + 1))
+    for i in range(rows):
+        H[i * m:(i + 1) * m] = y[i:i + cols + 1].T
+    H0, H1 = H[:, :-1], H[:, 1:]
+    U, sv, Vt = np.linalg.svd(H0, full_matrices=False)
+    U, sv, V = U[:, :order], sv[:order], Vt[:order].T
+    sq = 1.0 / np.sqrt(sv)
+    A = (sq[:, None] * (U.T @ H1 @ V)) * sq[None, :]
+    z = np.linalg.eigvals(A)
+    s = np.log(z.astype(complex)) / dt
+    # how much of y the realisation reproduces: y_k = C A^k x0 with C, x0 from the SVD factors
+    C = U[:m] * np.sqrt(sv)[None, :]
+    x = np.sqrt(sv) * V[0]
+    pred = np.empty_like(y)
+    for k in range(n):
+        pred[k] = C @ x
+        x = A @ x
+    fit = 100.0 * float(np.sqrt(np.mean((y - pred) ** 2)) / max(np.sqrt(np.mean(y**2)), 1e-300))
+    return s, fit
+
+
+def _oscillatory(s: np.ndarray) -> list[tuple[float, float]]:
+    up = sorted((p for p in s if p.imag > 1e-6), key=abs)
+    return [(abs(p) / (2 * math.pi), -p.real / abs(p)) for p in up]
+
+
+def _model_modes(robot: RobotDescription, goal, q_near) -> list[tuple[float, float]] | None:
+    from pkm_shaper.modal import ModalError, modes
+    from pkm_plant.kinematics import inverse_kinematics
+
+    try:
+        q = inverse_kinematics(robot, goal, near=q_near)
+        return [(m.f_hz, m.zeta) for m in modes(robot, q, shapes=False)]
+    except (ModalError, ValueError):
+        return None
+
+
+# ----------------------------------------------------------------------------- the whole job
+@dataclass
+class Identification:
+    """What :func:`identify` found: the estimate, the tuned robot, the decays, the data used."""
+
+    nominal: RobotDescription
+    tuned: RobotDescription
+    estimate: Estimate
+    how: dict
+    decays: list[DecayModes]
+    cutoff_hz: float | None
+    noise_rad: float
+    duration_s: float
+    sources: list[str]
+
+    def parameter_table(self) -> list[dict]:
+        """Rows: physical parameter, nominal, tuned, and the base parameter it comes from."""
+        rows = []
+        e = self.estimate
+        for i, (name, unit) in enumerate(PARAMETERS):
+            nom = float(base_parameters(self.nominal)[i])
+            rows.append({"name": name, "unit": unit, "nominal": nom, "estimate": float(e.values[i]),
+                         "ci95": float(e.ci95[i]),
+                         "held_at_zero": name in e.bounded})
+        return rows
+
+    def to_dict(self) -> dict:
+        phys = {k: {"nominal": getattr(self.nominal, k), "tuned": getattr(self.tuned, k), "how": self.how.get(k)}
+                for k in ("m1", "m2", "J1", "J2", "mp", "platform_inertia", "friction_viscous",
+                          "friction_coulomb") if hasattr(self.nominal, k)}
+        return {"base_parameters": self.estimate.to_dict(), "robot": phys,
+                "identifiable": IDENTIFIABLE, "cutoff_hz": self.cutoff_hz, "position_noise_rad": self.noise_rad,
+                "duration_s": self.duration_s, "sources": self.sources,
+                "decays": [d.to_dict() for d in self.decays]}
+
+
+#: What the recordings determine, in words (docs/identification.md has the derivation).
+IDENTIFIABLE = {
+    "individually": ["platform_inertia", "friction_viscous (4 joints)", "friction_coulomb (4 joints)"],
+    "combinations": ["a_theta = m1 lc1^2 + J1 + (m2 + mp/2) L1^2", "a_phi = m2 lc2^2 + J2 + mp L2^2/2",
+                     "k = (m2 lc2 + mp L2/2) L1"],
+    "not identifiable": "m1, m2, J1, J2, mp one by one (5 parameters, 3 combinations): the tuned file "
+                        "holds the values closest to the nominal ones that reproduce the combinations",
+}
+
+
+def identify(series: list[JointSeries], nominal: RobotDescription,
+             settings: IdentificationSettings | None = None, name: str = "tuned") -> Identification:
+    """Estimate the base parameters from ``series`` and build the tuned robot; fit every move's
+    free decay and put the tuned and nominal model's poles at its goal beside it."""
+    settings = settings or IdentificationSettings()
+    series = [s for s in series if len(s.t) > 0]
+    if not series:
+        raise IdentificationError("no joint states to identify from")
+    dts = [float(np.median(np.diff(s.t))) for s in series if len(s.t) > 1]
+    if not dts:
+        raise IdentificationError("too short: every series has a single sample")
+    noise = max(position_noise(s.q) for s in series)
+    cutoff = settings.cutoff_hz
+    if cutoff is None and noise > 1e-9:
+        cutoff = DEFAULT_CUTOFF_HZ
+    Ws, ys, derived = [], [], []
+    for s in series:
+        if len(s.t) < 64:
+            continue
+        W, y, d = _equations(nominal, s, settings, cutoff)
+        Ws.append(W)
+        ys.append(y)
+        derived.append((s, d))
+    total = sum(s.duration for s in series)
+    if not Ws or sum(len(y) for y in ys) == 0:
+        raise IdentificationError(f"too short: {total:.3g} s of joint states leave no usable sample "
+                                  "(record at least a few seconds of moves)")
+    est = estimate(np.vstack(Ws), np.concatenate(ys), settings)
+    tuned, how = tuned_robot(nominal, est.values, name=name)
+    decays = _decays(derived, tuned, nominal, settings)
+    return Identification(nominal=nominal, tuned=tuned, estimate=est, how=how, decays=decays,
+                          cutoff_hz=cutoff, noise_rad=noise, duration_s=total,
+                          sources=sorted({s.source for s in series if s.source}))
+
+
+def _decays(derived, tuned, nominal, settings) -> list[DecayModes]:
+    out: list[DecayModes] = []
+    for s, (q, qd, _, _, _, dt) in derived:
+        starts = list(s.move_starts)
+        for i, t0 in enumerate(starts):
+            t1 = starts[i + 1] if i + 1 < len(starts) else float(s.t[-1])
+            goal = s.goals[i] if i < len(s.goals) else None
+            a = int(np.searchsorted(s.t, t0 + settings.decay_skip_s))
+            b = int(np.searchsorted(s.t, t1 - 0.05))
+            step = max(int(round(1.0 / (settings.decay_rate_hz * dt))), 1)
+            idx = np.arange(a, b, step)
+            rec = DecayModes(index=len(out), goal=tuple(goal) if goal is not None else (math.nan, math.nan),
+                             t0=float(t0 + settings.decay_skip_s), t1=float(t1), f_hz=[], zeta=[])
+            if len(idx) < 24:
+                rec.note = "too short to fit"
+                out.append(rec)
+                continue
+            try:
+                poles, fit = decay_modes(dt * step, qd[idx])
+            except (IdentificationError, np.linalg.LinAlgError) as exc:
+                rec.note = str(exc)
+                out.append(rec)
+                continue
+            modes = _oscillatory(poles)
+            rec.f_hz, rec.zeta, rec.fit_pct = [m[0] for m in modes], [m[1] for m in modes], fit
+            if goal is not None:
+                for label, robot in (("tuned", tuned), ("nominal", nominal)):
+                    mm = _model_modes(robot, goal, q[idx[-1]])
+                    if mm is not None:
+                        rec.model[label] = [{"f_hz": f, "zeta": z} for f, z in mm]
+            out.append(rec)
+    return out
+
+
+# ----------------------------------------------------------------------------- recordings
+def series_from_recording(path, namespace: str | None = None) -> list[JointSeries]:
+    """The joint-state series of a recording (split at gaps), with its moves and torque timing.
+
+    joint_states must carry the four positions and the actuators' efforts ([tau1, 0, tau2, 0],
+    as the plant publishes them); the moves come from goal/status (or goal, or an offline
+    recording's scenario). The torque is ``sampled`` in an offline recording with
+    continuous PD, ``held`` otherwise (the graph's plant publishes the torque it held over
+    the period ending at the state's stamp).
+    """
+    from bringup_scripts.analysis.report import ReportError, load_recording, moves
+
+    rec = load_recording(path, namespace)
+    js = rec.joint_states
+    eff = js.data.get("effort")
+    if eff is None or eff.ndim != 2 or eff.shape[1] != 4:
+        raise IdentificationError(f"{path}: {rec.namespace}/joint_states has no effort for the four joints "
+                                  "(identification needs the applied torques)")
+    pos = js.data["position"]
+    t = js.t
+    if len(t) < 2:
+        raise IdentificationError(f"{path}: too short: {len(t)} joint_states message(s)")
+    try:
+        mv = moves(rec)
+    except ReportError:
+        mv = []
+    sc = rec.custom.get("scenario") if rec.offline else None
+    timing = "sampled" if isinstance(sc, dict) and sc.get("control_rate") is None else "held"
+    dt = float(np.median(np.diff(t)))
+    cuts = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1
+    out = []
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)]):
+        seg = slice(int(a), int(b))
+        ts = t[seg]
+        inside = [m for m in mv if ts[0] - 1e-9 <= m["t0"] <= ts[-1]]
+        out.append(JointSeries(t=ts.copy(), q=pos[seg].copy(), effort=eff[seg][:, [0, 2]].copy(),
+                               effort_timing=timing, move_starts=tuple(float(m["t0"]) for m in inside),
+                               goals=tuple(tuple(m["goal"]) for m in inside), source=str(path)))
+    return out
