@@ -149,17 +149,18 @@ def spread_points(robot: RobotDescription, n: int = 12, start=None, margin: floa
 
 # ----------------------------------------------------------------------------- offline
 def run_offline(plan: ExcitationPlan, robot: RobotDescription, control_rate: float | None = 1000.0,
-                sensor=None, progress=None, t_first: float = 0.5, trace_rate: float = 1000.0) -> JointSeries:
+                sensor=None, t_first: float = 0.5, trace_rate: float = 1000.0) -> JointSeries:
     """The plan played on the offline runner by ``robot`` (the robot, not the model).
 
-    Sampled PD at ``control_rate`` (zero-order hold, as the graph; None: continuous PD, the
-    torque recorded at each sample's time), a goal at ``t_first`` + i decay_s; the series
-    holds what the plant would publish: q (through ``sensor`` if given: a callable
-    (t, q, qd) -> (q, qd) of the plant's sensor effects) and the torque held over each period.
-    ``progress(i, n, goal)`` is called before each move.
+    Sampled PD at ``control_rate`` (zero-order hold, as the graph; None: continuous PD with
+    the torque at each sample's time, no sensor effects), the goal i at ``t_first`` +
+    i decay_s. The series holds what the plant node would publish on joint_states: the
+    readings of the joint sensors (``sensor``: pkm_plant.sensor.SensorSettings) at each
+    control instant and, with each, the torque held over the period that ended there.
     """
     from bringup_scripts.runner import Scenario, SignalReference, run
     from pkm_plant.kinematics import inverse_kinematics
+    from pkm_plant.sensor import SensorSettings
     from pkm_shaper.signals import PiecewiseLinear
 
     q = inverse_kinematics(robot, plan.start)
@@ -173,13 +174,11 @@ def run_offline(plan: ExcitationPlan, robot: RobotDescription, control_rate: flo
     T = t_first + plan.duration_s
     sc = Scenario(plan.start, plan.goals[-1], duration=T, control_rate=control_rate,
                   trace_rate=control_rate or trace_rate)
-    if progress:
-        for i, g in enumerate(plan.goals):
-            progress(i, len(plan.goals), g)
-    r = run(robot, sc, SignalReference(sig))
-    qm, qdm = r.q, r.qd
-    if sensor is not None:
-        qm, qdm = sensor(r.t, r.q, r.qd)
-    return JointSeries(t=r.t.copy(), q=np.asarray(qm, float), effort=r.tau.copy(),
-                       effort_timing="held" if control_rate else "sampled",
-                       move_starts=tuple(float(t) for t in times), goals=plan.goals, source="offline")
+    common = dict(move_starts=tuple(float(t) for t in times), goals=plan.goals, source="offline")
+    if control_rate is None:
+        r = run(robot, sc, SignalReference(sig))
+        return JointSeries(t=r.t.copy(), q=r.q.copy(), effort=r.tau.copy(), effort_timing="sampled", **common)
+    r = run(robot, sc, SignalReference(sig), sensor=sensor or SensorSettings())
+    effort = np.vstack([np.zeros((1, 2)), r.measured_tau[:-1]])   # state k carries the torque of (t_k-1, t_k]
+    return JointSeries(t=r.measured_t.copy(), q=r.measured_x[:, :4].copy(), effort=effort,
+                       effort_timing="held", **common)

@@ -78,7 +78,7 @@ _NAMES = tuple(n for n, _ in PARAMETERS)
 _JOINT_MAP = np.array([[1.0, 0.0, 0.0, 0.0], [-1.0, 1.0, 0.0, 0.0],
                        [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, -1.0, 1.0]])
 #: Low-pass cut-off (Hz) of the differentiation filter when the positions are noisy.
-DEFAULT_CUTOFF_HZ = 12.0
+DEFAULT_CUTOFF_HZ = 25.0
 
 
 class IdentificationError(ValueError):
@@ -134,6 +134,10 @@ class IdentificationSettings:
         transient), s; decay_rate_hz : the decay fit's sample rate.
     condition_limit : a scaled regressor with a condition number above this is "not
         exciting enough" (IdentificationError naming the weakest combination).
+    nonnegative : hold inertias and friction coefficients that come out negative at 0.
+    min_joint_speed : samples where a joint turns slower than this (rad/s) are left out: there
+        Coulomb friction sticks (its torque is whatever holds the joint, not F_c sign(w)) and
+        the sign of a velocity that small is not measurable.
     """
 
     cutoff_hz: float | None = None
@@ -143,6 +147,7 @@ class IdentificationSettings:
     decay_rate_hz: float = 50.0
     condition_limit: float = 1e7
     nonnegative: bool = True
+    min_joint_speed: float = 0.03
 
     def __post_init__(self) -> None:
         if self.cutoff_hz is not None and not (math.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
@@ -343,6 +348,8 @@ def _equations(robot: RobotDescription, s: JointSeries, settings: Identification
         use[max(k - g - 1, 0):k + g + 1] = False
     par = np.abs(np.sin(q[:, 1] - q[:, 3]))
     use &= par > settings.min_parallel_sin
+    if settings.min_joint_speed > 0:
+        use &= (np.abs(qd @ _JOINT_MAP.T) >= settings.min_joint_speed).all(axis=1)
     R, Nu, _ = base_regressor(robot, q[use], qd[use], qdd[use])
     tau_full = np.zeros((int(use.sum()), 4))
     tau_full[:, 0], tau_full[:, 2] = tau_f[use, 0], tau_f[use, 1]
