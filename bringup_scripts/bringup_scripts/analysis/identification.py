@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -96,7 +97,8 @@ class JointSeries:
     ends at its stamp: the graph's plant and the sampled offline runner) or ``"sampled"``
     (the torque at the stamp itself: the continuous-PD offline runner, a drive that reports
     its present torque); move_starts : times (s) at which a goal (a reference step) was
-    applied; goals : the goal points (m) of those moves.
+    applied; goals : the goal points (m) of those moves; qd : (n, 4) rad/s, the published
+    velocities (kept for the record; identification differentiates q itself).
     """
 
     t: np.ndarray
@@ -106,6 +108,7 @@ class JointSeries:
     move_starts: tuple[float, ...] = ()
     goals: tuple[tuple[float, float], ...] = ()
     source: str = ""
+    qd: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.effort_timing not in ("held", "sampled"):
@@ -445,7 +448,8 @@ def _combination_matrix(robot: RobotDescription) -> np.ndarray:
                      [0.0, L1 * lc2, 0.0, 0.0, 0.5 * L1 * L2]])
 
 
-def tuned_robot(nominal: RobotDescription, beta: np.ndarray, name: str = "tuned") -> tuple[RobotDescription, dict]:
+def tuned_robot(nominal: RobotDescription, beta: np.ndarray,
+                name: str = "tuned") -> tuple[RobotDescription, dict]:
     """The robot description with the identified base parameters, and how each value was set.
 
     The five masses and inertias m1, m2, J1, J2, m_p enter the dynamics only through the three
@@ -476,7 +480,8 @@ def tuned_robot(nominal: RobotDescription, beta: np.ndarray, name: str = "tuned"
         if free.sum() < 3:
             raise IdentificationError("the identified a_theta, a_phi, k = "
                                       f"{', '.join(f'{v:.4g}' for v in target)} kg m^2 fit no robot with "
-                                      "non-negative masses and inertias (check the recording's torques and units)")
+                                      "non-negative masses and inertias (check the recording's torques "
+                                      "and units)")
     how = {k: ("held at 0 (the closest values would be negative)" if not free[i] else
                "closest to nominal reproducing a_theta, a_phi, k") for i, k in enumerate(INERTIAL)}
     ip = float(beta[3])
@@ -515,7 +520,8 @@ class DecayModes:
                 "fit_pct": self.fit_pct, "model": self.model, "note": self.note}
 
 
-def decay_modes(dt: float, y: np.ndarray, order: int = 4, rows: int | None = None) -> tuple[np.ndarray, float]:
+def decay_modes(dt: float, y: np.ndarray, order: int = 4,
+                rows: int | None = None) -> tuple[np.ndarray, float]:
     """Continuous-time poles (1/s) of a free response y (n, channels) sampled every dt s.
 
     The eigensystem realisation algorithm on the response itself (a free response of
@@ -595,11 +601,13 @@ class Identification:
         return rows
 
     def to_dict(self) -> dict:
-        phys = {k: {"nominal": getattr(self.nominal, k), "tuned": getattr(self.tuned, k), "how": self.how.get(k)}
+        phys = {k: {"nominal": getattr(self.nominal, k), "tuned": getattr(self.tuned, k),
+                    "how": self.how.get(k)}
                 for k in ("m1", "m2", "J1", "J2", "mp", "platform_inertia", "friction_viscous",
                           "friction_coulomb") if hasattr(self.nominal, k)}
         return {"base_parameters": self.estimate.to_dict(), "robot": phys,
-                "identifiable": IDENTIFIABLE, "cutoff_hz": self.cutoff_hz, "position_noise_rad": self.noise_rad,
+                "identifiable": IDENTIFIABLE, "cutoff_hz": self.cutoff_hz,
+                "position_noise_rad": self.noise_rad,
                 "duration_s": self.duration_s, "sources": self.sources,
                 "decays": [d.to_dict() for d in self.decays]}
 
@@ -718,7 +726,253 @@ def series_from_recording(path, namespace: str | None = None) -> list[JointSerie
         seg = slice(int(a), int(b))
         ts = t[seg]
         inside = [m for m in mv if ts[0] - 1e-9 <= m["t0"] <= ts[-1]]
-        out.append(JointSeries(t=ts.copy(), q=pos[seg].copy(), effort=eff[seg][:, [0, 2]].copy(),
+        vel = js.data.get("velocity")
+        vel = vel[seg].copy() if vel is not None and vel.ndim == 2 and vel.shape[1] == 4 else None
+        out.append(JointSeries(t=ts.copy(), q=pos[seg].copy(), effort=eff[seg][:, [0, 2]].copy(), qd=vel,
                                effort_timing=timing, move_starts=tuple(float(m["t0"]) for m in inside),
                                goals=tuple(tuple(m["goal"]) for m in inside), source=str(path)))
     return out
+
+
+# ----------------------------------------------------------------------------- output files
+_UNITS = {"base1": "m", "base2": "m", "L1": "m", "L2": "m", "lc1": "m", "lc2": "m", "m1": "kg", "m2": "kg",
+          "J1": "kg m^2", "J2": "kg m^2", "mp": "kg", "platform_inertia": "kg m^2", "working_mode": "",
+          "home": "m", "friction_viscous": "N m s/rad", "friction_coulomb": "N m",
+          "friction_velocity_eps": "rad/s", "kp": "N m/rad", "kd": "N m s/rad", "tau_max": "N m"}
+
+
+def _yaml_scalar(v) -> str:
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_yaml_scalar(x) for x in v) + "]"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return ".inf" if v == math.inf else "-.inf" if v == -math.inf else repr(float(v))
+    return str(v)
+
+
+def params_yaml(ident: Identification, nominal_source: str, extra_sections: dict | None = None,
+                when: str | None = None) -> str:
+    """The tuned params file: the preset's keys, tuned values, comments saying where each came from.
+
+    ``extra_sections``: the nominal file's other sections (shaper, plant, sensor ...), kept as
+    they are.
+    """
+    import yaml
+
+    e, t, nom = ident.estimate, ident.tuned, ident.nominal
+    ci = {n: (float(v), float(c)) for n, v, c in zip(_NAMES, e.values, e.ci95)}
+    lines = [
+        f"# Tuned by `pkm identify`{' on ' + when if when else ''}: {len(ident.sources) or 1} recording(s), "
+        f"{ident.duration_s:.1f} s of joint states, {e.samples} samples fitted.",
+        f"# Nominal model: {nominal_source}. Geometry, gains, limits and working mode are the nominal ones;",
+        "# the masses, inertias and friction below come from linear least squares on the constrained",
+        "# dynamics (docs/identification.md). Identified base parameters (95 % intervals):",
+    ]
+    for name, unit in PARAMETERS[:4]:
+        v, c = ci[name]
+        lines.append(f"#   {name:18s} = {v:.6g} ± {c:.2g} {unit}")
+    lines += [f"# fit residual {e.residual_rms:.3g} N m rms of {e.torque_rms:.3g} N m; position noise "
+              f"{ident.noise_rad:.2g} rad; differentiation low-pass "
+              + (f"{ident.cutoff_hz:g} Hz" if ident.cutoff_hz else "none (noise-free positions)") + ".",
+              "/**:", "  ros__parameters:"]
+    flat = t.to_flat()
+    sections: dict[str, list[tuple[str, object]]] = {}
+    for key, v in flat.items():
+        sec, short = key.split(".", 1)
+        sections.setdefault(sec, []).append((short, v))
+    for sec, items in sections.items():
+        lines.append(f"    {sec}:")
+        for short, v in items:
+            unit = _UNITS.get(short, "")
+            if short in INERTIAL:
+                note = ident.how.get(short, "")
+                note = f"{note} (nominal {getattr(nom, short):.6g})"
+            elif short == "platform_inertia":
+                v0, c = ci["platform_inertia"]
+                note = f"identified, ± {c:.2g}" + (" (held at 0: the estimate was negative)"
+                                                 if "platform_inertia" in e.bounded else "")
+            elif short in ("friction_viscous", "friction_coulomb"):
+                cis = [ci[f"{short}.{j}"][1] for j in JOINTS]
+                held = [j for j in JOINTS if f"{short}.{j}" in e.bounded]
+                note = "identified, ± [" + ", ".join(f"{c:.2g}" for c in cis) + "]" + \
+                    (f" (held at 0: {', '.join(held)})" if held else "")
+            else:
+                note = "nominal"
+            text = f"      {short}: {_yaml_scalar(v)}"
+            lines.append(f"{text:44s} # {unit + ', ' if unit else ''}{note}")
+    for sec, body in (extra_sections or {}).items():
+        if sec in sections or not isinstance(body, dict):
+            continue
+        lines.append(f"    {sec}:                                    # as in the nominal file")
+        dumped = yaml.safe_dump(body, default_flow_style=False, sort_keys=False).rstrip().splitlines()
+        lines += ["      " + ln for ln in dumped]
+    return "\n".join(lines) + "\n"
+
+
+def nominal_sections(path) -> dict:
+    """Sections of a params file other than robot, control and limits (node settings), nested."""
+    from pkm_msgs_py.robot import load_flat_params
+
+    out: dict = {}
+    for key, v in load_flat_params(path).items():
+        parts = key.split(".")
+        if parts[0] in ("robot", "control", "limits") or len(parts) < 2:
+            continue
+        d = out
+        for part in parts[:-1]:
+            d = d.setdefault(part, {})
+        d[parts[-1]] = v
+    return out
+
+
+def pole_rows(ident: Identification) -> list[dict]:
+    """One row per move and mode: identified (free decay) vs tuned and nominal model poles."""
+    rows = []
+    for d in ident.decays:
+        tuned = d.model.get("tuned") or []
+        nominal = d.model.get("nominal") or []
+        for i, label in enumerate(("low", "high")):
+            row = {"move": d.index, "goal": list(d.goal), "mode": label,
+                   "identified_f_hz": d.f_hz[i] if i < len(d.f_hz) else None,
+                   "identified_zeta": d.zeta[i] if i < len(d.zeta) else None,
+                   "tuned_f_hz": tuned[i]["f_hz"] if i < len(tuned) else None,
+                   "tuned_zeta": tuned[i]["zeta"] if i < len(tuned) else None,
+                   "nominal_f_hz": nominal[i]["f_hz"] if i < len(nominal) else None,
+                   "nominal_zeta": nominal[i]["zeta"] if i < len(nominal) else None,
+                   "fit_pct": d.fit_pct, "note": d.note}
+            rows.append(row)
+    return rows
+
+
+def _num(v, fmt: str = ".4g") -> str:
+    return "—" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+
+def report_markdown(ident: Identification) -> str:
+    e = ident.estimate
+    lines = ["# Identification", "",
+             f"{len(ident.sources) or 1} recording(s), {ident.duration_s:.1f} s of joint states, {e.samples} "
+             f"samples fitted; position noise {ident.noise_rad:.2g} rad; low-pass "
+             + (f"{ident.cutoff_hz:g} Hz" if ident.cutoff_hz else "none") + ".", "",
+             "## Base parameters (linear least squares, 95 % intervals)", "",
+             "| parameter | nominal | estimate | ± 95 % | unit |", "|---|---:|---:|---:|---|"]
+    for row in ident.parameter_table():
+        held = " (held at 0)" if row["held_at_zero"] else ""
+        lines.append(f"| {row['name']} | {_num(row['nominal'], '.6g')} | "
+                     f"{_num(row['estimate'], '.6g')}{held} | "
+                     f"{_num(row['ci95'], '.2g')} | {row['unit']} |")
+    lines += ["", f"Fit residual {e.residual_rms:.3g} N m rms against {e.torque_rms:.3g} N m rms of the "
+              f"projected torques ({100 * e.residual_rms / max(e.torque_rms, 1e-300):.2f} %); condition "
+              f"number of the scaled regressor {e.condition:.3g}; residual correlation length "
+              f"{e.correlation_length:.1f} samples (the intervals account for it).", "",
+              "## The tuned robot", "", "| parameter | nominal | tuned | how |", "|---|---:|---:|---|"]
+    for k in ("m1", "m2", "J1", "J2", "mp", "platform_inertia", "friction_viscous", "friction_coulomb"):
+        if not hasattr(ident.nominal, k):
+            continue
+        a, b = getattr(ident.nominal, k), getattr(ident.tuned, k)
+        fa = ", ".join(f"{x:.4g}" for x in a) if isinstance(a, tuple) else f"{a:.6g}"
+        fb = ", ".join(f"{x:.4g}" for x in b) if isinstance(b, tuple) else f"{b:.6g}"
+        lines.append(f"| {k} | {fa} | {fb} | {ident.how.get(k, '')} |")
+    lines += ["", "Identifiable: " + "; ".join(IDENTIFIABLE["combinations"]) + "; "
+              + ", ".join(IDENTIFIABLE["individually"]) + ". " + IDENTIFIABLE["not identifiable"] + ".", "",
+              "## Free decays: identified modes vs the model's poles at the goal", "",
+              "| move | goal | mode | identified f [Hz] | ζ | tuned f [Hz] | ζ | nominal f [Hz] | ζ |",
+              "|---:|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in pole_rows(ident):
+        g = f"({r['goal'][0]:.3f}, {r['goal'][1]:.3f})"
+        lines.append(f"| {r['move']} | {g} | {r['mode']} | {_num(r['identified_f_hz'])} | "
+                     f"{_num(r['identified_zeta'], '.3f')} | {_num(r['tuned_f_hz'])} | "
+                     f"{_num(r['tuned_zeta'], '.3f')} | "
+                     f"{_num(r['nominal_f_hz'])} | {_num(r['nominal_zeta'], '.3f')} |")
+    lines += ["", "The decay's damping includes the Coulomb friction's, which the linearised model "
+              "leaves out (it is not linearisable at rest): with Coulomb friction the identified ζ is "
+              "above the model's."]
+    return "\n".join(lines) + "\n"
+
+
+def plot_poles(ident: Identification, path) -> Path:
+    """Identified (free decay) vs tuned and nominal model modes, per move: f and ζ."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bringup_scripts.analysis.plots import save
+
+    rows = pole_rows(ident)
+    fig, axs = plt.subplots(1, 2, figsize=(12, 4.5))
+    for ax, key, label in ((axs[0], "f_hz", "f [Hz]"), (axs[1], "zeta", "ζ")):
+        for src, marker, color in (("identified", "o", "k"), ("tuned", "x", "tab:blue"),
+                                   ("nominal", "+", "tab:red")):
+            for mode, ls in (("low", "-"), ("high", "--")):
+                pts = [(r["move"], r[f"{src}_{key}"]) for r in rows if r["mode"] == mode
+                       and r[f"{src}_{key}"] is not None]
+                if pts:
+                    x, y = zip(*pts)
+                    ax.plot(x, y, marker=marker, ls="none", color=color,
+                            label=f"{src} ({mode})", alpha=0.9 if mode == "low" else 0.6)
+        ax.set(xlabel="move", ylabel=label)
+        ax.grid(alpha=0.3)
+    axs[0].legend(fontsize=8, ncol=3)
+    fig.suptitle("Free decays after each move: identified modes vs the tuned and nominal models' "
+                 "poles at the goal")
+    return save(fig, Path(path))
+
+
+def write_report(ident: Identification, out_dir) -> list[Path]:
+    """report.md, report.json and poles.png in ``out_dir`` (created), each written atomically."""
+    import json
+
+    from bringup_scripts.files import write_text_atomic
+    from pkm_msgs_py.json_values import finite_or_none, json_default
+
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"{out}: cannot create the report folder: {exc.strerror or exc}") from None
+    md = write_text_atomic(out / "report.md", report_markdown(ident))
+    doc = finite_or_none(json.loads(json.dumps(ident.to_dict(), default=json_default)))
+    js = write_text_atomic(out / "report.json", json.dumps(doc, indent=1))
+    png = plot_poles(ident, out / "poles.png")
+    return [md, js, png]
+
+
+def identify_recordings(paths, nominal: RobotDescription, out, *, nominal_path=None, report_dir=None,
+                        settings: IdentificationSettings | None = None, namespace: str | None = None,
+                        name: str | None = None) -> tuple[Identification, dict]:
+    """What ``pkm identify`` does: read the recordings, identify, write the tuned params file
+    (atomically; the nominal file's other sections are kept) and, if asked, the report.
+
+    Returns (the identification, a JSON-able summary with the files written)."""
+    import datetime
+
+    series: list[JointSeries] = []
+    for p in paths:
+        series += series_from_recording(p, namespace)
+    ident = identify(series, nominal, settings, name=name or Path(out).stem)
+    source = str(nominal_path) if nominal_path else f"preset {nominal.name}"
+    if nominal_path:
+        extra = nominal_sections(nominal_path)
+    else:
+        from pkm_msgs_py.robot import preset_path
+
+        extra = nominal_sections(preset_path(nominal.name)) if nominal.name in ("paper",) else {}
+    when = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    text = params_yaml(ident, source, extra, when)
+    from bringup_scripts.files import atomic_path
+    from pkm_msgs_py.robot import load_params_file
+
+    with atomic_path(out) as tmp:
+        tmp.write_text(text)
+        # the file must read back as the tuned robot (a check: never a half-right file)
+        back = load_params_file(tmp, name=ident.tuned.name)
+        if back != ident.tuned:
+            raise IdentificationError(f"{out}: the tuned file would not read back as the tuned robot")
+    files = [str(out)]
+    if report_dir is not None:
+        files += [str(f) for f in write_report(ident, report_dir)]
+    doc = ident.to_dict()
+    doc["files"] = files
+    return ident, doc

@@ -1,0 +1,111 @@
+"""``pkm calibrate --out TUNED.yaml``: excite the robot, record it, identify it, show what changed."""
+
+from __future__ import annotations
+
+import argparse
+
+from bringup_scripts.commands.common import add_robot_args, domain_id, emit, positive, ros_namespace
+
+NAME = "calibrate"
+HELP = "excite a live graph (or the offline runner), identify the robot, write a tuned params file"
+PARSER = {
+    "description": "Drive the graph through an excitation plan (unshaped steps of several sizes and "
+    "directions over the workspace, each left to decay), record it, run `pkm identify` on the "
+    "recording and print the nominal vs the tuned model: poles at the visited points and the PRE "
+    "of the default design on A, B and C. --offline --plant-params TRUE.yaml plays the robot "
+    "with the offline runner instead. docs/identification.md."
+}
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 4 <= v <= 1000:
+        raise argparse.ArgumentTypeError(f"{text!r}: the plan needs 4..1000 moves")
+    return v
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from pkm_msgs_py.topics import DEFAULT_NAMESPACE
+
+    p.add_argument("--out", required=True, metavar="TUNED.yaml", help="params file to write (atomically)")
+    add_robot_args(p)
+    p.add_argument("--namespace", type=ros_namespace, default=DEFAULT_NAMESPACE,
+                   help="namespace (default /pkm)")
+    p.add_argument("--domain-id", type=domain_id, default=None,
+                   help="ROS_DOMAIN_ID of the graph (default: env)")
+    p.add_argument("--offline", action="store_true", help="play the robot with the offline runner (no ROS)")
+    p.add_argument("--plant-params", metavar="TRUE.yaml", default=None,
+                   help="--offline: params file of the simulated robot (its robot and sensor sections)")
+    p.add_argument("--moves", type=_count, default=24, help="excitation moves (default 24)")
+    p.add_argument("--decay", type=positive, default=2.5, metavar="S",
+                   help="graph time each move is left to decay, s (default 2.5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the plan's tie-breaks (default 0)")
+    p.add_argument("--record", metavar="DIR", default=None,
+                   help="where the recording goes (default: OUT's name + _recording beside it; must be new)")
+    p.add_argument("--report", metavar="DIR", default=None,
+                   help="also write the identification report into DIR")
+    p.add_argument("--no-compare", action="store_true", help="skip the before/after PRE runs (poles only)")
+    p.add_argument("--timeout", type=positive, default=900.0, metavar="S",
+                   help="live: give up after S s of wall time (default 900)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    import sys
+    from pathlib import Path
+
+    from bringup_scripts import calibration as cal
+    from bringup_scripts.analysis.identification import identify_recordings
+    from bringup_scripts.commands.common import load_robot
+    from bringup_scripts.commands.identify import summary_lines
+
+    out = Path(args.out)
+    record = Path(args.record) if args.record else out.with_name(out.stem + "_recording")
+    if record.exists() and (not record.is_dir() or any(record.iterdir())):
+        raise ValueError(f"--record {record}: exists and is not empty; refusing to overwrite it")
+    if args.plant_params and not args.offline:
+        raise ValueError("--plant-params is for --offline (a live graph's plant has its own params file)")
+    if args.offline and not args.plant_params:
+        raise ValueError("--offline needs --plant-params TRUE.yaml: the robot the offline runner plays")
+    nominal = load_robot(args)
+    stream = sys.stderr if args.json else sys.stdout
+
+    def progress(i, n, goal):
+        print(f"[pkm calibrate] move {i + 1}/{n}: unshaped step to ({goal[0]:.4f}, {goal[1]:.4f}), "
+              f"{args.decay:g} s to decay", file=stream, flush=True)
+
+    options = {"moves": args.moves, "decay_s": args.decay, "seed": args.seed}
+    true = sensor = None
+    if args.offline:
+        from pkm_msgs_py.robot import load_params_file
+        from pkm_plant.sensor import load_sensor_settings
+
+        true = load_params_file(args.plant_params)
+        sensor = load_sensor_settings(args.plant_params)
+        plan = cal.excitation_plan(nominal, **options)
+        series = cal.run_offline(plan, true, sensor=sensor, progress=progress)
+        cal.write_recording(series, record, true, namespace=args.namespace, sensor=sensor)
+    else:
+        plan, _ = cal.run_live(nominal, record, options, namespace=args.namespace, domain_id=args.domain_id,
+                               timeout_s=args.timeout, progress=progress,
+                               say=lambda s: print(s, file=stream, flush=True))
+    print(f"[pkm calibrate] recorded {plan.duration_s:g} s of excitation to {record}; identifying ...",
+          file=stream, flush=True)
+    ident, doc = identify_recordings([record], nominal, out, nominal_path=args.params, report_dir=args.report,
+                                     namespace=args.namespace)
+    points = cal.thin_points(plan.goals, 12)
+    if args.no_compare:
+        compare = cal.before_after(nominal, ident.tuned, points, true=true, sensor=sensor, trajectories={})
+    else:
+        compare = cal.before_after(nominal, ident.tuned, points, true=true, sensor=sensor,
+                                   config=cal.default_design(args.params))
+    doc.update({"plan": {"start": plan.start, "goals": plan.goals, "decay_s": plan.decay_s},
+                "recording": str(record), "compare": compare})
+    lines = summary_lines(ident, doc["files"]) + cal.before_after_lines(compare)
+    lines.append(f"next: pkm up --params {out}" + (f"   or   pkm simulate --params {out} --plant-params "
+                                                   f"{args.plant_params} ..." if args.plant_params else ""))
+    emit(args, doc, "\n".join(lines))
+    return 0
