@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from pkm_msgs_py.robot import RobotDescription
+from pkm_plant.dynamics import JOINT_MAP, friction_regressor
 
 __all__ = [
     "IdentificationError",
@@ -75,10 +76,6 @@ PARAMETERS = (
 )
 N_BASE = len(PARAMETERS)
 _NAMES = tuple(n for n, _ in PARAMETERS)
-# joint-relative velocities w = JOINT_MAP qd (pkm_plant.dynamics.JOINT_MAP): the base joints turn
-# by theta_j, the elbows by phi_j - theta_j; joint torques t act as JOINT_MAP^T t
-_JOINT_MAP = np.array([[1.0, 0.0, 0.0, 0.0], [-1.0, 1.0, 0.0, 0.0],
-                       [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, -1.0, 1.0]])
 #: Low-pass cut-off (Hz) of the differentiation filter when the positions are noisy.
 DEFAULT_CUTOFF_HZ = 25.0
 
@@ -216,11 +213,7 @@ def regressor(robot: RobotDescription, q, qd, qdd) -> np.ndarray:
     Y[:, 0, 3] = L1 * L1 * qdd[:, 0] + L1 * L2 * k0   # the point mass at E, on chain 1
     Y[:, 1, 3] = L2 * L2 * qdd[:, 1] + L1 * L2 * k1
     Y[:, 1, 4] = qdd[:, 1]
-    w = qd @ _JOINT_MAP.T
-    sw = np.tanh(w / _smoothing_velocity(robot))
-    for i in range(4):
-        Y[:, :, 5 + i] = w[:, i, None] * _JOINT_MAP[i][None, :]      # -Q_f: +JOINT_MAP^T (fv w)
-        Y[:, :, 9 + i] = sw[:, i, None] * _JOINT_MAP[i][None, :]
+    Y[:, :, 5:] = -friction_regressor(qd, _smoothing_velocity(robot))   # -Q_f = -Y_f [fv, fc]
     return Y
 
 
@@ -353,7 +346,7 @@ def _equations(robot: RobotDescription, s: JointSeries, settings: Identification
     par = np.abs(np.sin(q[:, 1] - q[:, 3]))
     use &= par > settings.min_parallel_sin
     if settings.min_joint_speed > 0:
-        use &= (np.abs(qd @ _JOINT_MAP.T) >= settings.min_joint_speed).all(axis=1)
+        use &= (np.abs(qd @ JOINT_MAP.T) >= settings.min_joint_speed).all(axis=1)
     R, Nu, _ = base_regressor(robot, q[use], qd[use], qdd[use])
     tau_full = np.zeros((int(use.sum()), 4))
     tau_full[:, 0], tau_full[:, 2] = tau_f[use, 0], tau_f[use, 1]
