@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -688,9 +689,7 @@ def _decays(derived, tuned, nominal, settings) -> list[DecayModes]:
 # ----------------------------------------------------------------------------- recordings
 def _cdr_layout(buf: bytes):
     """Offsets of a sensor_msgs/JointState in CDR (little-endian, XCDR1 as rosbag2 stores it):
-    (sec, nanosec, [(offset, count) of position, velocity, effort], names)."""
-    import struct
-
+    ([(offset, count) of position, velocity, effort], names)."""
     if len(buf) < 8 or buf[1] != 1:
         raise IdentificationError("joint_states: not little-endian CDR")
     o = 4
@@ -738,7 +737,11 @@ def _joint_state_arrays(raws: list[bytes]):
     ok = np.zeros(n, bool)
     for length, idx in by_len.items():
         block = np.frombuffer(b"".join(raws[i] for i in idx), np.uint8).reshape(len(idx), length)
-        arrays, names = _cdr_layout(raws[idx[0]])
+        try:
+            arrays, names = _cdr_layout(raws[idx[0]])
+        except struct.error:
+            raise IdentificationError(f"joint_states: a message of {length} bytes is not a JointState "
+                                      "(cut CDR)") from None
         head = arrays[0][0] - 8 if arrays[0][1] else length
         same = (block[:, 12:head] == block[0, 12:head]).all(axis=1)       # frame_id, names: the same bytes
         sec = block[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
@@ -757,10 +760,8 @@ def _read_recording(path, namespace: str | None):
     The integrity check every report makes (logs.integrity.check: each chunk's CRC, the
     refusal of a damaged or cut recording with report.open_bag's message) keeps the intact
     messages; joint_states are decoded from their CDR with numpy, the few goal/status
-    messages with rclpy.serialization."""
-    from diagnostic_msgs.msg import DiagnosticStatus
-    from geometry_msgs.msg import PointStamped
-    from rclpy.serialization import deserialize_message
+    messages with mcap-ros2 (no ROS needed)."""
+    from mcap_ros2.decoder import DecoderFactory
 
     from bringup_scripts.analysis.report import CUSTOM_PREFIX, ReportError
     from bringup_scripts.logs.integrity import check, damage_line
@@ -782,14 +783,22 @@ def _read_recording(path, namespace: str | None):
                 custom[str(key)[len(CUSTOM_PREFIX):]] = value
     by_topic: dict[str, list] = {}
     types: dict[str, str] = {}
+    decode: dict[str, object] = {}
+    factory = DecoderFactory()
     for fc in result.files:
         for m in fc.messages:
             ch = fc.channel(m.channel_id)
             if ch is None:
                 continue
-            sch = fc.schema(ch.schema_id)
-            types[ch.topic] = sch.name if sch is not None else ""
+            if ch.topic not in types:
+                sch = fc.schema(ch.schema_id)
+                types[ch.topic] = sch.name if sch is not None else ""
+                decode[ch.topic] = factory.decoder_for(ch.message_encoding, sch) if sch is not None else None
             by_topic.setdefault(ch.topic, []).append(m)
+
+    def decoded(topic):
+        fn = decode.get(topic)
+        return [fn(bytes(m.data)) for m in by_topic.get(topic, [])] if fn is not None else []
     if namespace is not None:
         ns = namespace.rstrip("/")
     elif isinstance(custom.get("namespace"), str):
@@ -803,18 +812,20 @@ def _read_recording(path, namespace: str | None):
     js_topic = f"{ns}/joint_states"
     if js_topic not in by_topic:
         raise ReportError(f"{path}: no {js_topic} in the recording (topics: {sorted(types)})")
+    if types[js_topic] != "sensor_msgs/msg/JointState":
+        raise ReportError(f"{path}: {js_topic} is a {types[js_topic] or 'schema-less'} topic, "
+                          "not sensor_msgs/msg/JointState")
     stamps, pos, vel, eff = _joint_state_arrays([bytes(m.data) for m in by_topic[js_topic]])
     order = np.argsort(stamps, kind="stable")
     stamps, pos, vel, eff = stamps[order], pos[order], vel[order], eff[order]
     keep = np.r_[np.diff(stamps) != 0, True] if len(stamps) else np.zeros(0, bool)
     moves = []
-    for m in by_topic.get(f"{ns}/goal/status", []):
-        v = status_values(deserialize_message(bytes(m.data), DiagnosticStatus))
+    for msg in decoded(f"{ns}/goal/status"):
+        v = status_values(msg)
         if v.get("state") == "started" and "t_start" in v and "goal" in v:
             moves.append({"t0": float(v["t_start"]), "goal": tuple(float(x) for x in v["goal"])})
     if not moves:
-        for m in by_topic.get(f"{ns}/goal", []):
-            g = deserialize_message(bytes(m.data), PointStamped)
+        for g in decoded(f"{ns}/goal"):
             moves.append({"t0": stamp_ns(g.header.stamp) / 1e9, "goal": (g.point.x, g.point.y)})
     moves.sort(key=lambda mv: mv["t0"])
     return ns, custom, stamps[keep], pos[keep], vel[keep], eff[keep], moves
