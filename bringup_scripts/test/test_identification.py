@@ -185,3 +185,39 @@ def test_recording_without_efforts_is_refused_in_one_line(tmp_path):
     with pytest.raises(idn.IdentificationError, match="no effort"):
         idn.series_from_recording(d)
     shutil.rmtree(d)
+
+
+def test_fast_joint_state_reader_matches_the_generic_reader(tmp_path):
+    """The one-pass reader (numpy CDR decode) against analysis.report.load_recording (mcap-ros2)
+    on a `pkm simulate --record` recording, and on messages of two layouts (other frame, names)."""
+    from bringup_scripts.analysis.report import load_recording
+    from bringup_scripts.analysis.simulation import simulate_move
+    from bringup_scripts.logs.bag import BagWriter
+    from bringup_scripts.logs.offline import record_run
+    from bringup_scripts.runner import Scenario
+    from pkm_msgs_py import convert as cv
+
+    out = simulate_move(PAPER, Scenario((0.6, 1.15), (0.65, 1.12), duration=1.0))
+    rec = record_run(out, tmp_path / "sim")
+    (s,) = idn.series_from_recording(rec)
+    js = load_recording(rec).joint_states
+    np.testing.assert_array_equal(s.q, js.data["position"])
+    np.testing.assert_array_equal(s.qd, js.data["velocity"])
+    np.testing.assert_array_equal(s.effort, js.data["effort"][:, [0, 2]])
+    np.testing.assert_array_equal(s.t, js.t)
+    assert s.effort_timing == "sampled" and s.move_starts == (0.0,)      # continuous PD: torque at the stamp
+    d = tmp_path / "layouts"
+    rng = np.random.default_rng(0)
+    with BagWriter(d) as bag:
+        bag.add_topic("/pkm/joint_states", "sensor_msgs/msg/JointState")
+        for k in range(50):
+            m = cv.joint_state_msg(cv.step_stamp(k, 1e-3), rng.normal(size=8), tuple(rng.normal(size=4)))
+            if k % 2:
+                m.header.frame_id = "a_longer_frame"
+                m.name = ["j1", "joint_two", "j3", "the_fourth_joint"]
+            bag.write("/pkm/joint_states", m, k * 1_000_000)
+    (s,) = idn.series_from_recording(d)
+    js = load_recording(d).joint_states
+    np.testing.assert_array_equal(s.q, js.data["position"])
+    np.testing.assert_array_equal(s.effort, js.data["effort"][:, [0, 2]])
+    assert s.effort_timing == "held"
