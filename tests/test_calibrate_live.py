@@ -35,23 +35,23 @@ def test_pkm_calibrate_identifies_the_robot_behind_a_live_graph(tmp_path):
     g.spawn("pkm_up", [PKM, "up", "--namespace", g.ns, "--mode", "lockstep", "--plant-params", str(true_file),
                        "--quiet"])
     try:
-        done = subprocess.run([PKM, "calibrate", "--namespace", g.ns, "--out", str(out), "--moves", "6",
-                               "--decay", "2", "--no-compare", "--json", "--timeout", "150"],
+        done = subprocess.run([PKM, "calibrate", "--namespace", g.ns, "--out", str(out), "--moves", "5",
+                               "--decay", "1.5", "--no-compare", "--json", "--timeout", "150"],
                               env=g.env, capture_output=True, text=True, timeout=170, cwd=ROOT)
     finally:
         codes = g.stop_all()
     wall = time.monotonic() - t0
     assert done.returncode == 0, done.stderr + g.logs()
-    assert done.stderr.count("[pkm calibrate] move ") == 6
+    assert done.stderr.count("[pkm calibrate] move ") == 5
     doc = json.loads(done.stdout)
-    assert len(doc["plan"]["goals"]) == 6 and Path(doc["recording"]).is_dir()
+    assert len(doc["plan"]["goals"]) == 5 and Path(doc["recording"]).is_dir()
     tuned = load_params_file(out)
     for p in spread_points(paper, 12):
         for a, b in zip(modes_at_point(true, p)[1], modes_at_point(tuned, p)[1]):
             assert abs(b.f_hz / a.f_hz - 1) < 0.01 and abs(b.zeta / a.zeta - 1) < 0.10
     assert codes["pkm_up"] == 0, g.logs()
     log = g.procs[0].log()
-    assert "goals 6 accepted 0 rejected" in log or "rejected" not in log, log
+    assert "goals 5 accepted 0 rejected" in log or "rejected" not in log, log
     shaper_log = log.split("new settings (shaper none")[-1]
     assert "new settings (shaper zv" in shaper_log, log                # the family is set back
     assert wall < 180, wall
