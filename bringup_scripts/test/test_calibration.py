@@ -118,7 +118,7 @@ def test_pkm_calibrate_offline_writes_a_file_that_up_and_simulate_take(tmp_path,
                "--goal", "0.7,1.15", "--shaper", "zv", "--design", "refined", "--control-rate", "1000",
                "--json"])
     sim = json.loads(capsys.readouterr().out)
-    assert rc == 0 and sim["metrics"]["pre_pct"] < 1.0
+    assert rc == 0 and sim["preset"] == "tuned" and sim["metrics"]["pre_pct"] < 1.0     # the tuned model
     # a second run into the same recording folder is refused, nothing overwritten
     rc = main(["calibrate", "--offline", "--plant-params", str(true_file), "--out", str(out), "--moves", "8"])
     assert rc == 2 and "refusing to overwrite" in capsys.readouterr().err
