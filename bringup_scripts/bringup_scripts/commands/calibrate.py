@@ -107,5 +107,7 @@ def run(args: argparse.Namespace) -> int:
     lines = summary_lines(ident, doc["files"]) + cal.before_after_lines(compare)
     lines.append(f"next: pkm up --params {out}" + (f"   or   pkm simulate --params {out} --plant-params "
                                                    f"{args.plant_params} ..." if args.plant_params else ""))
-    emit(args, doc, "\n".join(lines))
+    from pkm_msgs_py.json_values import finite_or_none
+
+    emit(args, finite_or_none(doc), "\n".join(lines))
     return 0

@@ -58,5 +58,7 @@ def run(args: argparse.Namespace) -> int:
     ident, doc = identify_recordings(args.recordings, nominal, args.out, nominal_path=args.params,
                                      report_dir=args.report, namespace=args.namespace,
                                      settings=IdentificationSettings(cutoff_hz=args.cutoff))
-    emit(args, doc, "\n".join(summary_lines(ident, doc["files"])))
+    from pkm_msgs_py.json_values import finite_or_none
+
+    emit(args, finite_or_none(doc), "\n".join(summary_lines(ident, doc["files"])))
     return 0
