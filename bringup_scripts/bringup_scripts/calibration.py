@@ -367,13 +367,16 @@ def before_after(nominal: RobotDescription, tuned: RobotDescription, points,
         pole_rows.append(row)
     plants = {"tuned model": tuned, **({"true robot": true} if true is not None else {})}
     pre = []
-    for name, (a, b) in (trajectories or TRAJECTORIES).items():
+    for name, (a, b) in (trajectories if trajectories is not None else TRAJECTORIES).items():
+        baselines: dict = {}                       # one unshaped run per plant serves both designs
         for design_label, design_robot in (("nominal", nominal), ("tuned", tuned)):
             for plant_label, plant in plants.items():
                 sc = Scenario(a, b, 6.0, control_rate=control_rate)
                 try:
                     out = simulate_move(design_robot, sc, config, plant_robot=plant,
-                                        plant_sensor=sensor if plant is true else None)
+                                        plant_sensor=sensor if plant is true else None,
+                                        unshaped=baselines.get(plant_label))
+                    baselines[plant_label] = out.unshaped
                     v = float(out.result["metrics"]["pre_pct"])
                 except ValueError as exc:
                     v = str(exc)

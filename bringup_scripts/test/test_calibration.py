@@ -51,12 +51,18 @@ def _check_poles(true, tuned):
     return worst_f, worst_z, nominal_f
 
 
+_BASELINES: dict = {}
+
+
 def _pre(model, true, sensor):
+    """PRE of the default design made on ``model``, run on the true robot (its sensors too)."""
     out = {}
     for name, (a, b) in TRAJECTORIES.items():
         sc = Scenario(a, b, 6.0, control_rate=1000.0)
+        key = (id(true), name)
         res = simulate_move(model, sc, ShaperConfig("zv", "all", "refined"), plant_robot=true,
-                            plant_sensor=sensor)
+                            plant_sensor=sensor, unshaped=_BASELINES.get(key))
+        _BASELINES[key] = res.unshaped                 # the same unshaped run for both models
         out[name] = res.result["metrics"]["pre_pct"]
     return out
 
