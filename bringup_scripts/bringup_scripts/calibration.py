@@ -400,6 +400,8 @@ def before_after_lines(doc: dict) -> list[str]:
             cells.append(text.rjust(30))
         lines.append(f"  ({row['point'][0]:.3f}, {row['point'][1]:.3f})   " + "".join(cells))
     d = doc["design"]
+    if not doc["pre"]:
+        return lines
     lines.append(f"PRE of the default design ({d['family']}/{d['modes']}/{d['design']}) "
                  "designed on each model:")
     by = {}
