@@ -4,9 +4,9 @@ The constrained dynamics (pkm_plant.dynamics, paper eqs. 12-18, joint friction f
 
     M(q) q'' + H(q, q') - Q_f(q') = tau - B(q)^T lambda
 
-are linear in the *base parameters* ``pi`` once the geometry (L1, L2, lc1, lc2, bases) is known:
+are linear in the dynamics' own parameters once the geometry (L1, L2, lc1, lc2, bases) is known:
 
-    pi = [a_theta, a_phi, k, m_p, I_p, fv_1..4, fc_1..4]
+    pi = [a_theta, a_phi, k, m_p, I_p, fv_1..4, fc_1..4]          (full_parameters)
     a_theta = m1 lc1^2 + J1 + m2 L1^2,   a_phi = m2 lc2^2 + J2,   k = m2 L1 lc2,
 
 so that M q'' + H - Q_f = Y(q, q', q'') pi (:func:`regressor`). The multipliers lambda are
@@ -14,13 +14,17 @@ eliminated with an orthonormal basis N(q) of the null space of B (B N = 0): N^T 
 
     N(q)^T Y(q, q', q'') pi = N(q)^T tau_full,        tau_full = [tau1, 0, tau2, 0],
 
-two equations per sample, linear in pi: an ordinary least-squares problem
-(:func:`estimate`). The six physical inertial parameters map onto five base parameters:
-m2 (from k), J2 (from a_phi), m_p and I_p are identifiable one by one, m1 and J1 only as
-m1 lc1^2 + J1 (:func:`tuned_robot` keeps m1 at its nominal value). Joint velocities and
-accelerations come from zero-phase filtered differentiation (:func:`derivatives`: a
-Butterworth low-pass run forwards and backwards, scipy.signal.filtfilt, then a
-Savitzky-Golay derivative); the torques pass through the same filter.
+two equations per sample, linear in pi. On the robot's motions one direction of pi is
+invisible: the platform mass on chain 1's tip is also on chain 2's (the loop is closed
+there) and the chains share their link parameters. The *base parameters* (PARAMETERS,
+:func:`base_parameters`) drop it: a_theta, a_phi, k each with half of m_p on each chain, I_p,
+and the eight friction coefficients -- 12 columns of full rank, an ordinary least-squares
+problem (:func:`estimate`). m1, m2, J1, J2 and m_p are not identifiable one by one (five
+parameters, three combinations): :func:`tuned_robot` takes the values closest to the
+nominal ones that reproduce the combinations. Joint velocities and accelerations come from
+zero-phase filtered differentiation (:func:`derivatives`: a Butterworth low-pass run
+forwards and backwards, scipy.signal.filtfilt, then a Savitzky-Golay derivative); the
+torques pass through the same filter.
 
 The modes of each move's free decay (the unshaped step's response once the reference stands
 still) come from the eigenvalues of a shift-invariant Hankel realisation of the joint
@@ -28,7 +32,8 @@ velocities (the eigensystem realisation algorithm, :func:`decay_modes`) and are 
 the poles of a model at the goal (pkm_shaper.modal).
 
 No ROS and no argparse: ``pkm identify`` and ``pkm calibrate`` (bringup_scripts.commands) call
-:func:`identify`; recordings are read by :func:`series_from_recording`.
+:func:`identify_recordings`; recordings are read by :func:`series_from_recording` (mcap and
+numpy only). docs/identification.md has the method and its accuracy.
 """
 
 from __future__ import annotations
@@ -53,15 +58,22 @@ __all__ = [
     "Identification",
     "PARAMETERS",
     "JOINTS",
+    "IDENTIFIABLE",
     "base_parameters",
+    "full_parameters",
     "regressor",
+    "base_regressor",
     "nullspace_basis",
+    "position_noise",
     "derivatives",
     "estimate",
     "tuned_robot",
     "decay_modes",
     "identify",
+    "identify_recordings",
     "series_from_recording",
+    "params_yaml",
+    "write_report",
 ]
 
 JOINTS = ("theta1", "phi1", "theta2", "phi2")
