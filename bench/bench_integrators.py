@@ -30,13 +30,11 @@ candidate's sample times).
 from __future__ import annotations
 
 import argparse
-import cProfile
 import json
 import math
 import multiprocessing as mp
 import os
 import platform
-import pstats
 import sys
 import time
 from pathlib import Path
@@ -163,44 +161,53 @@ def batch(robot, n: int, method: str, dt: float, seed: int, workers: int, api: s
     return time.perf_counter() - t0, time.process_time() - c0, q_end
 
 
-def _kernel_ms(robot, sc: Scenario, n: int) -> tuple[float, float]:
-    """(ms per run in integrate_kernel, ms per run in total) over n runs, from cProfile.
+def _kernel_call(robot, move, method: str, dt: float, trace_rate: float, **kw):
+    """A closure making the one integrate_kernel call that run() makes for the unshaped step of
+    ``move`` (a single reference segment): the same inputs, called directly."""
+    from pkm_plant import integrators as itg
+    from pkm_plant.kinematics import inverse_kinematics
+    from pkm_plant.plant import Plant
 
-    The kernel is one C-level call per run, so its time is not inflated by the profiler."""
-    pr = cProfile.Profile()
-    pr.enable()
-    for _ in range(n):
-        run(robot, sc)
-    pr.disable()
-    kernel = total = 0.0
-    for (file, _line, func), (_cc, _nc, _tt, ct, _callers) in pstats.Stats(pr).stats.items():
-        if func == "integrate_kernel":
-            kernel += ct
-        elif func == "run" and file.endswith("runner.py"):
-            total += ct
-    return 1e3 * kernel / n, 1e3 * total / n
+    x0 = Plant.rest_state(robot, move[0])
+    goal = inverse_kinematics(robot, move[1], near=x0[:4])
+    c = itg.make_control(kp=robot.kp, kd=robot.kd, tau_max=robot.tau_max, pd=True, ref=goal[[0, 2]])
+    s = IntegratorSettings(method=method, dt=dt, **kw).vector()
+    stops = np.arange(1, int(round(DURATION * trace_rate)) + 1) / trace_rate
+    flags = np.ones(len(stops), dtype=np.bool_)
+    p = robot.params_array()
+
+    def call():
+        out_x, out_aux = np.empty((len(stops), 8)), np.empty((len(stops), itg.N_AUX))
+        itg.integrate_kernel(x0.copy(), 0.0, stops, flags, dt, itg.METHODS[method], p, c, s, out_x, out_aux,
+                             np.zeros((itg.MAX_EVENTS, 3)), np.zeros(4))
+    return call
 
 
-def profile_runs(robot, method: str, dt: float, n: int = 30) -> dict:
-    """Where one run of C goes (diagnostic): whole run, kernel, and the kernel's parts from
-    variants (no per-step projection; output every 100 ms instead of every 1 ms)."""
-    def sc(**kw):
-        trace = kw.pop("trace_rate", 1000.0)
-        return Scenario(MOVE_C[0], MOVE_C[1], duration=DURATION,
-                        integrator=IntegratorSettings(method=method, dt=dt, **kw), trace_rate=trace)
-
-    full = sc()
-    w_full, _ = best_of(lambda: run(robot, full), 7)
-    k_full, _ = _kernel_ms(robot, full, n)
-    k_noproj, _ = _kernel_ms(robot, sc(projection_iterations=0), n)
-    k_sparse, _ = _kernel_ms(robot, sc(trace_rate=10.0), n)
-    k_bare, _ = _kernel_ms(robot, sc(trace_rate=10.0, projection_iterations=0), n)
+def profile_runs(robot, method: str, dt: float, reps: int = 21) -> dict:
+    """Where one run of C goes (diagnostic), in process CPU time, best of ``reps`` taken in turns
+    (so that every variant sees the same machine): the whole run, its kernel call, and the
+    kernel's parts from variants (no per-step projection; output every 100 ms, not every 1 ms)."""
+    sc = Scenario(MOVE_C[0], MOVE_C[1], duration=DURATION,
+                  integrator=IntegratorSettings(method=method, dt=dt))
+    variants = {"run": lambda: run(robot, sc),
+                "kernel": _kernel_call(robot, MOVE_C, method, dt, 1000.0),
+                "noproj": _kernel_call(robot, MOVE_C, method, dt, 1000.0, projection_iterations=0),
+                "sparse": _kernel_call(robot, MOVE_C, method, dt, 10.0),
+                "bare": _kernel_call(robot, MOVE_C, method, dt, 10.0, projection_iterations=0)}
+    best = dict.fromkeys(variants, math.inf)
+    for _ in range(reps):
+        for name, fn in variants.items():
+            c0 = time.process_time()
+            fn()
+            best[name] = min(best[name], 1e3 * (time.process_time() - c0))
     from pkm_plant.integrators import FIXED_STEP, METHODS
     evals = round(DURATION / dt) * FIXED_STEP[METHODS[method]][0]
-    return {"runs": n, "setting": f"{method} {dt:g} s", "run_ms": 1e3 * w_full, "kernel_ms": k_full,
-            "python_ms": 1e3 * w_full - k_full, "projection_ms": k_full - k_noproj,
-            "records_ms": k_full - k_sparse, "stages_ms": k_full - (k_full - k_noproj) - (k_full - k_sparse),
-            "evaluations": evals, "us_per_evaluation": 1e3 * k_bare / evals}
+    k = best["kernel"]
+    return {"reps": reps, "setting": f"{method} {dt:g} s", "run_ms": best["run"], "kernel_ms": k,
+            "python_ms": best["run"] - k, "projection_ms": k - best["noproj"],
+            "records_ms": k - best["sparse"],
+            "stages_ms": best["noproj"] + best["sparse"] - k, "evaluations": evals,
+            "us_per_evaluation": 1e3 * best["bare"] / evals}
 
 
 # ----------------------------------------------------------------------------- main
@@ -374,16 +381,16 @@ def main(argv=None) -> int:
             print(f"| {c['setting']} | {c['trace_rate']:g} Hz | `{c['api']}` | {c['workers']} | "
                   f"{c['wall_s']:.2f} s | {cpu} | {c['per_run_ms']:.2f} ms |")
         print()
-        print(f"Where one run's time goes (C, {pf['setting']}, 1 kHz trace; {pf['run_ms']:.2f} ms/run "
-              "best of 7):")
+        print(f"Where one run's time goes (C, {pf['setting']}, 1 kHz trace; process CPU time, best of "
+              f"{pf['reps']}):")
         print()
         print("| part | ms/run | how measured |")
         print("|---|---:|---|")
-        print(f"| whole `run()` | {pf['run_ms']:.2f} | best of 7 |")
+        print(f"| whole `run()` | {pf['run_ms']:.2f} | |")
         print(f"| runner Python outside the kernel (Plant, IK, reference, output series) | "
               f"{pf['python_ms']:.2f} | run - kernel |")
-        print(f"| compiled kernel (`integrate_kernel`) | {pf['kernel_ms']:.2f} | "
-              f"cProfile, mean of {pf['runs']} runs |")
+        print(f"| compiled kernel (`integrate_kernel`, the run's one call) | {pf['kernel_ms']:.2f} | "
+              "called directly with the run's inputs |")
         print(f"| - projection onto C = 0, B qd = 0 after each step | {pf['projection_ms']:.2f} | "
               f"kernel - kernel(projection_iterations=0) |")
         print(f"| - 6000 output records (torques, lambda, E, energy) | {pf['records_ms']:.2f} | "
