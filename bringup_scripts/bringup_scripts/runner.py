@@ -92,6 +92,32 @@ class SignalReference:
         return np.asarray(self.signal.value(t), float), np.asarray(self.signal.slope(t), float)
 
 
+class _Step:
+    """``PiecewiseLinear.step(t0, start, goal)``, the default reference of :func:`run`: the same
+    segments, values and slopes, without a general signal's validation (start and goal come
+    from the IK, t0 from a validated Scenario; building and checking a PiecewiseLinear was a
+    tenth of a short run)."""
+
+    __slots__ = ("t0", "start", "goal")
+
+    def __init__(self, t0: float, start, goal):
+        self.t0, self.start, self.goal = float(t0), np.array(start, float), np.array(goal, float)
+
+    def segment_at(self, t: float):
+        if t >= self.t0:
+            return 0, self.t0, self.goal.copy(), np.zeros(2), math.inf
+        return -1, -math.inf, self.start.copy(), np.zeros(2), self.t0
+
+    def value(self, t):
+        tt = np.asarray(t, dtype=float)
+        out = np.broadcast_to(self.goal, tt.shape + (2,)).copy()
+        out[tt < self.t0] = self.start
+        return out
+
+    def slope(self, t):
+        return np.zeros(np.shape(t) + (2,))
+
+
 @dataclass
 class RunResult:
     """Time series of a run (rows = output samples) and what happened."""
@@ -173,9 +199,7 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
     q_goal = inverse_kinematics(robot, scenario.goal, near=q_start)
     x_seen = plant.x if meter is None else meter.measure_state(0.0, plant.x)
     if reference is None:    # held at the start as measured (the graph's shaper holds its first reading)
-        from pkm_shaper.signals import PiecewiseLinear
-
-        reference = SignalReference(PiecewiseLinear.step(scenario.goal_time, x_seen[[0, 2]], q_goal[[0, 2]]))
+        reference = SignalReference(_Step(scenario.goal_time, x_seen[[0, 2]], q_goal[[0, 2]]))
     T = scenario.duration
     t_out = _output_times(scenario)
     # the whole series, preallocated: row 0 is t = 0, the kernel writes rows 1.. in place

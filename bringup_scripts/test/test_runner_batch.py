@@ -93,3 +93,22 @@ def test_sampled_timing_compiled_loop_equals_the_python_loop(tau_max):
             np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
         assert fast.events == slow.events and len(fast.events) >= 2
         assert fast.max_drift == slow.max_drift
+
+
+def test_default_step_reference_is_piecewise_linear_step():
+    from bringup_scripts.runner import _Step
+    from pkm_shaper.signals import PiecewiseLinear
+
+    a, b = np.array([1.25, -0.5]), np.array([2.0, 0.75])
+    for t0 in (0.0, 0.3):
+        fast, ref = _Step(t0, a, b), PiecewiseLinear.step(t0, a, b)
+        ts = np.array([0.0, 0.1, t0, t0 + 1e-12, 0.3, 2.0])
+        np.testing.assert_array_equal(fast.value(ts), ref.value(ts))
+        np.testing.assert_array_equal(fast.slope(ts), ref.slope(ts))
+        for t in ts:
+            np.testing.assert_array_equal(fast.value(t), ref.value(t))
+            np.testing.assert_array_equal(fast.slope(t), ref.slope(t))
+            got, want = fast.segment_at(float(t)), ref.segment_at(float(t))
+            assert got[0] == want[0] and got[1] == want[1] and got[4] == want[4]
+            np.testing.assert_array_equal(got[2], want[2])
+            np.testing.assert_array_equal(got[3], want[3])
