@@ -41,7 +41,8 @@ from pkm_msgs_py.robot import N_PARAMS
 from pkm_plant.dynamics import (accel_trig, constraint_norm_trig, kinetic_trig, platform_trig, project_scalar,
                                 sincos4)
 
-__all__ = ["IntegratorSettings", "IntegratorError", "make_control", "integrate_kernel", "rhs",
+__all__ = ["IntegratorSettings", "IntegratorError", "make_control", "integrate_kernel", "integrate_stops",
+           "record_row", "record_values", "torques", "torques_scalar", "MAX_STAGES", "FIXED_STEP", "rhs",
            "METHODS", "MODE_HOLD", "MODE_PD", "servo_torque", "STATUS_OK", "STATUS_NONFINITE",
            "STATUS_CONSTRAINT", "N_AUX", "AUX_TAU1", "AUX_TAU2", "AUX_LAM1", "AUX_LAM2", "AUX_RESIDUAL",
            "AUX_SAT1", "AUX_SAT2", "AUX_EE_X", "AUX_EE_Y", "AUX_KINETIC",
