@@ -18,15 +18,15 @@ import sys
 from collections.abc import Sequence
 from types import ModuleType
 
-from bringup_scripts.commands import (compare, demo, goal, info, poles, record, recover, replay, report,
-                                      simulate, study, up)
+from bringup_scripts.commands import (campaign, compare, demo, goal, info, poles, record, recover, replay,
+                                      report, simulate, study, up)
 from bringup_scripts.commands.common import error_line
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
 #: The subcommands, in the order ``pkm --help`` lists them.
-COMMANDS: tuple[ModuleType, ...] = (simulate, poles, study, up, goal, record, replay, report, compare, info,
-                                    recover, demo)
+COMMANDS: tuple[ModuleType, ...] = (simulate, poles, study, campaign, up, goal, record, replay, report,
+                                    compare, info, recover, demo)
 
 EPILOG = """examples:
   pkm simulate --start 0.6,1.15 --goal 0.7,1.15 --plot b.png

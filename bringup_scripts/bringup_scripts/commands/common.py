@@ -344,3 +344,41 @@ def process_main(argv: Sequence[str] | None, prog: str, description: str,
     except (ValueError, OSError) as exc:
         print(f"{label}: error: {error_line(exc)}", file=sys.stderr)
         return 2
+
+
+# ----------------------------------------------------------------------------- campaign engine
+def add_engine_args(p: argparse.ArgumentParser, default_workers: int | None = None) -> None:
+    """--workers N, --scheduler ADDR, --chunk-size K: where a campaign or study runs
+    (bringup_scripts.campaign.engine)."""
+    default = ("the CPUs this process may use, or $DASK_SCHEDULER_ADDRESS" if default_workers is None
+               else f"{default_workers}")
+    p.add_argument("--workers", type=int, default=None,
+                   help=f"processes of the embedded Dask LocalCluster, one thread each; 1 runs in this "
+                   f"process without Dask (default {default})")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="run on an existing Dask scheduler instead (also $DASK_SCHEDULER_ADDRESS when "
+                   "--workers is not given)")
+    p.add_argument("--chunk-size", type=int, default=None, metavar="K",
+                   help="scenarios per chunk (default: about 25 chunks per worker, at most 100; results "
+                   "do not depend on it)")
+    p.set_defaults(default_workers=default_workers)
+
+
+def execution_from(args: argparse.Namespace):
+    """The campaign engine's Execution of --workers/--scheduler/--chunk-size (workers capped at
+    the usable CPUs, with a note)."""
+    import os
+
+    from bringup_scripts.campaign.engine import SCHEDULER_ENV, Execution
+
+    workers, scheduler = args.workers, args.scheduler
+    if scheduler is not None and workers is not None:
+        raise ValueError(f"--scheduler {scheduler} and --workers {workers}: give one (the cluster has its "
+                         "own workers)")
+    if args.chunk_size is not None and args.chunk_size < 1:
+        raise ValueError(f"--chunk-size {args.chunk_size}: expected a number of scenarios >= 1")
+    if scheduler is None and workers is None and not os.environ.get(SCHEDULER_ENV, "").strip():
+        workers = getattr(args, "default_workers", None)
+    if workers is not None:
+        workers = cap_workers(args, workers)
+    return Execution(workers=workers, scheduler=scheduler, chunk_size=args.chunk_size)
