@@ -23,7 +23,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LEVEL = {"pkm_msgs_py": 0, "pkm_controller": 1, "pkm_plant": 1, "pkm_shaper": 2, "bringup_scripts": 3}
-LIBRARIES = ("bringup_scripts.analysis", "bringup_scripts.logs", "bringup_scripts.runner")
+LIBRARIES = ("bringup_scripts.analysis", "bringup_scripts.campaign", "bringup_scripts.logs",
+             "bringup_scripts.runner")
 COMMAND_LAYER = ("bringup_scripts.cli", "bringup_scripts.commands")
 
 

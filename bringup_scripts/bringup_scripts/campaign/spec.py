@@ -306,12 +306,15 @@ def _check_move(robot: RobotDescription, m: NamedMove, key: str) -> None:
     from pkm_plant.kinematics import inverse_kinematics
     from pkm_plant.singularity import check_configuration
 
-    try:
-        for what, p in (("start", m.start), ("goal", m.goal)):
+    for what, p in (("start", m.start), ("goal", m.goal)):
+        try:
             q = inverse_kinematics(robot, p)
+        except ValueError as exc:
+            raise SpecError(f"{key} = {m.label}: {what}: {str(exc).splitlines()[0]}") from None
+        try:
             check_configuration(robot, q, f"{what} ({p[0]:.4g}, {p[1]:.4g})")
-    except ValueError as exc:
-        raise SpecError(f"{key} = {m.label}: {str(exc).splitlines()[0]}") from None
+        except ValueError as exc:
+            raise SpecError(f"{key} = {m.label}: {str(exc).splitlines()[0]}") from None
 
 
 # ----------------------------------------------------------------------------- designs
