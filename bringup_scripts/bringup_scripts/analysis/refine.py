@@ -36,26 +36,39 @@ def _command(robot, sc: Scenario, design: str,
     return ref._static, ref.last_impulse_time(), (ref.designs[-1] if ref.designs else {})
 
 
+def _sample_pre(context: tuple, factors: list) -> list[dict]:
+    """The campaign engine's task: PRE of every command on each perturbed robot of a chunk."""
+    from bringup_scripts.analysis.robustness import perturbed_robot
+
+    robot, sc, commands = context
+    out = []
+    for f in factors:
+        rp = perturbed_robot(robot, f)
+        un = run(rp, sc)
+        out.append({name: comparison_metrics(run(rp, sc, SignalReference(signal)), un, t_s)["pre_pct"]
+                    for name, (signal, t_s, _) in commands.items()})
+    return out
+
+
 def refined_monte_carlo(robot: RobotDescription, move: str = "C", n_runs: int = 200, seed: int = 0,
                         perturbation: float = 0.1, control_rate: float | None = None,
-                        settings: RefineSettings | None = None) -> dict:
+                        settings: RefineSettings | None = None, execution=None) -> dict:
     """PRE of the refined ZV and of mean ZV, both designed on the nominal model, on
-    ``n_runs`` robots with m1, m2, J1, J2, mp each off by U(-p, +p) (seeded)."""
-    from bringup_scripts.analysis.robustness import perturbed_robot, sample_factors
+    ``n_runs`` robots with m1, m2, J1, J2, mp each off by U(-p, +p) (seeded), on the
+    campaign engine (``execution``: a bringup_scripts.campaign.engine.Execution, default
+    this process)."""
+    from bringup_scripts.analysis.robustness import sample_factors
     from bringup_scripts.analysis.studies import TRAJECTORIES
+    from bringup_scripts.campaign.engine import Execution, map_items
 
     start, goal = TRAJECTORIES[move]
     sc = Scenario(start, goal, 4.0, control_rate=control_rate, integrator=MC_SETTINGS)
     settings = settings or RefineSettings()
     commands = {name: _command(robot, sc, design, settings) for name, design in
                 (("refined", "refined"), ("mean_zv", "mean"))}
-    pre = {name: [] for name in commands}
-    for f in sample_factors(n_runs, perturbation, seed):
-        rp = perturbed_robot(robot, f)
-        un = run(rp, sc)
-        for name, (signal, t_s, _) in commands.items():
-            sh = run(rp, sc, SignalReference(signal))
-            pre[name].append(comparison_metrics(sh, un, t_s)["pre_pct"])
+    rows = map_items(_sample_pre, list(sample_factors(n_runs, perturbation, seed)), (robot, sc, commands),
+                     execution or Execution(1)).results
+    pre = {name: [r[name] for r in rows] for name in commands}
     out = {"move": move, "n_runs": n_runs, "seed": seed, "perturbation": perturbation,
            "control": "continuous" if control_rate is None else f"{control_rate:g} Hz",
            "refinement": commands["refined"][2]}

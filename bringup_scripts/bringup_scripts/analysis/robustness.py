@@ -24,7 +24,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import multiprocessing as mp
 import time
 from pathlib import Path
 
@@ -186,14 +185,6 @@ def _plot_sensitivity(sens: dict, design: dict, path: Path, move: str) -> Path:
 
 
 # ----------------------------------------------------------------------------- (b) Monte Carlo
-_STATE: dict = {}
-
-
-def _init_worker(state: dict) -> None:
-    _STATE.clear()
-    _STATE.update(state)
-
-
 def _sample_metrics(robot: RobotDescription, scenario: Scenario, refs: dict, t_s: dict, design_point,
                     nominal_modes) -> dict:
     """Unshaped and every shaped run of one robot; PRE, PRV and residual vibration per family."""
@@ -214,12 +205,10 @@ def _sample_metrics(robot: RobotDescription, scenario: Scenario, refs: dict, t_s
     return out
 
 
-def _chunk_task(job):
-    """Worker: simulate samples ``job = (indices, factors)`` with the state set by _init_worker."""
-    idx, factors = job
-    s = _STATE
-    return [(int(i), _sample_metrics(perturbed_robot(s["robot"], f), s["scenario"], s["refs"], s["t_s"],
-                                     s["point"], s["modes"])) for i, f in zip(idx, factors)]
+def _chunk_task(state: dict, factors: list) -> list[dict]:
+    """The campaign engine's task: the metrics of each sample (row of factors) of a chunk."""
+    return [_sample_metrics(perturbed_robot(state["robot"], f), state["scenario"], state["refs"],
+                            state["t_s"], state["point"], state["modes"]) for f in factors]
 
 
 def _stats(x) -> dict:
@@ -232,13 +221,19 @@ def _stats(x) -> dict:
 
 
 def run_monte_carlo(robot: RobotDescription, design: dict, move: str, factors: np.ndarray,
-                    settings: IntegratorSettings = FAST, progress=None, workers: int = 2) -> dict:
+                    settings: IntegratorSettings = FAST, progress=None, workers: int | None = 2,
+                    scheduler: str | None = None, chunk_size: int | None = None) -> dict:
     """Simulate every sample (rows of ``factors``) unshaped and with every multi-mode shaper.
 
-    The shapers of ``design`` (the nominal model's) are used unchanged on every sample.
-    ``progress(done, total)`` is called after each chunk. Returns {"nominal": metrics of the
-    nominal robot, "samples": [metrics per sample, in order], "scenario", "runs", "wall_s"}.
+    The shapers of ``design`` (the nominal model's) are used unchanged on every sample. The
+    samples run on the campaign engine (bringup_scripts.campaign.engine): ``workers``
+    processes of a Dask LocalCluster (1: in this process), or the Dask ``scheduler`` at that
+    address; the results do not depend on either. ``progress(done, total)`` is called after
+    each chunk. Returns {"nominal": metrics of the nominal robot, "samples": [metrics per
+    sample, in order], "scenario", "runs", "wall_s", "execution"}.
     """
+    from bringup_scripts.campaign.engine import Execution, map_items
+
     start, goal = TRAJECTORIES[move]
     longest = max(s["multi"].times[-1] for s in design["shapers"].values())
     duration = float(math.ceil(longest + SETTLE_S))
@@ -249,34 +244,16 @@ def run_monte_carlo(robot: RobotDescription, design: dict, move: str, factors: n
     t_s = {fam: float(s["multi"].times[-1]) for fam, s in design["shapers"].items()}
     state = {"robot": robot, "scenario": sc, "refs": refs, "t_s": t_s, "point": design["point"],
              "modes": design["modes"]}
-    # The nominal robot, in this process: also compiles the kernels before the workers fork.
+    # The nominal robot, in this process: also compiles the kernels (into the disk cache the
+    # workers load them from) before any worker starts.
     nominal = _sample_metrics(robot, sc, refs, t_s, design["point"], design["modes"])
     n = len(factors)
-    n_chunks = max(1, min(n, 25 * max(1, workers)))
-    chunks = [(idx, factors[idx]) for idx in np.array_split(np.arange(n), n_chunks) if idx.size]
-    results: list = [None] * n
-    done = 0
+    execution = Execution(workers, scheduler, chunk_size) if n > 1 else Execution(1)
     t0 = time.perf_counter()
-    if progress:
-        progress(0, n)
-    if workers > 1 and n > 1:
-        with mp.get_context("fork").Pool(workers, initializer=_init_worker, initargs=(state,)) as pool:
-            for part in pool.imap_unordered(_chunk_task, chunks):
-                for i, res in part:
-                    results[i] = res
-                done += len(part)
-                if progress:
-                    progress(done, n)
-    else:
-        _init_worker(state)
-        for job in chunks:
-            for i, res in _chunk_task(job):
-                results[i] = res
-            done += len(job[0])
-            if progress:
-                progress(done, n)
+    res = map_items(_chunk_task, list(factors), state, execution, progress=progress)
     wall = time.perf_counter() - t0
-    return {"nominal": nominal, "samples": results, "runs": n * (1 + len(refs)), "wall_s": wall,
+    return {"nominal": nominal, "samples": res.results, "runs": n * (1 + len(refs)), "wall_s": wall,
+            "execution": res.execution, "startup_s": res.startup_s,
             "scenario": {"start": list(start), "goal": list(goal), "duration_s": duration,
                          "integrator": {"method": settings.method, "dt": settings.dt}},
             "t_s": t_s}
@@ -394,7 +371,7 @@ def _markdown(doc: dict) -> str:
               f"1 + {p:g}), seed {cfg['seed']}", "",
               f"{mc['runs']} runs ({cfg['n_runs']} samples × (1 unshaped + {len(cfg['families'])} shaped)), "
               f"{mc['integrator']['method']} dt = {mc['integrator']['dt']:g} s, {mc['duration_s']:g} s each, "
-              f"{cfg['workers']} workers: **{mc['wall_s']:.1f} s** (whole study {doc['wall_s']:.1f} s).", "",
+              f"on {cfg['execution']}: **{mc['wall_s']:.1f} s** (whole study {doc['wall_s']:.1f} s).", "",
               "The perturbed robots' mean-point frequencies relative to the nominal: low "
               f"{fmt(fr['low']['min'], 4)}–{fmt(fr['low']['max'], 4)}, high {fmt(fr['high']['min'], 4)}–"
               f"{fmt(fr['high']['max'], 4)}.", "",
@@ -456,13 +433,14 @@ def _check(families, move, n_runs, perturbation, workers):
         raise RobustnessError(f"n_runs = {n_runs!r}: expected an integer 1..1000000")
     if not (math.isfinite(perturbation) and 0 <= perturbation < 1):
         raise RobustnessError(f"perturbation = {perturbation!r}: expected 0 <= p < 1 (a fraction)")
-    if int(workers) != workers or workers < 1:
+    if workers is not None and (int(workers) != workers or workers < 1):
         raise RobustnessError(f"workers = {workers!r}: expected an integer >= 1")
 
 
 def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: int = 0,
                    families=DEFAULT_FAMILIES, move: str = "B", perturbation: float = 0.1,
-                   progress=None, workers: int = 2, check_integrator: bool = True) -> dict:
+                   progress=None, workers: int | None = 2, check_integrator: bool = True,
+                   scheduler: str | None = None, chunk_size: int | None = None) -> dict:
     """The whole study: sensitivity curves, Monte Carlo, integrator check; writes out_dir.
 
     Parameters
@@ -483,8 +461,13 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
         Half-width p of the uniform factor 1 + U(-p, p) on m1, m2, J1, J2, mp.
     progress : callable(done, total), optional
         Called as Monte Carlo samples complete.
-    workers : int
-        Processes (fork); 1 runs in this process.
+    workers : int or None
+        Processes of the campaign engine's Dask LocalCluster; 1 runs in this process; None:
+        $DASK_SCHEDULER_ADDRESS if set, else the usable CPUs.
+    scheduler : str, optional
+        Address of an existing Dask scheduler to run the Monte Carlo on instead.
+    chunk_size : int, optional
+        Samples per chunk (the results do not depend on it).
     check_integrator : bool
         Also run integrator_check (24 runs at the reference setting, about 2 s).
 
@@ -503,7 +486,7 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
     design = design_shapers(robot, move, families)
     sens = sensitivity_study(design)
     factors = sample_factors(int(n_runs), float(perturbation), int(seed))
-    mc = run_monte_carlo(robot, design, move, factors, FAST, progress, int(workers))
+    mc = run_monte_carlo(robot, design, move, factors, FAST, progress, workers, scheduler, chunk_size)
     ic = (integrator_check(robot, design, move, factors=[np.full(len(PERTURBED), 1.0 - perturbation)]
                            if perturbation > 0 else None, duration=mc["scenario"]["duration_s"])
           if check_integrator else None)
@@ -511,7 +494,7 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
     doc = {"preset": robot.name,
            "config": {"move": move, "n_runs": int(n_runs), "seed": int(seed), "families": list(families),
                       "perturbation": float(perturbation), "perturbed": list(PERTURBED),
-                      "workers": int(workers),
+                      "workers": workers, "execution": mc["execution"],
                       "modes": "all", "design": "mean", "profile": "step"},
            "design": {"point": design["point"], "q_mid": design["q_mid"], "modes": design["modes"],
                       "shapers": {f: {"single": s["single"].to_dict(), "multi": s["multi"].to_dict()}
@@ -519,7 +502,8 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
            "sensitivity": {"v_tol": sens["v_tol"],
                            "ratio_range": [float(sens["ratios"][0]), float(sens["ratios"][-1])],
                            "bands": sens["bands"], "widths": sens["widths"]},
-           "monte_carlo": {**mc["scenario"], "runs": mc["runs"], "wall_s": mc["wall_s"]},
+           "monte_carlo": {**mc["scenario"], "runs": mc["runs"], "wall_s": mc["wall_s"],
+                           "execution": mc["execution"], "startup_s": mc["startup_s"]},
            "summary": summary, "integrator_check": ic}
     files = {"json": out_dir / "robustness.json", "markdown": out_dir / "robustness.md",
              "samples_csv": out_dir / "robustness_samples.csv",

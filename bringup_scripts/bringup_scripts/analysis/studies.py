@@ -63,11 +63,28 @@ class Progress:
 
 
 # ----------------------------------------------------------------------------- map
-def run_map(robot: RobotDescription, out_dir: Path, n: int = 200, quiet: bool = False) -> dict:
-    """Modal map (f, zeta of both modes) over the workspace with singularity loci and conditioning."""
+def _map_rows(robot: RobotDescription, rows: list) -> list[dict]:
+    """The campaign engine's task of the map: modes and measures of grid rows (each (n, 2) points)."""
+    from pkm_plant.singularity import measures_many
+    from pkm_shaper.modal import modes_many
+
+    out = []
+    for pts in rows:
+        mm = modes_many(robot, pts)
+        me = measures_many(robot, mm["q"])
+        out.append({"modes": mm, "jacobian_ratio": me["jacobian_ratio"], "parallel_sin": me["parallel_sin"]})
+    return out
+
+
+def run_map(robot: RobotDescription, out_dir: Path, n: int = 200, quiet: bool = False,
+            execution=None) -> dict:
+    """Modal map (f, zeta of both modes) over the workspace with singularity loci and conditioning.
+
+    The grid's rows are computed on the campaign engine (``execution``: an
+    bringup_scripts.campaign.engine.Execution, default this process)."""
     import matplotlib.pyplot as plt
     from bringup_scripts.analysis.plots import save
-    from pkm_plant.singularity import measures_many
+    from bringup_scripts.campaign.engine import Execution, map_items
     from pkm_shaper.modal import modes_many
 
     out_dir = Path(out_dir)
@@ -79,8 +96,10 @@ def run_map(robot: RobotDescription, out_dir: Path, n: int = 200, quiet: bool = 
     xs, ys = np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n)
     X, Y = np.meshgrid(xs, ys)
     t0 = time.perf_counter()
-    mm = modes_many(robot, np.stack([X, Y], -1))
-    meas = measures_many(robot, mm["q"])
+    grid = np.stack([X, Y], -1)
+    parts = map_items(_map_rows, list(grid), robot, execution or Execution(1)).results
+    mm = {k: np.stack([p["modes"][k] for p in parts]) for k in parts[0]["modes"]}
+    meas = {k: np.stack([p[k] for p in parts]) for k in ("jacobian_ratio", "parallel_sin")}
     wall = time.perf_counter() - t0
     q = mm["q"]
     s_par = np.sin(q[..., 1] - q[..., 3])
@@ -144,16 +163,54 @@ def run_map(robot: RobotDescription, out_dir: Path, n: int = 200, quiet: bool = 
 
 
 # ----------------------------------------------------------------------------- geometry
+#: The four working modes (s1, s2) the geometry study sweeps.
+WORKING_MODES = [(-1, 1), (1, -1), (1, 1), (-1, -1)]
+
+
+def _geometry_rows(context: tuple, items: list) -> list[np.ndarray]:
+    """The campaign engine's task of the geometry sweep: for each (working mode, L1) item, the
+    worst conditioning along A, B, C for every L2 (NaN: unreachable or not a robot)."""
+    from pkm_plant.kinematics import inverse_kinematics_many
+    from pkm_plant.singularity import measures_many
+
+    robot, ls, lines = context
+    out = []
+    for mode, L1 in items:
+        row = np.full(len(ls), np.nan)
+        for j, L2 in enumerate(ls):
+            try:
+                r = robot.replace(L1=float(L1), L2=float(L2), lc1=float(L1) / 2, lc2=float(L2) / 2,
+                                  working_mode=tuple(mode), home=tuple(TRAJECTORIES["B"][0]))
+            except ValueError:
+                continue
+            w = np.inf
+            for pts in lines:
+                q, ok = inverse_kinematics_many(r, pts)
+                if not ok.all():
+                    w = np.nan
+                    break
+                sp = np.sin(q[:, 1] - q[:, 3])
+                if not (np.all(sp > 0) or np.all(sp < 0)):
+                    w = 0.0
+                    break
+                w = min(w, float(np.nanmin(measures_many(r, q)["jacobian_ratio"])))
+            row[j] = w
+        out.append(row)
+    return out
+
+
 def run_geometry(
-    robot: RobotDescription, out_dir: Path, n: int = 41, lo: float = 0.5, hi: float = 1.5
+    robot: RobotDescription, out_dir: Path, n: int = 41, lo: float = 0.5, hi: float = 1.5, execution=None
 ) -> dict:
     """Sweep L1, L2 in [lo, hi] m and the four working modes: the worst conditioning
     (sigma_min/sigma_max of the platform Jacobian) along the lines of A, B and C, with each
-    line required to stay in one assembly mode (sign of sin(phi1 - phi2) constant)."""
+    line required to stay in one assembly mode (sign of sin(phi1 - phi2) constant).
+
+    One (working mode, L1) row a campaign item (``execution``: an
+    bringup_scripts.campaign.engine.Execution, default this process)."""
     import matplotlib.pyplot as plt
     from bringup_scripts.analysis.plots import save
-    from pkm_plant.kinematics import inverse_kinematics_many
-    from pkm_plant.singularity import measures_many
+    from bringup_scripts.campaign.engine import Execution, map_items
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -162,35 +219,11 @@ def run_geometry(
         np.asarray(a)[None] + s * (np.asarray(b) - np.asarray(a))[None] for a, b in TRAJECTORIES.values()
     ]
     ls = np.linspace(lo, hi, n)
-    modes = [(-1, 1), (1, -1), (1, 1), (-1, -1)]
-    worst = np.full((len(modes), n, n), np.nan)
+    modes = WORKING_MODES
     t0 = time.perf_counter()
-    for mi, mode in enumerate(modes):
-        for i, L1 in enumerate(ls):
-            for j, L2 in enumerate(ls):
-                try:
-                    r = robot.replace(
-                        L1=float(L1),
-                        L2=float(L2),
-                        lc1=float(L1) / 2,
-                        lc2=float(L2) / 2,
-                        working_mode=mode,
-                        home=tuple(TRAJECTORIES["B"][0]),
-                    )
-                except ValueError:
-                    continue
-                w = np.inf
-                for pts in lines:
-                    q, ok = inverse_kinematics_many(r, pts)
-                    if not ok.all():
-                        w = np.nan
-                        break
-                    sp = np.sin(q[:, 1] - q[:, 3])
-                    if not (np.all(sp > 0) or np.all(sp < 0)):
-                        w = 0.0
-                        break
-                    w = min(w, float(np.nanmin(measures_many(r, q)["jacobian_ratio"])))
-                worst[mi, i, j] = w
+    items = [(mode, float(L1)) for mode in modes for L1 in ls]
+    rows = map_items(_geometry_rows, items, (robot, ls, lines), execution or Execution(1)).results
+    worst = np.stack(rows).reshape(len(modes), n, n)
     wall = time.perf_counter() - t0
     best = {}
     for mi, mode in enumerate(modes):

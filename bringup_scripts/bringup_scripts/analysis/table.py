@@ -1,7 +1,8 @@
 """`pkm study table`: the paper's Table II reproduced and extended.
 
 Every design x modes x shaper family on trajectories A, B and C plus the unshaped baseline,
-in parallel processes; writes table.md, table.csv, table.json and response plots.
+on the campaign engine (bringup_scripts.campaign.engine: a Dask LocalCluster, an existing
+scheduler or this process); writes table.md, table.csv, table.json and response plots.
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ import csv
 import itertools
 import json
 import math
-import multiprocessing as mp
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -61,6 +61,13 @@ def _table_task(job):
 
 
 _table_task.cache = {}
+#: Table jobs per chunk by default (the costly ones come first, so that workers finish together).
+TABLE_CHUNK = 4
+
+
+def _table_chunk(context, jobs) -> list[dict]:
+    """The campaign engine's task: the rows of a chunk of table jobs."""
+    return [_table_task(j) for j in jobs]
 
 
 def _baseline(robot, settings, move, duration, common_time):
@@ -116,12 +123,20 @@ def run_table(
     modes=MODE_SETS,
     profiles=("step",),
     settings: IntegratorSettings | None = None,
-    workers: int = 2,
+    workers: int | None = 2,
     plots: bool = True,
     quiet: bool = False,
     refined: bool = True,
+    scheduler: str | None = None,
+    chunk_size: int | None = None,
 ) -> dict:
-    """Every design x modes x family (x profile) on each move, plus the unshaped baseline."""
+    """Every design x modes x family (x profile) on each move, plus the unshaped baseline.
+
+    The runs go through the campaign engine: ``workers`` processes of a Dask LocalCluster (1:
+    this process; None: $DASK_SCHEDULER_ADDRESS or the usable CPUs) or the Dask ``scheduler``
+    at that address, ``chunk_size`` jobs per chunk (default TABLE_CHUNK)."""
+    from bringup_scripts.campaign.engine import Execution, map_items
+
     settings = settings or STUDY_SETTINGS
     families = families or tuple(SHAPERS)
     out_dir = Path(out_dir)
@@ -148,18 +163,10 @@ def run_table(
         meta[mv] = {"common_time_s": t_c, "duration_s": duration}
         jobs += [(robot, settings, mv, cfg, duration, t_c) for cfg in configs]
     bar = Progress(len(jobs), "study table", stream=open("/dev/null", "w") if quiet else None)
-    rows = []
     t0 = time.perf_counter()
-    if workers > 1:
-        ctx = mp.get_context("fork")
-        with ctx.Pool(workers) as pool:
-            for r in pool.imap_unordered(_table_task, jobs, chunksize=4):
-                rows.append(r)
-                bar.update()
-    else:
-        for j in jobs:
-            rows.append(_table_task(j))
-            bar.update()
+    res = map_items(_table_chunk, jobs, None, Execution(workers, scheduler, chunk_size or TABLE_CHUNK),
+                    progress=lambda done, total: bar.update(done - bar.n) if done > bar.n else None)
+    rows = list(res.results)
     wall = time.perf_counter() - t0
     for mv in moves:
         rows.append(_baseline(robot, settings, mv, meta[mv]["duration_s"], meta[mv]["common_time_s"]))
@@ -171,6 +178,7 @@ def run_table(
         "integrator": {"method": settings.method, "dt": settings.dt},
         "runs": len(jobs) + len(moves),
         "wall_s": wall,
+        "execution": res.execution,
         "moves": meta,
         "summary": summary,
         "rows": rows,

@@ -289,13 +289,24 @@ def _markdown(doc: dict) -> str:
     return "\n".join(lines)
 
 
+def _compare_moves(context: tuple, moves: list) -> list[dict]:
+    """The campaign engine's task: compare_move of each move of a chunk."""
+    robot, settings, duration = context
+    return [compare_move(robot, mv, settings, duration) for mv in moves]
+
+
 def run_vs_trajectory(robot: RobotDescription, out_dir, moves=("A", "B", "C"), progress=None,
-                      settings: IntegratorSettings | None = None, duration: float = 6.0) -> dict:
+                      settings: IntegratorSettings | None = None, duration: float = 6.0,
+                      execution=None) -> dict:
     """The study on ``moves``; writes vs_trajectory.md, vs_trajectory.json, vs_trajectory_<move>.png.
 
-    progress : callable(done, total), called after each move. Returns the JSON document plus,
-    under "results", each move's compare_move() output (runs and trajectories; not in the JSON).
+    progress : callable(done, total), called after each move. execution : where the moves run
+    (a bringup_scripts.campaign.engine.Execution, one move a chunk; default this process).
+    Returns the JSON document plus, under "results", each move's compare_move() output (runs
+    and trajectories; not in the JSON).
     """
+    from bringup_scripts.campaign.engine import Execution, map_items
+
     for mv in moves:
         if mv not in TRAJECTORIES:
             raise TrajectoryError(f"move {mv!r}: not one of {', '.join(TRAJECTORIES)}")
@@ -303,14 +314,11 @@ def run_vs_trajectory(robot: RobotDescription, out_dir, moves=("A", "B", "C"), p
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results, pngs = {}, {}
-    if progress:
-        progress(0, len(moves))
-    for i, mv in enumerate(moves):
-        results[mv] = compare_move(robot, mv, settings, duration)
-        pngs[mv] = str(_plot_move(results[mv], out_dir / f"vs_trajectory_{mv}.png"))
-        if progress:
-            progress(i + 1, len(moves))
+    ex = execution or Execution(1)
+    ex = Execution(ex.workers, ex.scheduler, ex.chunk_size or 1)
+    parts = map_items(_compare_moves, list(moves), (robot, settings, duration), ex, progress=progress).results
+    results = dict(zip(moves, parts))
+    pngs = {mv: str(_plot_move(results[mv], out_dir / f"vs_trajectory_{mv}.png")) for mv in moves}
     doc = {"preset": robot.name, "integrator": {"method": settings.method, "dt": settings.dt},
            "duration_s": duration, "runs": sum(len(r["runs"]) for r in results.values()),
            "wall_s": time.perf_counter() - t0,

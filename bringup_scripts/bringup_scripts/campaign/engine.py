@@ -284,7 +284,7 @@ def _dask_client(execution: Execution) -> Iterator[Any]:
             client.close()
         return
     cluster = LocalCluster(n_workers=int(execution.workers), threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+                           dashboard_address=None, silence_logs=logging.CRITICAL)
     try:
         client = Client(cluster)
         try:

@@ -10,8 +10,8 @@ import argparse
 import json
 from pathlib import Path
 
-from bringup_scripts.commands.common import add_budget_args, add_robot_args, cap_workers, check_budget, \
-    load_robot
+from bringup_scripts.commands.common import add_budget_args, add_engine_args, add_robot_args, check_budget, \
+    execution_from, load_robot
 
 NAME = "study"
 HELP = "the paper's studies: table, map, robustness, vs-trajectory"
@@ -42,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="integrate with the paper's ode3 at 1e-4 s instead of RK4 at 1e-3 s (the default "
         "here: < 1e-6 rad from it, PRE within 0.002 pp, about 6x faster)",
     )
-    t.add_argument("--workers", type=int, default=2, help="processes (default 2; at most the CPU count)")
+    add_engine_args(t, default_workers=2)
     add_budget_args(t)
     t.add_argument("--no-plots", action="store_true", help="skip the response plots")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -60,6 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ):
         g = _study_parser(ss, name, help_, description)
         g.add_argument("--grid", type=int, default=grid, help=grid_help)
+        add_engine_args(g, default_workers=1)
         g.add_argument("--json", action="store_true", help="print the summary as JSON")
 
     doc = robustness.__doc__.strip()
@@ -113,7 +114,7 @@ def run_table(args: argparse.Namespace) -> int:
             raise ValueError(f"--families: {f!r} is not one of {', '.join(SHAPERS)}")
     settings = IntegratorSettings() if args.reference else STUDY_SETTINGS
     profiles = tuple(args.profiles.split(","))
-    workers = cap_workers(args, args.workers)
+    ex = execution_from(args)
     check_budget(args, *table_estimate(len(moves), len(fams), len(profiles), settings.dt))
     doc = table(
         robot,
@@ -122,7 +123,9 @@ def run_table(args: argparse.Namespace) -> int:
         fams,
         profiles=profiles,
         settings=settings,
-        workers=workers,
+        workers=ex.workers,
+        scheduler=ex.scheduler,
+        chunk_size=ex.chunk_size,
         plots=not args.no_plots,
     )
     if args.json:
@@ -166,7 +169,7 @@ def _grid_study(args: argparse.Namespace, study, lo: int, hi: int) -> dict | Non
     document and return None, else return the document."""
     if not lo <= args.grid <= hi:
         raise ValueError(f"--grid {args.grid}: expected {lo}..{hi}")
-    doc = study(load_robot(args), Path(args.out), args.grid)
+    doc = study(load_robot(args), Path(args.out), args.grid, execution=execution_from(args))
     if args.json:
         print(json.dumps(doc))
         return None
@@ -219,7 +222,7 @@ def add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--move", default="B", choices=tuple(TRAJECTORIES), help="trajectory (default B)")
     parser.add_argument("--perturbation", type=float, default=0.1,
                         help="half-width p of the factor U(1-p, 1+p) on m1, m2, J1, J2, mp (default 0.1)")
-    parser.add_argument("--workers", type=int, default=2, help="processes (default 2; at most the CPU count)")
+    add_engine_args(parser, default_workers=2)
     add_budget_args(parser)
     parser.add_argument("--no-integrator-check", action="store_true",
                         help="skip the check of RK4 1 ms against ode3 0.1 ms")
@@ -237,7 +240,7 @@ def robustness_study(args: argparse.Namespace, robot) -> int:
     from bringup_scripts.analysis.robustness import FAST
 
     families = tuple(f.strip() for f in args.families.split(",") if f.strip())
-    workers = cap_workers(args, args.workers)
+    ex = execution_from(args)
     if 1 <= args.runs <= 1_000_000:   # outside, the study's own check names the bad value
         check_budget(args, *robustness_estimate(args.runs, len(families), FAST.dt))
     bar = None
@@ -249,7 +252,8 @@ def robustness_study(args: argparse.Namespace, robot) -> int:
         bar.update(done - bar.n)
 
     doc = robustness(robot, args.out, n_runs=args.runs, seed=args.seed, families=families, move=args.move,
-                     perturbation=args.perturbation, progress=progress, workers=workers,
+                     perturbation=args.perturbation, progress=progress, workers=ex.workers,
+                     scheduler=ex.scheduler, chunk_size=ex.chunk_size,
                      check_integrator=not args.no_integrator_check)
     if args.json:
         out = {k: v for k, v in doc.items() if k not in ("samples", "factors")}
@@ -278,7 +282,9 @@ def run_robustness(args: argparse.Namespace) -> int:
     from bringup_scripts.analysis.refine import refined_monte_carlo
 
     out_dir = Path(args.out)
-    res = {mv: refined_monte_carlo(robot, mv, 200, args.seed, args.perturbation) for mv in ("B", "C")}
+    ex = execution_from(args)
+    res = {mv: refined_monte_carlo(robot, mv, 200, args.seed, args.perturbation, execution=ex)
+           for mv in ("B", "C")}
     (out_dir / "refined.json").write_text(json.dumps(res, indent=1))
     lines = ["| move | design | median PRE [%] | p90 [%] | max [%] |", "|---|---|---|---|---|"]
     for mv, r in res.items():
@@ -299,6 +305,7 @@ def add_vs_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
                         help="output folder (default results/vs_trajectory)")
     parser.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
     parser.add_argument("--fast", action="store_true", help="RK4 at 1e-3 s instead of ode3 at 1e-4 s")
+    add_engine_args(parser, default_workers=1)
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
 
@@ -311,7 +318,7 @@ def vs_trajectory_study(args: argparse.Namespace, robot) -> int:
 
     moves = tuple(m.strip() for m in args.moves.split(",") if m.strip())
     settings = IntegratorSettings(method="rk4", dt=1e-3) if args.fast else IntegratorSettings()
-    doc = vs_trajectory(robot, args.out, moves, settings=settings)
+    doc = vs_trajectory(robot, args.out, moves, settings=settings, execution=execution_from(args))
     if args.json:
         print(json.dumps(finite_or_none({k: v for k, v in doc.items() if k != "results"})))
         return 0
