@@ -1,0 +1,101 @@
+"""The studies on the campaign engine: the same results in this process, in other chunks and on a
+LocalCluster; `pkm study ... --scheduler` reaches the engine."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from bringup_scripts import cli
+from bringup_scripts.analysis import refine, studies, table, vs_trajectory
+from bringup_scripts.analysis.robustness import FAST
+from bringup_scripts.campaign.engine import Execution, map_items
+from pkm_msgs_py.robot import load_preset
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_preset("paper")
+
+
+def _square(context, items):
+    return [context * x * x for x in items]
+
+
+def test_engine_results_come_back_in_item_order_whatever_the_chunks():
+    items = list(range(23))
+    want = [3 * x * x for x in items]
+    seen = []
+    for k in (1, 4, 23, 100):
+        res = map_items(_square, items, 3, Execution(workers=1, chunk_size=k),
+                        progress=lambda d, t: seen.append((d, t)))
+        assert res.results == want and res.chunks == -(-23 // k) and res.computed == 23
+    assert seen[0] == (0, 23) and seen[-1] == (23, 23)
+    assert map_items(_square, [], 3, Execution(workers=2)).results == []     # no cluster for nothing
+
+
+def test_table_on_a_local_cluster_gives_the_rows_of_the_in_process_run(robot, tmp_path):
+    kw = {"moves": ("B",), "families": ("zv", "ei"), "designs": ("initial", "mean"), "plots": False,
+          "quiet": True}
+    one = table.run_table(robot, tmp_path / "one", workers=1, **kw)
+    two = table.run_table(robot, tmp_path / "two", workers=2, chunk_size=3, **kw)
+    assert two["execution"] == "Dask LocalCluster of 2 processes"
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+    assert strip(one["rows"]) == strip(two["rows"]) and len(one["rows"]) == one["runs"]
+    mean_zv = next(r for r in one["rows"] if (r["family"], r["modes"], r["design"]) == ("zv", "all", "mean"))
+    assert 0 < mean_zv["pre_pct"] < 5                                # README: 0.50 % on B (ode3 1e-4)
+
+
+def test_map_and_geometry_do_not_depend_on_where_they_run(robot, tmp_path):
+    a = studies.run_map(robot, tmp_path / "a", 24)
+    b = studies.run_map(robot, tmp_path / "b", 24, execution=Execution(workers=1, chunk_size=5))
+    za, zb = np.load(tmp_path / "a" / "map.npz"), np.load(tmp_path / "b" / "map.npz")
+    for k in za.files:
+        np.testing.assert_array_equal(za[k], zb[k])
+    assert a["lines"] == b["lines"]
+    # the preset's B stays in one assembly mode, well conditioned (README: sigma ratio >= 0.10)
+    assert a["lines"]["B"]["assembly_mode_constant"] and a["lines"]["B"]["min_jacobian_ratio"] > 0.1
+    g1 = studies.run_geometry(robot, tmp_path / "g1", 7)
+    g2 = studies.run_geometry(robot, tmp_path / "g2", 7, execution=Execution(workers=2, chunk_size=3))
+    assert g1["best_per_mode"] == g2["best_per_mode"] and g1["preset"] == g2["preset"]
+
+
+def test_vs_trajectory_and_the_refined_monte_carlo_in_other_chunks_give_the_same_numbers(robot, tmp_path):
+    a = vs_trajectory.run_vs_trajectory(robot, tmp_path / "a", ("A", "B"), settings=FAST, duration=3.0)
+    b = vs_trajectory.run_vs_trajectory(robot, tmp_path / "b", ("A", "B"), settings=FAST, duration=3.0,
+                                        execution=Execution(workers=1, chunk_size=2))
+    assert a["moves"] == b["moves"] and sorted(a["files"]["png"]) == ["A", "B"]
+    r1 = refine.refined_monte_carlo(robot, "B", 6, seed=2, perturbation=0.1)
+    r2 = refine.refined_monte_carlo(robot, "B", 6, seed=2, perturbation=0.1,
+                                    execution=Execution(workers=1, chunk_size=4))
+    r1.pop("refinement"), r2.pop("refinement")          # the design's wall time differs, nothing else
+    assert r1 == r2
+    assert r1["refined"]["median_pre_pct"] < r1["mean_zv"]["median_pre_pct"]
+
+
+def test_study_commands_take_the_engine_options(monkeypatch, capsys, tmp_path):
+    seen = {}
+
+    def fake(robot, out, *a, **kw):
+        seen.update(kw)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(table, "run_table", fake)
+    assert cli.main(["study", "table", "--scheduler", "tcp://127.0.0.1:1", "--chunk-size", "5"]) == 2
+    assert seen["scheduler"] == "tcp://127.0.0.1:1" and seen["chunk_size"] == 5 and seen["workers"] is None
+    capsys.readouterr()
+    assert cli.main(["study", "table", "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"]) == 2
+    assert "--scheduler tcp://127.0.0.1:1 and --workers 2: give one" in capsys.readouterr().err
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://127.0.0.1:2")
+    seen.clear()
+    assert cli.main(["study", "table"]) == 2
+    assert seen["workers"] is None and seen["scheduler"] is None        # the engine reads the variable
+    assert Execution(seen["workers"], seen["scheduler"]).resolved().scheduler == "tcp://127.0.0.1:2"
+    assert Execution(1).resolved().scheduler is None                    # --workers 1 stays in-process
+    assert cli.main(["study", "map", "--grid", "12", "--out", str(tmp_path / "m"), "--workers", "1",
+                     "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["grid"] == 12
