@@ -1,0 +1,147 @@
+"""The campaign engine's overhead per run: Dask against the plain in-process loop on the same runs.
+
+One invocation, one set of scenarios (random moves, drawn inertias and payload, mean ZV; each
+scenario is the unshaped step and one shaped run, 3 s simulated, RK4 at 1 ms):
+
+* **loop**: ``for sc in scenarios: scenario_rows(ctx, sc)`` in this process, no engine;
+* **engine, in process**: ``map_items(..., Execution(workers=1), out_dir=...)``: chunks, rows
+  streamed to JSON-lines files, the manifest;
+* **engine, Dask, 1 worker**: the same on a LocalCluster of one worker process (started
+  beforehand and warmed up: its start-up and the worker's first imports are reported apart,
+  they are paid once per campaign, not per run); the overhead column is this against the
+  loop, which does the same work in one process;
+* **engine, Dask, N workers**: all the CPUs, for the speed-up.
+
+Rounds alternate loop / in-process / Dask and the median of the rounds is quoted; the rows
+of every variant are checked to be identical. Prints a Markdown table (docs/performance.md).
+
+    .venv/bin/python bench/bench_campaign.py [--scenarios N] [--rounds R] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+SPEC = {
+    "name": "bench", "seed": 5, "scenarios": 0,
+    "parameters": {"robot.J1": {"uniform": [-0.2, 0.2], "relative": True},
+                   "robot.J2": {"uniform": [-0.2, 0.2], "relative": True},
+                   "robot.mp": {"uniform": [0.3, 0.8]}},
+    "moves": {"random": {"distance": [0.05, 0.3],
+                         "margins": {"parallel_sin": 0.2, "serial_sin": 0.1, "jacobian_ratio": 0.1}}},
+    "designs": ["zv/all/mean"],
+    "timing": {"duration": 3.0},
+}
+
+
+def _strip(rows):
+    return [{k: v for k, v in r.items() if k not in ("timing", "item")} for r in rows]
+
+
+def main() -> int:
+    import warnings
+
+    from dask.distributed import LocalCluster
+
+    from bringup_scripts.campaign.engine import Execution, map_items, read_rows
+    from bringup_scripts.campaign.runs import context_of, run_scenarios, scenario_rows
+    from bringup_scripts.campaign.spec import expand, parse_spec
+    from pkm_msgs_py.json_values import finite_or_none
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", type=int, default=300, help="scenarios per variant (default 300)")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating rounds (default 3)")
+    ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    a = ap.parse_args()
+    warnings.filterwarnings("ignore", category=UserWarning, module="distributed")
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    spec = parse_spec({**SPEC, "scenarios": a.scenarios})
+    scenarios = expand(spec)
+    ctx = context_of(spec)
+    cpus = len(os.sched_getaffinity(0))
+    load0 = os.getloadavg()[0]
+    scenario_rows(ctx, scenarios[0])                  # compile / load the kernels here first
+
+    times: dict[str, list[float]] = {"loop": [], "engine, in process": [], "engine, Dask, 1 worker": [],
+                                     f"engine, Dask, {cpus} workers": []}
+    startup: dict[str, float] = {}
+    reference = None
+    with tempfile.TemporaryDirectory() as tmp:
+        clusters = {}
+        for n in (1, cpus):
+            t0 = time.perf_counter()
+            cl = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                              silence_logs=logging.CRITICAL)
+            t1 = time.perf_counter()
+            # warm-up: the workers import the packages and load the kernels once
+            map_items(run_scenarios, scenarios[:2 * n], ctx, Execution(scheduler=cl.scheduler_address,
+                                                                       chunk_size=1))
+            startup[f"{n} worker{'s' if n > 1 else ''}"] = (t1 - t0, time.perf_counter() - t1)
+            clusters[n] = cl
+        try:
+            for k in range(a.rounds):
+                t0 = time.perf_counter()
+                rows = [r for sc in scenarios for r in scenario_rows(ctx, sc)]
+                times["loop"].append(time.perf_counter() - t0)
+                reference = _strip(json.loads(json.dumps(finite_or_none(rows))))
+                variants = (("engine, in process", Execution(workers=1)),
+                            ("engine, Dask, 1 worker", Execution(scheduler=clusters[1].scheduler_address)),
+                            (f"engine, Dask, {cpus} workers",
+                             Execution(scheduler=clusters[cpus].scheduler_address)))
+                for name, ex in variants:
+                    out = Path(tmp) / f"{name.replace(' ', '_').replace(',', '')}_{k}"
+                    t0 = time.perf_counter()
+                    res = map_items(run_scenarios, scenarios, ctx, ex, out_dir=out, fingerprint=f"bench{k}")
+                    total = time.perf_counter() - t0
+                    times[name].append(total)
+                    got = _strip(read_rows(out))
+                    if got != reference:
+                        print(f"rows of {name} differ from the loop's", file=sys.stderr)
+                        return 1
+                    if k == 0:
+                        print(f"  {name}: {res.chunks} chunks of {res.chunk_size}, connect "
+                              f"{res.startup_s:.2f} s", file=sys.stderr)
+        finally:
+            for cl in clusters.values():
+                cl.close()
+    med = {k: statistics.median(v) for k, v in times.items()}
+    runs = 2 * a.scenarios
+    base = med["loop"]
+    print(f"Machine: {cpus} CPU(s), {platform.processor() or platform.machine()}; Python "
+          f"{platform.python_version()}; 1-min load average {load0:.2f} at start, "
+          f"{os.getloadavg()[0]:.2f} at end.")
+    print(f"{a.scenarios} scenarios = {runs} runs (unshaped + mean ZV, 3 s, RK4 1 ms; random moves, J1, J2 "
+          f"± 20 %, mp 0.3-0.8 kg), median of {a.rounds} alternating rounds; rows identical in every "
+          "variant.")
+    print()
+    print("| variant | wall time | per run | overhead per run vs the loop |")
+    print("|---|---:|---:|---:|")
+    for name, t in med.items():
+        extra = ("—" if name == "loop" else
+                 f"{100 * (t / base - 1):+.1f} % ({1e3 * (t - base) / runs:+.2f} ms)")
+        if name.endswith("workers"):
+            extra = f"speed-up {base / t:.2f}x over the loop"
+        print(f"| {name} | {t:.2f} s | {1e3 * t / runs:.2f} ms | {extra} |")
+    print()
+    print("Once per campaign, not per run: " + "; ".join(
+        f"LocalCluster of {k} start {s:.2f} s, first runs (imports, kernel loading) {w:.2f} s"
+        for k, (s, w) in startup.items()))
+    overhead = med["engine, Dask, 1 worker"] / base - 1
+    print(f"\nDask engine overhead per run: {100 * overhead:+.1f} % (target < 10 %)")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"median_s": med, "times_s": times, "startup_s": startup,
+                                            "runs": runs, "overhead": overhead}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
