@@ -63,8 +63,8 @@ DESIGN_KEYS = ("shaper", "modes", "design", "profile")
 TRAJECTORY_NAMES = ("A", "B", "C")
 MAX_SCENARIOS = 10_000_000
 #: Random moves: candidates drawn per batch, batches before a scenario's draw is given up.
-MOVE_BATCH = 32
-MOVE_BATCHES = 300
+MOVE_BATCH = 8
+MOVE_BATCHES = 1200
 #: Keys whose change moves the workspace (a named move is then checked on every drawn robot).
 GEOMETRY_KEYS = ("robot.base1", "robot.base2", "robot.L1", "robot.L2", "robot.working_mode",
                  "limits.min_parallel_sin", "limits.min_serial_sin", "limits.min_jacobian_ratio")
