@@ -352,7 +352,7 @@ def add_engine_args(p: argparse.ArgumentParser, default_workers: int | None = No
     (bringup_scripts.campaign.engine)."""
     default = ("the CPUs this process may use, or $DASK_SCHEDULER_ADDRESS" if default_workers is None
                else f"{default_workers}")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=int, default=None, metavar="N",
                    help=f"processes of the embedded Dask LocalCluster, one thread each; 1 runs in this "
                    f"process without Dask (default {default})")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
