@@ -12,8 +12,11 @@ scenario is the unshaped step and one shaped run, 3 s simulated, RK4 at 1 ms):
   loop, which does the same work in one process;
 * **engine, Dask, N workers**: all the CPUs, for the speed-up.
 
-Rounds alternate loop / in-process / Dask and the median of the rounds is quoted; the rows
-of every variant are checked to be identical. Prints a Markdown table (docs/performance.md).
+Rounds alternate loop / in-process / Dask and the median of the rounds is quoted, as wall
+time and as CPU time (this process, which also holds the LocalCluster's scheduler and
+nannies, plus every worker process: ``time.process_time`` read on each through
+``Client.run``); on a shared machine the CPU time is the robust figure. The rows of every
+variant are checked to be identical. Prints a Markdown table (docs/performance.md).
 
     .venv/bin/python bench/bench_campaign.py [--scenarios N] [--rounds R] [--json FILE]
 """
@@ -50,7 +53,7 @@ def _strip(rows):
 def main() -> int:
     import warnings
 
-    from dask.distributed import LocalCluster
+    from dask.distributed import Client, LocalCluster
 
     from bringup_scripts.campaign.engine import Execution, map_items, read_rows
     from bringup_scripts.campaign.runs import context_of, run_scenarios, scenario_rows
@@ -73,6 +76,7 @@ def main() -> int:
 
     times: dict[str, list[float]] = {"loop": [], "engine, in process": [], "engine, Dask, 1 worker": [],
                                      f"engine, Dask, {cpus} workers": []}
+    cpu: dict[str, list[float]] = {k: [] for k in times}
     startup: dict[str, float] = {}
     reference = None
     with tempfile.TemporaryDirectory() as tmp:
@@ -87,22 +91,30 @@ def main() -> int:
                                                                        chunk_size=1))
             startup[f"{n} worker{'s' if n > 1 else ''}"] = (t1 - t0, time.perf_counter() - t1)
             clusters[n] = cl
+        probes = {n: Client(cl) for n, cl in clusters.items()}
+
+        def cpu_now(n=None):
+            """CPU seconds of this process (+ the workers of cluster n)."""
+            own = time.process_time()
+            return own + (sum(probes[n].run(time.process_time).values()) if n else 0.0)
         try:
             for k in range(a.rounds):
-                t0 = time.perf_counter()
+                c0, t0 = cpu_now(), time.perf_counter()
                 rows = [r for sc in scenarios for r in scenario_rows(ctx, sc)]
                 times["loop"].append(time.perf_counter() - t0)
+                cpu["loop"].append(cpu_now() - c0)
                 reference = _strip(json.loads(json.dumps(finite_or_none(rows))))
                 variants = (("engine, in process", Execution(workers=1)),
                             ("engine, Dask, 1 worker", Execution(scheduler=clusters[1].scheduler_address)),
                             (f"engine, Dask, {cpus} workers",
                              Execution(scheduler=clusters[cpus].scheduler_address)))
-                for name, ex in variants:
+                for (name, ex), n in zip(variants, (None, 1, cpus)):
                     out = Path(tmp) / f"{name.replace(' ', '_').replace(',', '')}_{k}"
-                    t0 = time.perf_counter()
+                    c0, t0 = cpu_now(n), time.perf_counter()
                     res = map_items(run_scenarios, scenarios, ctx, ex, out_dir=out, fingerprint=f"bench{k}")
                     total = time.perf_counter() - t0
                     times[name].append(total)
+                    cpu[name].append(cpu_now(n) - c0)
                     got = _strip(read_rows(out))
                     if got != reference:
                         print(f"rows of {name} differ from the loop's", file=sys.stderr)
@@ -111,9 +123,12 @@ def main() -> int:
                         print(f"  {name}: {res.chunks} chunks of {res.chunk_size}, connect "
                               f"{res.startup_s:.2f} s", file=sys.stderr)
         finally:
+            for c in probes.values():
+                c.close()
             for cl in clusters.values():
                 cl.close()
     med = {k: statistics.median(v) for k, v in times.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
     runs = 2 * a.scenarios
     base = med["loop"]
     print(f"Machine: {cpus} CPU(s), {platform.processor() or platform.machine()}; Python "
@@ -123,23 +138,32 @@ def main() -> int:
           f"± 20 %, mp 0.3-0.8 kg), median of {a.rounds} alternating rounds; rows identical in every "
           "variant.")
     print()
-    print("| variant | wall time | per run | overhead per run vs the loop |")
-    print("|---|---:|---:|---:|")
+    cbase = med_cpu["loop"]
+    print("| variant | wall time | wall per run | wall vs the loop | CPU time (all processes) | CPU per run "
+          "| CPU overhead per run vs the loop |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for name, t in med.items():
-        extra = ("—" if name == "loop" else
-                 f"{100 * (t / base - 1):+.1f} % ({1e3 * (t - base) / runs:+.2f} ms)")
+        c = med_cpu[name]
+        wall = "—" if name == "loop" else f"{100 * (t / base - 1):+.1f} %"
         if name.endswith("workers"):
-            extra = f"speed-up {base / t:.2f}x over the loop"
-        print(f"| {name} | {t:.2f} s | {1e3 * t / runs:.2f} ms | {extra} |")
+            wall = f"speed-up {base / t:.2f}x"
+        extra = ("—" if name == "loop" else
+                 f"{100 * (c / cbase - 1):+.1f} % ({1e3 * (c - cbase) / runs:+.2f} ms)")
+        print(f"| {name} | {t:.2f} s | {1e3 * t / runs:.2f} ms | {wall} | {c:.2f} s "
+              f"| {1e3 * c / runs:.2f} ms | {extra} |")
     print()
     print("Once per campaign, not per run: " + "; ".join(
         f"LocalCluster of {k} start {s:.2f} s, first runs (imports, kernel loading) {w:.2f} s"
         for k, (s, w) in startup.items()))
-    overhead = med["engine, Dask, 1 worker"] / base - 1
-    print(f"\nDask engine overhead per run: {100 * overhead:+.1f} % (target < 10 %)")
+    overhead = med_cpu["engine, Dask, 1 worker"] / cbase - 1
+    overhead_n = med_cpu[f"engine, Dask, {cpus} workers"] / cbase - 1
+    print(f"\nDask engine overhead per run (CPU time, all processes): {100 * overhead:+.1f} % on 1 worker, "
+          f"{100 * overhead_n:+.1f} % on {cpus} (target < 10 %); wall time on 1 worker "
+          f"{100 * (med['engine, Dask, 1 worker'] / base - 1):+.1f} %")
     if a.json:
-        Path(a.json).write_text(json.dumps({"median_s": med, "times_s": times, "startup_s": startup,
-                                            "runs": runs, "overhead": overhead}, indent=1))
+        Path(a.json).write_text(json.dumps({"median_s": med, "times_s": times, "cpu_s": cpu,
+                                            "startup_s": startup, "runs": runs, "overhead": overhead},
+                                           indent=1))
     return 0
 
 
