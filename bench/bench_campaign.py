@@ -53,9 +53,9 @@ def _strip(rows):
 def main() -> int:
     import warnings
 
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
-    from bringup_scripts.campaign.engine import Execution, map_items, read_rows
+    from bringup_scripts.campaign.engine import Execution, local_cluster, map_items, read_rows
     from bringup_scripts.campaign.runs import context_of, run_scenarios, scenario_rows
     from bringup_scripts.campaign.spec import expand, parse_spec
     from pkm_msgs_py.json_values import finite_or_none
@@ -83,8 +83,7 @@ def main() -> int:
         clusters = {}
         for n in (1, cpus):
             t0 = time.perf_counter()
-            cl = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                              silence_logs=logging.CRITICAL)
+            cl = local_cluster(n)               # the engine's own LocalCluster settings
             t1 = time.perf_counter()
             # warm-up: the workers import the packages and load the kernels once
             map_items(run_scenarios, scenarios[:2 * n], ctx, Execution(scheduler=cl.scheduler_address,

@@ -39,7 +39,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["EngineError", "Execution", "CampaignResult", "item_rng", "map_items", "read_rows",
-           "read_manifest", "fingerprint_of", "chunk_size_for", "SCHEDULER_ENV", "MANIFEST", "CHUNKS"]
+           "local_cluster", "read_manifest", "fingerprint_of", "chunk_size_for", "SCHEDULER_ENV", "MANIFEST",
+           "CHUNKS"]
 
 #: The environment variable naming an existing scheduler (Dask's own configuration name).
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
@@ -268,10 +269,26 @@ def _prepare_dir(out_dir: Path, fingerprint: str, n_items: int, description: Any
 
 
 # ----------------------------------------------------------------------------- Dask
+#: Dask settings of the embedded cluster's workers: no statistical profiler (it samples every
+#: worker's stack every 10 ms, CPU a campaign of short runs does not want to spend).
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
+
+def local_cluster(workers: int):
+    """The embedded ``dask.distributed.LocalCluster``: ``workers`` processes, one thread each, no
+    dashboard, quiet logs, WORKER_CONFIG."""
+    import dask
+    from dask.distributed import LocalCluster
+
+    with dask.config.set(WORKER_CONFIG):
+        return LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                            dashboard_address=None, silence_logs=logging.CRITICAL)
+
+
 @contextlib.contextmanager
 def _dask_client(execution: Execution) -> Iterator[Any]:
     """A distributed.Client: connected to the scheduler, or to a LocalCluster made here."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     if execution.scheduler:
         try:
@@ -283,8 +300,7 @@ def _dask_client(execution: Execution) -> Iterator[Any]:
         finally:
             client.close()
         return
-    cluster = LocalCluster(n_workers=int(execution.workers), threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.CRITICAL)
+    cluster = local_cluster(int(execution.workers))
     try:
         client = Client(cluster)
         try:
