@@ -15,8 +15,11 @@ scenario is the unshaped step and one shaped run, 3 s simulated, RK4 at 1 ms):
 Rounds alternate loop / in-process / Dask and the median of the rounds is quoted, as wall
 time and as CPU time (this process, which also holds the LocalCluster's scheduler and
 nannies, plus every worker process: ``time.process_time`` read on each through
-``Client.run``); on a shared machine the CPU time is the robust figure. The rows of every
-variant are checked to be identical. Prints a Markdown table (docs/performance.md).
+``Client.run``). The engine's overhead is that CPU time less the CPU time of the task's own
+thread inside the chunks (``time.thread_time`` around each chunk's task), per run and as a
+fraction of the task's: on a shared machine, where wall times swing by tens of per cent
+from one round to the next, this is the robust figure. The rows of every variant are
+checked to be identical. Prints a Markdown table (docs/performance.md).
 
     .venv/bin/python bench/bench_campaign.py [--scenarios N] [--rounds R] [--json FILE]
 """
@@ -77,6 +80,7 @@ def main() -> int:
     times: dict[str, list[float]] = {"loop": [], "engine, in process": [], "engine, Dask, 1 worker": [],
                                      f"engine, Dask, {cpus} workers": []}
     cpu: dict[str, list[float]] = {k: [] for k in times}
+    task_cpu: dict[str, list[float]] = {k: [] for k in times}
     startup: dict[str, float] = {}
     reference = None
     with tempfile.TemporaryDirectory() as tmp:
@@ -98,9 +102,10 @@ def main() -> int:
             return own + (sum(probes[n].run(time.process_time).values()) if n else 0.0)
         try:
             for k in range(a.rounds):
-                c0, t0 = cpu_now(), time.perf_counter()
+                c0, t0, th0 = cpu_now(), time.perf_counter(), time.thread_time()
                 rows = [r for sc in scenarios for r in scenario_rows(ctx, sc)]
                 times["loop"].append(time.perf_counter() - t0)
+                task_cpu["loop"].append(time.thread_time() - th0)
                 cpu["loop"].append(cpu_now() - c0)
                 reference = _strip(json.loads(json.dumps(finite_or_none(rows))))
                 variants = (("engine, in process", Execution(workers=1)),
@@ -114,6 +119,7 @@ def main() -> int:
                     total = time.perf_counter() - t0
                     times[name].append(total)
                     cpu[name].append(cpu_now(n) - c0)
+                    task_cpu[name].append(res.task_cpu_s)
                     got = _strip(read_rows(out))
                     if got != reference:
                         print(f"rows of {name} differ from the loop's", file=sys.stderr)
@@ -128,6 +134,9 @@ def main() -> int:
                 cl.close()
     med = {k: statistics.median(v) for k, v in times.items()}
     med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
+    # the engine's own CPU per round: all processes less the task's thread
+    extra = {k: statistics.median([c - t for c, t in zip(cpu[k], task_cpu[k])]) for k in cpu}
+    frac = {k: statistics.median([(c - t) / t for c, t in zip(cpu[k], task_cpu[k])]) for k in cpu}
     runs = 2 * a.scenarios
     base = med["loop"]
     print(f"Machine: {cpus} CPU(s), {platform.processor() or platform.machine()}; Python "
@@ -139,29 +148,29 @@ def main() -> int:
     print()
     cbase = med_cpu["loop"]
     print("| variant | wall time | wall per run | wall vs the loop | CPU time (all processes) | CPU per run "
-          "| CPU overhead per run vs the loop |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+          "| CPU outside the task, per run | as % of the task's CPU |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for name, t in med.items():
         c = med_cpu[name]
         wall = "—" if name == "loop" else f"{100 * (t / base - 1):+.1f} %"
         if name.endswith("workers"):
             wall = f"speed-up {base / t:.2f}x"
-        extra = ("—" if name == "loop" else
-                 f"{100 * (c / cbase - 1):+.1f} % ({1e3 * (c - cbase) / runs:+.2f} ms)")
         print(f"| {name} | {t:.2f} s | {1e3 * t / runs:.2f} ms | {wall} | {c:.2f} s "
-              f"| {1e3 * c / runs:.2f} ms | {extra} |")
+              f"| {1e3 * c / runs:.2f} ms | {1e3 * extra[name] / runs:.3f} ms | {100 * frac[name]:.1f} % |")
     print()
     print("Once per campaign, not per run: " + "; ".join(
         f"LocalCluster of {k} start {s:.2f} s, first runs (imports, kernel loading) {w:.2f} s"
         for k, (s, w) in startup.items()))
-    overhead = med_cpu["engine, Dask, 1 worker"] / cbase - 1
-    overhead_n = med_cpu[f"engine, Dask, {cpus} workers"] / cbase - 1
-    print(f"\nDask engine overhead per run (CPU time, all processes): {100 * overhead:+.1f} % on 1 worker, "
-          f"{100 * overhead_n:+.1f} % on {cpus} (target < 10 %); wall time on 1 worker "
-          f"{100 * (med['engine, Dask, 1 worker'] / base - 1):+.1f} %")
+    overhead = frac["engine, Dask, 1 worker"]
+    overhead_n = frac[f"engine, Dask, {cpus} workers"]
+    print(f"\nDask engine overhead per run (CPU of all processes outside the task, against the task's): "
+          f"{100 * overhead:.1f} % on 1 worker, {100 * overhead_n:.1f} % on {cpus} (target < 10 %; the "
+          f"plain loop's own: {100 * frac['loop']:.1f} %); CPU time against the loop's "
+          f"{100 * (med_cpu['engine, Dask, 1 worker'] / cbase - 1):+.1f} % on 1 worker")
     if a.json:
         Path(a.json).write_text(json.dumps({"median_s": med, "times_s": times, "cpu_s": cpu,
-                                            "startup_s": startup, "runs": runs, "overhead": overhead},
+                                            "task_cpu_s": task_cpu, "startup_s": startup, "runs": runs,
+                                            "overhead": overhead},
                                            indent=1))
     return 0
 

@@ -120,6 +120,7 @@ class CampaignResult:
     chunk_size: int
     chunks: int
     worker_s: float = 0.0         # sum over chunks of the time the task ran on its worker
+    task_cpu_s: float = 0.0       # sum over chunks of the CPU time of the task's own thread
     manifest: dict = field(default_factory=dict)
 
 
@@ -157,12 +158,13 @@ def fingerprint_of(doc: Any) -> str:
 # ----------------------------------------------------------------------------- the task wrapper
 def _run_chunk(indices: Sequence[int], items: Sequence, task: Callable, context: Any) -> dict:
     """Run ``task`` on one chunk (in a worker or in this process); results keyed by index."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     results = task(context, list(items))
     if len(results) != len(indices):
         raise RuntimeError(f"task {getattr(task, '__name__', task)!r} returned {len(results)} results "
                            f"for {len(indices)} items")
-    return {"indices": list(indices), "results": list(results), "worker_s": time.perf_counter() - t0}
+    return {"indices": list(indices), "results": list(results), "worker_s": time.perf_counter() - t0,
+            "task_cpu_s": time.thread_time() - c0}
 
 
 def _chunks(indices: Sequence[int], size: int) -> list[list[int]]:
@@ -374,7 +376,7 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
         if progress:
             progress(n_done, n)
 
-    worker_s = 0.0
+    worker_s = task_cpu = 0.0
     t_start = time.perf_counter()
     if not pending:
         startup, t0, size, chunks = 0.0, time.perf_counter(), execution.chunk_size or 1, []
@@ -385,6 +387,7 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
         for idx in chunks:
             part = _run_chunk(idx, [items[i] for i in idx], task, context)
             worker_s += part["worker_s"]
+            task_cpu += part["task_cpu_s"]
             collect(part)
     else:
         with _dask_client(execution) as client:
@@ -400,6 +403,7 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
                 for fut in as_completed(futures):
                     part = fut.result()
                     worker_s += part["worker_s"]
+                    task_cpu += part["task_cpu_s"]
                     collect(part)
                     fut.release()
             except BaseException:
@@ -419,4 +423,4 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
         results = rows
     return CampaignResult(results=results, items=n, computed=len(pending), skipped=n - len(pending),
                           wall_s=wall, startup_s=startup, execution=execution.describe(), chunk_size=size,
-                          chunks=len(chunks), worker_s=worker_s, manifest=manifest)
+                          chunks=len(chunks), worker_s=worker_s, task_cpu_s=task_cpu, manifest=manifest)
