@@ -271,9 +271,14 @@ def _prepare_dir(out_dir: Path, fingerprint: str, n_items: int, description: Any
 
 
 # ----------------------------------------------------------------------------- Dask
-#: Dask settings of the embedded cluster's workers: no statistical profiler (it samples every
-#: worker's stack every 10 ms, CPU a campaign of short runs does not want to spend).
-WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+#: Dask settings of the embedded cluster (scheduler, nannies and workers): no statistical
+#: profiler (it samples each worker's stack every 10 ms), and the event-loop tick, memory and
+#: system monitors at 1-2 s instead of 20-500 ms. Measured idle: 0.061 CPU-s per s of a
+#: one-worker cluster with Dask's defaults, 0.010 with these (bench/bench_campaign.py).
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False,
+                 "distributed.admin.tick.interval": "1s",
+                 "distributed.worker.memory.monitor-interval": "1s",
+                 "distributed.admin.system-monitor.interval": "2s"}
 
 
 def local_cluster(workers: int):
