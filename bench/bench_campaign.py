@@ -66,6 +66,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", type=int, default=300, help="scenarios per variant (default 300)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating rounds (default 3)")
+    ap.add_argument("--chunk-size", type=int, default=None, help="scenarios per chunk (default the engine's)")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     a = ap.parse_args()
     warnings.filterwarnings("ignore", category=UserWarning, module="distributed")
@@ -108,10 +109,12 @@ def main() -> int:
                 task_cpu["loop"].append(time.thread_time() - th0)
                 cpu["loop"].append(cpu_now() - c0)
                 reference = _strip(json.loads(json.dumps(finite_or_none(rows))))
-                variants = (("engine, in process", Execution(workers=1)),
-                            ("engine, Dask, 1 worker", Execution(scheduler=clusters[1].scheduler_address)),
+                ch = a.chunk_size
+                variants = (("engine, in process", Execution(workers=1, chunk_size=ch)),
+                            ("engine, Dask, 1 worker", Execution(scheduler=clusters[1].scheduler_address,
+                                                                 chunk_size=ch)),
                             (f"engine, Dask, {cpus} workers",
-                             Execution(scheduler=clusters[cpus].scheduler_address)))
+                             Execution(scheduler=clusters[cpus].scheduler_address, chunk_size=ch)))
                 for (name, ex), n in zip(variants, (None, 1, cpus)):
                     out = Path(tmp) / f"{name.replace(' ', '_').replace(',', '')}_{k}"
                     c0, t0 = cpu_now(n), time.perf_counter()
