@@ -48,8 +48,9 @@ MANIFEST = "campaign.json"
 CHUNKS = "chunks"
 #: Version of the directory layout (manifest and chunk files).
 FORMAT = 1
-#: Chunks per worker the default chunk size aims at (a finished chunk is what a restart keeps).
-CHUNKS_PER_WORKER = 25
+#: Chunks per worker the default chunk size aims at (a finished chunk is what a restart keeps;
+#: each costs ~20 ms of CPU in Dask, bench/bench_campaign.py).
+CHUNKS_PER_WORKER = 10
 MAX_CHUNK = 100
 #: Seconds to wait for an existing scheduler to answer.
 CONNECT_TIMEOUT_S = 20.0

@@ -359,7 +359,7 @@ def add_engine_args(p: argparse.ArgumentParser, default_workers: int | None = No
                    help="run on an existing Dask scheduler instead (also $DASK_SCHEDULER_ADDRESS when "
                    "--workers is not given)")
     p.add_argument("--chunk-size", type=int, default=None, metavar="K",
-                   help="scenarios per chunk (default: about 25 chunks per worker, at most 100; results "
+                   help="scenarios per chunk (default: about 10 chunks per worker, at most 100; results "
                    "do not depend on it)")
     p.set_defaults(default_workers=default_workers)
 
