@@ -75,8 +75,10 @@ def _overrides(args) -> dict:
 
 def _params_file(args) -> Path:
     from pkm_msgs_py.robot import preset_path
+    from pkm_plant.sensor import load_sensor_settings
     load_robot(args)                          # a bad file fails here, naming the key
     path = Path(args.params) if args.params else preset_path(args.preset)
+    load_sensor_settings(path)                # and its plant's sensor section
     unknown = unknown_parameters(path)
     if unknown:
         raise ValueError(f"{path}: {unknown[0]}: not a parameter of any node (unknown: {', '.join(unknown)})")
@@ -97,7 +99,7 @@ def known_parameters(robot=None) -> set[str]:
 
 def unknown_parameters(params_file) -> list[str]:
     """Keys of a params file that no node of the graph declares (what the nodes would refuse),
-    in the sections the graph reads (robot, control, limits, graph, plant, controller, shaper)."""
+    in the sections the graph reads (robot, control, limits, graph, plant, sensor, controller, shaper)."""
     from pkm_msgs_py.topics import SHARED_SECTIONS
     doc = yaml.safe_load(Path(params_file).read_text()) or {}
     keys: set[str] = set()
@@ -111,7 +113,7 @@ def unknown_parameters(params_file) -> list[str]:
             else:
                 keys.add(prefix)
         walk("", params)
-    ours = SHARED_SECTIONS + ("plant", "controller", "shaper")
+    ours = SHARED_SECTIONS + ("plant", "sensor", "controller", "shaper")
     known = known_parameters()
     return sorted(k for k in keys if k.split(".", 1)[0] in ours and k not in known)
 
@@ -232,8 +234,10 @@ def cmd_up(args) -> int:
                   file=sys.stderr)
             return 2
         from pkm_msgs_py.robot import load_params_file
+        from pkm_plant.sensor import load_sensor_settings
         try:
             load_params_file(args.plant_params)
+            load_sensor_settings(args.plant_params)
         except (OSError, ValueError) as exc:
             print(f"pkm up: --plant-params {args.plant_params}: {exc}", file=sys.stderr)
             return 2
