@@ -89,7 +89,7 @@ def known_parameters(robot=None) -> set[str]:
     from pkm_msgs_py import convert as cv
     from pkm_msgs_py.robot import load_preset
     from pkm_plant.plant_params import parameters as plant_parameters
-    from pkm_shaper.shaper_node import parameters as shaper_parameters
+    from pkm_shaper.shaper_params import parameters as shaper_parameters
     robot = robot or load_preset("paper")
     specs = (*cv.ROBOT_PARAMS, *PARAMETERS, *plant_parameters(robot), *shaper_parameters(robot))
     return {s.name for s in specs} | {"use_sim_time"}

@@ -22,11 +22,12 @@ import numpy as np
 
 from pkm_plant import integrators as itg
 
-__all__ = ["Health", "SAFE_STOPS", "modes_of", "safe_stop_control"]
+__all__ = ["Health", "SAFE_STOPS", "OK", "INFO", "WARN", "ERROR", "modes_of", "safe_stop_control"]
 
 SAFE_STOPS = ("brake", "zero", "hold")
 REST_SPEED = 0.05    # rad/s on every joint: at rest
-OK, WARN, ERROR = 0, 1, 2
+OK, WARN, ERROR = 0, 1, 2   # the levels of DiagnosticStatus
+INFO = OK                   # a log line's severity, beside WARN and ERROR
 
 
 def modes_of(q) -> tuple[int, int, int]:

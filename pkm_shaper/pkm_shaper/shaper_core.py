@@ -134,6 +134,7 @@ class ShaperCore:
         self.settle: dict = {}           # gid -> time E entered (and stayed in) its band
         self.lengths: dict = {}          # gid -> distance of E to the goal when the move started
         self.fault_reason = "assembly_mode"
+        self._seen: deque = deque(maxlen=4096)      # keys of the goals taken (both subscriptions)
 
     # ------------------------------------------------------------------ settings
     def check(self, changes: dict) -> tuple:
@@ -176,6 +177,14 @@ class ShaperCore:
         self.designs.clear()
 
     # ------------------------------------------------------------------ goals
+    def duplicate(self, key) -> bool:
+        """True when a goal with this key (stamp, frame, point) came already: a goal published
+        to both goal subscriptions (transient-local and volatile) counts once."""
+        if key in self._seen:
+            return True
+        self._seen.append(key)
+        return False
+
     def goal(self, point, stamp_ns: int) -> GoalEvent:
         """Check a goal (point: two floats, or a MessageError's reason already raised by the
         caller); accepted goals are applied at the next state."""
@@ -308,6 +317,10 @@ class ShaperCore:
                            fallback=fell_back, reason_design=report["reason"])
 
     # ------------------------------------------------------------------ status
+    def level(self) -> tuple[int, str]:
+        """(level, text) of shaper/status: ERROR with the fault, else OK with the settings."""
+        return (2, f"fault: {self.fault}") if self.fault else (0, describe(self.config))
+
     def status(self) -> dict:
         last = self.ref.history[-1] if self.ref is not None and self.ref.history else None
         mv = last["moves"][-1] if last else {}

@@ -9,7 +9,6 @@ k is answered with the reference for t_k = k h, stamped like it. The model-based
 
 import sys
 import time
-from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -21,39 +20,11 @@ from sensor_msgs.msg import JointState
 
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import topics as tp
-from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS, GoalRejected
+from pkm_shaper.planning import GoalRejected
 from pkm_shaper.shaper_core import SETTINGS, ShaperCore, describe
+from pkm_shaper.shaper_params import parameters
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
-
-
-def parameters(robot):
-    P, reach = cv.ParamSpec, robot.L1 + robot.L2
-    b = robot.bases
-    box = [float(b[:, 0].min() - reach), float(b[:, 1].min() - reach),
-           float(b[:, 0].max() + reach), float(b[:, 1].max() + reach)]
-    return (P("graph.control_rate", 1000.0, "control rate of the graph (Hz)", (1.0, 1e4)),
-            P("plant.mode", "lockstep", "stepping of the graph: the design's wall-clock budget "
-              "applies in realtime", choices=("lockstep", "realtime")),
-            P("shaper.family", "zv", "shaper family", read_only=False, choices=FAMILIES),
-            P("shaper.modes", "all", "modes to cancel", read_only=False, choices=MODE_SETS),
-            P("shaper.design", "refined", "where the poles come from (refined: the mean design "
-              "adjusted on the model from the measured state)", read_only=False, choices=DESIGNS),
-            P("shaper.design_max_evaluations", 60, "refined design: predictions per goal at most "
-              "(deterministic)", (1, 10000), read_only=False),
-            P("shaper.design_budget_ms", 40.0, "refined design: time from the goal to its first "
-              "impulse (ms of the graph's time); in realtime also its wall-clock limit",
-              (1.0, 2000.0), read_only=False),
-            P("shaper.profile", "step", "unshaped reference: step, multistep:N or ramp:T", read_only=False),
-            P("shaper.v_tol", 0.05, "tolerable residual vibration of EI and SI", (1e-4, 0.5),
-              read_only=False),
-            P("shaper.max_goal_rate", 10.0, "goals accepted per second; more are a flood", (0.1, 1000.0)),
-            P("shaper.goal_tolerance", 5e-4, "done: E within max(this, 2 % of the move) of the goal (m)",
-              (1e-6, 1.0)),
-            P("shaper.settle_time", 0.2, "done: E in the goal band for this long (s)", (0.0, 60.0)),
-            P("shaper.move_timeout", 10.0, "failed: E not settled this long after the command ended (s)",
-              (0.1, 3600.0)),
-            P("shaper.goal_bounds", box, "goals outside [xmin, ymin, xmax, ymax] are out of range (m)"))
 
 
 class ShaperNode(Node):
@@ -75,11 +46,10 @@ class ShaperNode(Node):
         self.pub_status = self.create_publisher(DiagnosticStatus, tp.SHAPER_STATUS, tp.LATCHED_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, tp.EVENTS_QOS)
         self.create_subscription(JointState, tp.JOINT_STATES, self.on_state, tp.STREAM_QOS)
-        # goals: transient-local (a goal published once reaches a shaper that matched late,
-        # tp.GOAL_QOS) and volatile (RViz's Publish Point, Foxglove); a goal both deliver counts once
-        self.create_subscription(PointStamped, tp.GOAL, self.on_goal, tp.GOAL_QOS)
-        self.create_subscription(PointStamped, tp.GOAL, self.on_goal, tp.EVENTS_QOS)
-        self.seen = deque(maxlen=4096)
+        # goals: transient-local (a goal published once reaches a shaper that matched late) and
+        # volatile (RViz, Foxglove, default QoS), keep all; a goal both deliver counts once
+        for qos in tp.GOAL_READER_QOS:
+            self.create_subscription(PointStamped, tp.GOAL, self.on_goal, qos)
         self.add_on_set_parameters_callback(self.check_settings)
         self.add_post_set_parameters_callback(self.apply_settings)
         self.create_timer(1.0, self.publish_diagnostics, clock=STEADY)
@@ -105,10 +75,8 @@ class ShaperNode(Node):
 
     def on_goal(self, msg):
         stamp = cv.stamp_ns(msg.header.stamp)
-        key = (stamp, msg.header.frame_id, msg.point.x, msg.point.y, msg.point.z)
-        if key in self.seen:                  # the same goal on the other subscription
+        if self.core.duplicate((stamp, msg.header.frame_id, msg.point.x, msg.point.y, msg.point.z)):
             return
-        self.seen.append(key)
         try:
             ev = self.core.goal(cv.goal_from_msg(msg), stamp)
         except cv.MessageError as exc:
@@ -154,10 +122,8 @@ class ShaperNode(Node):
             state=ev.state, id=ev.gid, goal=ev.point, goal_stamp_ns=ev.stamp_ns, **ev.values)))
 
     def status(self):
-        fault = self.core.fault
-        return cv.status_msg(self.get_fully_qualified_name(), cv.ERROR if fault else cv.OK,
-                             f"fault: {fault}" if fault else describe(self.core.config), self.core.status(),
-                             "pkm_shaper")
+        name = self.get_fully_qualified_name()
+        return cv.status_msg(name, *self.core.level(), self.core.status(), "pkm_shaper")
 
     def publish_status(self):
         self.pub_status.publish(self.status())
