@@ -35,7 +35,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 __all__ = ["JOINT_NAMES", "ACTUATED_JOINTS", "WORLD_FRAME", "DEFAULT_NAMESPACE", "GOAL",
            "JOINT_STATES", "END_EFFECTOR", "CONSTRAINT_FORCES", "REFERENCE", "EFFORT_COMMAND",
            "SINGULARITY", "PLANT_STATUS", "SHAPER_STATUS", "GOAL_STATUS", "CLOCK", "DIAGNOSTICS",
-           "RECORDER_ACK", "STREAM_QOS", "EVENTS_QOS", "GOAL_QOS", "LATCHED_QOS", "CLOCK_QOS", "ACK_QOS",
+           "RECORDER_ACK", "STREAM_QOS", "EVENTS_QOS", "GOAL_QOS", "GOAL_READER_QOS", "LATCHED_QOS",
+           "CLOCK_QOS", "ACK_QOS",
            "TOPICS", "EXECUTORS", "ack_value", "parse_ack", "set_realtime_priority",
            "make_executor", "executor_from_args", "stop_on_signals", "spin", "run_node"]
 
@@ -78,6 +79,15 @@ EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# The shaper's two goal readers: transient local (GOAL_QOS writers) and volatile (RViz,
+# Foxglove, rclpy's default QoS), keep all. On one host a writer delivers into the reader's
+# history at publish time, so a flood is lost there when the history is shorter than the burst
+# (2000 goals from a default-QoS publisher: ~900 lost with keep last 1000, none with keep all).
+# Fast DDS bounds a reader's history at 5000 samples: beyond that a burst is lost in DDS,
+# unseen by the shaper (docs/faults.md, goal flood).
+GOAL_READER_QOS = tuple(QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=d) for d in (DurabilityPolicy.TRANSIENT_LOCAL,
+                                                           DurabilityPolicy.VOLATILE))
 # Status a late joiner (``pkm goal``, a dashboard) must see at once: the last one is kept.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
