@@ -61,6 +61,7 @@ from .msgdefs import BagError, check_cdr_layout, exact_cdr, full_definition, typ
 
 __all__ = [
     "BagError",
+    "BagWriteError",
     "BagWriter",
     "DEFAULT_QOS",
     "METADATA_VERSION",
@@ -267,8 +268,10 @@ def _replace_file(path: Path, text: str, *, fsync: bool) -> None:
         raise
 
 
-def _write_metadata(directory: Path, information: Mapping[str, Any], *, fsync: bool = False) -> None:
-    """Atomically (re)write ``<directory>/metadata.yaml``."""
+def _write_metadata(directory: Path, information: Mapping[str, Any], *, fsync: bool = False,
+                    raw: bool = False) -> None:
+    """Atomically (re)write ``<directory>/metadata.yaml``; ``raw``: a failed write raises its
+    OSError as it is (the writer's checkpoint ends the recording on it), else a BagError."""
     try:
         _replace_file(
             directory / "metadata.yaml",
@@ -276,7 +279,47 @@ def _write_metadata(directory: Path, information: Mapping[str, Any], *, fsync: b
             fsync=fsync,
         )
     except OSError as exc:
+        if raw:
+            raise
         raise BagError(f"{directory / 'metadata.yaml'}: cannot write metadata: {exc.strerror}") from None
+
+
+class BagWriteError(BagError):
+    """The file could not be written (a full disk: ENOSPC, an I/O error): the recording was
+    ended at its last checkpoint, a valid file (see :meth:`BagWriter.fail`)."""
+
+
+#: Data End (opcode 0x0F, data section CRC 0 = not computed), Footer (opcode 0x02: no
+#: summary) and the closing magic: what ends an MCAP file without a summary section.
+_END_WITHOUT_SUMMARY = (bytes([0x0F]) + (4).to_bytes(8, "little") + bytes(4)
+                        + bytes([0x02]) + (20).to_bytes(8, "little") + bytes(20) + b"\x89MCAP0\r\n")
+
+
+class _Sink:
+    """The MCAP file, unbuffered: mcap's Writer hands it whole records (a chunk at a time),
+    and every write either completes or raises OSError, with no buffer left behind it, so a
+    failed file can be cut back to its last checkpoint."""
+
+    def __init__(self, raw) -> None:
+        self.raw = raw
+
+    def write(self, data) -> int:
+        view, done = memoryview(data), 0
+        while done < len(view):
+            done += self.raw.write(view[done:])
+        return done
+
+    def tell(self) -> int:
+        return self.raw.tell()
+
+    def flush(self) -> None:
+        pass
+
+    def fileno(self) -> int:
+        return self.raw.fileno()
+
+    def close(self) -> None:
+        self.raw.close()
 
 
 class _Topic:
@@ -324,6 +367,13 @@ class BagWriter:
         Messages between checkpoints, whichever comes first.
     custom_data : mapping of str to str, optional
         Stored as ``custom_data`` in metadata.yaml.
+    open_file : callable, optional
+        ``open_file(path)`` returns the raw binary file the MCAP is written to (default an
+        unbuffered new file); tests inject one that fails after N bytes.
+
+    A write that fails (a full disk) ends the recording at once at its last checkpoint
+    (:meth:`fail`): :class:`BagWriteError` says so; the file then holds every message of
+    that checkpoint, metadata.yaml their exact counts.
 
     Raises
     ------
@@ -347,6 +397,7 @@ class BagWriter:
         checkpoint_period_s: float = 1.0,
         checkpoint_messages: int = 5000,
         custom_data: Mapping[str, str] | None = None,
+        open_file: Callable[[Path], Any] | None = None,
     ) -> None:
         if compression not in _COMPRESSION:
             raise BagError(f"unknown compression {compression!r}; expected one of None, 'zstd', 'lz4'")
@@ -371,17 +422,20 @@ class BagWriter:
         self._end_ns: int | None = None
         self._since_checkpoint = 0
         self._last_checkpoint = time.monotonic()
+        self._good: tuple[int, dict] = (0, {})    # file offset and counts of the last checkpoint
+        self.failure: str | None = None
 
         self._create_directory()
         try:
-            self._stream = open(self._directory / self._mcap_name, "xb")
+            path = self._directory / self._mcap_name
+            self._stream = _Sink(open_file(path) if open_file else open(path, "xb", buffering=0))
         except OSError as exc:
             raise BagError(f"{self._directory / self._mcap_name}: cannot create: {exc.strerror}") from None
         try:
             self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
             self._mcap.start(profile="ros2", library=_LIBRARY)
-            self._stream.flush()
             self._write_metadata()
+            self._good = (self._stream.tell(), {})
         except Exception as exc:
             self._stream.close()
             raise BagError(f"{self._directory / self._mcap_name}: cannot start recording: {exc}") from None
@@ -417,7 +471,9 @@ class BagWriter:
 
     @property
     def message_counts(self) -> dict[str, int]:
-        """Messages written so far, per topic name."""
+        """Messages written so far, per topic name (after a failed write: those the file kept)."""
+        if self.failure is not None:
+            return {name: self._good[1].get(name, 0) for name in self._topics}
         return {name: topic.count for name, topic in self._topics.items()}
 
     # ------------------------------------------------------------ critical section
@@ -535,9 +591,12 @@ class BagWriter:
         data = _serialize(entry, message)
         with self._critical():
             self._check_open()
-            self._mcap.add_message(
-                entry.channel_id, log_time, data, publish_time, sequence=entry.count & 0xFFFFFFFF
-            )
+            try:
+                self._mcap.add_message(
+                    entry.channel_id, log_time, data, publish_time, sequence=entry.count & 0xFFFFFFFF
+                )
+            except OSError as exc:
+                self.fail(exc)
             entry.count += 1
             self._start_ns = log_time if self._start_ns is None else min(self._start_ns, log_time)
             self._end_ns = log_time if self._end_ns is None else max(self._end_ns, log_time)
@@ -568,7 +627,10 @@ class BagWriter:
                 except BagError as exc:
                     errors.append((topic, exc))
                     continue
-                add(entry.channel_id, log_time, data, publish_time, sequence=entry.count & 0xFFFFFFFF)
+                try:
+                    add(entry.channel_id, log_time, data, publish_time, sequence=entry.count & 0xFFFFFFFF)
+                except OSError as exc:
+                    self.fail(exc)
                 entry.count += 1
                 if self._start_ns is None or log_time < self._start_ns:
                     self._start_ns = log_time
@@ -598,12 +660,34 @@ class BagWriter:
         flush = getattr(self._mcap, "flush", None) or getattr(self._mcap, "_Writer__finalize_chunk")
         try:
             flush()
-            self._stream.flush()
+            _write_metadata(self._directory, self._information(), raw=True)
         except OSError as exc:
-            raise BagError(f"{self.mcap_path}: write failed: {exc.strerror}") from None
-        self._write_metadata()
+            self.fail(exc)
+        self._good = (self._stream.tell(), self.message_counts)
         self._since_checkpoint = 0
         self._last_checkpoint = time.monotonic()
+
+    def fail(self, exc: OSError) -> None:
+        """End the recording after a failed write, at once: the file is cut back to the last
+        checkpoint (whose metadata.yaml holds its exact counts) and closed with a data end and
+        a footer (no summary: readers scan it; ``pkm recover`` indexes it); nothing more is
+        written. Raises :class:`BagWriteError` with one line saying what is kept."""
+        self._finished = True
+        offset, counts = self._good
+        kept, closed = sum(counts.values()), True
+        try:
+            os.ftruncate(self._stream.fileno(), offset)
+            os.pwrite(self._stream.fileno(), _END_WITHOUT_SUMMARY, offset)
+        except OSError:
+            closed = False
+        finally:
+            with contextlib.suppress(OSError):
+                self._stream.close()
+        why = exc.strerror or str(exc)
+        self.failure = (f"{self.mcap_path}: write failed ({why}); recording stopped, the file keeps the "
+                        f"{kept} messages of its last checkpoint"
+                        + ("" if closed else " (not closed: run pkm recover)"))
+        raise BagWriteError(self.failure) from None
 
     def set_custom_data(self, key: str, value: str) -> None:
         """Set one ``custom_data`` entry (a string); written with the next metadata.yaml
@@ -644,10 +728,9 @@ class BagWriter:
                 information = self._information()
                 self._mcap.add_metadata("rosbag2", {"serialized_metadata": _dump_yaml(information)})
                 self._mcap.finish()
-                self._stream.flush()
                 os.fsync(self._stream.fileno())
             except OSError as exc:
-                raise BagError(f"{self.mcap_path}: cannot finish recording: {exc.strerror}") from None
+                self.fail(exc)
             finally:
                 self._stream.close()
             _write_metadata(self._directory, information, fsync=True)

@@ -18,6 +18,9 @@ Stopping: SIGINT or SIGTERM at any moment end the spin loop (the handler only se
 it never raises inside a write), and ``finally`` finishes the writer: the MCAP gets its
 summary and footer, metadata.yaml its exact counts. In the meantime the writer's
 checkpoints (every second) bound what a SIGKILL can lose; ``pkm recover`` repairs that.
+A write that fails (a full disk) stops the recorder at once: the writer cuts the file back
+to its last checkpoint and closes it (:class:`~bringup_scripts.logs.bag.BagWriteError`),
+the node's ``failure`` is that one line, ``pkm record`` prints it and exits 1.
 
 Use :func:`start_recorder` to record from another program (``pkm up --record``), in its
 process on its executor or as a child process.
@@ -34,7 +37,7 @@ import threading
 import time
 from pathlib import Path
 
-from .bag import BagWriter
+from .bag import BagWriter, BagWriteError
 from .msgdefs import BagError
 
 __all__ = [
@@ -84,9 +87,11 @@ def default_topics(namespace: str = "/pkm") -> dict[str, tuple[str, object]]:
 
 
 def open_writer(
-    directory, namespace: str = "/pkm", compression: str | None = None, custom: dict | None = None
+    directory, namespace: str = "/pkm", compression: str | None = None, custom: dict | None = None,
+    open_file=None,
 ) -> BagWriter:
-    """A BagWriter for a live recording (custom_data: source live, namespace); BagError if DIR is used."""
+    """A BagWriter for a live recording (custom_data: source live, namespace); BagError if DIR
+    is used. ``open_file``: see :class:`BagWriter` (tests inject a full disk)."""
     data = {
         "pkm.source": json.dumps("live"),
         "pkm.namespace": json.dumps(_resolve("", namespace).rstrip("/")),
@@ -95,7 +100,7 @@ def open_writer(
         ),
     }
     data.update({f"pkm.{k}": json.dumps(v) for k, v in (custom or {}).items()})
-    return BagWriter(directory, compression=compression, custom_data=data)
+    return BagWriter(directory, compression=compression, custom_data=data, open_file=open_file)
 
 
 def _subscription_qos(offered: list, hint):
@@ -131,6 +136,7 @@ def recorder_node(
     message_info: bool = False,
     context=None,
     name: str | None = None,
+    log_failure: bool = True,
 ):
     """The recorder node (an rclpy Node) writing to ``writer``; its ``close()`` finishes the bag.
 
@@ -153,6 +159,8 @@ def recorder_node(
     context : rclpy Context, optional
     name : str, optional
         Node name (default ``pkm_recorder_<pid>``).
+    log_failure : bool
+        Log a write error (its one line) at once; :func:`run` prints it itself instead.
     """
     import queue
     import struct
@@ -197,6 +205,7 @@ def recorder_node(
             self.resubscribe: set[str] = set()
             self.rejected: dict[str, int] = {}
             self.warned: set[str] = set()
+            self.failure: str | None = None       # the write error that stopped the recording
             self.queue: queue.SimpleQueue = queue.SimpleQueue()
             stream = [tp.JOINT_STATES, tp.REFERENCE, tp.EFFORT_COMMAND, tp.END_EFFECTOR,
                       tp.CONSTRAINT_FORCES, tp.CLOCK]
@@ -235,10 +244,20 @@ def recorder_node(
                 try:
                     for topic, exc in write([b for b in batch if b is not None]):
                         self._reject(topic, exc)
+                except BagWriteError as exc:      # a full disk: stop at once, say it once
+                    self.failure = str(exc)
+                    if log_failure:
+                        self.get_logger().error(self.failure)
+                    return self._discard()
                 except BagError as exc:           # finished: nothing more can be written
                     self._reject(batch[0][0] if batch[0] else "", exc)
                 if done:
                     return
+
+        def _discard(self) -> None:
+            """After a write error: take what is still queued (nothing is written) until the sentinel."""
+            while self.queue.get() is not None:
+                pass
 
         # -------------------------------------------------------------- back-pressure, losses
         def _ack(self) -> None:
@@ -362,7 +381,7 @@ def recorder_node(
             queued, store the losses, finish the bag; the messages written per topic."""
             self.timer.cancel()
             self.loss_timer.cancel()
-            if self.pub_ack is not None and not self.writer.finished:
+            if self.pub_ack is not None and not self.ack_timer.is_canceled():   # a failed one says it too
                 self.ack_timer.cancel()
                 self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value="bye"))
             if self.writer_thread.is_alive():
@@ -533,6 +552,7 @@ def run(args) -> int:
             all_topics=args.all_topics,
             message_info=args.executor == "single",
             context=context,
+            log_failure=False,
         )
         if args.executor == "events":
             from rclpy.experimental import EventsExecutor
@@ -549,7 +569,7 @@ def run(args) -> int:
             flush=True,
         )
         deadline = None if args.duration is None else t0 + args.duration
-        while not stop and context.ok():
+        while not stop and context.ok() and node.failure is None:
             if deadline is not None and time.monotonic() >= deadline:
                 break
             executor.spin_once(timeout_sec=0.1)
@@ -568,6 +588,11 @@ def run(args) -> int:
         if writer is None or not writer.finished:
             for s, old in previous.items():
                 signal.signal(s, old)
+    if node is not None and node.failure is not None:
+        print(f"pkm record: {node.failure}", file=sys.stderr, flush=True)
+        for s, old in previous.items():
+            signal.signal(s, old)
+        return 1
     try:
         total = sum(counts.values())
         if not args.quiet:
