@@ -175,7 +175,7 @@ def model_based(robot, rows, reps) -> None:
                               refine_settings=settings)
         t0 = time.perf_counter()
         ref.add_goal(0.0, goal, x if x is not None else np.concatenate([q0, np.zeros(4)]))
-        ref._resolve_all()
+        ref.command()                                              # the design finished
         return (time.perf_counter() - t0) * 1e3, ref
 
     design_ms("refined", *TRAJECTORIES["C"], 1000.0)              # compiled kernels loaded

@@ -387,6 +387,17 @@ class ShapedReference:
         for pend in list(self._pending):
             self._resolve(pend)
 
+    def command(self) -> PiecewiseLinear:
+        """The shaped command of every goal added so far, as one signal r(t), for offline use
+        (a study, a benchmark): pending model-based designs are finished first (waiting for
+        them). A scheduled design places its impulses while it is sampled, so its moves have
+        no command known ahead: ValueError then."""
+        if self._moves:
+            raise ValueError(f"{len(self._moves)} scheduled move(s): their impulses are placed as the "
+                             "reference is sampled; there is no command known ahead")
+        self._resolve_all()
+        return self._static
+
     def _substep_points(self, p_a, p_b, n: int) -> list[np.ndarray]:
         """N sub-step points on the Cartesian line, equally spaced in actuated-joint distance.
 

@@ -92,10 +92,10 @@ def test_goal_received_mid_move_ends_at_rest_on_the_new_goal():
     # baseline: the same first command, then an unshaped step to the new goal at t2
     first = ShapedReference(ROBOT, ShaperConfig("zv", "all", "refined"), q0, control_rate=1000.0)
     first.add_goal(0.0, g1, np.concatenate([q0, np.zeros(4)]))
-    first._resolve_all()
+    first_command = first.command()
     qg1 = inverse_kinematics(ROBOT, g1, near=q0)
     qg2 = inverse_kinematics(ROBOT, g2, near=qg1)
-    base = run(ROBOT, sc, SignalReference(first._static + PiecewiseLinear.step(t2, np.zeros(2),
+    base = run(ROBOT, sc, SignalReference(first_command + PiecewiseLinear.step(t2, np.zeros(2),
                                                                                 (qg2 - qg1)[[0, 2]])))
     np.testing.assert_allclose(base.q[: k2 + 1], sh.q[: k2 + 1], atol=1e-12)    # the same state at t2
     t_end = ref.last_impulse_time()

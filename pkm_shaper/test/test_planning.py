@@ -184,3 +184,15 @@ def test_parse_profile():
     for bad in ("ramp:-1", "ramp:x", "multistep:2.5", "step:3"):
         with pytest.raises(PlanningError):
             parse_profile(bad)
+
+
+def test_command_is_the_reference_signal_known_ahead():
+    ref = reference("mean")
+    ref.add_goal(0.0, B1)
+    cmd = ref.command()
+    for t in np.linspace(-0.1, ref.last_impulse_time() + 0.5, 57):
+        np.testing.assert_allclose(cmd.value(t), ref.sample(t, None)[0], atol=1e-15)
+    sch = reference("scheduled")
+    sch.add_goal(0.0, B1, np.concatenate([Q0, np.zeros(4)]))
+    with pytest.raises(ValueError, match="scheduled move"):
+        sch.command()

@@ -32,8 +32,8 @@ def _command(robot, sc: Scenario, design: str,
     ref = ShapedReference(robot, ShaperConfig("zv", "all", design), q0, control_rate=sc.control_rate,
                           refine_settings=settings)
     ref.add_goal(0.0, sc.goal, np.concatenate([q0, np.zeros(4)]))
-    ref._resolve_all()
-    return ref._static, ref.last_impulse_time(), (ref.designs[-1] if ref.designs else {})
+    command = ref.command()
+    return command, ref.last_impulse_time(), (ref.designs[-1] if ref.designs else {})
 
 
 def refined_monte_carlo(robot: RobotDescription, move: str = "C", n_runs: int = 200, seed: int = 0,
