@@ -286,26 +286,8 @@ def zv(omega_n: float, zeta: float) -> ImpulseSequence:
 def zvd(omega_n: float, zeta: float) -> ImpulseSequence:
     """Zero-vibration-and-derivative (ZVD) shaper: V = 0 and dV/domega = 0 at the pole.
 
-    Parameters
-    ----------
-    omega_n : float
-        Undamped natural frequency, rad/s, > 0.
-    zeta : float
-        Damping ratio, 0 <= zeta < 1.
-
-    Returns
-    -------
-    ImpulseSequence
-        A = [1, 2K, K^2] / (1 + K)^2 at t = [0, T_d/2, T_d] s.
-
-    Raises
-    ------
-    ShaperError
-        If omega_n or zeta is out of range or not finite.
-
-    References
-    ----------
-    Singer and Seering 1990 (see :func:`zv`).
+    Parameters, errors and references as :func:`zv`; returns A = [1, 2K, K^2] / (1 + K)^2
+    at t = [0, T_d/2, T_d] s.
     """
     omega_n, zeta = _check_pole("zvd", omega_n, zeta)
     return _binomial(omega_n, zeta, 2)
@@ -314,23 +296,8 @@ def zvd(omega_n: float, zeta: float) -> ImpulseSequence:
 def zvdd(omega_n: float, zeta: float) -> ImpulseSequence:
     """ZVDD shaper: V and its first two frequency derivatives vanish at the pole.
 
-    Parameters
-    ----------
-    omega_n : float
-        Undamped natural frequency, rad/s, > 0.
-    zeta : float
-        Damping ratio, 0 <= zeta < 1.
-
-    Returns
-    -------
-    ImpulseSequence
-        A = [1, 3K, 3K^2, K^3] / (1 + K)^3 at t = [0, T_d/2, T_d, 3T_d/2] s (the ZV shaper
-        convolved with itself three times).
-
-    Raises
-    ------
-    ShaperError
-        If omega_n or zeta is out of range or not finite.
+    Parameters and errors as :func:`zv`; returns A = [1, 3K, 3K^2, K^3] / (1 + K)^3 at
+    t = [0, T_d/2, T_d, 3T_d/2] s (the ZV shaper convolved with itself three times).
     """
     omega_n, zeta = _check_pole("zvdd", omega_n, zeta)
     return _binomial(omega_n, zeta, 3)
@@ -341,10 +308,8 @@ def mzv(omega_n: float, zeta: float, spacing: float = 0.375) -> ImpulseSequence:
 
     Parameters
     ----------
-    omega_n : float
-        Undamped natural frequency, rad/s, > 0.
-    zeta : float
-        Damping ratio, 0 <= zeta < 1.
+    omega_n, zeta : float
+        The pole, as for :func:`zv`.
     spacing : float, optional
         Time between consecutive impulses as a fraction s of the damped period T_d,
         1/4 < s <= 1/2. The default 3/8 is the MZV of Klipper (duration 3 T_d / 4);
@@ -561,13 +526,11 @@ def ei2(omega_n: float, zeta: float, v_tol: float = 0.05) -> ImpulseSequence:
 
     Parameters
     ----------
-    omega_n : float
-        Undamped natural frequency, rad/s, > 0.
+    omega_n, v_tol : float
+        As for :func:`ei`.
     zeta : float
         Damping ratio, 0 <= zeta < 0.35 (for v_tol <= 0.05; the design ceases to exist
         above zeta = 0.29 for v_tol = 0.1 and above 0.2 for v_tol = 0.2).
-    v_tol : float, optional
-        Tolerable residual vibration V_tol (fraction), 0 < v_tol <= 0.2.
 
     Returns
     -------
@@ -596,27 +559,10 @@ def ei2(omega_n: float, zeta: float, v_tol: float = 0.05) -> ImpulseSequence:
 
 
 def ei3(omega_n: float, zeta: float, v_tol: float = 0.05) -> ImpulseSequence:
-    """Three-hump extra-insensitive shaper: five impulses.
+    """Three-hump extra-insensitive shaper: five impulses (t_1 = 0).
 
-    Parameters
-    ----------
-    omega_n : float
-        Undamped natural frequency, rad/s, > 0.
-    zeta : float
-        Damping ratio, 0 <= zeta < 0.25 (for v_tol <= 0.05; above zeta = 0.2 for
-        v_tol = 0.1 and above 0.13 for v_tol = 0.2 the design ceases to exist).
-    v_tol : float, optional
-        Tolerable residual vibration V_tol (fraction), 0 < v_tol <= 0.2.
-
-    Returns
-    -------
-    ImpulseSequence
-        Five impulses, t_1 = 0.
-
-    Raises
-    ------
-    ShaperError
-        If an argument is out of range or the constraints cannot be solved.
+    Arguments and errors as :func:`ei2`, but 0 <= zeta < 0.25 (for v_tol <= 0.05; above
+    zeta = 0.2 for v_tol = 0.1 and above 0.13 for v_tol = 0.2 the design ceases to exist).
 
     Notes
     -----

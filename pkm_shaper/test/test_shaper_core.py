@@ -35,6 +35,16 @@ def _rest(point):
     return np.concatenate([inverse_kinematics(ROBOT, point), np.zeros(4)])
 
 
+def _moving():
+    """A core at rest at (0.6, 1.15) with the goal (0.7, 1.15) applied at step 1."""
+    core, _ = _core()
+    x = _rest((0.6, 1.15))
+    core.step(0, x)
+    core.goal((0.7, 1.15), 1)
+    core.step(1, x)
+    return core, x
+
+
 def test_goal_events_in_order_and_the_design_is_announced():
     core, clock = _core()
     assert core.goal((0.7, 1.15), 1).state == "rejected"          # no joint_states yet: not_ready
@@ -83,11 +93,7 @@ def test_bad_settings_name_the_full_parameter(key, value):
 
 
 def test_new_settings_apply_from_the_next_goal():
-    core, _ = _core()
-    x = _rest((0.6, 1.15))
-    core.step(0, x)
-    core.goal((0.7, 1.15), 1)
-    core.step(1, x)
+    core, x = _moving()
     core.change({"shaper.family": "zvd", "shaper.design": "mean"})
     for k in range(2, 30):
         core.step(k, x)
@@ -142,11 +148,7 @@ def test_done_only_once_e_is_in_the_goal_band_and_failed_when_it_never_gets_ther
 
 
 def test_other_assembly_mode_is_a_fault_goals_are_refused_and_it_clears_when_back():
-    core, _ = _core()
-    x = _rest((0.6, 1.15))
-    core.step(0, x)
-    core.goal((0.7, 1.15), 1)
-    core.step(1, x)
+    core, x = _moving()
     from pkm_plant.kinematics import forward_kinematics
     other = forward_kinematics(ROBOT, x[0], x[2], -int(np.sign(np.sin(x[1] - x[3]))))
     _, _, events, changed = core.step(2, np.concatenate([other, np.zeros(4)]))
@@ -179,3 +181,13 @@ def test_a_goal_in_the_other_assembly_mode_is_rejected():
     core.step(0, _rest((0.6, 1.15)))
     ev = core.goal((0.5, 0.5), 1)                   # reachable, but across a parallel singularity
     assert ev.state == "rejected" and ev.values["reason"] == "assembly_mode", ev.values
+
+
+def test_a_goal_both_subscriptions_deliver_counts_once_and_the_level_says_the_fault():
+    core, _ = _core()
+    key = (1, "world", 0.7, 1.15, 0.0)
+    assert not core.duplicate(key) and core.duplicate(key)
+    assert not core.duplicate((2, "world", 0.7, 1.15, 0.0))            # another stamp: another goal
+    assert core.level() == (0, "shaper zv, modes all, design refined, profile step")
+    core.fault = "assembly mode changed"
+    assert core.level() == (2, "fault: assembly mode changed")

@@ -123,6 +123,19 @@ def add_point_args(p: argparse.ArgumentParser, what: str) -> None:
 
 
 # ----------------------------------------------------------------------------- common options
+RECORDING = "recording (bag directory or .mcap file)"
+
+
+def add_recording_arg(p: argparse.ArgumentParser, help: str = RECORDING) -> None:
+    """The positional DIR of the commands that read or write a recording."""
+    p.add_argument("directory", metavar="DIR", help=help)
+
+
+def add_topics_arg(p: argparse.ArgumentParser, help: str) -> None:
+    """``--topics TOPIC...`` (relative names resolve in the namespace)."""
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help=help)
+
+
 def add_robot_args(p: argparse.ArgumentParser) -> None:
     """--preset NAME | --params FILE."""
     g = p.add_mutually_exclusive_group()

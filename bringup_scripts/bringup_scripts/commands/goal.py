@@ -13,10 +13,8 @@ from bringup_scripts.commands.common import add_point_args, add_robot_args, doma
 
 NAME = "goal"
 HELP = "send a goal to a running graph"
-PARSER = {
-    "description": "Publish one goal for E, print the shaper's answer; with --wait block "
-    "until the move has settled and print its metrics."
-}
+PARSER = {"description": "Publish one goal for E, print the shaper's answer; with --wait block until the "
+          "move has settled and print its metrics."}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from bringup_scripts.commands.common import error_line
+from bringup_scripts.commands.common import add_recording_arg, error_line
 
 NAME = "info"
 HELP = "topics, counts and duration of a recording; checks every CRC"
@@ -20,7 +20,7 @@ PARSER = {"description": "What a recording holds and whether it is intact: every
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("directory", metavar="DIR")
+    add_recording_arg(p)
     p.add_argument("--json", action="store_true", help="print JSON")
 
 

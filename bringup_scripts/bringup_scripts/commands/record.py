@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bringup_scripts.commands.common import process_main
+from bringup_scripts.commands.common import add_recording_arg, add_topics_arg, process_main
 
 NAME = "record"
 HELP = "record the graph's topics to a rosbag2/MCAP directory"
@@ -30,13 +30,8 @@ PARSER = {
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The recorder's options (``pkm record`` and ``python -m bringup_scripts.commands.record``)."""
-    p.add_argument("directory", metavar="DIR", help="bag directory to create (must not exist or be empty)")
-    p.add_argument(
-        "--topics",
-        nargs="+",
-        metavar="TOPIC",
-        help="record these topics (relative names in the namespace) instead of the graph's",
-    )
+    add_recording_arg(p, "bag directory to create (must not exist or be empty)")
+    add_topics_arg(p, "record these topics (relative names in the namespace) instead of the graph's")
     p.add_argument(
         "--all",
         action="store_true",

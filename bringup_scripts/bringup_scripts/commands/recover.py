@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from bringup_scripts.commands.common import add_recording_arg
+
 NAME = "recover"
 HELP = "salvage the intact part of a damaged or truncated recording into a new one"
 PARSER = {
@@ -18,7 +20,7 @@ PARSER = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("directory", metavar="DIR")
+    add_recording_arg(p)
     p.add_argument("--out", metavar="OUT", default=None,
                    help="the new recording (default DIR_recovered beside DIR; must not exist)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -9,7 +9,7 @@ import argparse
 import math
 import sys
 
-from bringup_scripts.commands.common import process_main
+from bringup_scripts.commands.common import add_recording_arg, add_topics_arg, process_main
 
 NAME = "replay"
 HELP = "republish a recording with its original timing"
@@ -43,21 +43,11 @@ def parse_rate(text: str) -> float:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The player's options (``pkm replay`` and ``python -m bringup_scripts.commands.replay``)."""
-    p.add_argument("directory", metavar="DIR", help="recording (bag directory or .mcap file)")
-    p.add_argument(
-        "--rate",
-        type=parse_rate,
-        default=1.0,
-        metavar="R",
-        help="rate factor (default 1; 'max' publishes as fast as possible)",
-    )
+    add_recording_arg(p)
+    p.add_argument("--rate", type=parse_rate, default=1.0, metavar="R",
+                   help="rate factor (default 1; 'max' publishes as fast as possible)")
     p.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
-    p.add_argument(
-        "--topics",
-        nargs="+",
-        metavar="TOPIC",
-        help="only these topics (absolute, or relative to the recording's namespace)",
-    )
+    add_topics_arg(p, "only these topics (absolute, or relative to the recording's namespace)")
     p.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S seconds")
     p.add_argument(
         "--clock",

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from bringup_scripts.commands.common import add_recording_robot_args, move_index, robot_or_none
+from bringup_scripts.commands.common import add_recording_arg, add_recording_robot_args, move_index, \
+    robot_or_none
 
 NAME = "report"
 HELP = "metrics (Markdown + JSON) and PNG plots of a recording"
@@ -18,14 +19,10 @@ PARSER = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("directory", metavar="DIR", help="recording (bag directory or .mcap file)")
+    add_recording_arg(p)
     p.add_argument("--out", metavar="OUT", help="output folder (default DIR_report beside DIR)")
-    p.add_argument(
-        "--baseline",
-        metavar="DIR2",
-        help="recording of the unshaped run of the same move (PRE, "
-        "PRV, torque ratios); offline recordings carry it",
-    )
+    p.add_argument("--baseline", metavar="DIR2", help="recording of the unshaped run of the same move "
+                   "(PRE, PRV, torque ratios); offline recordings carry it")
     p.add_argument(
         "--move", type=move_index, default=0, metavar="N|last", help="which move (default 0, the first)"
     )

@@ -21,13 +21,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_sim_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--trace", metavar="FILE.csv", help="write the time series as CSV")
-    p.add_argument(
-        "--trace-rate",
-        type=positive,
-        default=1000.0,
-        metavar="HZ",
-        help="sample rate of the trace in Hz (default 1000)",
-    )
+    p.add_argument("--trace-rate", type=positive, default=1000.0, metavar="HZ",
+                   help="sample rate of the trace in Hz (default 1000)")
     p.add_argument("--plot", metavar="FILE.png", help="write a PNG of angles, path, torques, energy")
     p.add_argument("--record", metavar="DIR", help="also write the run as a rosbag2/MCAP recording")
     add_budget_args(p)
