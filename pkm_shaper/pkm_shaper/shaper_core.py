@@ -50,8 +50,9 @@ from pkm_shaper.shapers import SHAPERS
 
 __all__ = ["ShaperCore", "GoalEvent", "SETTINGS", "config_of", "refine_settings_of", "describe"]
 
-# Parameters that can change while the graph runs (from the next goal on).
 REST_SPEED = 0.05    # rad/s: below this on every joint the robot is at rest (mode checks)
+NOT_READY_S = 5.0    # s a goal that came before the first joint_states waits for it
+# Parameters that can change while the graph runs (from the next goal on).
 SETTINGS = ("shaper.family", "shaper.modes", "shaper.design", "shaper.profile", "shaper.v_tol",
             "shaper.design_max_evaluations", "shaper.design_budget_ms")
 
@@ -135,6 +136,7 @@ class ShaperCore:
         self.lengths: dict = {}          # gid -> distance of E to the goal when the move started
         self.fault_reason = "assembly_mode"
         self._seen: deque = deque(maxlen=4096)      # keys of the goals taken (both subscriptions)
+        self.early: list = []                       # goals before the first state: (point, stamp, t_recv)
 
     # ------------------------------------------------------------------ settings
     def check(self, changes: dict) -> tuple:
@@ -185,9 +187,11 @@ class ShaperCore:
         self._seen.append(key)
         return False
 
-    def goal(self, point, stamp_ns: int) -> GoalEvent:
-        """Check a goal (point: two floats, or a MessageError's reason already raised by the
-        caller); accepted goals are applied at the next state."""
+    def goal(self, point, stamp_ns: int) -> GoalEvent | None:
+        """Check a goal (point: two floats); accepted goals are applied at the next state. A
+        goal that arrives before the first joint_states (a realtime plant's states reach the
+        shaper a moment after its goal subscription is up) is held and decided at the first
+        state, or rejected ``not_ready`` by :meth:`expire`: None then, the answer comes later."""
         now = self.clock()
         pt = [float(v) for v in point]
         try:
@@ -198,8 +202,17 @@ class ShaperCore:
             if np.all(np.isfinite(p)) and not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
                 raise GoalRejected("out_of_range", f"goal ({p[0]:.4g}, {p[1]:.4g}) is outside the "
                                    f"bounds [{x0:g}, {y0:g}, {x1:g}, {y1:g}] m")
-            if self.ref is None:
-                raise GoalRejected("not_ready", "no joint_states received yet")
+        except GoalRejected as exc:
+            return self.rejected(pt, stamp_ns, exc.reason, str(exc))
+        if self.ref is None:
+            self.early.append((pt, stamp_ns, now))
+            return None
+        return self._decide(pt, stamp_ns, now)
+
+    def _decide(self, pt: list, stamp_ns: int, t_recv: float) -> GoalEvent:
+        """Accept or reject a goal against the measured state (modes, reach, singularities)."""
+        p = np.asarray(pt, float)
+        try:
             if self.fault is not None:
                 raise GoalRejected(self.fault_reason, f"{self.fault}; goals are refused until the robot "
                                    "is back in its expected modes (docs/faults.md)")
@@ -211,8 +224,15 @@ class ShaperCore:
         except GoalRejected as exc:
             return self.rejected(pt, stamp_ns, exc.reason, str(exc))
         self.n_goals += 1
-        self.queued.append((self.n_goals, pt, stamp_ns, now))
+        self.queued.append((self.n_goals, pt, stamp_ns, t_recv))
         return self._event(0, "accepted", self.n_goals, pt, stamp_ns, q_goal=q)
+
+    def expire(self) -> list[GoalEvent]:
+        """Held goals still without a first joint_states after NOT_READY_S: rejected ``not_ready``."""
+        now, held = self.clock(), self.early
+        self.early = [g for g in held if now - g[2] <= NOT_READY_S]
+        return [self.rejected(pt, stamp, "not_ready", f"no joint_states received within {NOT_READY_S:g} s "
+                              "of the goal") for pt, stamp, t in held if now - t > NOT_READY_S]
 
     def rejected(self, point, stamp_ns: int, reason: str, why: str) -> GoalEvent:
         return self._event(1, "rejected", None, list(point), stamp_ns, reason=reason, why=why)
@@ -231,6 +251,8 @@ class ShaperCore:
             self.ref, self.queued, self.active = self.new_reference(x[:4]), deque(), []
             self.designs, self.n_designs = deque(), 0
             self.modes_expected = modes_of(x[:4])
+            early, self.early = self.early, []
+            events += [self._decide(pt, stamp, t) for pt, stamp, t in early]     # held for this state
         if self.pending is not None and not self.ref.moving and not self.queued:
             self.config, self.refine_settings = self.pending
             self.ref.config, self.ref.refine_settings = self.pending

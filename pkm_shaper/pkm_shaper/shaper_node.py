@@ -107,9 +107,11 @@ class ShaperNode(Node):
             if self.core.fault:
                 self.get_logger().error(f"{self.core.fault}: goals are refused (docs/faults.md)",
                                         throttle_duration_sec=1.0)
-            self.publish_status()
+            self.pub_status.publish(self.status())
 
     def publish_event(self, ev):
+        if ev is None:                   # a goal held for the first joint_states: answered then
+            return
         if ev.state == "rejected":
             self.reject_log(ev.text)
         elif ev.level >= 2:              # ERROR: a move failed
@@ -125,10 +127,9 @@ class ShaperNode(Node):
         name = self.get_fully_qualified_name()
         return cv.status_msg(name, *self.core.level(), self.core.status(), "pkm_shaper")
 
-    def publish_status(self):
-        self.pub_status.publish(self.status())
-
     def publish_diagnostics(self):
+        for ev in self.core.expire():        # goals that waited in vain for a first joint_states
+            self.publish_event(ev)
         self.reject_log.flush("goals rejected")
         self.drop_log.flush()
         st = self.status()

@@ -47,7 +47,6 @@ def _moving():
 
 def test_goal_events_in_order_and_the_design_is_announced():
     core, clock = _core()
-    assert core.goal((0.7, 1.15), 1).state == "rejected"          # no joint_states yet: not_ready
     events, _ = _simulated(core, _rest((0.6, 1.15)), (0.7, 1.15), 1500)
     names = [e.state for _, e in events]
     assert names == ["started", "designed", "done"], names
@@ -191,3 +190,21 @@ def test_a_goal_both_subscriptions_deliver_counts_once_and_the_level_says_the_fa
     assert core.level() == (0, "shaper zv, modes all, design refined, profile step")
     core.fault = "assembly mode changed"
     assert core.level() == (2, "fault: assembly mode changed")
+
+
+def test_a_goal_before_the_first_state_is_decided_at_it_or_rejected_not_ready_after_5_s():
+    core, clock = _core()
+    assert core.goal((0.7, 1.15), 7) is None                       # held: no joint_states yet
+    assert core.goal((5.0, 5.0), 8).values["reason"] == "out_of_range"   # what needs no state, at once
+    clock.t += 1.0
+    assert core.expire() == []
+    _, _, events, _ = core.step(3000, _rest((0.6, 1.15)))         # a realtime plant already at step 3000
+    assert [(e.state, e.stamp_ns) for e in events] == [("accepted", 7), ("started", 7)]
+    assert events[1].values["t_start"] == pytest.approx(3.0)
+    assert events[1].values["wait_s"] == pytest.approx(1.0)       # from its arrival
+    lonely, clock = _core()
+    assert lonely.goal((0.7, 1.15), 9) is None
+    clock.t += 5.5                                                 # no plant publishes
+    [ev] = lonely.expire()
+    assert (ev.state, ev.values["reason"], ev.stamp_ns) == ("rejected", "not_ready", 9)
+    assert lonely.expire() == [] and lonely.step(0, _rest((0.6, 1.15)))[2] == []    # answered once
