@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -24,6 +25,9 @@ PRESET = ROOT / "pkm_msgs_py" / "pkm_msgs_py" / "presets" / "paper.yaml"
 NODES = {"plant": "pkm_plant.plant_node", "controller": "pkm_controller.controller_node",
          "shaper": "pkm_shaper.shaper_node"}
 _domains = itertools.count()
+#: This run's own token in every namespace: pids wrap (pid_max 32768 on the CI machine) and the
+#: machine is shared, so "/pkm_<pid>_<n>" alone can meet a graph an earlier process left running.
+RUN_TOKEN = secrets.token_hex(3)
 
 
 def new_domain() -> int:
@@ -97,7 +101,7 @@ class Graph:
     def __init__(self, tmp_path: Path, domain: int | None = None, namespace: str | None = None):
         # A namespace of its own too: another test run on the same domain cannot cross-talk.
         self.tmp, self.domain = Path(tmp_path), domain or new_domain()
-        self.ns = namespace or f"/pkm_{os.getpid()}_{next(_domains)}"
+        self.ns = namespace or f"/pkm_{os.getpid()}_{RUN_TOKEN}_{next(_domains)}"
         self.env = ros_env(self.domain)
         self.procs: list[Proc] = []
 

@@ -207,11 +207,12 @@ def test_realtime_controller_outage_mid_move_safe_stop_then_the_next_goal_ends_o
         try:
             wait_for(lambda: any(cv.status_values(m).get("safe_stop") == "brake"
                                  for _, m in list(plant_status)), 10, what="the safe stop on plant/status")
-            levels = {m.level for _, m in list(plant_status)}
+            braking = [m for _, m in list(plant_status) if cv.status_values(m).get("safe_stop") == "brake"]
             time.sleep(2.5)
         finally:
             procs["controller"].send(signal.SIGCONT)
-        assert bytes([1]) in levels or 1 in levels, levels                  # WARN while braking
+        # at least WARN while braking (ERROR when a stall of the loaded machine is reported with it)
+        assert all(int.from_bytes(m.level, "little") >= 1 for m in braking), [m.level for m in braking]
         time.sleep(1.0)
         stamp = pr.send_goal(0.6, 1.15)
         a = pr.reply(stamp)

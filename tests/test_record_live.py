@@ -29,7 +29,7 @@ import pytest
 import yaml
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
-from rosutil import Proc, new_domain, ros_env, wait_for
+from rosutil import RUN_TOKEN, Proc, new_domain, ros_env, wait_for
 
 from bringup_scripts.logs import BagReader
 
@@ -125,7 +125,7 @@ def _read(bag: Path):
 
 def _unique_namespace() -> str:
     """A namespace of this test alone: a test run sharing the ROS domain never mixes in."""
-    return f"/rec_{os.getpid()}_{next(_namespaces)}"
+    return f"/rec_{os.getpid()}_{RUN_TOKEN}_{next(_namespaces)}"
 
 
 def _spawn(name: str, argv: list[str], env: dict, tmp: Path) -> Proc:

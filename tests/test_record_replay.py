@@ -26,7 +26,7 @@ import pytest
 from geometry_msgs.msg import PointStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from rosutil import Probe, Proc, new_domain, ros_env, wait_for
+from rosutil import RUN_TOKEN, Probe, Proc, new_domain, ros_env, wait_for
 from sensor_msgs.msg import JointState
 
 from bringup_scripts.logs import BagWriter
@@ -72,7 +72,7 @@ def _replay(tmp: Path, domain: int, *args: str) -> Proc:
 
 def _unique_namespace() -> str:
     """A namespace no other test run uses, so that traffic of a run sharing the domain never mixes in."""
-    return f"/replay_{os.getpid()}_{next(_namespaces)}"
+    return f"/replay_{os.getpid()}_{RUN_TOKEN}_{next(_namespaces)}"
 
 
 def _matched(probe: Probe, n: int = 1) -> None:

@@ -112,10 +112,10 @@ def test_pkm_record_exits_1_with_one_line_on_a_full_disk(tmp_path, monkeypatch, 
     """The recorder process's own run(): a publisher floods joint_states; the writer's disk
     fills; the recorder stops within a second with exit status 1 and one line on stderr."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
-    from rosutil import Probe, new_domain
+    from rosutil import RUN_TOKEN, Probe, new_domain
 
     from bringup_scripts.logs import recorder
-    domain, ns = new_domain(), f"/disk_{os.getpid()}"
+    domain, ns = new_domain(), f"/disk_{os.getpid()}_{RUN_TOKEN}"
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     real_open = recorder.open_writer
