@@ -195,3 +195,16 @@ def test_libraries_do_not_import_the_command_layer_or_argparse(library):
         assert not up, f"{module} imports the command layer: {up}"
         names = _imported_names(module, ast.parse(path.read_text()))
         assert "argparse" not in names, f"{module} parses arguments (that belongs in commands/)"
+
+
+@pytest.mark.parametrize("node", ["pkm_plant/pkm_plant/plant_node.py", "pkm_shaper/pkm_shaper/shaper_node.py",
+                                  "pkm_controller/pkm_controller/controller_node.py"])
+def test_node_modules_are_thin_shells(node):
+    """A node module stays a readable shell (docs/architecture.md): at most 150 lines, a class
+    docstring, the ros2/examples main() pattern; its logic lives in a ROS-free core."""
+    path = ROOT / node
+    tree = ast.parse(path.read_text())
+    assert len(path.read_text().splitlines()) <= 150, f"{node}: move logic into its ROS-free core"
+    classes = [n for n in tree.body if isinstance(n, ast.ClassDef)]
+    assert classes and all(ast.get_docstring(c) for c in classes), f"{node}: a node class without a docstring"
+    assert any(isinstance(n, ast.FunctionDef) and n.name == "main" for n in tree.body)
