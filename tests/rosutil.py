@@ -149,17 +149,24 @@ class Probe:
         self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.records: dict[str, list] = {}
+        self.errors: list[str] = []
         self.lock = threading.Lock()
         self._stop = False
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
 
     def _spin(self):
+        """Spin until closed. An exception while the context is still up does not end the
+        thread (a probe that stopped taking messages would look like a graph that stopped
+        answering); it is kept in ``errors`` and shown by the waits that time out."""
         while not self._stop and self.context.ok():
             try:
                 self.executor.spin_once(timeout_sec=0.05)
-            except Exception:      # context shut down while waiting
-                break
+            except Exception as exc:
+                if self._stop or not self.context.ok():      # context shut down while waiting
+                    break
+                self.errors.append(repr(exc))
+                time.sleep(0.01)
 
     def name(self, topic: str) -> str:
         return topic if topic.startswith("/") else f"{self.ns}/{topic}"
@@ -267,15 +274,22 @@ class GraphProbe(Probe):
         return stamp
 
     def answer(self, stamp: int, state: str, timeout: float = 20.0) -> dict:
-        return wait_for(lambda: next((a for a in answers(self.status) if a.get("goal_stamp_ns") == stamp
-                                      and a.get("state") == state), None), timeout,
-                        what=f"goal/status {state} of goal {stamp}")
+        return self._wait_answer(stamp, (state,), timeout, f"goal/status {state} of goal {stamp}")
 
     def reply(self, stamp: int, timeout: float = 20.0) -> dict:
         """The accepted or rejected answer to a goal."""
-        return wait_for(lambda: next((a for a in answers(self.status) if a.get("goal_stamp_ns") == stamp
-                                      and a.get("state") in ("accepted", "rejected")), None), timeout,
-                        what=f"an answer to goal {stamp}")
+        return self._wait_answer(stamp, ("accepted", "rejected"), timeout, f"an answer to goal {stamp}")
+
+    def _wait_answer(self, stamp: int, states: tuple, timeout: float, what: str) -> dict:
+        try:
+            return wait_for(lambda: next((a for a in answers(self.status) if a.get("goal_stamp_ns") == stamp
+                                          and a.get("state") in states), None), timeout, what=what)
+        except AssertionError as exc:
+            seen = [(a.get("state"), a.get("reason")) for a in answers(self.status)
+                    if a.get("goal_stamp_ns") == stamp]
+            why = (f"{exc}; answers seen to it: {seen}; states recorded: {len(self.states)}, the last at "
+                   f"step {last_step(self.states)}; probe errors: {self.errors[:3]}")
+            raise AssertionError(why) from None
 
     def wait_step(self, k: int, timeout: float = 120.0):
         wait_for(lambda: last_step(self.states) >= k, timeout, what=f"step {k}")
