@@ -150,6 +150,7 @@ class Probe:
         self.executor.add_node(self.node)
         self.records: dict[str, list] = {}
         self.errors: list[str] = []
+        self.last_spin = time.monotonic()          # when spin_once last returned
         self.lock = threading.Lock()
         self._stop = False
         self.thread = threading.Thread(target=self._spin, daemon=True)
@@ -162,6 +163,7 @@ class Probe:
         while not self._stop and self.context.ok():
             try:
                 self.executor.spin_once(timeout_sec=0.05)
+                self.last_spin = time.monotonic()
             except Exception as exc:
                 if self._stop or not self.context.ok():      # context shut down while waiting
                     break
@@ -288,7 +290,8 @@ class GraphProbe(Probe):
             seen = [(a.get("state"), a.get("reason")) for a in answers(self.status)
                     if a.get("goal_stamp_ns") == stamp]
             why = (f"{exc}; answers seen to it: {seen}; states recorded: {len(self.states)}, the last at "
-                   f"step {last_step(self.states)}; probe errors: {self.errors[:3]}")
+                   f"step {last_step(self.states)}; probe errors: {self.errors[:3]}; its spin_once last "
+                   f"returned {time.monotonic() - self.last_spin:.1f} s ago")
             raise AssertionError(why) from None
 
     def wait_step(self, k: int, timeout: float = 120.0):
