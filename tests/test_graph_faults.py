@@ -79,9 +79,9 @@ def test_lockstep_shaper_killed_controller_holds_the_last_reference(tmp_path):
         assert procs["plant"].alive() and procs["controller"].alive()
 
 
-# slow (make test-all), like the outage runs: on the 2-core CI machine a realtime graph in the
-# full suite now and then gets no answer to its first goal within 20 s (issue 10 note)
-@pytest.mark.slow
+# in make test again: its first goal, sent as soon as the shaper is on the goal topic, was now and
+# then rejected not_ready (the shaper had no joint_states yet); such a goal is now held for the
+# first state (3 of 3 runs under two CPU burners passed)
 def test_realtime_controller_killed_plant_zeroes_the_torques_and_says_so(tmp_path):
     """plant.on_timeout = zero: the torques go to zero, the plant says so, a new controller resumes."""
     with Graph(tmp_path) as g, GraphProbe(g) as pr:
@@ -177,8 +177,10 @@ def test_plant_that_diverges_stops_itself_with_the_reason(tmp_path):
         assert plant.stop(signal.SIGINT) == 0
 
 
-# slow (make test-all): realtime runs of 15 s each; on the 2-core CI machine one of the three
-# now and then sees no answer to its first goal within 20 s (issue 10 note)
+# slow (make test-all): realtime runs of 15 s each. Under two CPU burners 2 of 24 runs timed out
+# waiting for the answer to the goal after the outage although the shaper had answered it: the
+# probe had stopped recording anything (its last state thousands of steps old); the timeout
+# message now says when the probe last spun. The first-goal timeouts (not_ready) are fixed.
 @pytest.mark.slow
 @pytest.mark.parametrize("at_s", [0.2, 0.4, 0.8])
 def test_realtime_controller_outage_mid_move_safe_stop_then_the_next_goal_ends_on_it(tmp_path, at_s):

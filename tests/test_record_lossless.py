@@ -201,8 +201,8 @@ POINTS = ((0.7, 1.15), (0.6, 1.15))
 @pytest.mark.parametrize("mode, n", [
     # slow: in the full suite a `pkm goal` goal is now and then missing from the recording (the
     # recorder matched after pkm goal left); alone they pass (issue 9 note)
-    pytest.param("lockstep", 3, id="lockstep-3+3", marks=pytest.mark.slow),
-    pytest.param("realtime", 3, id="realtime-3+3", marks=pytest.mark.slow),
+    pytest.param("lockstep", 3, id="lockstep-3+3"),
+    pytest.param("realtime", 3, id="realtime-3+3"),
     pytest.param("lockstep", 10, id="lockstep-10+10", marks=pytest.mark.slow),
     pytest.param("realtime", 10, id="realtime-10+10", marks=pytest.mark.slow),
 ])
