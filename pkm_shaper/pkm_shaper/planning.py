@@ -40,6 +40,7 @@ from pkm_plant.kinematics import KinematicsError, end_effector, inverse_kinemati
 from pkm_plant.singularity import SingularityError, check_configuration
 from pkm_shaper.modal import MODE_LABELS, ModalError, modes, modes_many
 from pkm_shaper.model_based import DesignProblem, DesignResult, RefineSettings, refine
+from pkm_shaper.names import DESIGNS, FAMILIES, MODE_SETS
 from pkm_shaper.shapers import SHAPERS, ImpulseSequence, ShaperError
 from pkm_shaper.signals import PiecewiseLinear, shape
 
@@ -54,10 +55,6 @@ __all__ = [
     "MODE_SETS",
     "FAMILIES",
 ]
-
-DESIGNS = ("initial", "mean", "final", "scheduled", "swept", "refined")
-MODE_SETS = ("low", "high", "all")
-FAMILIES = ("none",) + tuple(SHAPERS)
 
 
 class PlanningError(ValueError):

@@ -441,3 +441,8 @@ def test_insensitivity_band_edges_are_where_v_equals_the_tolerance():
         assert _v(seq, r, 4.0, 0.1) == pytest.approx(0.05, abs=1e-9)
     # Outside V(omega_n) > v_tol there is no band.
     assert insensitivity_width(zv(4.0, 0.1), 4.5, 0.1, 0.05) == 0.0
+
+
+def test_the_plain_family_names_are_the_table_s():
+    from pkm_shaper.names import FAMILIES
+    assert FAMILIES == ("none", *SHAPERS)

@@ -152,7 +152,7 @@ def load_robot(args: argparse.Namespace):
 
 def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
     """The robot, integrator, control-rate and (with_shaper) shaper options of an offline run."""
-    from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS
+    from pkm_shaper.names import DESIGNS, FAMILIES, MODE_SETS
 
     add_robot_args(p)
     p.add_argument("--duration", type=positive, default=6.0, help="simulated time in s (default 6)")

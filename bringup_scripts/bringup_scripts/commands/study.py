@@ -18,9 +18,21 @@ HELP = "the paper's studies: table, map, robustness, vs-trajectory"
 PARSER = {"description": "Reproduce and extend the paper's studies; results go to --out."}
 
 
+def _docstring(study: str) -> str:
+    """The docstring of the study module analysis/<study>.py, read without importing it (or its
+    package: scipy and numba take seconds)."""
+    import ast
+
+    import bringup_scripts
+
+    path = Path(bringup_scripts.__file__).parent / "analysis" / f"{study}.py"
+    return ast.get_docstring(ast.parse(path.read_text())) or ""
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from bringup_scripts.analysis import robustness, vs_trajectory
-    from pkm_shaper.shapers import SHAPERS
+    from pkm_shaper.names import FAMILIES
+
+    SHAPERS = FAMILIES[1:]              # the shaper table's names, without importing it
 
     ss = p.add_subparsers(dest="study", metavar="STUDY")
     ss.required = True
@@ -62,7 +74,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         g.add_argument("--grid", type=int, default=grid, help=grid_help)
         g.add_argument("--json", action="store_true", help="print the summary as JSON")
 
-    doc = robustness.__doc__.strip()
+    doc = _docstring("robustness").strip()
     r = ss.add_parser("robustness", help=doc.splitlines()[0], description=doc)
     add_robot_args(r)
     add_robustness_arguments(r)
@@ -73,7 +85,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the perturbed robots of trajectories B and C (200 samples each)",
     )
 
-    doc = vs_trajectory.__doc__.strip()
+    doc = _docstring("vs_trajectory").strip()
     v = ss.add_parser("vs-trajectory", help=doc.splitlines()[0], description=doc)
     add_robot_args(v)
     add_vs_trajectory_arguments(v)

@@ -17,7 +17,7 @@ PARSER = {
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from pkm_msgs_py.topics import DEFAULT_NAMESPACE, EXECUTORS
-    from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS
+    from pkm_shaper.names import DESIGNS, FAMILIES, MODE_SETS
 
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
                    help="lockstep: the plant waits for each effort_command (deterministic, = offline "
