@@ -40,6 +40,7 @@ from pkm_plant.kinematics import KinematicsError, end_effector, inverse_kinemati
 from pkm_plant.singularity import SingularityError, check_configuration
 from pkm_shaper.modal import MODE_LABELS, ModalError, modes, modes_many
 from pkm_shaper.model_based import DesignProblem, DesignResult, RefineSettings, refine
+from pkm_shaper.names import DESIGNS, FAMILIES, MODE_SETS
 from pkm_shaper.shapers import SHAPERS, ImpulseSequence, ShaperError
 from pkm_shaper.signals import PiecewiseLinear, shape
 
@@ -54,10 +55,6 @@ __all__ = [
     "MODE_SETS",
     "FAMILIES",
 ]
-
-DESIGNS = ("initial", "mean", "final", "scheduled", "swept", "refined")
-MODE_SETS = ("low", "high", "all")
-FAMILIES = ("none",) + tuple(SHAPERS)
 
 
 class PlanningError(ValueError):
@@ -386,6 +383,17 @@ class ShapedReference:
     def _resolve_all(self) -> None:
         for pend in list(self._pending):
             self._resolve(pend)
+
+    def command(self) -> PiecewiseLinear:
+        """The shaped command of every goal added so far, as one signal r(t), for offline use
+        (a study, a benchmark): pending model-based designs are finished first (waiting for
+        them). A scheduled design places its impulses while it is sampled, so its moves have
+        no command known ahead: ValueError then."""
+        if self._moves:
+            raise ValueError(f"{len(self._moves)} scheduled move(s): their impulses are placed as the "
+                             "reference is sampled; there is no command known ahead")
+        self._resolve_all()
+        return self._static
 
     def _substep_points(self, p_a, p_b, n: int) -> list[np.ndarray]:
         """N sub-step points on the Cartesian line, equally spaced in actuated-joint distance.

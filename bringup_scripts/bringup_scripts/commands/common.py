@@ -123,6 +123,19 @@ def add_point_args(p: argparse.ArgumentParser, what: str) -> None:
 
 
 # ----------------------------------------------------------------------------- common options
+RECORDING = "recording (bag directory or .mcap file)"
+
+
+def add_recording_arg(p: argparse.ArgumentParser, help: str = RECORDING) -> None:
+    """The positional DIR of the commands that read or write a recording."""
+    p.add_argument("directory", metavar="DIR", help=help)
+
+
+def add_topics_arg(p: argparse.ArgumentParser, help: str) -> None:
+    """``--topics TOPIC...`` (relative names resolve in the namespace)."""
+    p.add_argument("--topics", nargs="+", metavar="TOPIC", help=help)
+
+
 def add_robot_args(p: argparse.ArgumentParser) -> None:
     """--preset NAME | --params FILE."""
     g = p.add_mutually_exclusive_group()
@@ -139,7 +152,7 @@ def load_robot(args: argparse.Namespace):
 
 def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
     """The robot, integrator, control-rate and (with_shaper) shaper options of an offline run."""
-    from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS
+    from pkm_shaper.names import DESIGNS, FAMILIES, MODE_SETS
 
     add_robot_args(p)
     p.add_argument("--duration", type=positive, default=6.0, help="simulated time in s (default 6)")
