@@ -292,3 +292,24 @@ def test_named_moves_pair_keys_and_choices_draw_as_specified():
     assert {s["control_rate"] for s in scs} == {None, 1000.0}
     with pytest.raises(SpecError, match=r"designs\[0\]: none is the unshaped step"):
         parse_spec({"scenarios": 1, "moves": {"choice": ["A"]}, "designs": ["none/all/mean"]})
+
+
+def test_list_keys_draw_once_for_all_entries_or_once_per_entry():
+    """robot.friction_* are four numbers: `independent: true` draws each joint's own value."""
+    spec = parse_spec({"scenarios": 40, "seed": 3, "moves": {"choice": ["B"]}, "designs": ["zv/all/mean"],
+                       "parameters": {"robot.friction_viscous": {"uniform": [0.0, 0.05], "independent": True},
+                                      "robot.friction_coulomb": {"uniform": [0.0, 0.05]},
+                                      "control.kd": {"choice": [[1.0, 2.0]]}}})
+    scs = expand(spec)
+    fv = np.array([s["params"]["robot.friction_viscous"] for s in scs])
+    fc = np.array([s["params"]["robot.friction_coulomb"] for s in scs])
+    assert fv.shape == fc.shape == (40, 4)
+    assert np.all((fv >= 0) & (fv <= 0.05)) and np.all(np.ptp(fv, axis=1) > 0)   # each joint its own
+    assert np.all(np.ptp(fc, axis=1) == 0) and np.ptp(fc[:, 0]) > 0.01           # one draw for all four
+    assert all(s["params"]["control.kd"] == [1.0, 2.0] for s in scs)
+    with pytest.raises(SpecError, match=r"parameters\.robot\.mp\.independent"):
+        parse_spec({"scenarios": 1, "moves": {"choice": ["A"]}, "designs": ["zv/all/mean"],
+                    "parameters": {"robot.mp": {"uniform": [0.3, 0.8], "independent": True}}})
+    with pytest.raises(SpecError, match=r"choice\[0\] = \[0\.1, 0\.2\]: expected a number or a list of 4"):
+        parse_spec({"scenarios": 1, "moves": {"choice": ["A"]}, "designs": ["zv/all/mean"],
+                    "parameters": {"robot.friction_viscous": {"choice": [[0.1, 0.2]]}}})

@@ -1,7 +1,7 @@
 # The showcase campaign of docs/campaigns.md:
 #   pkm campaign run docs/campaigns/showcase.yaml --out results/showcase
 #   pkm campaign report results/showcase
-# 5000 robots x random moves, each run unshaped, with mean multi-mode ZV and with the default
+# 5000 robots (inertias, payload, joint friction) x random moves, each run unshaped, with mean multi-mode ZV and with the default
 # design (refined): 10,000 shaped runs (15,000 simulated runs with the unshaped baselines).
 name: showcase
 seed: 2026
@@ -13,10 +13,8 @@ parameters:
   robot.J1: {uniform: [-0.2, 0.2], relative: true}    # proximal link inertia x U(0.8, 1.2)
   robot.J2: {uniform: [-0.2, 0.2], relative: true}    # distal link inertia x U(0.8, 1.2)
   robot.mp: {uniform: [0.3, 0.8]}                     # payload, kg (nominal 0.5)
-  # TODO(lead): friction, once robot.friction_viscous / robot.friction_coulomb are on main
-  # (branch friction); any params-file key works here, e.g.
-  # robot.friction_viscous: {uniform: [0.0, 0.05]}    # N m s/rad
-  # robot.friction_coulomb: {uniform: [0.0, 0.05]}    # N m
+  robot.friction_viscous: {uniform: [0.0, 0.05], independent: true}   # N m s/rad, each joint its own
+  robot.friction_coulomb: {uniform: [0.0, 0.05], independent: true}   # N m, each joint its own
 moves:
   random:
     distance: [0.05, 0.3]      # m, |goal - start|

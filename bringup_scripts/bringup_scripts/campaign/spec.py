@@ -20,7 +20,8 @@ A spec says what varies and how (docs/campaigns.md has the reference and an exam
 
 Distributions: ``uniform: [low, high]``, ``normal: [mean, std]``, ``choice: [v, ...]``,
 ``value: v``; ``relative: true`` makes the draw x a relative deviation (value = nominal
-(1 + x)). A pair key (``control.kp``) gets the same draw on both entries. Random moves start
+(1 + x)). A list key (``control.kp``, ``robot.friction_viscous``) gets the same draw on every
+entry, or one draw per entry with ``independent: true``. Random moves start
 uniformly in a box (default: the bounding box of the two chains' common reach), go a uniform
 distance in a uniform direction, and are kept only if every one of ``points`` samples of
 the line is reachable, in one assembly mode and at least ``margins`` away from the
@@ -121,28 +122,36 @@ class Distribution:
     kind: str
     args: tuple
     relative: bool = False
+    independent: bool = False     # a vector key: one draw per entry instead of one for all
 
     def draw(self, rng: np.random.Generator, nominal: Any) -> Any:
-        """The parameter's value for one scenario (floats, or a pair as a list)."""
-        if self.kind == "uniform":
-            x: Any = float(rng.uniform(*self.args))
-        elif self.kind == "normal":
-            x = float(rng.normal(*self.args))
-        elif self.kind == "choice":
-            x = self.args[int(rng.integers(len(self.args)))]
-        else:
-            x = self.args[0]
-        pair = isinstance(nominal, (list, tuple))
+        """The parameter's value for one scenario (a float, or a list for a vector key)."""
+        if not isinstance(nominal, (list, tuple)):
+            return self._one(rng, nominal)
+        if self.independent:
+            return [self._one(rng, v) for v in nominal]
+        x = self._sample(rng)
         if self.relative:
-            return [float(v) * (1.0 + x) for v in nominal] if pair else float(nominal) * (1.0 + x)
-        if pair and not isinstance(x, (list, tuple)):
-            return [x, x]
-        return list(x) if isinstance(x, (list, tuple)) else x
+            return [float(v) * (1.0 + x) for v in nominal]
+        return list(x) if isinstance(x, (list, tuple)) else [x] * len(nominal)
+
+    def _sample(self, rng: np.random.Generator) -> Any:
+        if self.kind == "uniform":
+            return float(rng.uniform(*self.args))
+        if self.kind == "normal":
+            return float(rng.normal(*self.args))
+        if self.kind == "choice":
+            return self.args[int(rng.integers(len(self.args)))]
+        return self.args[0]
+
+    def _one(self, rng: np.random.Generator, nominal: Any) -> Any:
+        x = self._sample(rng)
+        return float(nominal) * (1.0 + x) if self.relative else x
 
 
 def _distribution(key: str, v: Any, nominal: Any) -> Distribution:
     where = f"parameters.{key}"
-    v = _mapping(v, where, DIST_KINDS + ("relative",))
+    v = _mapping(v, where, DIST_KINDS + ("relative", "independent"))
     kinds = [k for k in DIST_KINDS if k in v]
     if len(kinds) != 1:
         raise SpecError(f"{where}: give exactly one of {', '.join(DIST_KINDS)} (got {kinds or 'none'})")
@@ -151,6 +160,13 @@ def _distribution(key: str, v: Any, nominal: Any) -> Distribution:
     if not isinstance(relative, bool):
         raise SpecError(f"{where}.relative = {relative!r}: expected true or false")
     pair = isinstance(nominal, (list, tuple))
+    size = len(nominal) if pair else 1
+    independent = v.get("independent", False)
+    if not isinstance(independent, bool):
+        raise SpecError(f"{where}.independent = {independent!r}: expected true or false")
+    if independent and not pair:
+        raise SpecError(f"{where}.independent: {key} is a single number (independent draws are per entry "
+                        "of a list key)")
     if relative and isinstance(nominal, str):
         raise SpecError(f"{where}.relative: {key} is not a number")
     arg = v[kind]
@@ -169,20 +185,20 @@ def _distribution(key: str, v: Any, nominal: Any) -> Distribution:
             raise SpecError(f"{where}.choice = {arg!r}: empty choice (expected a non-empty list)")
         vals = []
         for k, c in enumerate(arg):
-            if pair and isinstance(c, (list, tuple)) and not relative:
-                if len(c) != 2:
-                    raise SpecError(f"{where}.choice[{k}] = {c!r}: expected a number or a pair [a, b]")
-                vals.append([_number(c[j], f"{where}.choice[{k}][{j}]") for j in (0, 1)])
+            if pair and isinstance(c, (list, tuple)) and not relative and not independent:
+                if len(c) != size:
+                    raise SpecError(f"{where}.choice[{k}] = {c!r}: expected a number or a list of {size}")
+                vals.append([_number(c[j], f"{where}.choice[{k}][{j}]") for j in range(size)])
             else:
                 vals.append(_number(c, f"{where}.choice[{k}]"))
         args = tuple(vals)
     else:
         c = arg
-        if pair and isinstance(c, (list, tuple)) and not relative and len(c) == 2:
-            args = ([_number(c[0], f"{where}.value[0]"), _number(c[1], f"{where}.value[1]")],)
+        if pair and isinstance(c, (list, tuple)) and not relative and len(c) == size:
+            args = ([_number(c[j], f"{where}.value[{j}]") for j in range(size)],)
         else:
             args = (_number(c, f"{where}.value"),)
-    return Distribution(key, kind, args, relative)
+    return Distribution(key, kind, args, relative, independent)
 
 
 # ----------------------------------------------------------------------------- moves
