@@ -23,6 +23,7 @@ closed form, and hold to 1e-12. The specified-insensitivity (SI) design is an op
 from __future__ import annotations
 
 import functools
+import threading
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping
@@ -417,9 +418,55 @@ def _local_extrema(a: np.ndarray, tau: np.ndarray, zeta: float,
     return r[mins], r[maxs]
 
 
-@functools.lru_cache(maxsize=512)
-def _ei_normalised(kind: str, zeta: float, v_tol: float) -> tuple[tuple[float, ...], ...]:
-    """EI-family design for omega_n = 1: (amplitudes, times, free hump/zero ratios)."""
+_EI_STEP = 0.02
+_EI_PATHS: dict[tuple[str, float], list] = {}   # (kind, v_tol) -> [(zeta_j, x_j or None)]
+_EI_LOCK = threading.Lock()
+
+
+def _ei_continuation(x0: np.ndarray, zeta: float, solve) -> tuple[np.ndarray | None, float]:
+    """Continuation in zeta from 0 with steps of at most _EI_STEP, halved when Newton fails."""
+    z_done, step = 0.0, _EI_STEP
+    x = solve(x0, 0.0)
+    while x is not None and z_done < zeta:
+        z_next = min(zeta, z_done + step)
+        x_next = solve(x, z_next)
+        if x_next is not None:
+            x, z_done, step = x_next, z_next, min(2.0 * step, _EI_STEP)
+        elif step > 1e-4:
+            step /= 2.0
+        else:
+            break
+    return x, z_done
+
+
+def _ei_regular_path(kind: str, zeta: float, v_tol: float, x0: np.ndarray,
+                     solve) -> tuple[np.ndarray | None, float]:
+    """What _ei_continuation gives when none of its steps fails, from the kept regular path
+    (zeta_j = zeta_(j-1) + _EI_STEP, the same floats the continuation adds up); (None, 0) when a
+    step fails, for the caller to run the full continuation."""
+    with _EI_LOCK:
+        path = _EI_PATHS.setdefault((kind, v_tol), [])
+        if not path:
+            path.append((0.0, solve(x0, 0.0)))
+        while path[-1][1] is not None and path[-1][0] + _EI_STEP < zeta:
+            z_last, x_last = path[-1]
+            z_next = z_last + _EI_STEP
+            path.append((z_next, solve(x_last, z_next)))
+        j = 0
+        while j + 1 < len(path) and path[j + 1][0] < zeta:
+            j += 1
+        if any(x is None for _, x in path[:j + 1]):
+            return None, 0.0
+        z_j, x_j = path[j]
+    if z_j >= zeta:                      # zeta = 0: the undamped solution itself
+        return x_j, z_j
+    x = solve(x_j, zeta)
+    return (x, zeta) if x is not None else (None, 0.0)
+
+
+def _ei_problem(kind: str, v_tol: float):
+    """The EI-family equations for omega_n = 1: the undamped start x0, ``solve(x, zeta)`` (Newton
+    from x; None when it loses the branch) and ``plausible(x)``."""
     n, humps, zeros = _EI_SPECS[kind]
     a0 = _ei_undamped(kind, v_tol)
     tau0 = np.arange(n) * math.pi
@@ -429,9 +476,7 @@ def _ei_normalised(kind: str, zeta: float, v_tol: float) -> tuple[tuple[float, .
         cands = cands[np.abs(cands - 1.0) > 1e-3]
         return sorted(cands[np.argsort(np.abs(cands - 1.0))][:count].tolist())
 
-    x = np.concatenate((a0, tau0[1:], nearest(maxs, humps.count(None)),
-                        nearest(mins, zeros.count(None))))
-    label = SHAPERS[kind].label
+    x0 = np.concatenate((a0, tau0[1:], nearest(maxs, humps.count(None)), nearest(mins, zeros.count(None))))
 
     def plausible(x: np.ndarray) -> bool:
         return bool(np.all(np.isfinite(x)) and np.all(x[:n] > 0) and np.all(x[2 * n - 1:] > 0)
@@ -443,20 +488,25 @@ def _ei_normalised(kind: str, zeta: float, v_tol: float) -> tuple[tuple[float, .
         ok = plausible(sol.x) and np.max(np.abs(_ei_residual(sol.x, kind, z, v_tol))) <= 1e-10
         return sol.x if ok else None
 
+    return x0, solve, plausible
+
+
+@functools.lru_cache(maxsize=512)
+def _ei_normalised(kind: str, zeta: float, v_tol: float) -> tuple[tuple[float, ...], ...]:
+    """EI-family design for omega_n = 1: (amplitudes, times, free hump/zero ratios)."""
+    n = _EI_SPECS[kind][0]
+    x0, solve, plausible = _ei_problem(kind, v_tol)
+    label = SHAPERS[kind].label
+
     # Continuation in zeta from the (polished) undamped closed form; the step is halved
-    # whenever Newton loses the branch.
-    z_done, step = 0.0, 0.02
+    # whenever Newton loses the branch. Its regular path (steps of 0.02 from 0) is the same for
+    # every zeta, so it is kept (_ei_regular_path) and a design solves only its last step; where
+    # that path fails, the full continuation runs. Either way the result is the one the full
+    # continuation gives, bit for bit, whatever was designed before.
     with np.errstate(over="ignore", invalid="ignore"):
-        x = solve(x, 0.0)
-        while x is not None and z_done < zeta:
-            z_next = min(zeta, z_done + step)
-            x_next = solve(x, z_next)
-            if x_next is not None:
-                x, z_done, step = x_next, z_next, min(2.0 * step, 0.02)
-            elif step > 1e-4:
-                step /= 2.0
-            else:
-                break
+        x, z_done = _ei_regular_path(kind, zeta, v_tol, x0, solve)
+        if x is None:
+            x, z_done = _ei_continuation(x0, zeta, solve)
     if x is None:
         raise ShaperError(f"v_tol = {v_tol!r}: the undamped {label} constraints have no "
                           f"solution; use a smaller v_tol")

@@ -446,3 +446,30 @@ def test_insensitivity_band_edges_are_where_v_equals_the_tolerance():
 def test_the_plain_family_names_are_the_table_s():
     from pkm_shaper.names import FAMILIES
     assert FAMILIES == ("none", *SHAPERS)
+
+
+def test_ei_designs_from_the_kept_regular_path_equal_the_full_continuation_bit_for_bit():
+    """_ei_normalised keeps the zeta-continuation's regular path; in any order of requests each
+    design is exactly the one the full continuation from zeta = 0 gives."""
+    from pkm_shaper import shapers as sh
+
+    rng = np.random.default_rng(5)
+    zetas = [0.25, 0.0, 0.02, 0.04, *rng.uniform(0.0, 0.25, 5).tolist(), 0.07]
+    for kind in ("ei", "ei2", "ei3"):
+        sh._EI_PATHS.clear()
+        sh._ei_normalised.cache_clear()
+        x0, solve, _ = sh._ei_problem(kind, 0.05)
+        for zeta in zetas:
+            a, tau, free = sh._ei_normalised(kind, zeta, 0.05)
+            n = len(a)
+            x_full, z_full = sh._ei_continuation(x0, zeta, solve)
+            assert z_full == zeta
+            assert tuple(x_full[:n].tolist()) == a
+            assert tuple(np.concatenate(([0.0], x_full[n:2 * n - 1])).tolist()) == tau
+            assert tuple(x_full[2 * n - 1:].tolist()) == free
+        assert len(sh._EI_PATHS[(kind, 0.05)]) >= 12          # the path up to 0.25 was kept
+    # where the path fails (3-hump EI beyond zeta ~ 0.2755) the full continuation decides, as before
+    x0, solve, _ = sh._ei_problem("ei3", 0.05)
+    x_full, z_full = sh._ei_continuation(x0, 0.3, solve)
+    with pytest.raises(sh.ShaperError, match=f"continuation stopped at zeta = {z_full:.4g}"):
+        sh._ei_normalised("ei3", 0.3, 0.05)
