@@ -85,7 +85,24 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
     return out
 
 
+def single_threaded_blas() -> None:
+    """One BLAS thread for this process and its children, unless the user set one.
+
+    Every matrix here is small (2x2 to 12x12), where one thread is the faster; and a result
+    must not depend on the number of cores: Dask's workers run with OMP_NUM_THREADS=1, and a
+    multi-threaded OpenBLAS rounds some solves (the SI design's SLSQP) differently, so a study
+    in this process and on a cluster would differ in the 9th digit. Effective only before
+    numpy is imported, which the commands do lazily.
+    """
+    import os
+
+    if "numpy" not in sys.modules:
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    single_threaded_blas()
     argv = join_negative_values(sys.argv[1:] if argv is None else argv)
     ap = build_parser(argv[0] if argv and not argv[0].startswith("-") else "")
     args = ap.parse_args(argv)

@@ -99,3 +99,27 @@ def test_study_commands_take_the_engine_options(monkeypatch, capsys, tmp_path):
     assert cli.main(["study", "map", "--grid", "12", "--out", str(tmp_path / "m"), "--workers", "1",
                      "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["grid"] == 12
+
+
+def test_si_rows_of_pkm_study_table_are_the_same_in_process_and_on_a_local_cluster(tmp_path):
+    """The SI design's solves round with the BLAS's thread count: `pkm` runs one BLAS thread, as
+    Dask's workers do, so --workers 1 and a LocalCluster give the same rows to the last bit (a
+    multi-threaded BLAS in the driver differed in the 9th digit)."""
+    import csv
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    pkm = str(Path(sys.executable).parent / "pkm")
+    rows = []
+    for workers in ("1", "2"):
+        out = tmp_path / f"w{workers}"
+        subprocess.run([pkm, "study", "table", "--moves", "A", "--families", "si", "--no-plots",
+                        "--out", str(out), "--workers", workers], env=env, check=True, capture_output=True,
+                       timeout=240)
+        with open(out / "table.csv") as f:
+            rows.append([{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)])
+    assert len(rows[0]) >= 8 and rows[0] == rows[1]
