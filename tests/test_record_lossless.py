@@ -199,10 +199,11 @@ POINTS = ((0.7, 1.15), (0.6, 1.15))
 
 
 @pytest.mark.parametrize("mode, n", [
-    # slow: in the full suite a `pkm goal` goal is now and then missing from the recording (the
-    # recorder matched after pkm goal left); alone they pass (issue 9 note)
+    # realtime runs are slow-marked: on 2 cores in the full suite a starved realtime controller
+    # now and then misses its timeout mid-move, the robot coasts into the other assembly mode and
+    # the next goal is (truthfully) rejected `assembly_mode` (a clean CI run hit it once)
     pytest.param("lockstep", 3, id="lockstep-3+3"),
-    pytest.param("realtime", 3, id="realtime-3+3"),
+    pytest.param("realtime", 3, id="realtime-3+3", marks=pytest.mark.slow),
     pytest.param("lockstep", 10, id="lockstep-10+10", marks=pytest.mark.slow),
     pytest.param("realtime", 10, id="realtime-10+10", marks=pytest.mark.slow),
 ])
@@ -248,7 +249,9 @@ def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscrib
                   f"once {len(set(stamps) & reached)} of {n} reached the shaper; subscribers at publish "
                   f"{sorted(matched.values())}")
         assert rec.stop() == 0, rec.log()
-    assert set(sent_cli) <= accepted, "pkm goal: every goal answered accepted"
+    others = [(a.get("state"), a.get("reason")) for a in answers(pr.status)
+              if a["goal_stamp_ns"] in set(sent_cli) - accepted]
+    assert set(sent_cli) <= accepted, f"pkm goal: every goal answered accepted (not: {others})"
     recorded = {stamp_ns(m.header.stamp) for m in _goal_msgs(bag, f"{g.ns}/goal")}
     assert set(sent_cli) <= recorded, "pkm goal: every goal in the recording"
     assert set(stamps) <= recorded, "published once: every goal in the recording"
