@@ -13,15 +13,14 @@ import scipy.linalg
 from bringup_scripts.analysis.simulation import simulate_move
 from bringup_scripts.runner import Scenario, SignalReference, run
 from pkm_msgs_py.robot import load_preset
-from pkm_plant import integrators as itg
 from pkm_plant.dynamics import mass_matrix
 from pkm_plant.integrators import IntegratorSettings
-from pkm_plant.kinematics import (assembly_mode, consistent_velocity, constraint_jacobian, forward_kinematics,
-                                  inverse_kinematics)
+from pkm_plant.kinematics import (constraint_jacobian, inverse_kinematics)
 from pkm_shaper.model_based import DesignProblem, RefineSettings, predict_states
 from pkm_shaper.modal import modes, modes_many, poles_descriptor, poles_reduced, reduced_state_space
 from pkm_shaper.planning import ShapedReference, ShaperConfig
 from pkm_shaper.signals import PiecewiseLinear, shape
+from test_modal import closed_loop_jacobian  # the same finite-difference linearisation, with friction
 
 NOMINAL = load_preset("paper")
 FV = (0.05, 0.03, 0.04, 0.02)                # N m s/rad: theta1, phi1 (elbow 1), theta2, phi2 (elbow 2)
@@ -43,32 +42,10 @@ def test_both_pole_methods_agree_with_friction(p):
     assert np.abs(b - _sorted(poles_reduced(NOMINAL, q))).min() > 1e-3      # friction moved them
 
 
-def _closed_loop_jacobian(robot, q0, h=1e-6):
-    """Finite-difference Jacobian of the nonlinear closed loop (the plant's right-hand side,
-    continuous PD about theta_ref = theta0) in [theta, thetadot], on the manifold."""
-    asm = int(assembly_mode(q0))
-    c = itg.make_control(kp=robot.kp, kd=robot.kd, tau_max=robot.tau_max, ref=(q0[0], q0[2]), pd=True)
-    p = robot.params_array()
-
-    def f(z):
-        q = forward_kinematics(robot, z[0], z[1], asm)
-        qd = consistent_velocity(robot, q, z[2:])
-        xd = itg.rhs(0.0, np.concatenate([q, qd]), p, c, itg.IntegratorSettings().vector())
-        return np.array([z[2], z[3], xd[4], xd[6]])
-
-    z0 = np.array([q0[0], q0[2], 0.0, 0.0])
-    J = np.zeros((4, 4))
-    for k in range(4):
-        e = np.zeros(4)
-        e[k] = h
-        J[:, k] = (f(z0 + e) - f(z0 - e)) / (2 * h)
-    return J
-
-
 @pytest.mark.parametrize("p", POINTS[:5])
 def test_poles_with_friction_are_the_linearised_nonlinear_loop(p):
     q = inverse_kinematics(ROUGH, p)
-    fd = _sorted(np.linalg.eigvals(_closed_loop_jacobian(ROUGH, q)))
+    fd = _sorted(np.linalg.eigvals(closed_loop_jacobian(ROUGH, q)))
     np.testing.assert_allclose(fd, _sorted(poles_reduced(ROUGH, q)), rtol=1e-5)
 
 
@@ -79,7 +56,7 @@ def test_smoothed_coulomb_linearises_to_its_slope_which_the_model_leaves_out():
     fc = (0.02, 0.01, 0.02, 0.01)
     coulomb = NOMINAL.replace(friction_coulomb=fc, friction_velocity_eps=eps)
     q = inverse_kinematics(NOMINAL, (0.6, 1.15))
-    fd = _sorted(np.linalg.eigvals(_closed_loop_jacobian(coulomb, q)))
+    fd = _sorted(np.linalg.eigvals(closed_loop_jacobian(coulomb, q)))
     slope = NOMINAL.replace(friction_viscous=tuple(np.array(fc) / eps))
     np.testing.assert_allclose(fd, _sorted(poles_reduced(slope, q)), rtol=1e-5)
     np.testing.assert_allclose(poles_reduced(coulomb, q), poles_reduced(NOMINAL, q), rtol=0, atol=0)

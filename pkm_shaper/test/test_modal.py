@@ -32,20 +32,21 @@ def test_descriptor_pencil_and_null_space_reduction_agree(p):
     np.testing.assert_allclose(a, b, rtol=1e-9)
 
 
-def _closed_loop_jacobian(q0, h=1e-6):
+def closed_loop_jacobian(robot, q0, h=1e-6):
     """Finite-difference Jacobian of the full nonlinear closed loop (the runner's right-hand
     side, continuous PD about theta_ref = theta0) in the actuated state [theta, thetadot]:
     each perturbation is mapped onto the constraint manifold (IK of the perturbed actuated
-    angles in the same assembly mode, consistent velocities)."""
+    angles in the same assembly mode, consistent velocities). Also used with friction
+    (test_friction_modal)."""
     from pkm_plant.kinematics import assembly_mode, forward_kinematics
     asm = int(assembly_mode(q0))
-    c = itg.make_control(kp=ROBOT.kp, kd=ROBOT.kd, tau_max=ROBOT.tau_max,
+    c = itg.make_control(kp=robot.kp, kd=robot.kd, tau_max=robot.tau_max,
                          ref=(q0[0], q0[2]), pd=True)
-    p = ROBOT.params_array()
+    p = robot.params_array()
 
     def f(z):
-        q = forward_kinematics(ROBOT, z[0], z[1], asm)
-        qd = consistent_velocity(ROBOT, q, z[2:])
+        q = forward_kinematics(robot, z[0], z[1], asm)
+        qd = consistent_velocity(robot, q, z[2:])
         xd = itg.rhs(0.0, np.concatenate([q, qd]), p, c, itg.IntegratorSettings().vector())
         return np.array([z[2], z[3], xd[4], xd[6]])
 
@@ -61,7 +62,7 @@ def _closed_loop_jacobian(q0, h=1e-6):
 @pytest.mark.parametrize("p", POINTS[:6])
 def test_poles_agree_with_finite_difference_linearisation_of_the_nonlinear_loop(p):
     q = inverse_kinematics(ROBOT, p)
-    fd = _sorted(np.linalg.eigvals(_closed_loop_jacobian(q)))
+    fd = _sorted(np.linalg.eigvals(closed_loop_jacobian(ROBOT, q)))
     np.testing.assert_allclose(fd, _sorted(poles_reduced(ROBOT, q)), rtol=1e-5)
 
 
