@@ -49,6 +49,9 @@ class Scenario:
     control_rate : None for continuous PD (inside the integrator), else the sampled PD
         rate in Hz (zero-order hold of the torque over each period, as in the graph).
     trace_rate : output sample rate in Hz (default 1 kHz).
+    trace_times : extra output sample times in s (0 < t <= duration), e.g. the shapers' last
+        impulses, so that a value at them is a sample rather than an interpolation between two.
+        The runner steps exactly to every sample, so they cut the integration step there.
     """
 
     start: tuple[float, float]
@@ -58,6 +61,7 @@ class Scenario:
     integrator: itg.IntegratorSettings = field(default_factory=itg.IntegratorSettings)
     trace_rate: float = 1000.0
     goal_time: float = 0.0
+    trace_times: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("start", "goal"):
@@ -74,6 +78,11 @@ class Scenario:
             raise RunnerError(f"goal_time = {self.goal_time!r}: expected 0 <= goal_time < duration")
         if not (math.isfinite(self.trace_rate) and 1 <= self.trace_rate <= 1e5):
             raise RunnerError(f"trace_rate = {self.trace_rate!r}: expected 1..100000 Hz")
+        times = tuple(float(t) for t in self.trace_times)
+        for t in times:
+            if not (math.isfinite(t) and 0 < t <= self.duration):
+                raise RunnerError(f"trace_times: {t!r} is not a time in (0, duration = {self.duration!r}] s")
+        object.__setattr__(self, "trace_times", times)
 
 
 class SignalReference:
@@ -171,12 +180,19 @@ def energy_series(robot: RobotDescription, q, qd, theta_goal) -> np.ndarray:
 
 
 def _output_times(scenario: Scenario) -> np.ndarray:
-    """The output sample times after t = 0: k / trace_rate up to the duration, and the duration."""
+    """The output sample times after t = 0: k / trace_rate up to the duration, the duration, and
+    the scenario's trace_times (a time within 1e-9 s of a grid sample is that sample)."""
     T = scenario.duration
     n_out = int(math.floor(T * scenario.trace_rate + 1e-9))
     t_out = np.arange(1, n_out + 1) / scenario.trace_rate
     if t_out.size == 0 or t_out[-1] < T - 1e-12:
         t_out = np.append(t_out, T)
+    if scenario.trace_times:
+        extra = np.asarray(scenario.trace_times, float)
+        k = np.searchsorted(t_out, extra)
+        near = np.minimum(np.abs(t_out[np.clip(k, 0, t_out.size - 1)] - extra),
+                          np.abs(t_out[np.clip(k - 1, 0, t_out.size - 1)] - extra))
+        t_out = np.union1d(t_out, extra[near > 1e-9])
     return t_out
 
 
@@ -425,7 +441,7 @@ def _settling(t, ee, n, gx, gy, tol):
     return t[last] + (t[last + 1] - t[last]) * d0 / (d0 - d1)
 
 
-@njit
+@njit(nogil=True)
 def _batch_kernel(X0, P, G, knot_t, knot_r0, knot_v, n_knots, initial, theta_goal, cart_start, cart_goal,
                   t_query, t_out, duration, dt, method, s, status, t_fail, final_x, overshoot, settling,
                   peak_tau, max_res, final_err, sat_frac, n_events, e_query, rv):
@@ -561,19 +577,22 @@ def _batch_kernel(X0, P, G, knot_t, knot_r0, knot_v, n_knots, initial, theta_goa
             e1 = theta_goal[r, 0] - out_x[k, 0]
             e2 = theta_goal[r, 1] - out_x[k, 2]
             energy[k] = out_aux[k, itg.AUX_KINETIC] + 0.5 * (e1 * e1 * G[r, 0] + e2 * e2 * G[r, 1])
-        tq = t_query[r]
-        e_query[r] = np.interp(tq, t_rows[:n], energy[:n]) if math.isfinite(tq) else np.nan
-        if math.isfinite(tq):
-            mv = -1.0
-            for k in range(n):
-                if t_rows[k] >= tq - 1e-12:
-                    mv = max(mv, math.hypot(out_aux[k, itg.AUX_EE_X] - gx, out_aux[k, itg.AUX_EE_Y] - gy))
-            rv[r] = mv if mv >= 0.0 else np.nan
-        else:
-            rv[r] = np.nan
+        for jq in range(t_query.shape[1]):
+            tq = t_query[r, jq]
+            e_query[r, jq] = np.interp(tq, t_rows[:n], energy[:n]) if math.isfinite(tq) else np.nan
+            if math.isfinite(tq):
+                mv = -1.0
+                for k in range(n):
+                    if t_rows[k] >= tq - 1e-12:
+                        mv = max(mv, math.hypot(out_aux[k, itg.AUX_EE_X] - gx, out_aux[k, itg.AUX_EE_Y] - gy))
+                rv[r, jq] = mv if mv >= 0.0 else np.nan
+            else:
+                rv[r, jq] = np.nan
         if st != itg.STATUS_OK:
-            for a in (settling, max_res, final_err, e_query, rv):
+            for a in (settling, max_res, final_err):
                 a[r] = np.nan
+            e_query[r, :] = np.nan
+            rv[r, :] = np.nan
 
 
 def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str, np.ndarray]:
@@ -586,7 +605,11 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
     actuated angles (pkm_shaper.signals.PiecewiseLinear, what :class:`SignalReference` wraps).
     query_times : per run, a time (s) for ``energy_at_query_J`` (E interpolated there, as
     metrics.value_at) and ``residual_vibration_m`` (max |p_E - p_goal| from then on), e.g. the
-    shaper's last impulse for PRE and PRV; NaN (default) skips them.
+    shaper's last impulse for PRE and PRV; NaN (default) skips them. An (N, K) array gives K
+    times per run, and both metrics are then (N, K). Put them in the scenarios' ``trace_times``
+    to have E there as a sample rather than interpolated.
+
+    The compiled call releases the GIL: batches on several threads run in parallel.
 
     Returns a dict of arrays (BATCH_METRICS): status (0 ok, else the plant fault; the metrics of a
     failed run are NaN), t_fail, final_x (N, 8), q_start, q_goal (N, 4), and the move metrics of
@@ -610,13 +633,19 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
         if sc.control_rate is not None:
             raise RunnerError(f"scenarios[{i}].control_rate = {sc.control_rate!r}: run_batch runs "
                               "continuous PD (use run for sampled timing)")
-        for key in ("duration", "trace_rate", "integrator"):
+        for key in ("duration", "trace_rate", "trace_times", "integrator"):
             if getattr(sc, key) != getattr(sc0, key):
                 raise RunnerError(f"scenarios[{i}].{key} = {getattr(sc, key)!r}: every run of a batch shares "
                                   f"scenarios[0]'s ({getattr(sc0, key)!r})")
     if sc0.integrator.method == "adaptive":
         raise RunnerError("integrator = 'adaptive': run_batch runs the fixed-step methods")
-    tq = np.full(n, np.nan) if query_times is None else np.asarray(query_times, float).reshape(n)
+    tq = np.full(n, np.nan) if query_times is None else np.asarray(query_times, float)
+    if tq.ndim == 0:
+        tq = np.full(n, float(tq))
+    one_query = tq.ndim <= 1
+    if tq.size == 0 or tq.shape[0] != n or tq.ndim > 2:
+        raise RunnerError(f"query_times: shape {tq.shape} for {n} runs; expected ({n},) or ({n}, K)")
+    tq = np.ascontiguousarray(tq.reshape(n, -1))
     X0 = np.empty((n, 8))
     q_goal = np.empty((n, 4))
     P = np.empty((n, len(robots[0].params_array())))
@@ -651,7 +680,7 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
            "max_constraint_residual_m": np.empty(n), "final_error_m": np.empty(n),
            "saturated_fraction": np.empty((n, 2)),
            "singularity_crossings": np.zeros(n, dtype=np.int64),
-           "energy_at_query_J": np.empty(n), "residual_vibration_m": np.empty(n)}
+           "energy_at_query_J": np.empty(tq.shape), "residual_vibration_m": np.empty(tq.shape)}
     starts = np.array([sc.start for sc in scenarios], float)
     goals = np.array([sc.goal for sc in scenarios], float)
     theta_goal = np.ascontiguousarray(q_goal[:, [0, 2]])
@@ -661,5 +690,8 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
                   out["final_x"], out["overshoot_pct"], out["settling_time_s"], out["peak_torque"],
                   out["max_constraint_residual_m"], out["final_error_m"], out["saturated_fraction"],
                   out["singularity_crossings"], out["energy_at_query_J"], out["residual_vibration_m"])
-    out.update(q_start=X0[:, :4].copy(), q_goal=q_goal, query_time_s=tq)
+    if one_query:
+        for key in ("energy_at_query_J", "residual_vibration_m"):
+            out[key] = out[key][:, 0]
+    out.update(q_start=X0[:, :4].copy(), q_goal=q_goal, query_time_s=tq[:, 0] if one_query else tq)
     return out

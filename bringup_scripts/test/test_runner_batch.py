@@ -112,3 +112,51 @@ def test_default_step_reference_is_piecewise_linear_step():
             assert got[0] == want[0] and got[1] == want[1] and got[4] == want[4]
             np.testing.assert_array_equal(got[2], want[2])
             np.testing.assert_array_equal(got[3], want[3])
+
+
+def test_trace_times_are_samples_and_several_queries_per_run_read_them():
+    """Scenario.trace_times adds output samples (a shaper's last impulse t_s): E at t_s is then the
+    state's own, the runner and the batch agree on it, and K query times per run give (N, K)
+    metrics equal to K single-query batches."""
+    from dataclasses import replace
+
+    d = design_shapers(ROBOT, "B", ["zv", "zvd"])["shapers"]
+    t1, t2 = (float(d[f]["multi"].times[-1]) for f in ("zv", "zvd"))
+    sc = Scenario((0.6, 1.15), (0.7, 1.15), duration=3.0, trace_rate=250.0, trace_times=(t2, t1),
+                  integrator=IntegratorSettings("ode5", 4e-3, record_constraint_forces=False))
+    assert sc.trace_times == (t2, t1)
+    plain = run(ROBOT, replace(sc, trace_times=()))
+    base = run(ROBOT, replace(sc, duration=0.01, trace_times=()))
+    ref = shaped_reference(base.q_start, base.q_goal, d["zvd"]["multi"])
+    r = run(ROBOT, sc, SignalReference(ref))
+    assert r.t.size == plain.t.size + 2 and np.all(np.diff(r.t) > 0)
+    for t in (t1, t2):
+        assert np.count_nonzero(r.t == t) == 1
+        # the state at t is a run's that ends there: the same steps up to t
+        short = run(ROBOT, replace(sc, duration=t, trace_times=()), SignalReference(ref))
+        np.testing.assert_array_equal(r.q[r.t == t][0], short.q[-1])
+    tq = np.array([[t1, t2], [t1, t2]])
+    b2 = run_batch([ROBOT, ROBOT], sc, [None, ref], tq)
+    assert b2["energy_at_query_J"].shape == (2, 2) and b2["query_time_s"].shape == (2, 2)
+    for j, t in enumerate((t1, t2)):
+        b1 = run_batch([ROBOT, ROBOT], sc, [None, ref], tq[:, j])
+        np.testing.assert_array_equal(b2["energy_at_query_J"][:, j], b1["energy_at_query_J"])
+        np.testing.assert_array_equal(b2["residual_vibration_m"][:, j], b1["residual_vibration_m"])
+        assert b2["energy_at_query_J"][1, j] == pytest.approx(r.energy[r.t == t][0], rel=1e-12)
+        assert b2["residual_vibration_m"][1, j] == pytest.approx(residual_vibration_m(r.t, r.ee, r.goal, t),
+                                                                 rel=1e-12)
+    # a time within 1e-9 s of a grid sample is that sample (no second, almost equal row)
+    near = run(ROBOT, replace(sc, trace_times=(1.0 + 1e-10,)))
+    assert near.t.size == plain.t.size
+
+
+def test_bad_trace_times_and_query_shapes_are_refused_naming_the_value():
+    with pytest.raises(RunnerError, match=r"trace_times: 5\.0 is not a time in \(0, duration = 3\.0\]"):
+        Scenario((0.6, 1.15), (0.7, 1.15), duration=3.0, trace_times=(1.0, 5.0))
+    with pytest.raises(RunnerError, match=r"trace_times: nan"):
+        Scenario((0.6, 1.15), (0.7, 1.15), duration=3.0, trace_times=(float("nan"),))
+    a = Scenario((0.6, 1.15), (0.7, 1.15), duration=2.0, integrator=FAST, trace_times=(1.5,))
+    with pytest.raises(RunnerError, match=r"scenarios\[1\]\.trace_times = \(\)"):
+        run_batch([ROBOT, ROBOT], [a, Scenario(a.start, a.goal, duration=2.0, integrator=FAST)])
+    with pytest.raises(RunnerError, match=r"query_times: shape \(3,\) for 2 runs"):
+        run_batch([ROBOT, ROBOT], a, None, [1.0, 1.0, 1.0])

@@ -36,6 +36,64 @@ def test_engine_results_come_back_in_item_order_whatever_the_chunks():
     assert map_items(_square, [], 3, Execution(workers=2)).results == []     # no cluster for nothing
 
 
+def _slow_square(context, items):
+    import time
+
+    time.sleep(0.01 * (len(items) % 3))          # chunks finish out of order
+    return [context * x * x for x in items]
+
+
+def _fails_on_seven(context, items):
+    if 7 in items:
+        raise ArithmeticError("item 7")
+    return list(items)
+
+
+def test_engine_on_threads_of_this_process_gives_the_same_results_in_order():
+    items = list(range(29))
+    seen = []
+    res = map_items(_slow_square, items, 3, Execution(threads=3, chunk_size=4),
+                    progress=lambda d, t: seen.append((d, t)))
+    assert res.results == [3 * x * x for x in items] and res.chunks == 8
+    assert res.execution == "this process, 3 threads (no Dask)" and res.startup_s == 0.0
+    assert seen[0] == (0, 29) and seen[-1] == (29, 29) and [d for d, _ in seen] == sorted(d for d, _ in seen)
+    # workers or a scheduler win over threads; one thread is the plain in-process loop
+    assert Execution(workers=2, threads=3).resolved().threads is None
+    assert Execution(threads=1).describe() == "this process (no Dask)"
+    with pytest.raises(ArithmeticError, match="item 7"):
+        map_items(_fails_on_seven, items, None, Execution(threads=2, chunk_size=2))
+    with pytest.raises(ValueError, match="threads = 0"):
+        Execution(threads=0)
+
+
+def test_robustness_runs_on_threads_by_default_and_the_cli_names_conflicts(monkeypatch, capsys):
+    from bringup_scripts.analysis import robustness
+    from bringup_scripts.cpus import usable_cpus
+
+    seen = {}
+
+    def fake(robot, out, **kw):
+        seen.update(kw)
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(robustness, "run_robustness", fake)
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    assert cli.main(["study", "robustness", "--runs", "3"]) == 2
+    assert seen["threads"] == usable_cpus() and seen["workers"] is None and seen["scheduler"] is None
+    seen.clear()
+    assert cli.main(["study", "robustness", "--runs", "3", "--workers", "1"]) == 2
+    assert seen["threads"] is None and seen["workers"] == 1
+    capsys.readouterr()
+    assert cli.main(["study", "robustness", "--threads", "2", "--workers", "1"]) == 2
+    assert "--threads 2 and --workers 1: give one" in capsys.readouterr().err
+    assert cli.main(["study", "robustness", "--threads", "0"]) == 2
+    assert "--threads 0: expected a number of threads >= 1" in capsys.readouterr().err
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://127.0.0.1:2")
+    seen.clear()
+    assert cli.main(["study", "robustness", "--runs", "3"]) == 2     # the variable's cluster, not threads
+    assert seen["threads"] is None and seen["workers"] is None
+
+
 def test_table_on_a_local_cluster_gives_the_rows_of_the_in_process_run(robot, tmp_path):
     kw = {"moves": ("B",), "families": ("zv", "ei"), "designs": ("initial", "mean"), "plots": False,
           "quiet": True}

@@ -10,7 +10,7 @@ from bringup_scripts.analysis import robustness as rb
 from bringup_scripts.analysis.metrics import comparison_metrics, residual_vibration_m
 from bringup_scripts.analysis.simulation import simulate_move
 from bringup_scripts.commands import study
-from bringup_scripts.runner import Scenario, SignalReference, run
+from bringup_scripts.runner import SignalReference, run
 from pkm_msgs_py.robot import load_preset
 from pkm_shaper.planning import ShaperConfig
 from pkm_shaper.sensitivity import residual_vibration
@@ -45,13 +45,20 @@ def test_perturbed_robot_scales_exactly_the_five_inertial_parameters(robot):
 
 
 def test_nominal_design_and_pre_match_pkm_simulate(robot, design):
-    """The study's nominal run is the `pkm simulate --design mean --modes all` run, bit for bit."""
+    """The study's nominal run is the `pkm simulate --design mean --modes all` run (its batch
+    equals the runner's to round-off), on the Monte Carlo's scenario: ode5 at 4 ms, sampled at
+    every step and at each shaper's last impulse t_s."""
     mc = rb.run_monte_carlo(robot, design, "B", np.ones((0, 5)), workers=1)
-    sc = Scenario((0.6, 1.15), (0.7, 1.15), duration=mc["scenario"]["duration_s"], integrator=rb.FAST)
+    sc = rb.monte_carlo_scenario(robot, design, "B")[0]
+    assert sc.duration == mc["scenario"]["duration_s"] and sc.integrator == rb.FAST
+    assert sc.trace_rate == 250.0 and sorted(mc["t_s"].values()) == list(sc.trace_times)
     for fam in ("zv", "zvd", "ei"):
         ref = simulate_move(robot, sc, ShaperConfig(fam, "all", "mean", "step"))
-        assert mc["nominal"]["families"][fam]["pre_pct"] == ref.result["metrics"]["pre_pct"]
+        assert mc["nominal"]["families"][fam]["pre_pct"] == pytest.approx(ref.result["metrics"]["pre_pct"],
+                                                                          rel=1e-9)
         assert mc["t_s"][fam] == ref.result["metrics"]["t_s"]
+        # t_s is a sample of the trace: E there is the state's, not an interpolation
+        assert np.min(np.abs(ref.shaped.t - mc["t_s"][fam])) == 0.0
 
 
 def test_monte_carlo_without_perturbation_reproduces_the_nominal_pre_for_every_sample(robot, design):
@@ -68,12 +75,18 @@ def test_monte_carlo_without_perturbation_reproduces_the_nominal_pre_for_every_s
 
 def test_seeded_monte_carlo_is_reproducible_and_independent_of_workers(robot, design):
     factors = rb.sample_factors(10, 0.1, seed=5)
-    seen = []
+    seen, seen_threads = [], []
     one = rb.run_monte_carlo(robot, design, "B", factors, workers=1)
     two = rb.run_monte_carlo(robot, design, "B", rb.sample_factors(10, 0.1, seed=5), workers=2,
                              progress=lambda done, total: seen.append((done, total)))
-    assert one["samples"] == two["samples"]
+    threads = rb.run_monte_carlo(robot, design, "B", factors, threads=3, chunk_size=3,
+                                 progress=lambda done, total: seen_threads.append((done, total)))
+    assert one["samples"] == two["samples"] == threads["samples"]
+    assert one["execution"] == "this process (no Dask)"
+    assert two["execution"] == "Dask LocalCluster of 2 processes"
+    assert threads["execution"] == "this process, 3 threads (no Dask)"
     assert seen[0] == (0, 10) and seen[-1] == (10, 10)
+    assert seen_threads[0] == (0, 10) and seen_threads[-1] == (10, 10) and len(seen_threads) == 5
     # the perturbation is real: PRE moves away from the nominal and the frequencies change
     pre = [s["families"]["zv"]["pre_pct"] for s in one["samples"]]
     assert np.ptp(pre) > 0.01 and all(p != one["nominal"]["families"]["zv"]["pre_pct"] for p in pre)
@@ -86,13 +99,17 @@ def test_perturbed_samples_run_the_nominal_shaper(robot, design):
     mc = rb.run_monte_carlo(robot, design, "B", factors, workers=1)
     sample = mc["samples"][0]["families"]["zv"]
     p = rb.perturbed_robot(robot, factors[0])
-    sc = Scenario((0.6, 1.15), (0.7, 1.15), duration=mc["scenario"]["duration_s"], integrator=rb.FAST)
+    sc = rb.monte_carlo_scenario(robot, design, "B")[0]
     un = run(p, sc)
     nominal_seq = design["shapers"]["zv"]["multi"]
     sh = run(p, sc, SignalReference(rb.shaped_reference(un.q_start, un.q_goal, nominal_seq)))
     t_s = float(design["shapers"]["zv"]["multi"].times[-1])
-    assert sample["pre_pct"] == comparison_metrics(sh, un, t_s)["pre_pct"]
-    assert sample["rv_m"] == residual_vibration_m(sh.t, sh.ee, sh.goal, t_s)
+    m = comparison_metrics(sh, un, t_s)
+    assert sample["pre_pct"] == pytest.approx(m["pre_pct"], rel=1e-9)
+    assert sample["prv_pct"] == pytest.approx(m["prv_pct"], rel=1e-12)
+    assert sample["rv_m"] == pytest.approx(residual_vibration_m(sh.t, sh.ee, sh.goal, t_s), rel=1e-12)
+    rv_unshaped = residual_vibration_m(un.t, un.ee, un.goal, t_s)
+    assert sample["rv_unshaped_m"] == pytest.approx(rv_unshaped, rel=1e-12)
     redesigned = simulate_move(p, sc, ShaperConfig("zv", "all", "mean", "step"), unshaped=un)
     assert abs(redesigned.result["metrics"]["pre_pct"] - sample["pre_pct"]) > 1e-3
 
@@ -129,8 +146,14 @@ def test_run_robustness_writes_its_files_and_checks_the_integrator(robot, tmp_pa
     on_disk = json.loads((tmp_path / "robustness.json").read_text(),
                          parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
     assert on_disk["config"]["n_runs"] == 6 and on_disk["monte_carlo"]["runs"] == 18
-    assert doc["integrator_check"]["max_angle_error_rad"] < 1e-6
-    assert len(doc["integrator_check"]["cases"]) == 2 * 3
+    ic = doc["integrator_check"]
+    assert ic["fast"] == {"method": "ode5", "dt": 4e-3, "trace_rate_hz": 250.0}
+    assert ic["reference"]["trace_rate_hz"] == 1000.0
+    # the Monte Carlo's setting against ode3 at 0.1 ms, in what the study reports
+    assert ic["max_angle_error_rad"] < 1e-6
+    assert ic["max_pre_difference_pp"] < 1e-3
+    assert ic["max_rv_relative_difference"] < 2e-3
+    assert len(ic["cases"]) == 2 * 3
     assert seen[-1] == (6, 6)
     s = doc["summary"]["zvd"]["pre_pct"]
     assert s["n"] == 6 and s["median"] <= s["p90"] <= s["max"]
@@ -149,7 +172,7 @@ def test_cli_main_prints_json(robot, tmp_path, capsys):
 
 @pytest.mark.parametrize("kw, match", [({"families": ("nope",)}, "'nope'"), ({"move": "D"}, "'D'"),
                                        ({"n_runs": 0}, "n_runs = 0"), ({"perturbation": 1.5}, "1.5"),
-                                       ({"workers": 0}, "workers = 0")])
+                                       ({"workers": 0}, "workers = 0"), ({"threads": 0}, "threads = 0")])
 def test_bad_settings_are_rejected_with_the_value_named(robot, tmp_path, kw, match):
     with pytest.raises(rb.RobustnessError, match=match):
         rb.run_robustness(robot, tmp_path, **kw)

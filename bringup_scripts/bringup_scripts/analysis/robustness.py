@@ -13,9 +13,12 @@ poles at the Cartesian mid-point of the move (the mean-value design of DESIGN.md
     per family PRE (against that sample's own unshaped run, DESIGN.md section 7), PRV, and the
     residual vibration of E after the shaper's last impulse, max_{t >= t_s} |p_E - p_goal|.
 
-The Monte Carlo runs with RK4 at 1 ms (``FAST``); :func:`integrator_check` measures its
-distance from the reference setting (ode3 at 0.1 ms) on the nominal and the lightest corner
-robot and the study reports it. Results: ``robustness.json``, ``robustness.md``,
+The Monte Carlo runs ode5 at 4 ms (``FAST``, the fastest fixed step under 1e-6 rad on C,
+docs/performance.md), output at 250 Hz and at each shaper's last impulse, all runs of a chunk
+in one compiled call (runner.run_batch) on this process's threads by default;
+:func:`integrator_check` measures its distance from the reference setting (ode3 at 0.1 ms,
+1 kHz) in angles, PRE and residual vibration on the nominal and the lightest corner robot and
+the study reports it. Results: ``robustness.json``, ``robustness.md``,
 ``robustness_samples.csv``, ``sensitivity.png`` and ``robustness_mc.png`` in ``out_dir``.
 """
 
@@ -25,6 +28,7 @@ import csv
 import json
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +37,7 @@ from scipy.optimize import brentq
 from bringup_scripts.analysis.metrics import comparison_metrics, residual_vibration_m
 from bringup_scripts.analysis.studies import TRAJECTORIES
 from bringup_scripts.formatting import fmt
-from bringup_scripts.runner import Scenario, SignalReference, run
+from bringup_scripts.runner import Scenario, SignalReference, run, run_batch
 from pkm_msgs_py.json_values import finite_or_none, json_default
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.integrators import IntegratorSettings
@@ -49,8 +53,10 @@ __all__ = ["PERTURBED", "FAST", "REFERENCE", "DEFAULT_FAMILIES", "RobustnessErro
 
 #: The inertial parameters the Monte Carlo perturbs.
 PERTURBED = ("m1", "m2", "J1", "J2", "mp")
-#: Integrator of the Monte Carlo: RK4 at 1 ms (< 1e-6 rad from REFERENCE, see integrator_check).
-FAST = IntegratorSettings(method="rk4", dt=1e-3, record_constraint_forces=False)
+#: Integrator of the Monte Carlo: ode5 at 4 ms (< 1e-6 rad from REFERENCE, see integrator_check),
+#: output every step (FAST_TRACE_RATE) and at each shaper's last impulse.
+FAST = IntegratorSettings(method="ode5", dt=4e-3, record_constraint_forces=False)
+FAST_TRACE_RATE = 1.0 / FAST.dt
 #: The reference setting: the paper's ode3 at 0.1 ms.
 REFERENCE = IntegratorSettings()
 DEFAULT_FAMILIES = ("zv", "zvd", "ei", "ei2", "si")
@@ -185,30 +191,65 @@ def _plot_sensitivity(sens: dict, design: dict, path: Path, move: str) -> Path:
 
 
 # ----------------------------------------------------------------------------- (b) Monte Carlo
-def _sample_metrics(robot: RobotDescription, scenario: Scenario, refs: dict, t_s: dict, design_point,
-                    nominal_modes) -> dict:
-    """Unshaped and every shaped run of one robot; PRE, PRV and residual vibration per family."""
-    unshaped = run(robot, scenario)
-    out = {"families": {}}
+def _ratio_pct(a: float, b: float) -> float | None:
+    """100 a / b as comparison_metrics gives PRE and PRV (None where not finite or b <= 0)."""
+    v = 100.0 * a / b if b > 0 else math.nan
+    return v if math.isfinite(v) else None
+
+
+def _f_ratio(robot: RobotDescription, q_start, design_point, nominal_modes) -> list[float]:
     try:
-        ms = modes(robot, inverse_kinematics(robot, design_point, near=unshaped.q_start), shapes=False)
-        out["f_ratio"] = [m.omega_n / n["omega_n"] for m, n in zip(ms, nominal_modes)]
+        ms = modes(robot, inverse_kinematics(robot, design_point, near=q_start), shapes=False)
+        return [m.omega_n / n["omega_n"] for m, n in zip(ms, nominal_modes)]
     except ValueError:
-        out["f_ratio"] = [float("nan"), float("nan")]
-    for fam, sig in refs.items():
-        shaped = run(robot, scenario, SignalReference(sig))
-        m = comparison_metrics(shaped, unshaped, t_s[fam])
-        out["families"][fam] = {
-            "pre_pct": m["pre_pct"], "prv_pct": m["prv_pct"],
-            "rv_m": residual_vibration_m(shaped.t, shaped.ee, shaped.goal, t_s[fam]),
-            "rv_unshaped_m": residual_vibration_m(unshaped.t, unshaped.ee, unshaped.goal, t_s[fam])}
-    return out
+        return [float("nan"), float("nan")]
 
 
 def _chunk_task(state: dict, factors: list) -> list[dict]:
-    """The campaign engine's task: the metrics of each sample (row of factors) of a chunk."""
-    return [_sample_metrics(perturbed_robot(state["robot"], f), state["scenario"], state["refs"],
-                            state["t_s"], state["point"], state["modes"]) for f in factors]
+    """The campaign engine's task: the metrics of each sample (row of factors) of a chunk.
+
+    One runner.run_batch call runs every sample's unshaped step and shaped moves; each run is
+    queried at every shaper's last impulse t_s (a sample of the trace, Scenario.trace_times).
+    Per family: PRE and PRV against the sample's own unshaped run at that family's t_s, the
+    residual vibration max_{t >= t_s} |p_E - p_goal| of the shaped and the unshaped run.
+    """
+    fams = list(state["refs"])
+    refs = [None] + [state["refs"][f] for f in fams]
+    robots = [perturbed_robot(state["robot"], f) for f in factors]
+    t_s = np.array([state["t_s"][f] for f in fams])
+    n_runs = len(robots) * len(refs)
+    b = run_batch([rb for rb in robots for _ in refs], state["scenario"], refs * len(robots),
+                  np.tile(t_s, (n_runs, 1)))
+    energy, rv = b["energy_at_query_J"], b["residual_vibration_m"]
+    out = []
+    for i, rb in enumerate(robots):
+        un = i * len(refs)
+        sample = {"families": {}, "f_ratio": _f_ratio(rb, b["q_start"][un], state["point"], state["modes"])}
+        for j, fam in enumerate(fams):
+            sh = un + 1 + j
+            sample["families"][fam] = {
+                "pre_pct": _ratio_pct(energy[sh, j], energy[un, j]),
+                "prv_pct": _ratio_pct(rv[sh, j], rv[un, j]),
+                "rv_m": float(rv[sh, j]), "rv_unshaped_m": float(rv[un, j])}
+        out.append(sample)
+    return out
+
+
+def monte_carlo_scenario(robot: RobotDescription, design: dict, move: str,
+                         settings: IntegratorSettings = FAST) -> tuple[Scenario, dict, dict]:
+    """The Monte Carlo's scenario (the move, long enough for every shaper to ring down, sampled
+    at every step and at each t_s), the shaped references and the t_s per family."""
+    start, goal = TRAJECTORIES[move]
+    longest = max(s["multi"].times[-1] for s in design["shapers"].values())
+    duration = float(math.ceil(longest + SETTLE_S))
+    t_s = {fam: float(s["multi"].times[-1]) for fam, s in design["shapers"].items()}
+    rate = FAST_TRACE_RATE if settings is FAST else min(1000.0, 1.0 / settings.dt)
+    sc = Scenario(start, goal, duration=duration, integrator=settings, trace_rate=rate,
+                  trace_times=tuple(sorted(set(t_s.values()))))
+    q_start = inverse_kinematics(robot, start)
+    q_goal = inverse_kinematics(robot, goal, near=q_start)
+    refs = {fam: shaped_reference(q_start, q_goal, s["multi"]) for fam, s in design["shapers"].items()}
+    return sc, refs, t_s
 
 
 def _stats(x) -> dict:
@@ -221,80 +262,90 @@ def _stats(x) -> dict:
 
 
 def run_monte_carlo(robot: RobotDescription, design: dict, move: str, factors: np.ndarray,
-                    settings: IntegratorSettings = FAST, progress=None, workers: int | None = 2,
-                    scheduler: str | None = None, chunk_size: int | None = None) -> dict:
+                    settings: IntegratorSettings = FAST, progress=None, workers: int | None = None,
+                    scheduler: str | None = None, chunk_size: int | None = None,
+                    threads: int | None = None) -> dict:
     """Simulate every sample (rows of ``factors``) unshaped and with every multi-mode shaper.
 
     The shapers of ``design`` (the nominal model's) are used unchanged on every sample. The
-    samples run on the campaign engine (bringup_scripts.campaign.engine): ``workers``
-    processes of a Dask LocalCluster (1: in this process), or the Dask ``scheduler`` at that
-    address; the results do not depend on either. ``progress(done, total)`` is called after
-    each chunk. Returns {"nominal": metrics of the nominal robot, "samples": [metrics per
-    sample, in order], "scenario", "runs", "wall_s", "execution"}.
+    samples run on the campaign engine (bringup_scripts.campaign.engine): ``threads`` threads
+    of this process (the default when neither workers nor a scheduler is given, nor
+    $DASK_SCHEDULER_ADDRESS: the usable CPUs; the compiled batch releases the GIL), ``workers``
+    processes of a Dask LocalCluster
+    (1: in this process), or the Dask ``scheduler`` at that address; the results do not
+    depend on any of them. ``progress(done, total)`` is called after each chunk. Returns
+    {"nominal": metrics of the nominal robot, "samples": [metrics per sample, in order],
+    "scenario", "runs", "wall_s", "execution"}.
     """
-    from bringup_scripts.campaign.engine import Execution, map_items
+    import os
 
-    start, goal = TRAJECTORIES[move]
-    longest = max(s["multi"].times[-1] for s in design["shapers"].values())
-    duration = float(math.ceil(longest + SETTLE_S))
-    sc = Scenario(start, goal, duration=duration, integrator=settings)
-    q_start = inverse_kinematics(robot, start)
-    q_goal = inverse_kinematics(robot, goal, near=q_start)
-    refs = {fam: shaped_reference(q_start, q_goal, s["multi"]) for fam, s in design["shapers"].items()}
-    t_s = {fam: float(s["multi"].times[-1]) for fam, s in design["shapers"].items()}
+    from bringup_scripts.campaign.engine import SCHEDULER_ENV, Execution, map_items, usable_cpus
+
+    sc, refs, t_s = monte_carlo_scenario(robot, design, move, settings)
     state = {"robot": robot, "scenario": sc, "refs": refs, "t_s": t_s, "point": design["point"],
              "modes": design["modes"]}
-    # The nominal robot, in this process: also compiles the kernels (into the disk cache the
-    # workers load them from) before any worker starts.
-    nominal = _sample_metrics(robot, sc, refs, t_s, design["point"], design["modes"])
+    # The nominal robot, in this process: also loads (or compiles) the kernels before any
+    # worker or thread needs them.
+    nominal = _chunk_task(state, [np.ones(len(PERTURBED))])[0]
     n = len(factors)
-    execution = Execution(workers, scheduler, chunk_size) if n > 1 else Execution(1)
+    if threads is None and workers is None and scheduler is None and not os.environ.get(SCHEDULER_ENV, ""):
+        threads = usable_cpus()
+    execution = Execution(workers, scheduler, chunk_size, threads) if n > 1 else Execution(1)
     t0 = time.perf_counter()
     res = map_items(_chunk_task, list(factors), state, execution, progress=progress)
     wall = time.perf_counter() - t0
     return {"nominal": nominal, "samples": res.results, "runs": n * (1 + len(refs)), "wall_s": wall,
             "execution": res.execution, "startup_s": res.startup_s,
-            "scenario": {"start": list(start), "goal": list(goal), "duration_s": duration,
-                         "integrator": {"method": settings.method, "dt": settings.dt}},
+            "scenario": {"start": list(sc.start), "goal": list(sc.goal), "duration_s": sc.duration,
+                         "integrator": {"method": settings.method, "dt": settings.dt},
+                         "trace_rate_hz": sc.trace_rate},
             "t_s": t_s}
 
 
 def integrator_check(robot: RobotDescription, design: dict, move: str, factors=None,
                      duration: float | None = None) -> dict:
-    """Max |q_FAST - q_REFERENCE| (rad, all four joints, 1 kHz samples) and PRE difference (pp).
+    """How far the Monte Carlo's setting (FAST) is from the reference (REFERENCE, 1 kHz).
 
     For the nominal robot and, if given, each row of ``factors``: the unshaped step and every
-    multi-mode shaper of ``design``.
+    multi-mode shaper of ``design``, run with both settings (through runner.run); per run the
+    max |q_FAST - q_REFERENCE| (rad, all four joints, at FAST's samples), and per shaper the
+    difference of PRE (pp) and the relative difference of the residual vibration of E after t_s
+    as the Monte Carlo computes them (FAST's samples, each t_s among them).
     """
-    start, goal = TRAJECTORIES[move]
-    longest = max(s["multi"].times[-1] for s in design["shapers"].values())
-    duration = duration or float(math.ceil(longest + SETTLE_S))
+    sc_fast, refs, t_s = monte_carlo_scenario(robot, design, move, FAST)
+    if duration is not None:
+        sc_fast = replace(sc_fast, duration=float(duration))
+    sc_ref = replace(sc_fast, integrator=REFERENCE, trace_rate=1000.0)
     robots = [("nominal", robot)] + [(f"factors {np.round(f, 4).tolist()}", perturbed_robot(robot, f))
                                      for f in ([] if factors is None else factors)]
-    q_start = inverse_kinematics(robot, start)
-    q_goal = inverse_kinematics(robot, goal, near=q_start)
     cases = []
     for name, rb in robots:
         runs = {}
-        for key, st in (("fast", FAST), ("reference", REFERENCE)):
-            sc = Scenario(start, goal, duration=duration, integrator=st)
-            un = run(rb, sc)
-            runs[key] = {"unshaped": (un, None)}
-            for fam, s in design["shapers"].items():
-                runs[key][fam] = (run(rb, sc, SignalReference(shaped_reference(q_start, q_goal, s["multi"]))),
-                                  float(s["multi"].times[-1]))
+        for key, sc in (("fast", sc_fast), ("reference", sc_ref)):
+            runs[key] = {"unshaped": (run(rb, sc), None)}
+            for fam, sig in refs.items():
+                runs[key][fam] = (run(rb, sc, SignalReference(sig)), t_s[fam])
         for label in runs["fast"]:
-            (a, t_s), (b, _) = runs["fast"][label], runs["reference"][label]
-            row = {"robot": name, "run": label, "max_angle_error_rad": float(np.max(np.abs(a.q - b.q)))}
-            if t_s is not None:
-                pa = comparison_metrics(a, runs["fast"]["unshaped"][0], t_s)["pre_pct"]
-                pb = comparison_metrics(b, runs["reference"]["unshaped"][0], t_s)["pre_pct"]
+            (a, ts), (b, _) = runs["fast"][label], runs["reference"][label]
+            k = np.clip(np.searchsorted(b.t, a.t - 1e-9), 0, b.t.size - 1)
+            if not np.allclose(b.t[k], a.t, rtol=0, atol=1e-9):
+                raise RuntimeError("integrator check: the reference is not sampled at the fast run's times")
+            row = {"robot": name, "run": label, "max_angle_error_rad": float(np.max(np.abs(a.q - b.q[k])))}
+            if ts is not None:
+                pa = comparison_metrics(a, runs["fast"]["unshaped"][0], ts)["pre_pct"]
+                pb = comparison_metrics(b, runs["reference"]["unshaped"][0], ts)["pre_pct"]
                 row["pre_difference_pp"] = abs(pa - pb)
+                va = residual_vibration_m(a.t, a.ee, a.goal, ts)
+                vb = residual_vibration_m(b.t, b.ee, b.goal, ts)
+                row["rv_relative_difference"] = abs(va - vb) / vb if vb > 0 else 0.0
             cases.append(row)
-    return {"fast": {"method": FAST.method, "dt": FAST.dt},
-            "reference": {"method": REFERENCE.method, "dt": REFERENCE.dt}, "duration_s": duration,
+    return {"fast": {"method": FAST.method, "dt": FAST.dt, "trace_rate_hz": sc_fast.trace_rate},
+            "reference": {"method": REFERENCE.method, "dt": REFERENCE.dt, "trace_rate_hz": sc_ref.trace_rate},
+            "duration_s": sc_fast.duration,
             "max_angle_error_rad": max(c["max_angle_error_rad"] for c in cases),
-            "max_pre_difference_pp": max(c.get("pre_difference_pp", 0.0) for c in cases), "cases": cases}
+            "max_pre_difference_pp": max(c.get("pre_difference_pp", 0.0) for c in cases),
+            "max_rv_relative_difference": max(c.get("rv_relative_difference", 0.0) for c in cases),
+            "cases": cases}
 
 
 def _summarise(mc: dict, families) -> dict:
@@ -371,7 +422,8 @@ def _markdown(doc: dict) -> str:
               f"1 + {p:g}), seed {cfg['seed']}", "",
               f"{mc['runs']} runs ({cfg['n_runs']} samples × (1 unshaped + {len(cfg['families'])} shaped)), "
               f"{mc['integrator']['method']} dt = {mc['integrator']['dt']:g} s, {mc['duration_s']:g} s each, "
-              f"on {cfg['execution']}: **{mc['wall_s']:.1f} s** (whole study {doc['wall_s']:.1f} s).", "",
+              f"sampled at {mc['trace_rate_hz']:g} Hz and at each t_s, on {cfg['execution']}: "
+              f"**{mc['wall_s']:.1f} s** (whole study {doc['wall_s']:.1f} s).", "",
               "The perturbed robots' mean-point frequencies relative to the nominal: low "
               f"{fmt(fr['low']['min'], 4)}–{fmt(fr['low']['max'], 4)}, high {fmt(fr['high']['min'], 4)}–"
               f"{fmt(fr['high']['max'], 4)}.", "",
@@ -395,7 +447,8 @@ def _markdown(doc: dict) -> str:
                   f"{ic['reference']['method']} at {ic['reference']['dt']:g} s on {len(ic['cases'])} runs "
                   "(nominal and lightest-corner robot, unshaped and every shaper): max angle difference "
                   f"**{ic['max_angle_error_rad']:.2e} rad**, max PRE difference "
-                  f"{ic['max_pre_difference_pp']:.2e} pp.",
+                  f"{ic['max_pre_difference_pp']:.2e} pp, max relative difference of the residual vibration "
+                  f"{ic['max_rv_relative_difference']:.2e}.",
                   ""]
     return "\n".join(lines)
 
@@ -439,8 +492,9 @@ def _check(families, move, n_runs, perturbation, workers):
 
 def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: int = 0,
                    families=DEFAULT_FAMILIES, move: str = "B", perturbation: float = 0.1,
-                   progress=None, workers: int | None = 2, check_integrator: bool = True,
-                   scheduler: str | None = None, chunk_size: int | None = None) -> dict:
+                   progress=None, workers: int | None = None, check_integrator: bool = True,
+                   scheduler: str | None = None, chunk_size: int | None = None,
+                   threads: int | None = None) -> dict:
     """The whole study: sensitivity curves, Monte Carlo, integrator check; writes out_dir.
 
     Parameters
@@ -462,14 +516,16 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
     progress : callable(done, total), optional
         Called as Monte Carlo samples complete.
     workers : int or None
-        Processes of the campaign engine's Dask LocalCluster; 1 runs in this process; None:
-        $DASK_SCHEDULER_ADDRESS if set, else the usable CPUs.
+        Processes of the campaign engine's Dask LocalCluster; 1 runs in this process.
     scheduler : str, optional
         Address of an existing Dask scheduler to run the Monte Carlo on instead.
+    threads : int or None
+        Threads of this process to run the Monte Carlo on (no Dask); the default when neither
+        workers nor scheduler is given: the usable CPUs.
     chunk_size : int, optional
         Samples per chunk (the results do not depend on it).
     check_integrator : bool
-        Also run integrator_check (24 runs at the reference setting, about 2 s).
+        Also run integrator_check (2 x 6 runs at the reference setting, a few tenths of a second).
 
     Returns
     -------
@@ -480,21 +536,38 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
     """
     families = tuple(families)
     _check(families, move, n_runs, perturbation, workers)
+    if threads is not None and (int(threads) != threads or threads < 1):
+        raise RobustnessError(f"threads = {threads!r}: expected an integer >= 1")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     design = design_shapers(robot, move, families)
-    sens = sensitivity_study(design)
     factors = sample_factors(int(n_runs), float(perturbation), int(seed))
-    mc = run_monte_carlo(robot, design, move, factors, FAST, progress, workers, scheduler, chunk_size)
-    ic = (integrator_check(robot, design, move, factors=[np.full(len(PERTURBED), 1.0 - perturbation)]
-                           if perturbation > 0 else None, duration=mc["scenario"]["duration_s"])
-          if check_integrator else None)
+    files = {"json": out_dir / "robustness.json", "markdown": out_dir / "robustness.md",
+             "samples_csv": out_dir / "robustness_samples.csv",
+             "sensitivity_png": out_dir / "sensitivity.png",
+             "monte_carlo_png": out_dir / "robustness_mc.png"}
+    # The Monte Carlo runs on its threads, workers or cluster while this thread computes the
+    # sensitivity curves, their plot and the integrator check (they need only the design).
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1, thread_name_prefix="monte-carlo") as background:
+        mc_future = background.submit(run_monte_carlo, robot, design, move, factors, FAST, progress, workers,
+                                      scheduler, chunk_size, threads)
+        try:
+            sens = sensitivity_study(design)
+            _plot_sensitivity(sens, design, files["sensitivity_png"], move)
+            corner = [np.full(len(PERTURBED), 1.0 - perturbation)] if perturbation > 0 else None
+            ic = integrator_check(robot, design, move, factors=corner) if check_integrator else None
+        except BaseException:
+            mc_future.cancel()
+            raise
+        mc = mc_future.result()
     summary = _summarise(mc, families)
     doc = {"preset": robot.name,
            "config": {"move": move, "n_runs": int(n_runs), "seed": int(seed), "families": list(families),
                       "perturbation": float(perturbation), "perturbed": list(PERTURBED),
-                      "workers": workers, "execution": mc["execution"],
+                      "workers": workers, "threads": threads, "execution": mc["execution"],
                       "modes": "all", "design": "mean", "profile": "step"},
            "design": {"point": design["point"], "q_mid": design["q_mid"], "modes": design["modes"],
                       "shapers": {f: {"single": s["single"].to_dict(), "multi": s["multi"].to_dict()}
@@ -505,11 +578,6 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
            "monte_carlo": {**mc["scenario"], "runs": mc["runs"], "wall_s": mc["wall_s"],
                            "execution": mc["execution"], "startup_s": mc["startup_s"]},
            "summary": summary, "integrator_check": ic}
-    files = {"json": out_dir / "robustness.json", "markdown": out_dir / "robustness.md",
-             "samples_csv": out_dir / "robustness_samples.csv",
-             "sensitivity_png": out_dir / "sensitivity.png",
-             "monte_carlo_png": out_dir / "robustness_mc.png"}
-    _plot_sensitivity(sens, design, files["sensitivity_png"], move)
     _plot_monte_carlo(mc, families, files["monte_carlo_png"],
                       f"Trajectory {move}: {n_runs} robots with m1, m2, J1, J2, mp × "
                       f"U(1 ± {perturbation:g}); multi-mode mean shapers of the nominal model")
@@ -519,7 +587,7 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
     if ic is None:
         doc["integrator_check"] = {"fast": {"method": FAST.method, "dt": FAST.dt}, "reference": {
             "method": REFERENCE.method, "dt": REFERENCE.dt}, "cases": [], "max_angle_error_rad": float("nan"),
-            "max_pre_difference_pp": float("nan")}
+            "max_pre_difference_pp": float("nan"), "max_rv_relative_difference": float("nan")}
     _write_text(files["markdown"], _markdown(doc))
     _write_text(files["json"], json.dumps(finite_or_none(doc), indent=1, default=json_default))
     doc["samples"] = mc["samples"]

@@ -5,6 +5,8 @@ A campaign is a list of items (scenarios) and a task ``task(context, items) -> r
 ``context`` alone. The engine cuts the items into chunks and runs them
 
 * in this process, without Dask (``workers=1``: debugging, small studies);
+* in this process on ``threads`` threads, without Dask: for tasks whose work is a compiled
+  kernel that releases the GIL (``runner.run_batch``), parallel at no start-up cost;
 * on an embedded ``dask.distributed.LocalCluster`` of ``workers`` processes, one thread each
   (the default: as many as this process may use CPUs);
 * on an existing Dask cluster (``scheduler="tcp://HOST:PORT"``, else the environment's
@@ -38,7 +40,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["EngineError", "Execution", "CampaignResult", "item_rng", "map_items", "read_rows",
+from bringup_scripts.cpus import usable_cpus
+
+__all__ = ["EngineError", "Execution", "CampaignResult", "item_rng", "map_items", "read_rows", "usable_cpus",
            "local_cluster", "read_manifest", "fingerprint_of", "chunk_size_for", "SCHEDULER_ENV", "MANIFEST",
            "CHUNKS"]
 
@@ -68,42 +72,55 @@ class Execution:
         None: $DASK_SCHEDULER_ADDRESS if set, else as many as the CPUs this process may use.
     scheduler : address of an existing Dask scheduler (``tcp://HOST:PORT``); wins over workers.
     chunk_size : items per chunk (default :func:`chunk_size_for`); does not change results.
+    threads : run in this process on that many threads (no Dask) when neither a scheduler
+        nor workers are given; for tasks that spend their time in GIL-free compiled code.
     """
 
     workers: int | None = None
     scheduler: str | None = None
     chunk_size: int | None = None
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.workers is not None and (int(self.workers) != self.workers or self.workers < 1):
             raise EngineError(f"workers = {self.workers!r}: expected an integer >= 1")
         if self.chunk_size is not None and (int(self.chunk_size) != self.chunk_size or self.chunk_size < 1):
             raise EngineError(f"chunk_size = {self.chunk_size!r}: expected an integer >= 1")
+        if self.threads is not None and (int(self.threads) != self.threads or self.threads < 1):
+            raise EngineError(f"threads = {self.threads!r}: expected an integer >= 1")
         if self.scheduler is not None and "://" not in str(self.scheduler):
             raise EngineError(f"scheduler = {self.scheduler!r}: expected an address such as tcp://HOST:PORT")
 
     def resolved(self) -> "Execution":
         """The explicit form: a scheduler address, or a number of workers."""
         if self.scheduler:
-            return self
+            return Execution(None, self.scheduler, self.chunk_size)
+        if self.workers is None and self.threads is not None:
+            return Execution(1, None, self.chunk_size, int(self.threads))
         if self.workers is None:
             env = os.environ.get(SCHEDULER_ENV, "").strip()
             if env:
                 return Execution(None, env, self.chunk_size)
-            return Execution(_usable_cpus(), None, self.chunk_size)
-        return self
+            return Execution(usable_cpus(), None, self.chunk_size)
+        return Execution(self.workers, None, self.chunk_size, self.threads if self.workers == 1 else None)
 
     @property
     def in_process(self) -> bool:
         r = self.resolved()
         return r.scheduler is None and r.workers == 1
 
+    @property
+    def n_threads(self) -> int:
+        """Threads of the in-process run (1 without ``threads``)."""
+        return int(self.resolved().threads or 1)
+
     def describe(self) -> str:
         r = self.resolved()
         if r.scheduler:
             return f"Dask scheduler {r.scheduler}"
         if r.workers == 1:
-            return "this process (no Dask)"
+            threads = r.threads or 1
+            return "this process (no Dask)" if threads == 1 else f"this process, {threads} threads (no Dask)"
         return f"Dask LocalCluster of {r.workers} processes"
 
 
@@ -123,13 +140,6 @@ class CampaignResult:
     worker_s: float = 0.0         # sum over chunks of the time the task ran on its worker
     task_cpu_s: float = 0.0       # sum over chunks of the CPU time of the task's own thread
     manifest: dict = field(default_factory=dict)
-
-
-def _usable_cpus() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
 
 
 def _utc_now() -> str:
@@ -386,7 +396,7 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
     t_start = time.perf_counter()
     if not pending:
         startup, t0, size, chunks = 0.0, time.perf_counter(), execution.chunk_size or 1, []
-    elif execution.in_process:
+    elif execution.in_process and execution.n_threads == 1:
         size = execution.chunk_size or chunk_size_for(len(pending), 1)
         chunks = _chunks(pending, size)
         startup, t0 = 0.0, time.perf_counter()
@@ -395,6 +405,27 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
             worker_s += part["worker_s"]
             task_cpu += part["task_cpu_s"]
             collect(part)
+    elif execution.in_process:
+        from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+        threads = execution.n_threads
+        size = execution.chunk_size or chunk_size_for(len(pending), threads)
+        chunks = _chunks(pending, size)
+        startup, t0 = 0.0, time.perf_counter()
+        with ThreadPoolExecutor(threads, thread_name_prefix="campaign") as pool:
+            running = {pool.submit(_run_chunk, idx, [items[i] for i in idx], task, context) for idx in chunks}
+            try:
+                while running:
+                    finished, running = wait(running, return_when=FIRST_COMPLETED)
+                    for fut in sorted(finished, key=lambda f: f.result()["indices"][0]):
+                        part = fut.result()
+                        worker_s += part["worker_s"]
+                        task_cpu += part["task_cpu_s"]
+                        collect(part)
+            except BaseException:
+                for fut in running:
+                    fut.cancel()
+                raise
     else:
         with _dask_client(execution) as client:
             from dask.distributed import as_completed

@@ -16,6 +16,8 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from bringup_scripts.cpus import usable_cpus
+
 __all__ = ["error_line", "point", "coordinate", "MAX_COORDINATE_M",
            "control_rate", "positive", "number", "ros_namespace", "domain_id",
            "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "shaper_config", "emit",
@@ -319,14 +321,6 @@ def check_budget(args: argparse.Namespace, steps: float, detail: str) -> None:
                          f"pass --max-steps N or set {MAX_STEPS_ENV}=N to run it anyway")
 
 
-def usable_cpus() -> int:
-    """CPUs this process may run on (its affinity mask; os.cpu_count where there is none)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):
-        return max(1, os.cpu_count() or 1)
-
-
 def note(args: argparse.Namespace, text: str) -> None:
     """One line ``pkm COMMAND: note: ...`` on stderr (stdout stays the result, also with --json)."""
     name = " ".join(x for x in (getattr(args, "command", None), getattr(args, "study", None)) if x)
@@ -337,7 +331,8 @@ def cap_workers(args: argparse.Namespace, workers: int, option: str = "--workers
     """``workers`` if it is 1..the usable CPUs; more is capped there with a one-line note;
     below 1 is a ValueError."""
     if workers < 1:
-        raise ValueError(f"{option} {workers}: expected a number of processes >= 1")
+        kind = "threads" if option == "--threads" else "processes"
+        raise ValueError(f"{option} {workers}: expected a number of {kind} >= 1")
     cpus = usable_cpus()
     if workers > cpus:
         note(args, f"{option} {workers}: capped at {cpus}, the CPUs this process may use")
@@ -362,38 +357,56 @@ def process_main(argv: Sequence[str] | None, prog: str, description: str,
 
 
 # ----------------------------------------------------------------------------- campaign engine
-def add_engine_args(p: argparse.ArgumentParser, default_workers: int | None = None) -> None:
-    """--workers N, --scheduler ADDR, --chunk-size K: where a campaign or study runs
-    (bringup_scripts.campaign.engine)."""
-    default = ("the CPUs this process may use, or $DASK_SCHEDULER_ADDRESS" if default_workers is None
-               else f"{default_workers}")
+def add_engine_args(p: argparse.ArgumentParser, default_workers: int | None = None,
+                    threads: bool = False) -> None:
+    """--workers N, --scheduler ADDR, --chunk-size K (and with ``threads`` --threads N): where a
+    campaign or study runs (bringup_scripts.campaign.engine)."""
+    if threads:
+        default = "none: the work runs on threads, see --threads"
+    elif default_workers is None:
+        default = "the CPUs this process may use, or $DASK_SCHEDULER_ADDRESS"
+    else:
+        default = f"{default_workers}"
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help=f"processes of the embedded Dask LocalCluster, one thread each; 1 runs in this "
                    f"process without Dask (default {default})")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="run on an existing Dask scheduler instead (also $DASK_SCHEDULER_ADDRESS when "
-                   "--workers is not given)")
+                   "neither --workers nor --threads is given)")
+    if threads:
+        p.add_argument("--threads", type=int, default=None, metavar="N",
+                       help="threads of this process, without Dask (default: the CPUs this process may use; "
+                       "the runs are compiled code that releases the GIL, so threads run in parallel "
+                       "without a cluster's start-up)")
     p.add_argument("--chunk-size", type=int, default=None, metavar="K",
                    help="scenarios per chunk (default: about 10 chunks per worker, at most 100; results "
                    "do not depend on it)")
-    p.set_defaults(default_workers=default_workers)
+    p.set_defaults(default_workers=default_workers, engine_threads=threads)
 
 
 def execution_from(args: argparse.Namespace):
-    """The campaign engine's Execution of --workers/--scheduler/--chunk-size (workers capped at
-    the usable CPUs, with a note)."""
+    """The campaign engine's Execution of --workers/--scheduler/--threads/--chunk-size (workers
+    and threads capped at the usable CPUs, with a note)."""
     import os
 
     from bringup_scripts.campaign.engine import SCHEDULER_ENV, Execution
 
-    workers, scheduler = args.workers, args.scheduler
+    workers, scheduler, threads = args.workers, args.scheduler, getattr(args, "threads", None)
     if scheduler is not None and workers is not None:
         raise ValueError(f"--scheduler {scheduler} and --workers {workers}: give one (the cluster has its "
                          "own workers)")
+    if threads is not None and (workers is not None or scheduler is not None):
+        other = f"--workers {workers}" if workers is not None else f"--scheduler {scheduler}"
+        raise ValueError(f"--threads {threads} and {other}: give one")
     if args.chunk_size is not None and args.chunk_size < 1:
         raise ValueError(f"--chunk-size {args.chunk_size}: expected a number of scenarios >= 1")
-    if scheduler is None and workers is None and not os.environ.get(SCHEDULER_ENV, "").strip():
+    if (scheduler is None and workers is None and threads is None
+            and not os.environ.get(SCHEDULER_ENV, "").strip()):
         workers = getattr(args, "default_workers", None)
+        if workers is None and getattr(args, "engine_threads", False):
+            threads = usable_cpus()
     if workers is not None:
         workers = cap_workers(args, workers)
-    return Execution(workers=workers, scheduler=scheduler, chunk_size=args.chunk_size)
+    if threads is not None:
+        threads = cap_workers(args, threads, "--threads")
+    return Execution(workers=workers, scheduler=scheduler, chunk_size=args.chunk_size, threads=threads)

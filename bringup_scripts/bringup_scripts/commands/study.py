@@ -10,8 +10,8 @@ import argparse
 import json
 from pathlib import Path
 
-from bringup_scripts.commands.common import add_budget_args, add_engine_args, add_robot_args, check_budget, \
-    execution_from, load_robot
+from bringup_scripts.commands.common import add_budget_args, add_engine_args, add_robot_args, cap_workers, \
+    check_budget, execution_from, load_robot
 
 NAME = "study"
 HELP = "the paper's studies: table, map, robustness, vs-trajectory"
@@ -234,10 +234,10 @@ def add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--move", default="B", choices=tuple(TRAJECTORIES), help="trajectory (default B)")
     parser.add_argument("--perturbation", type=float, default=0.1,
                         help="half-width p of the factor U(1-p, 1+p) on m1, m2, J1, J2, mp (default 0.1)")
-    add_engine_args(parser, default_workers=2)
+    add_engine_args(parser, threads=True)
     add_budget_args(parser)
     parser.add_argument("--no-integrator-check", action="store_true",
-                        help="skip the check of RK4 1 ms against ode3 0.1 ms")
+                        help="skip the check of the Monte Carlo's ode5 at 4 ms against ode3 at 0.1 ms")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
@@ -265,7 +265,7 @@ def robustness_study(args: argparse.Namespace, robot) -> int:
 
     doc = robustness(robot, args.out, n_runs=args.runs, seed=args.seed, families=families, move=args.move,
                      perturbation=args.perturbation, progress=progress, workers=ex.workers,
-                     scheduler=ex.scheduler, chunk_size=ex.chunk_size,
+                     scheduler=ex.scheduler, chunk_size=ex.chunk_size, threads=ex.threads,
                      check_integrator=not args.no_integrator_check)
     if args.json:
         out = {k: v for k, v in doc.items() if k not in ("samples", "factors")}
@@ -295,6 +295,10 @@ def run_robustness(args: argparse.Namespace) -> int:
 
     out_dir = Path(args.out)
     ex = execution_from(args)
+    if ex.threads:      # the refined designs are Python (the GIL): processes, as the other studies
+        from bringup_scripts.campaign.engine import Execution
+
+        ex = Execution(workers=cap_workers(args, 2), chunk_size=ex.chunk_size)
     res = {mv: refined_monte_carlo(robot, mv, 200, args.seed, args.perturbation, execution=ex)
            for mv in ("B", "C")}
     (out_dir / "refined.json").write_text(json.dumps(res, indent=1))
