@@ -258,6 +258,41 @@ def test_si_keeps_vibration_below_tolerance_over_the_band(zeta):
         assert seq.duration <= two_hump.duration * (1 + 1e-9)
 
 
+def test_si_grid_search_finds_the_shortest_feasible_grid_from_any_guess():
+    """The SI design's LP grid search starts at the last design's grid (fewer LPs); the answer
+    must be the smallest feasible grid whatever the guess, so designs do not depend on the
+    order they are made in (the studies' workers make them in different orders)."""
+    from pkm_shaper.shapers import ShaperError, _si_shortest_grid
+
+    for answer in (1, 2, 7, 16, 17, 33, 500):
+        calls = []
+
+        def ok(m, answer=answer, calls=calls):
+            calls.append(m)
+            return m >= answer
+
+        for guess in (1, 2, 6, 7, 8, 16, 40, 1000, 5000):
+            calls.clear()
+            assert _si_shortest_grid(ok, guess, 0.7, 1.3, 0.05) == answer
+        calls.clear()
+        _si_shortest_grid(ok, answer, 0.7, 1.3, 0.05)
+        assert len(calls) <= 2                      # a right guess costs two LPs
+    with pytest.raises(ShaperError, match="no SI shaper shorter than 40 damped periods"):
+        _si_shortest_grid(lambda m: False, 16, 0.7, 1.3, 0.05)
+
+
+def test_si_designs_are_the_same_in_any_order():
+    from pkm_shaper.shapers import _SI_GRID_GUESS, _si_normalised
+
+    cases = [(0.02, 0.7, 1.3), (0.15, 0.7, 1.3), (0.08, 0.8, 1.25), (0.3, 0.7, 1.3)]
+    designs = []
+    for order in (cases, cases[::-1]):
+        _si_normalised.cache_clear()
+        _SI_GRID_GUESS.clear()
+        designs.append({c: _si_normalised(c[0], c[1], c[2], 0.05, None) for c in order})
+    assert designs[0] == designs[1]
+
+
 def test_si_on_a_narrow_band_is_shorter_than_ei():
     seq = si(1.0, 0.0, band=(0.9, 1.1))
     r = np.linspace(0.9, 1.1, 20001)
