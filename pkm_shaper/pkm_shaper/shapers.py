@@ -375,38 +375,35 @@ def _ei_undamped(kind: str, v: float) -> np.ndarray:
     return np.array([a1, a2, 1 - 2 * (a1 + a2), a2, a1])
 
 
-def _phasor_and_slope(a: np.ndarray, tau: np.ndarray, r: float,
-                      zeta: float) -> tuple[complex, complex]:
-    """Z(r) and dZ/dr for omega_n = 1 (times tau in units of 1/omega_n)."""
-    z = residual_phasor(a, tau, np.array([r]), zeta)[0]
-    p = complex(-zeta, math.sqrt(1.0 - zeta * zeta))
-    e = np.exp(r * (p.real * (tau[-1] - tau) + 1j * p.imag * tau)) * a
-    dz = np.sum(e * (p.real * (tau[-1] - tau) + 1j * p.imag * tau))
-    return z, dz
-
-
 def _ei_residual(x: np.ndarray, kind: str, zeta: float, v_tol: float) -> np.ndarray:
+    """The EI-family equations at x = [A_1..A_n, tau_2..tau_n, free hump ratios, free zero
+    ratios] (omega_n = 1): sum A - 1; per hump V - V_tol and dV/dr; per zero Re Z, Im Z.
+
+    Z(r) as :func:`residual_phasor` writes it, for every hump and zero ratio in one array
+    operation (the root finder calls this a few thousand times per design)."""
     n, humps, zeros = _EI_SPECS[kind]
     a = x[:n]
     tau = np.concatenate(([0.0], x[n:2 * n - 1]))
     k = 2 * n - 1
-    res = [a.sum() - 1.0]
-    for h in humps:
-        if h is None:
-            r, k = x[k], k + 1
+    r = np.empty(len(humps) + len(zeros))
+    for i, fixed in enumerate(humps + zeros):
+        if fixed is None:
+            r[i], k = x[k], k + 1
         else:
-            r = h
-        z, dz = _phasor_and_slope(a, tau, r, zeta)
-        mag = abs(z)
-        res += [mag - v_tol, (z.conjugate() * dz).real / mag]  # V - V_tol, dV/dr
-    for q in zeros:
-        if q is None:
-            r, k = x[k], k + 1
-        else:
-            r = q
-        z = residual_phasor(a, tau, np.array([r]), zeta)[0]
-        res += [z.real, z.imag]
-    return np.array(res)
+            r[i] = fixed
+    g = -zeta * (tau[-1] - tau) + 1j * math.sqrt(1.0 - zeta * zeta) * tau
+    terms = np.exp(r[:, None] * g[None, :]) * a[None, :]
+    z = terms.sum(axis=1)
+    nh = len(humps)
+    dz = (terms[:nh] * g[None, :]).sum(axis=1)
+    mag = np.abs(z[:nh])
+    res = np.empty(1 + 2 * len(r))
+    res[0] = a.sum() - 1.0
+    res[1:1 + 2 * nh:2] = mag - v_tol                              # V - V_tol
+    res[2:2 + 2 * nh:2] = (z[:nh].conjugate() * dz).real / mag     # dV/dr
+    res[1 + 2 * nh::2] = z[nh:].real
+    res[2 + 2 * nh::2] = z[nh:].imag
+    return res
 
 
 def _local_extrema(a: np.ndarray, tau: np.ndarray, zeta: float,
@@ -464,6 +461,7 @@ def _ei_regular_path(kind: str, zeta: float, v_tol: float, x0: np.ndarray,
     return (x, zeta) if x is not None else (None, 0.0)
 
 
+@functools.lru_cache(maxsize=64)
 def _ei_problem(kind: str, v_tol: float):
     """The EI-family equations for omega_n = 1: the undamped start x0, ``solve(x, zeta)`` (Newton
     from x; None when it loses the branch) and ``plausible(x)``."""
