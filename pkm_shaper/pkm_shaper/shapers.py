@@ -752,30 +752,33 @@ def _si_refine(a: np.ndarray, tau: np.ndarray, zeta: float, lo: float, hi: float
     return None
 
 
-#: The shortest feasible grid of the last SI design per (band, v_tol): where the next design's
-#: search starts (designs of nearby damping need the same grid or a neighbour).
-_SI_GRID_GUESS: dict[tuple[float, float, float], int] = {}
+#: The shortest feasible grid of the SI designs made, by (band low, band high, v_tol, zeta): the
+#: next design's search starts at the nearest one's (a nearby band and damping need the same
+#: grid or a neighbour).
+_SI_GRID_GUESS: dict[tuple[float, float, float, float], int] = {}
 #: Longest grid searched: 40 damped periods of 32 steps.
 _SI_MAX_GRID = 32 * 40
 
 
-def _si_shortest_grid(ok, guess: int, lo: float, hi: float, v_tol: float) -> int:
+def _si_shortest_grid(ok, guess: int, lo: float, hi: float, v_tol: float, step: int = 1) -> int:
     """The smallest m >= 1 with ok(m) (the LP on the grid j T_d/32, j = 0..m, meets v_tol).
 
     ok is monotone (a longer grid holds every shorter grid's sequences), so the answer does
-    not depend on ``guess``, only the number of LPs does: gallop from the guess to a bracket
-    (ok(hi) and not ok(lo), lo = 0 standing for "known infeasible"), then bisect.
+    not depend on ``guess``, only the number of LPs does: gallop from the guess (first step
+    ``step``, doubling) to a bracket (ok(hi) and not ok(lo), lo = 0 standing for "known
+    infeasible"), then bisect.
     """
     g = min(max(int(guess), 1), _SI_MAX_GRID)
+    first = max(int(step), 1)
     if ok(g):
-        m_hi, step = g, 1
+        m_hi, step = g, first
         while True:
             m_lo = max(m_hi - step, 0)
             if m_lo == 0 or not ok(m_lo):
                 break
             m_hi, step = m_lo, 2 * step
     else:
-        m_lo, step = g, 1
+        m_lo, step = g, first
         while True:
             m_hi = min(m_lo + step, _SI_MAX_GRID)
             if ok(m_hi):
@@ -805,8 +808,11 @@ def _si_normalised(zeta: float, lo: float, hi: float, v_tol: float,
             feasible[m] = _si_lp(zeta, r_lp, m, dtau)
         return feasible[m][1] <= v_tol
 
-    m_hi = _si_shortest_grid(ok, _SI_GRID_GUESS.get((lo, hi, v_tol), 16), lo, hi, v_tol)
-    _SI_GRID_GUESS[(lo, hi, v_tol)] = m_hi
+    near = [(abs(k[0] - lo) + abs(k[1] - hi) + abs(k[3] - zeta), m) for k, m in _SI_GRID_GUESS.items()
+            if k[2] == v_tol]
+    m_hi = (_si_shortest_grid(ok, min(near)[1], lo, hi, v_tol) if near
+            else _si_shortest_grid(ok, 16, lo, hi, v_tol, step=16))
+    _SI_GRID_GUESS[(lo, hi, v_tol, zeta)] = m_hi
     a_grid = feasible[m_hi][0]
     nz = np.flatnonzero(a_grid > 1e-9 * a_grid.max())
     refined = _si_refine(a_grid[nz] / a_grid[nz].sum(), (nz - nz[0]) * dtau, zeta, lo, hi,

@@ -272,8 +272,9 @@ def test_si_grid_search_finds_the_shortest_feasible_grid_from_any_guess():
             return m >= answer
 
         for guess in (1, 2, 6, 7, 8, 16, 40, 1000, 5000):
-            calls.clear()
-            assert _si_shortest_grid(ok, guess, 0.7, 1.3, 0.05) == answer
+            for step in (1, 16):
+                calls.clear()
+                assert _si_shortest_grid(ok, guess, 0.7, 1.3, 0.05, step=step) == answer
         calls.clear()
         _si_shortest_grid(ok, answer, 0.7, 1.3, 0.05)
         assert len(calls) <= 2                      # a right guess costs two LPs
