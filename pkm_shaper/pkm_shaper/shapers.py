@@ -23,8 +23,9 @@ closed form, and hold to 1e-12. The specified-insensitivity (SI) design is an op
 from __future__ import annotations
 
 import functools
-import threading
 import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping
 
@@ -50,6 +51,8 @@ __all__ = [
     "ei2",
     "ei3",
     "si",
+    "design_cache",
+    "seed_design_cache",
 ]
 
 #: Impulses of a convolution whose times differ by at most this (s) are merged into one.
@@ -179,6 +182,46 @@ class ImpulseSequence:
             return cls(d["amplitudes"], d["times_s"], normalised=normalised)
         except KeyError as exc:
             raise ShaperError(f"impulse dict has no {exc.args[0]!r} key") from None
+
+
+class _Memo:
+    """A bounded, thread-safe memo of a pure design function (as functools.lru_cache) whose
+    entries can be read out and seeded into another process (:func:`design_cache`)."""
+
+    def __init__(self, fn: Callable, maxsize: int):
+        self._fn, self._maxsize = fn, maxsize
+        self._entries: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+        functools.update_wrapper(self, fn)
+
+    def __call__(self, *args):
+        with self._lock:
+            if args in self._entries:
+                self._entries.move_to_end(args)
+                return self._entries[args]
+        value = self._fn(*args)
+        self._store({args: value})
+        return value
+
+    def _store(self, entries: Mapping) -> None:
+        with self._lock:
+            for key, value in entries.items():
+                self._entries[key] = value
+                self._entries.move_to_end(key)
+            while len(self._entries) > self._maxsize:
+                self._entries.popitem(last=False)
+
+    def cache_clear(self) -> None:
+        with self._lock:
+            self._entries.clear()
+
+    def entries(self) -> dict:
+        with self._lock:
+            return dict(self._entries)
+
+
+def _memo(maxsize: int):
+    return lambda fn: _Memo(fn, maxsize)
 
 
 def residual_phasor(amplitudes: ArrayLike, times: ArrayLike, omega: ArrayLike,
@@ -489,7 +532,7 @@ def _ei_problem(kind: str, v_tol: float):
     return x0, solve, plausible
 
 
-@functools.lru_cache(maxsize=512)
+@_memo(maxsize=512)
 def _ei_normalised(kind: str, zeta: float, v_tol: float) -> tuple[tuple[float, ...], ...]:
     """EI-family design for omega_n = 1: (amplitudes, times, free hump/zero ratios)."""
     n = _EI_SPECS[kind][0]
@@ -794,7 +837,7 @@ def _si_shortest_grid(ok, guess: int, lo: float, hi: float, v_tol: float, step: 
     return m_hi
 
 
-@functools.lru_cache(maxsize=256)
+@_memo(maxsize=256)
 def _si_normalised(zeta: float, lo: float, hi: float, v_tol: float,
                    n_impulses: int | None) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """SI design for omega_n = 1: (amplitudes, times)."""
@@ -950,6 +993,28 @@ SHAPERS: dict[str, ShaperFamily] = {
                      "specified insensitivity: shortest with V <= V_tol over a band", None, True),
     )
 }
+
+
+def design_cache() -> dict:
+    """What this process has solved of the numerical designs (SI, the EI family), as a picklable
+    snapshot for :func:`seed_design_cache` in another process (a study's workers): they then
+    look those designs up instead of solving them again, and get them bit for bit."""
+    with _EI_LOCK:
+        paths = {k: list(v) for k, v in _EI_PATHS.items()}
+    return {"si": _si_normalised.entries(), "ei": _ei_normalised.entries(), "ei_paths": paths,
+            "si_grids": dict(_SI_GRID_GUESS)}
+
+
+def seed_design_cache(snapshot: Mapping[str, Any]) -> None:
+    """Add a :func:`design_cache` snapshot to this process's designs (idempotent: the designs are
+    pure functions of their arguments, so an entry made here equals the one given)."""
+    _si_normalised._store(snapshot.get("si", {}))
+    _ei_normalised._store(snapshot.get("ei", {}))
+    _SI_GRID_GUESS.update(snapshot.get("si_grids", {}))
+    with _EI_LOCK:
+        for key, path in snapshot.get("ei_paths", {}).items():
+            if len(path) > len(_EI_PATHS.get(key, ())):      # a longer run of the same steps
+                _EI_PATHS[key] = list(path)
 
 
 def get_family(name: str | ShaperFamily) -> ShaperFamily:

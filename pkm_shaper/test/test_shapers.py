@@ -509,3 +509,33 @@ def test_ei_designs_from_the_kept_regular_path_equal_the_full_continuation_bit_f
     x_full, z_full = sh._ei_continuation(x0, 0.3, solve)
     with pytest.raises(sh.ShaperError, match=f"continuation stopped at zeta = {z_full:.4g}"):
         sh._ei_normalised("ei3", 0.3, 0.05)
+
+
+def test_a_design_cache_snapshot_seeds_another_process_with_the_same_designs(monkeypatch):
+    """design_cache() / seed_design_cache(): a study's workers get the main process's SI and EI
+    designs bit for bit without solving them (here the solvers are made to fail after the seed)."""
+    import pickle
+
+    from pkm_shaper import shapers as sh
+
+    made = {("si", z): si(3.0, z) for z in (0.03, 0.11)}
+    made.update({(k, z): sh.design(k, 3.0, z) for k in ("ei", "ei2", "ei3") for z in (0.05, 0.13)})
+    snapshot = pickle.loads(pickle.dumps(sh.design_cache()))        # as a Dask worker receives it
+    assert len(snapshot["si"]) >= 2 and len(snapshot["ei"]) >= 6 and snapshot["ei_paths"]
+    sh._si_normalised.cache_clear()
+    sh._ei_normalised.cache_clear()
+    sh._EI_PATHS.clear()
+    sh.seed_design_cache(snapshot)
+    sh.seed_design_cache(snapshot)                                   # idempotent
+
+    def no_solver(*a, **k):
+        raise AssertionError("solved again")
+
+    monkeypatch.setattr(sh, "_si_lp", no_solver)
+    monkeypatch.setattr(sh, "root", no_solver)
+    for (kind, z), seq in made.items():
+        again = si(3.0, z) if kind == "si" else sh.design(kind, 3.0, z)
+        np.testing.assert_array_equal(again.amplitudes, seq.amplitudes)
+        np.testing.assert_array_equal(again.times, seq.times)
+    with pytest.raises(AssertionError, match="solved again"):       # a design it does not hold
+        si(3.0, 0.2)
