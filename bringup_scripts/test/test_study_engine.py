@@ -94,6 +94,35 @@ def test_robustness_runs_on_threads_by_default_and_the_cli_names_conflicts(monke
     assert seen["threads"] is None and seen["workers"] is None
 
 
+def test_table_designs_are_made_once_on_the_workers_and_sent_with_the_jobs(robot, monkeypatch):
+    """On a cluster the table's first stage designs each (move, family) group on a worker; the
+    designs come back and go out with the jobs, which then solve none of them again."""
+    from bringup_scripts.campaign.engine import Session
+    from pkm_shaper import shapers
+    from pkm_shaper.planning import ShaperConfig
+
+    configs = [ShaperConfig(f, "all", d) for f in ("si", "ei2", "zv") for d in ("initial", "mean")]
+    shapers._si_normalised.cache_clear()
+    shapers._ei_normalised.cache_clear()
+    with Session(Execution(workers=2)) as session:
+        durations, context = table._all_durations(robot, ("B",), configs, session)
+    assert shapers._si_normalised.entries() and shapers._ei_normalised.entries()   # from the workers
+    want = table._durations(robot, "B", configs)
+    assert durations["B"] == want and all(d > 0 for d in want)
+    shapers._si_normalised.cache_clear()
+    shapers._ei_normalised.cache_clear()
+
+    def no_solver(*a, **k):
+        raise AssertionError("a design was solved again")
+
+    monkeypatch.setattr(shapers, "_si_lp", no_solver)
+    monkeypatch.setattr(shapers, "root", no_solver)
+    jobs = [(robot, FAST, "B", c, 4.0, max(want)) for c in configs]
+    rows = table._table_chunk(context, jobs)
+    assert all("error" not in r for r in rows)
+    assert [r["delay_s"] for r in rows] == pytest.approx(want, abs=1e-12)
+
+
 def test_table_on_a_local_cluster_gives_the_rows_of_the_in_process_run(robot, tmp_path):
     kw = {"moves": ("B",), "families": ("zv", "ei"), "designs": ("initial", "mean"), "plots": False,
           "quiet": True}

@@ -19,10 +19,10 @@ from pathlib import Path
 from bringup_scripts.analysis.simulation import simulate_move
 from bringup_scripts.analysis.studies import PRE_TARGET, STUDY_SETTINGS, TRAJECTORIES, Progress
 from bringup_scripts.runner import Scenario, run
-from pkm_msgs_py.robot import RobotDescription
+from pkm_msgs_py.robot import RobotDescription, load_preset
 from pkm_plant.integrators import IntegratorSettings
 from pkm_shaper.planning import DESIGNS, MODE_SETS, ShapedReference, ShaperConfig
-from pkm_shaper.shapers import SHAPERS
+from pkm_shaper.shapers import SHAPERS, design_cache, seed_design_cache
 
 __all__ = ["run_table", "design_label"]
 
@@ -66,8 +66,21 @@ TABLE_CHUNK = 4
 
 
 def _table_chunk(context, jobs) -> list[dict]:
-    """The campaign engine's task: the rows of a chunk of table jobs."""
+    """The campaign engine's task: the rows of a chunk of table jobs.
+
+    ``context["designs"]`` is the main process's design cache (pkm_shaper.shapers.design_cache,
+    made while it found the designs' durations): a worker looks those designs up instead of
+    solving them again, and gets them bit for bit."""
+    if context:
+        seed_design_cache(context["designs"])
     return [_table_task(j) for j in jobs]
+
+
+def _warm_worker() -> None:
+    """Run once on each Dask worker while the main process designs: import the table's modules
+    and load the runner's compiled kernels (a 10 ms run)."""
+    start, goal = TRAJECTORIES["B"]
+    run(load_preset("paper"), Scenario(start, goal, 0.01, integrator=STUDY_SETTINGS))
 
 
 def _baseline(robot, settings, move, duration, common_time):
@@ -114,6 +127,40 @@ def _durations(robot, move, configs):
     return out
 
 
+def _durations_task(robot, groups) -> list[tuple[list[float], dict]]:
+    """The engine's task of the table's first stage: per (move, configs) group the durations of
+    its designs, and the worker's design cache afterwards (what the second stage is sent)."""
+    return [(_durations(robot, mv, cfgs), design_cache()) for mv, cfgs in groups]
+
+
+def _all_durations(robot, moves, configs, session) -> tuple[dict, dict | None]:
+    """{move: [duration of each config]} of the static designs, and the context of the jobs.
+
+    In this process: a loop (the jobs find the designs in this process's cache). On a cluster:
+    one item per (move, family), the heaviest first, on the session's workers; their design
+    caches are merged here and sent with the jobs, so no design is solved twice."""
+    from bringup_scripts.campaign.engine import Execution, map_items
+
+    families = sorted({c.family for c in configs}, key=lambda f: (f not in ("si", "ei3", "ei2"), f))
+    index = [(mv, [i for i, c in enumerate(configs) if c.family == f]) for f in families for mv in moves]
+    groups = [(mv, [configs[i] for i in idx]) for mv, idx in index]
+    if session.execution.in_process:
+        found = [_durations(robot, mv, cfgs) for mv, cfgs in groups]
+        context = None
+    else:
+        res = map_items(_durations_task, groups, robot, Execution(chunk_size=1), session=session)
+        found = []
+        for durs, snapshot in res.results:
+            found.append(durs)
+            seed_design_cache(snapshot)
+        context = {"designs": design_cache()}
+    out = {mv: [0.0] * len(configs) for mv in moves}
+    for (mv, idx), durs in zip(index, found):
+        for i, d in zip(idx, durs):
+            out[mv][i] = d
+    return out, context
+
+
 def run_table(
     robot: RobotDescription,
     out_dir: Path,
@@ -123,7 +170,7 @@ def run_table(
     modes=MODE_SETS,
     profiles=("step",),
     settings: IntegratorSettings | None = None,
-    workers: int | None = 2,
+    workers: int | None = 1,
     plots: bool = True,
     quiet: bool = False,
     refined: bool = True,
@@ -132,10 +179,13 @@ def run_table(
 ) -> dict:
     """Every design x modes x family (x profile) on each move, plus the unshaped baseline.
 
-    The runs go through the campaign engine: ``workers`` processes of a Dask LocalCluster (1:
-    this process; None: $DASK_SCHEDULER_ADDRESS or the usable CPUs) or the Dask ``scheduler``
-    at that address, ``chunk_size`` jobs per chunk (default TABLE_CHUNK)."""
-    from bringup_scripts.campaign.engine import Execution, map_items
+    The runs go through the campaign engine: ``workers`` processes of a Dask LocalCluster (1,
+    the default: this process; None: $DASK_SCHEDULER_ADDRESS or the usable CPUs) or the Dask
+    ``scheduler`` at that address, ``chunk_size`` jobs per chunk (default TABLE_CHUNK). The
+    whole table is ~8 s of CPU; a LocalCluster's start-up and its workers' first imports
+    (2-4 s of CPU each) pay back only with more than two CPUs (docs/performance.md). On a
+    cluster the static designs are made once, on the workers, and sent with the jobs."""
+    from bringup_scripts.campaign.engine import Execution, Session, map_items
 
     settings = settings or STUDY_SETTINGS
     families = families or tuple(SHAPERS)
@@ -156,18 +206,35 @@ def run_table(
         key=lambda c: (c.design != "refined", c.design != "scheduled", c.family not in ("si", "ei3", "ei2"))
     )
     jobs, meta = [], {}
-    for mv in moves:
-        durs = _durations(robot, mv, configs)
-        t_c = max(durs)
-        duration = max(6.0, math.ceil(t_c * 1.1 + 2.0))
-        meta[mv] = {"common_time_s": t_c, "duration_s": duration}
-        jobs += [(robot, settings, mv, cfg, duration, t_c) for cfg in configs]
-    bar = Progress(len(jobs), "study table", stream=open("/dev/null", "w") if quiet else None)
-    t0 = time.perf_counter()
-    res = map_items(_table_chunk, jobs, None, Execution(workers, scheduler, chunk_size or TABLE_CHUNK),
-                    progress=lambda done, total: bar.update(done - bar.n) if done > bar.n else None)
+    execution = Execution(workers, scheduler, chunk_size or TABLE_CHUNK)
+    with Session(execution, warm=_warm_worker) as session:
+        # 1. every static design once, for T_c; on a cluster the (move, family) groups are
+        # designed on the workers and their designs come back to be sent with the jobs
+        durations, context = _all_durations(robot, moves, configs, session)
+        for mv in moves:
+            t_c = max(durations[mv])
+            duration = max(6.0, math.ceil(t_c * 1.1 + 2.0))
+            meta[mv] = {"common_time_s": t_c, "duration_s": duration}
+            jobs += [(robot, settings, mv, cfg, duration, t_c) for cfg in configs]
+        bar = Progress(len(jobs), "study table", stream=open("/dev/null", "w") if quiet else None)
+
+        def table_runs():
+            return map_items(_table_chunk, jobs, context, execution, session=session,
+                             progress=lambda done, total: bar.update(done - bar.n) if done > bar.n else None)
+
+        if plots and not session.execution.in_process:
+            # the workers run the table while this process draws the response plots
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(1, thread_name_prefix="table") as background:
+                runs = background.submit(table_runs)
+                plot_paths = _response_plots(robot, settings, moves, out_dir)
+                res = runs.result()
+        else:
+            res = table_runs()
+            plot_paths = _response_plots(robot, settings, moves, out_dir) if plots else None
     rows = list(res.results)
-    wall = time.perf_counter() - t0
+    wall = res.wall_s
     for mv in moves:
         rows.append(_baseline(robot, settings, mv, meta[mv]["duration_s"], meta[mv]["common_time_s"]))
     key = {f: i for i, f in enumerate(("none",) + tuple(families))}
@@ -188,8 +255,8 @@ def run_table(
     write_text_atomic(out_dir / "table.json", json.dumps(doc, indent=1))
     _write_csv(rows, out_dir / "table.csv")
     write_text_atomic(out_dir / "table.md", _markdown(doc))
-    if plots:
-        doc["plots"] = [str(p) for p in _response_plots(robot, settings, moves, out_dir)]
+    if plot_paths is not None:
+        doc["plots"] = [str(p) for p in plot_paths]
     return doc
 
 

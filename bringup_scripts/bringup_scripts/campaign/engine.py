@@ -34,7 +34,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +42,8 @@ import numpy as np
 
 from bringup_scripts.cpus import usable_cpus
 
-__all__ = ["EngineError", "Execution", "CampaignResult", "item_rng", "map_items", "read_rows", "usable_cpus",
+__all__ = ["EngineError", "Execution", "Session", "CampaignResult", "item_rng", "map_items", "read_rows",
+           "usable_cpus",
            "local_cluster", "read_manifest", "fingerprint_of", "chunk_size_for", "SCHEDULER_ENV", "MANIFEST",
            "CHUNKS"]
 
@@ -329,6 +330,62 @@ def _dask_client(execution: Execution) -> Iterator[Any]:
         cluster.close()
 
 
+class Session:
+    """Where several campaigns run, started ahead of them.
+
+    For a LocalCluster or a scheduler, the cluster (or the connection) is started on a
+    background thread as soon as the session is made, so that its start-up overlaps what the
+    caller prepares meanwhile; ``warm`` (a module-level function, optional) then runs once on
+    every worker, e.g. to import the task's modules and load its compiled kernels. Every
+    ``map_items(..., session=this)`` uses it; :meth:`close` (or the ``with`` block's end) shuts
+    it down. In this process (``workers=1``, threads) there is nothing to start.
+    """
+
+    def __init__(self, execution: Execution | None = None, warm: Callable[[], Any] | None = None):
+        self.execution = (execution or Execution()).resolved()
+        self._ready = None
+        self._pool = None
+        if not self.execution.in_process:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="campaign-cluster")
+            self._ready = self._pool.submit(self._start, warm)
+
+    def _start(self, warm):
+        stack = contextlib.ExitStack()
+        try:
+            client = stack.enter_context(_dask_client(self.execution))
+            if warm is not None:
+                client.run(warm)
+        except BaseException:
+            stack.close()
+            raise
+        return stack, client
+
+    def client(self):
+        """The distributed.Client (waits for the start-up; raises what it raised)."""
+        if self._ready is None:
+            raise EngineError("this session runs in this process: it has no Dask client")
+        return self._ready.result()[1]
+
+    def close(self) -> None:
+        if self._ready is not None:
+            ready, self._ready = self._ready, None
+            try:
+                stack, _ = ready.result()
+            except BaseException:       # the start-up failed: nothing to shut down
+                stack = None
+            if stack is not None:
+                stack.close()
+            self._pool.shutdown(wait=True)
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 def _worker_count(client) -> int:
     return max(1, sum(client.nthreads().values()))
 
@@ -337,7 +394,8 @@ def _worker_count(client) -> int:
 def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any = None,
               execution: Execution | None = None, *, out_dir=None, fingerprint: str | None = None,
               description: Any = None, files: dict[str, str] | None = None,
-              progress: Callable[[int, int], None] | None = None) -> CampaignResult:
+              progress: Callable[[int, int], None] | None = None,
+              session: Session | None = None) -> CampaignResult:
     """Run ``task(context, chunk_of_items)`` over every item; the results in item order.
 
     Parameters
@@ -360,13 +418,20 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
         Written into out_dir (atomically) once it is known to hold this campaign.
     progress : callable(done, total), optional
         Called with the items finished (those found in out_dir included) after each chunk.
+    session : Session, optional
+        A cluster started beforehand (where it runs wins over ``execution``, whose chunk size
+        still counts); the start-up time reported is the wait for it.
 
     Returns
     -------
     CampaignResult
         ``results``: per item (in memory) or every row of the directory (out_dir).
     """
-    execution = (execution or Execution()).resolved()
+    if session is not None:
+        chunk = execution.chunk_size if execution is not None else None
+        execution = replace(session.execution, chunk_size=chunk or session.execution.chunk_size)
+    else:
+        execution = (execution or Execution()).resolved()
     items = list(items)
     n = len(items)
     manifest: dict = {}
@@ -427,7 +492,8 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
                     fut.cancel()
                 raise
     else:
-        with _dask_client(execution) as client:
+        held = contextlib.nullcontext(session.client()) if session is not None else _dask_client(execution)
+        with held as client:
             from dask.distributed import as_completed
 
             size = execution.chunk_size or chunk_size_for(len(pending), _worker_count(client))

@@ -54,7 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="integrate with the paper's ode3 at 1e-4 s instead of RK4 at 1e-3 s (the default "
         "here: < 1e-6 rad from it, PRE within 0.002 pp, about 6x faster)",
     )
-    add_engine_args(t, default_workers=2)
+    add_engine_args(t, default_workers=1)
     add_budget_args(t)
     t.add_argument("--no-plots", action="store_true", help="skip the response plots")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
