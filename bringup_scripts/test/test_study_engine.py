@@ -210,3 +210,50 @@ def test_si_rows_of_pkm_study_table_are_the_same_in_process_and_on_a_local_clust
         with open(out / "table.csv") as f:
             rows.append([{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)])
     assert len(rows[0]) >= 8 and rows[0] == rows[1]
+
+
+def _worker_pid() -> int:
+    import os
+
+    return os.getpid()
+
+
+def _pids(context, items):
+    import os
+
+    return [(os.getpid(), context + x) for x in items]
+
+
+_WARMED = []
+
+
+def _warm() -> None:
+    _WARMED.append(1)          # in the worker's copy of this module
+
+
+def _warmed(context, items):
+    return [len(_WARMED) for _ in items]
+
+
+def test_a_session_starts_the_cluster_once_for_several_maps_and_warms_each_worker(monkeypatch):
+    from bringup_scripts.campaign import engine
+    from bringup_scripts.campaign.engine import Session
+
+    with Session(Execution(workers=2), warm=_warm) as session:
+        pids = set(session.client().run(_worker_pid).values())
+        first = map_items(_pids, list(range(12)), 10, Execution(chunk_size=2), session=session)
+        second = map_items(_warmed, list(range(6)), None, session=session)
+        assert [r[1] for r in first.results] == list(range(10, 22))
+        assert {r[0] for r in first.results} <= pids and len(pids) == 2     # the session's workers
+        assert first.execution == second.execution == "Dask LocalCluster of 2 processes"
+        assert first.chunks == 6
+        assert second.results == [1] * 6                     # warm ran once on each worker
+    assert not _WARMED                                       # ...and not here
+    with pytest.raises(ValueError, match="no Dask client"):
+        Session(Execution(workers=1)).client()
+    # a failed start-up is raised where the client is needed, and closing is still clean
+    monkeypatch.setattr(engine, "CONNECT_TIMEOUT_S", 1.0)
+    bad = Session(Execution(scheduler="tcp://127.0.0.1:9"))
+    with pytest.raises(Exception, match="cannot connect"):
+        map_items(_pids, [1], 0, session=bad)
+    bad.close()
