@@ -13,13 +13,14 @@ figure is the machine.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from benchutil import write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = ROOT / ".venv" / "bin"
@@ -70,12 +71,7 @@ def main(argv=None) -> int:
             st = "met (best; median not)"
         print(f"| `{r['command']}` | {1e3 * r['best_s']:.0f} ms | {1e3 * r['median_s']:.0f} ms | "
               f"{1e3 * (r['best_s'] - base):.0f} ms | {tgt} | {st} |")
-    if args.json:
-        text = json.dumps({"load_average": load0, "runs": args.runs, "rows": rows}, indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
+    write_json(args.json, {"load_average": load0, "runs": args.runs, "rows": rows})
     return 0
 
 

@@ -30,7 +30,6 @@ candidate's sample times).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import multiprocessing as mp
 import os
@@ -43,10 +42,9 @@ from dataclasses import replace
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-for _pkg in ("pkm_msgs_py", "pkm_plant", "pkm_controller", "pkm_shaper", "bringup_scripts"):
-    if str(ROOT / _pkg) not in sys.path:
-        sys.path.insert(0, str(ROOT / _pkg))
+from benchutil import use_workspace, write_json  # noqa: E402
+
+use_workspace()
 
 from bringup_scripts.runner import Scenario, run, run_batch  # noqa: E402
 from pkm_msgs_py.robot import load_preset  # noqa: E402
@@ -404,12 +402,7 @@ def main(argv=None) -> int:
            "reference_wall_s": ref_wall, "rows": rows,
            "fastest": fastest["setting"] if fastest else None, "batch": bres,
            "targets": [dict(zip(("target", "measured", "wanted", "status"), t)) for t in targets]}
-    if args.json:
-        text = json.dumps(doc, indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
+    write_json(args.json, doc)
     return 0
 
 

@@ -26,10 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-for _pkg in ("pkm_msgs_py", "pkm_plant", "pkm_controller", "pkm_shaper", "bringup_scripts"):
-    if str(ROOT / _pkg) not in sys.path:
-        sys.path.insert(0, str(ROOT / _pkg))
+from benchutil import use_workspace  # noqa: E402
+
+use_workspace()
 
 from bringup_scripts.runner import Scenario, run  # noqa: E402
 from pkm_msgs_py.robot import load_preset  # noqa: E402
