@@ -24,6 +24,7 @@ __all__ = [
     "PRESETS",
     "load_preset",
     "load_params_file",
+    "load_yaml",
     "load_flat_params",
     "from_flat",
     "preset_path",
@@ -246,17 +247,22 @@ def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def load_yaml(path: str | Path, label: str, error: type[Exception] = ValueError) -> Any:
+    """The YAML document of a file; ``error`` with one line ``LABEL: ...`` if it cannot be read
+    or is not YAML (the params files here, campaign specs)."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise error(f"{label}: cannot read ({exc.strerror or exc})") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise error(f"{label}: not valid YAML ({str(exc).splitlines()[0]})") from None
+
+
 def load_flat_params(path: str | Path) -> dict[str, Any]:
     """Every parameter of a ROS 2 params file as dotted keys (``{"robot.L1": 0.65, ..}``)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise RobotDescriptionError(f"params file {str(path)!r}: {exc.strerror or exc}") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise RobotDescriptionError(f"params file {str(path)!r}: not valid YAML ({exc})") from None
+    doc = load_yaml(path, f"params file {str(path)!r}", RobotDescriptionError)
     return _flatten(_ros_parameters(doc, str(path)))
 
 

@@ -419,18 +419,10 @@ class CampaignSpec:
 
 def load_spec(path) -> CampaignSpec:
     """Read and check a campaign spec file (SpecError / OSError with one line naming what is wrong)."""
-    import yaml
+    from pkm_msgs_py.robot import load_yaml
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise SpecError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise SpecError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
-    return parse_spec(doc, path.parent)
+    return parse_spec(load_yaml(path, str(path), SpecError), path.parent)
 
 
 def parse_spec(doc: Any, base_dir=".") -> CampaignSpec:
