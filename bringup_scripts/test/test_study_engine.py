@@ -124,11 +124,16 @@ def test_table_designs_are_made_once_on_the_workers_and_sent_with_the_jobs(robot
 
 
 def test_table_on_a_local_cluster_gives_the_rows_of_the_in_process_run(robot, tmp_path):
-    kw = {"moves": ("B",), "families": ("zv", "ei"), "designs": ("initial", "mean"), "plots": False,
+    """...and the same response plot: drawn by a second process beside the in-process table,
+    by this process while the cluster runs the table."""
+    kw = {"moves": ("B",), "families": ("zv", "ei"), "designs": ("initial", "mean"), "plots": True,
           "quiet": True}
     one = table.run_table(robot, tmp_path / "one", workers=1, **kw)
     two = table.run_table(robot, tmp_path / "two", workers=2, chunk_size=3, **kw)
     assert two["execution"] == "Dask LocalCluster of 2 processes"
+    png = [(tmp_path / d / "response_B.png").read_bytes() for d in ("one", "two")]
+    assert png[0][:8] == b"\x89PNG\r\n\x1a\n" and len(png[0]) > 20_000 and png[0] == png[1]
+    assert one["plots"] == [str(tmp_path / "one" / "response_B.png")]
 
     def strip(rows):
         return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]

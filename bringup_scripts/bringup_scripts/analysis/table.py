@@ -7,6 +7,7 @@ scheduler or this process); writes table.md, table.csv, table.json and response 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import itertools
 import json
@@ -127,6 +128,34 @@ def _durations(robot, move, configs):
     return out
 
 
+def _no_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)      # Ctrl-C is the table's; it ends this process
+
+
+@contextlib.contextmanager
+def _plots_beside(wanted: bool, robot, settings, moves, out_dir):
+    """Yields a function that returns the response plots' paths. With ``wanted`` and a CPU more
+    than the table's own process uses, they are drawn meanwhile in a second process (spawned
+    now: about 2 s of CPU of plotting and 1 s of imports off the table's critical path), else
+    by the function itself when called."""
+    from bringup_scripts.cpus import usable_cpus
+
+    if not wanted or usable_cpus() < 2:
+        yield lambda: _response_plots(robot, settings, moves, out_dir)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_no_sigint)
+    try:
+        future = pool.submit(_response_plots, robot, settings, moves, out_dir)
+        yield future.result
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _durations_task(robot, groups) -> list[tuple[list[float], dict]]:
     """The engine's task of the table's first stage: per (move, configs) group the durations of
     its designs, and the worker's design cache afterwards (what the second stage is sent)."""
@@ -207,7 +236,8 @@ def run_table(
     )
     jobs, meta = [], {}
     execution = Execution(workers, scheduler, chunk_size or TABLE_CHUNK)
-    with Session(execution, warm=_warm_worker) as session:
+    with Session(execution, warm=_warm_worker) as session, \
+            _plots_beside(plots and session.execution.in_process, robot, settings, moves, out_dir) as beside:
         # 1. every static design once, for T_c; on a cluster the (move, family) groups are
         # designed on the workers and their designs come back to be sent with the jobs
         durations, context = _all_durations(robot, moves, configs, session)
@@ -232,7 +262,7 @@ def run_table(
                 res = runs.result()
         else:
             res = table_runs()
-            plot_paths = _response_plots(robot, settings, moves, out_dir) if plots else None
+            plot_paths = beside() if plots else None
     rows = list(res.results)
     wall = res.wall_s
     for mv in moves:
