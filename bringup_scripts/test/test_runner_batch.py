@@ -114,7 +114,7 @@ def test_default_step_reference_is_piecewise_linear_step():
             np.testing.assert_array_equal(got[3], want[3])
 
 
-def test_trace_times_are_samples_and_several_queries_per_run_read_them():
+def test_trace_times_are_samples_and_several_queries_per_run_read_them(tmp_path):
     """Scenario.trace_times adds output samples (a shaper's last impulse t_s): E at t_s is then the
     state's own, the runner and the batch agree on it, and K query times per run give (N, K)
     metrics equal to K single-query batches."""
@@ -148,6 +148,12 @@ def test_trace_times_are_samples_and_several_queries_per_run_read_them():
     # a time within 1e-9 s of a grid sample is that sample (no second, almost equal row)
     near = run(ROBOT, replace(sc, trace_times=(1.0 + 1e-10,)))
     assert near.t.size == plain.t.size
+    # a trace resampled to 50 Hz is on the 50 Hz grid although the rows are not uniform
+    from bringup_scripts.analysis.simulation import write_trace
+
+    rows = np.loadtxt(write_trace(r, tmp_path / "t.csv", rate=50.0), delimiter=",", skiprows=1)
+    np.testing.assert_allclose(rows[:, 0], np.arange(151) / 50.0, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(rows[:, 1], np.interp(rows[:, 0], r.t, r.q[:, 0]))
 
 
 def test_bad_trace_times_and_query_shapes_are_refused_naming_the_value():

@@ -93,7 +93,8 @@ def write_trace(r: RunResult, path: str | Path, rate: float | None = None) -> Pa
     cols = np.column_stack([r.t, r.q, r.qd, r.tau, r.ref, r.ee, r.lam, r.residual, r.energy])
     if rate is not None and abs(rate - r.scenario.trace_rate) > 1e-9:
         step = r.scenario.trace_rate / rate
-        if abs(step - round(step)) < 1e-9 and step >= 1:
+        # every step-th row is a sample of the new rate only on a uniform grid (no trace_times)
+        if abs(step - round(step)) < 1e-9 and step >= 1 and not r.scenario.trace_times:
             cols = cols[:: int(round(step))]
         else:
             tq = np.arange(0.0, r.t[-1] + 1e-12, 1.0 / rate)
