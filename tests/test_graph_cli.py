@@ -27,8 +27,25 @@ def _pkm(g, *args, timeout=120):
     return subprocess.run([PKM, *args], env=g.env, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
 
 
+def _pkm_started(g, started, *args):
+    """`pkm goal` as a child process, not waited for (appended to ``started``, to be killed if a
+    test fails first): each one stays >= 3 s (its goal's keep-alive, graph.py _GoalClient.close),
+    so the independent ones run side by side."""
+    p = subprocess.Popen([PKM, *args], env=g.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         cwd=ROOT)
+    started.append(p)
+    return p
+
+
+def _finished(p, timeout=120):
+    out, err = p.communicate(timeout=timeout)
+    return subprocess.CompletedProcess(p.args, p.returncode, out, err)
+
+
 def test_pkm_goal_wait_prints_the_metrics_of_the_move(tmp_path):
-    g = Graph(tmp_path)
+    g, started = Graph(tmp_path), []
+    # no graph in /nobody_here: runs its 3 s timeout while the graph starts
+    nobody = _pkm_started(g, started, "goal", "0.6", "1.1", "--namespace", "/nobody_here", "--timeout", "3")
     g.spawn("pkm_up", [PKM, "up", "--namespace", g.ns, "--shaper", "zv", "--design", "mean"])
     try:
         with GraphProbe(g) as pr:
@@ -40,15 +57,21 @@ def test_pkm_goal_wait_prints_the_metrics_of_the_move(tmp_path):
         assert m["settling_time_s"] is not None and 0 < m["settling_time_s"] < 5
         assert m["pre_pct"] is not None and m["pre_pct"] < 5          # shaped: little residual energy
         assert doc["offline"]["max_abs_dq_rad"] <= 1e-9 and doc["offline"]["graph_was_at_rest"]
-        text = _pkm(g, "goal", "0.65", "1.15", "--wait", "--namespace", g.ns)
+        text = _pkm_started(g, started, "goal", "0.65", "1.15", "--wait", "--namespace", g.ns)
+        # meanwhile two goals the shaper rejects (they leave the move and the reference as they are)
+        bad = _pkm_started(g, started, "goal", "0.6", "2.0", "--namespace", g.ns)
+        frame = _pkm_started(g, started, "goal", "0.6", "1.1", "--frame", "map", "--namespace", g.ns)
+        text, bad, frame = _finished(text), _finished(bad), _finished(frame)
         assert text.returncode == 0 and "settling time" in text.stdout and "PRE" in text.stdout, text
-        bad = _pkm(g, "goal", "0.6", "2.0", "--namespace", g.ns)
         assert bad.returncode == 1 and "rejected: unreachable" in bad.stdout, bad
-        frame = _pkm(g, "goal", "0.6", "1.1", "--frame", "map", "--namespace", g.ns)
         assert frame.returncode == 1 and "rejected: frame" in frame.stdout, frame
-        nobody = _pkm(g, "goal", "0.6", "1.1", "--namespace", "/nobody_here", "--timeout", "3")
+        nobody = _finished(nobody)
         assert nobody.returncode == 1 and "is `pkm up` running" in nobody.stderr, nobody
     finally:
+        for p in started:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
         codes = g.stop_all()
     assert codes["pkm_up"] == 0, g.logs()
     log = g.procs[0].log()
