@@ -69,7 +69,7 @@ def _compare(states, started, k_end, start, goal, design):
         np.testing.assert_allclose(plan["times_s"], off["times_s"], rtol=0, atol=1e-12)
     moved = np.abs(run.q[idx[-1]] - run.q[0]).max()
     assert moved > 0.01, "the move did not happen"
-    return err
+    return err, out
 
 
 def test_lockstep_move_b_mean_zv_matches_offline_runner(tmp_path):
@@ -102,13 +102,11 @@ def test_lockstep_move_c_refined_matches_offline_runner_and_ends_at_rest(tmp_pat
     start, goal = (0.2, 0.6), (0.5, 1.15)
     got = {}
     states, started, k_end, _ = _graph_move(tmp_path, start, goal, "refined", record_s=2.0, answers=got)
-    err = _compare(states, started, k_end, start, goal, "refined")
+    err, out = _compare(states, started, k_end, start, goal, "refined")   # the offline run of this move
     assert err <= TOL_RAD
     d = got["designed"]
     assert d["fallback"] is False and d["design"]["status"] in ("refined", "partial"), d
     assert d["design_ms"] > 0
-    sc = Scenario(start, goal, duration=(k_end + 1) * H, control_rate=1000.0, goal_time=started["t_start"])
-    out = simulate_move(load_preset("paper"), sc, ShaperConfig("zv", "all", "refined"))
     off = out.reference.designs[-1]
     np.testing.assert_allclose(d["design"]["times_s"], off["times_s"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(d["design"]["amplitudes"], off["amplitudes"], rtol=0, atol=1e-12)
