@@ -23,6 +23,7 @@ import sys
 import textwrap
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -240,58 +241,47 @@ def _check_bag(bag: Path) -> dict[str, int]:
 @pytest.mark.timeout(240)
 def test_sigint_and_sigterm_at_random_moments_leave_valid_bags(tmp_path):
     rng = random.Random(20240505)
+    # the runs' signals and delays, drawn in run order as when they ran in batches of four
+    plan = []
+    for run in range(20):
+        sig = rng.choice([signal.SIGINT, signal.SIGTERM])
+        # even runs: from when the bag exists (the handler is installed before that):
+        # subscribing, discovering; odd runs: from the ready line, while recording
+        delay = rng.uniform(0.0, 0.6) if run % 2 == 0 else rng.uniform(0.3, 1.5)
+        plan.append((run, sig, delay))
     env, ns = ros_env(new_domain()), _unique_namespace()
     publisher = _spawn(
         "publisher", [sys.executable, "-c", PUBLISHER, "-1", str(tmp_path / "x"), ns, ""], env, tmp_path
     )
-    results = []
+    recorders: list[Proc] = []
+    lock = threading.Lock()
+
+    def one(run, sig, delay):
+        """Recorder ``run``: started, signalled ``delay`` s after it started, its bag checked;
+        (run, signal name, delay, messages)."""
+        bag = tmp_path / f"bag{run:02d}"
+        proc = _spawn(f"rec{run:02d}", RECORDER + [str(bag), "--quiet", "--namespace", ns], env, tmp_path)
+        with lock:
+            recorders.append(proc)
+        if run % 2 == 0:
+            started = lambda: (bag / "metadata.yaml").exists()  # noqa: E731
+        else:
+            started = lambda: "recording to" in proc.log()  # noqa: E731
+        wait_for(lambda: started() or not proc.alive(), 30, 0.002, what=f"recorder {run} to start")
+        time.sleep(delay)
+        proc.send(sig)
+        rc = proc.wait(20)
+        assert rc == 0, f"recorder {run} ({sig.name} after {delay:.3f} s): exit {rc}\n{proc.log()}"
+        counts = _check_bag(bag)
+        return run, sig.name, round(delay, 3), sum(counts.values())
+
     try:
-        for batch in range(5):
-            recs = []
-            for i in range(4):
-                run = 4 * batch + i
-                sig = rng.choice([signal.SIGINT, signal.SIGTERM])
-                # even runs: from when the bag exists (the handler is installed before that):
-                # subscribing, discovering; odd runs: from the ready line, while recording
-                delay = rng.uniform(0.0, 0.6) if run % 2 == 0 else rng.uniform(0.3, 1.5)
-                bag = tmp_path / f"bag{run:02d}"
-                recs.append(
-                    (
-                        run,
-                        sig,
-                        delay,
-                        bag,
-                        _spawn(
-                            f"rec{run:02d}",
-                            RECORDER + [str(bag), "--quiet", "--namespace", ns],
-                            env,
-                            tmp_path,
-                        ),
-                    )
-                )
-
-            def kill(rec):
-                run, sig, delay, bag, proc = rec
-                if run % 2 == 0:
-                    started = lambda: (bag / "metadata.yaml").exists()  # noqa: E731
-                else:
-                    started = lambda: "recording to" in proc.log()  # noqa: E731
-                wait_for(lambda: started() or not proc.alive(), 30, 0.002, what=f"recorder {run} to start")
-                time.sleep(delay)
-                proc.send(sig)
-
-            threads = [threading.Thread(target=kill, args=(r,)) for r in recs]
-            for t in threads:
-                t.start()
-            for t in threads:
-                t.join(60)
-            for run, sig, delay, bag, proc in recs:
-                rc = proc.wait(20)
-                assert rc == 0, f"recorder {run} ({sig.name} after {delay:.3f} s): exit {rc}\n{proc.log()}"
-                counts = _check_bag(bag)
-                results.append((run, sig.name, round(delay, 3), sum(counts.values())))
+        # four at a time, the next one started as soon as one is done (no batch waits for its slowest)
+        with ThreadPoolExecutor(max_workers=4) as pool:
+            futures = [pool.submit(one, *p) for p in plan]
+            results = [f.result(timeout=120) for f in futures]
     finally:
-        for p in [publisher] + [r[4] for r in locals().get("recs", [])]:
+        for p in [publisher] + recorders:
             if p.alive():
                 p.stop(signal.SIGKILL)
     assert len(results) == 20
