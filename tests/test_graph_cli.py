@@ -115,8 +115,8 @@ def test_use_sim_time_nodes_follow_the_plant_clock(tmp_path):
     with Graph(tmp_path) as g, GraphProbe(g) as pr:
         diags = pr.record(tp.DIAGNOSTICS, DiagnosticArray, tp.EVENTS_QOS)
         start_graph(g, controller=["-p", "use_sim_time:=true"], shaper=["-p", "use_sim_time:=true"])
-        pr.wait_running(steps=1500)
-        name = f"{g.ns}/controller"
+        pr.wait_running()
+        name = f"{g.ns}/controller"            # waited for: a diagnostic stamped in sim time (1 s timer)
         arr = wait_for(lambda: [m for _, m in list(diags) if m.status[0].name == name
                                 and 0 < stamp_ns(m.header.stamp) < 10**12], 20, what="sim-time diagnostics")
         t_diag = stamp_ns(arr[-1].header.stamp) * 1e-9
