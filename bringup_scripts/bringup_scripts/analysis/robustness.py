@@ -187,7 +187,7 @@ def _plot_sensitivity(sens: dict, design: dict, path: Path, move: str) -> Path:
     fig.suptitle(f"Sensitivity of the mean-point shapers of trajectory {move} (dashed: V = "
                  f"{100 * sens['v_tol']:.0f} %; width = band around the pole with V below it, % of ω_n)")
     fig.tight_layout()
-    return save(fig, path)
+    return save(fig, path, crop=False)
 
 
 # ----------------------------------------------------------------------------- (b) Monte Carlo
@@ -393,7 +393,7 @@ def _plot_monte_carlo(mc: dict, families, path: Path, title: str) -> Path:
     a1.legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    return save(fig, path)
+    return save(fig, path, crop=False)
 
 
 def _markdown(doc: dict) -> str:
