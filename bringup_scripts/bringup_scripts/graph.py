@@ -294,6 +294,8 @@ def cmd_up(args) -> int:
             counts = recorder.stop()
             print(f"[pkm up] recording finished: {sum(counts.values())} messages", flush=True)
         codes = _stop_children(children)
+        if ctx.ok():
+            tp.flush_publishers(*nodes)         # an outside recorder gets the last step too
         for n in nodes:
             n.destroy_node()
         ctx.try_shutdown()

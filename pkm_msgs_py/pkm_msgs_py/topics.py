@@ -38,7 +38,7 @@ __all__ = ["JOINT_NAMES", "ACTUATED_JOINTS", "WORLD_FRAME", "DEFAULT_NAMESPACE",
            "RECORDER_ACK", "STREAM_QOS", "EVENTS_QOS", "GOAL_QOS", "GOAL_READER_QOS", "LATCHED_QOS",
            "CLOCK_QOS", "ACK_QOS",
            "TOPICS", "EXECUTORS", "ack_value", "parse_ack", "set_realtime_priority",
-           "make_executor", "executor_from_args", "stop_on_signals", "spin", "run_node"]
+           "make_executor", "executor_from_args", "stop_on_signals", "spin", "run_node", "flush_publishers"]
 
 # q = [theta1, phi1, theta2, phi2]: actuated base angle and passive distal angle per chain.
 JOINT_NAMES = ("theta1", "phi1", "theta2", "phi2")
@@ -194,12 +194,37 @@ def spin(executor, context=None) -> int | None:
     return _stop_requested[0] if _stop_requested else None
 
 
+#: How long a stopping node waits, at most, for its readers to acknowledge what it published.
+FLUSH_TIMEOUT_S = 0.5
+
+
+def flush_publishers(*nodes, timeout_s: float = FLUSH_TIMEOUT_S) -> bool:
+    """Wait (bounded by ``timeout_s`` in all) until every reader has acknowledged what the nodes'
+    reliable publishers sent; True if all did. A node that stops right after publishing (the
+    plant's last state) would otherwise take the message in flight with it, and a recorder
+    subscribed to it would miss the last step."""
+    import time
+
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    done = True
+    for pub in [p for node in nodes for p in node.publishers]:
+        left = deadline - time.monotonic()
+        try:
+            done = pub.wait_for_all_acked(Duration(nanoseconds=max(int(left * 1e9), 0))) and done
+        except Exception:  # noqa: BLE001  (a publisher already gone: nothing to wait for)
+            continue
+    return done
+
+
 def run_node(node_class, name: str, args=None) -> int:
     """A node process's ``main()``, the Jazzy demos' way, shared by the three nodes.
 
     ``rclpy.init`` without rclpy's signal handler (see :func:`stop_on_signals`), build the
     node (a bad parameter: one fatal log line naming it, exit status 2), spin it on the
-    executor named by ``--executor`` until SIGINT/SIGTERM, then destroy it and shut down.
+    executor named by ``--executor`` until SIGINT/SIGTERM, then let its readers acknowledge
+    what it published (:func:`flush_publishers`), destroy it and shut down.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -239,6 +264,8 @@ def run_node(node_class, name: str, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if rclpy.ok():
+            flush_publishers(node)
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
