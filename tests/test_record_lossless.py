@@ -119,8 +119,11 @@ def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp
             pr.wait_running()
             k0 = last_step(pr.states)
             wait_for(lambda: last_step(pr.states) > k0 + 1500, 60, what="1.5 s of realtime steps")
+            # 2 s: once in a full-suite run a 1 s stall lost nothing (the transports between the
+            # plant and the recorder held the ~3000 messages of a second); two seconds of three
+            # 1 kHz streams overflow them
             rec.send(signal.SIGSTOP)
-            time.sleep(1.0)
+            time.sleep(2.0)
             rec.send(signal.SIGCONT)
             k1 = last_step(pr.states)
             wait_for(lambda: last_step(pr.states) > k1 + 1500, 60, what="1.5 s more")
