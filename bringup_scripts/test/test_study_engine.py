@@ -116,7 +116,7 @@ def test_table_designs_are_made_once_on_the_workers_and_sent_with_the_jobs(robot
         raise AssertionError("a design was solved again")
 
     monkeypatch.setattr(shapers, "_si_lp", no_solver)
-    monkeypatch.setattr(shapers, "root", no_solver)
+    monkeypatch.setattr("scipy.optimize.root", no_solver)
     jobs = [(robot, FAST, "B", c, 4.0, max(want)) for c in configs]
     rows = table._table_chunk(context, jobs)
     assert all("error" not in r for r in rows)

@@ -10,7 +10,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant import integrators as itg
@@ -160,6 +159,8 @@ class Plant:
         rec = rec[(rec > self.t + tol) & (rec <= t_end + tol)]
         if t_end - self.t <= 0:
             return np.zeros(0), np.zeros((0, 8)), np.zeros((0, 7))
+        from scipy.integrate import solve_ivp     # here: scipy.integrate is 0.3 s of a node's start
+
         sol = solve_ivp(lambda t, x: itg.rhs(t, x, p, control, self._s), (self.t, t_end), x0, method="DOP853",
                         rtol=s.rtol, atol=s.atol, t_eval=rec if len(rec) else None)
         if not sol.success or not np.all(np.isfinite(sol.y)):

@@ -31,7 +31,6 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import linprog, minimize, minimize_scalar, root
 
 __all__ = [
     "ImpulseSequence",
@@ -524,6 +523,8 @@ def _ei_problem(kind: str, v_tol: float):
                     and np.all(np.diff(np.concatenate(([0.0], x[n:2 * n - 1]))) > 0))
 
     def solve(x: np.ndarray, z: float) -> np.ndarray | None:
+        from scipy.optimize import root
+
         sol = root(_ei_residual, x, args=(kind, z, v_tol), method="hybr",
                    options={"xtol": 1e-14})
         ok = plausible(sol.x) and np.max(np.abs(_ei_residual(sol.x, kind, z, v_tol))) <= 1e-10
@@ -675,6 +676,8 @@ def ei3(omega_n: float, zeta: float, v_tol: float = 0.05) -> ImpulseSequence:
 def _band_peak(a: np.ndarray, tau: np.ndarray, zeta: float, lo: float,
                hi: float) -> tuple[float, np.ndarray]:
     """Max of V over [lo, hi] (omega_n = 1) and the ratios of the local maxima (refined)."""
+    from scipy.optimize import minimize_scalar       # scipy: only where a design needs it
+
     r = np.linspace(lo, hi, 4001)
     v = np.abs(residual_phasor(a, tau, r, zeta))
     inner = np.flatnonzero((v[1:-1] >= v[:-2]) & (v[1:-1] >= v[2:])) + 1
@@ -700,6 +703,8 @@ def _si_lp(zeta: float, r: np.ndarray, m: int, dtau: float,
     a_eq = np.concatenate((np.ones(m + 1), [0.0]))[None, :]
     c = np.zeros(m + 2)
     c[-1] = 1.0
+    from scipy.optimize import linprog
+
     res = linprog(c, A_ub=a_ub, b_ub=np.zeros(rows.shape[0]), A_eq=a_eq, b_eq=[1.0],
                   bounds=[(0.0, None)] * (m + 2), method="highs")
     if res.status != 0:
@@ -762,6 +767,8 @@ def _si_slsqp(a0: np.ndarray, tau0: np.ndarray, zeta: float, r_con: np.ndarray,
         {"type": "ineq", "fun": lambda x: order @ x, "jac": lambda x: order},
         {"type": "ineq", "fun": v_con, "jac": v_jac},
     ]
+    from scipy.optimize import minimize
+
     res = minimize(lambda x: x[-1], np.concatenate((a0, tau0[1:])), jac=lambda x: grad,
                    method="SLSQP", bounds=[(0.0, 1.0)] * n + [(0.0, None)] * (n - 1),
                    constraints=cons, options={"maxiter": 200, "ftol": 1e-13})

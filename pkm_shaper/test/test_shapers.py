@@ -532,7 +532,7 @@ def test_a_design_cache_snapshot_seeds_another_process_with_the_same_designs(mon
         raise AssertionError("solved again")
 
     monkeypatch.setattr(sh, "_si_lp", no_solver)
-    monkeypatch.setattr(sh, "root", no_solver)
+    monkeypatch.setattr("scipy.optimize.root", no_solver)
     for (kind, z), seq in made.items():
         again = si(3.0, z) if kind == "si" else sh.design(kind, 3.0, z)
         np.testing.assert_array_equal(again.amplitudes, seq.amplitudes)
