@@ -27,6 +27,10 @@ class ControllerError(ValueError):
 
 # The law itself: pkm_msgs_py.control_law (the plant's servo actuator evaluates the same one).
 pd_torque = saturated_pd
+#: The same law as plain Python for one evaluation at a time (the node, the runner's sampled
+#: loop): cheaper per call than a compiled call from Python (2.7 against 4.7 µs), and the
+#: controller node does not load numba for it.
+_pd_torque_py = getattr(saturated_pd, "py_func", saturated_pd)
 
 
 @dataclass(frozen=True)
@@ -71,8 +75,8 @@ class PDController:
                 raise ControllerError(f"{name} = {[a, b]}: not finite")
         tau = np.empty(2)
         for i in range(2):
-            tau[i], self.saturated[i] = pd_torque(g.kp[i], g.kd[i], g.tau_max[i], f[0][i], f[1][i],
-                                                  f[2][i], f[3][i])
+            tau[i], self.saturated[i] = _pd_torque_py(g.kp[i], g.kd[i], g.tau_max[i], f[0][i], f[1][i],
+                                                      f[2][i], f[3][i])
         if self.saturated.any():
             self.saturation_count += 1
         return tau
