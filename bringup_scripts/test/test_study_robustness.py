@@ -147,7 +147,8 @@ def test_run_robustness_writes_its_files_and_checks_the_integrator(robot, tmp_pa
                          parse_constant=lambda c: pytest.fail(f"non-strict JSON constant {c}"))
     assert on_disk["config"]["n_runs"] == 6 and on_disk["monte_carlo"]["runs"] == 18
     ic = doc["integrator_check"]
-    assert ic["fast"] == {"method": "ode5", "dt": 4e-3, "trace_rate_hz": 250.0}
+    assert ic["fast"] == {"method": "ode5", "dt": 5e-3, "trace_rate_hz": 200.0}      # B: the 5 ms step
+    assert doc["step_test"]["steps_tried"][0]["passed"] and on_disk["step_test"] == doc["step_test"]
     assert ic["reference"]["trace_rate_hz"] == 1000.0
     # the Monte Carlo's setting against ode3 at 0.1 ms, in what the study reports
     assert ic["max_angle_error_rad"] < 1e-6
@@ -158,6 +159,19 @@ def test_run_robustness_writes_its_files_and_checks_the_integrator(robot, tmp_pa
     s = doc["summary"]["zvd"]["pre_pct"]
     assert s["n"] == 6 and s["median"] <= s["p90"] <= s["max"]
     assert (tmp_path / "robustness_samples.csv").read_text().count("\n") == 7
+
+
+def test_the_monte_carlo_takes_5_ms_only_where_step_doubling_says_so(robot):
+    """B passes the step-doubling test at 5 ms; C (two parallel singularities, 3.7e-6 rad from the
+    reference at 5 ms) does not and runs FAST, 4 ms. A test that failed to reject C would show."""
+    settings, info = rb.monte_carlo_settings(robot, rb.design_shapers(robot, "B", ("zv", "ei")), "B", 0.1)
+    assert settings.dt == 5e-3 and settings.method == "ode5" and info["steps_tried"][0]["passed"]
+    assert info["steps_tried"][0]["final_angle_difference_rad"] < rb.STEP_TOL_RAD
+    settings, info = rb.monte_carlo_settings(robot, rb.design_shapers(robot, "C", ("zv", "ei")), "C", 0.1)
+    assert settings == rb.FAST and not info["steps_tried"][0]["passed"]
+    tried = info["steps_tried"][0]
+    assert tried["final_angle_difference_rad"] > rb.STEP_TOL_RAD or tried["energy_relative_difference"] > \
+        rb.STEP_TOL_ENERGY
 
 
 def test_cli_main_prints_json(robot, tmp_path, capsys):

@@ -14,8 +14,10 @@ poles at the Cartesian mid-point of the move (the mean-value design of DESIGN.md
     residual vibration of E after the shaper's last impulse, max_{t >= t_s} |p_E - p_goal|.
 
 The Monte Carlo runs ode5 at 4 ms (``FAST``, the fastest fixed step under 1e-6 rad on C,
-docs/performance.md), output at 250 Hz and at each shaper's last impulse, all runs of a chunk
-in one compiled call (runner.run_batch) on this process's threads by default;
+docs/performance.md), or at 5 ms where a step-doubling test on the nominal and corner robots
+allows it (:func:`monte_carlo_settings`: on A and B, not on C), output at every step and at
+each shaper's last impulse, all runs of a chunk in one compiled call (runner.run_batch) on
+this process's threads by default;
 :func:`integrator_check` measures its distance from the reference setting (ode3 at 0.1 ms,
 1 kHz) in angles, PRE and residual vibration on the nominal and the lightest corner robot and
 the study reports it. Results: ``robustness.json``, ``robustness.md``,
@@ -48,15 +50,21 @@ from pkm_shaper.shapers import SHAPERS, ImpulseSequence
 from pkm_shaper.signals import PiecewiseLinear, shape
 
 __all__ = ["PERTURBED", "FAST", "REFERENCE", "DEFAULT_FAMILIES", "RobustnessError", "design_shapers",
+           "monte_carlo_settings", "monte_carlo_scenario",
            "shaped_reference", "sample_factors", "perturbed_robot", "sensitivity_study", "integrator_check",
            "run_monte_carlo", "run_robustness", "band_width_text"]
 
 #: The inertial parameters the Monte Carlo perturbs.
 PERTURBED = ("m1", "m2", "J1", "J2", "mp")
-#: Integrator of the Monte Carlo: ode5 at 4 ms (< 1e-6 rad from REFERENCE, see integrator_check),
-#: output every step (FAST_TRACE_RATE) and at each shaper's last impulse.
+#: Integrator of the Monte Carlo: ode5 at 4 ms (the fastest fixed step under 1e-6 rad on C),
+#: output every step and at each shaper's last impulse; see monte_carlo_settings for 5 ms.
 FAST = IntegratorSettings(method="ode5", dt=4e-3, record_constraint_forces=False)
-FAST_TRACE_RATE = 1.0 / FAST.dt
+#: Longer ode5 steps the Monte Carlo takes where the step-doubling test passes (longest first).
+LONGER_STEPS = (5e-3,)
+#: The step-doubling test on the nominal and the corner robot, every run: final angles within
+#: STEP_TOL_RAD and E at each t_s within STEP_TOL_ENERGY (relative) of the half step's.
+STEP_TOL_RAD = 1e-8
+STEP_TOL_ENERGY = 1e-6
 #: The reference setting: the paper's ode3 at 0.1 ms.
 REFERENCE = IntegratorSettings()
 DEFAULT_FAMILIES = ("zv", "zvd", "ei", "ei2", "si")
@@ -243,7 +251,7 @@ def monte_carlo_scenario(robot: RobotDescription, design: dict, move: str,
     longest = max(s["multi"].times[-1] for s in design["shapers"].values())
     duration = float(math.ceil(longest + SETTLE_S))
     t_s = {fam: float(s["multi"].times[-1]) for fam, s in design["shapers"].items()}
-    rate = FAST_TRACE_RATE if settings is FAST else min(1000.0, 1.0 / settings.dt)
+    rate = min(1000.0, 1.0 / settings.dt)
     sc = Scenario(start, goal, duration=duration, integrator=settings, trace_rate=rate,
                   trace_times=tuple(sorted(set(t_s.values()))))
     q_start = inverse_kinematics(robot, start)
@@ -259,6 +267,40 @@ def _stats(x) -> dict:
         return {"median": None, "p90": None, "max": None, "min": None, "n": 0}
     return {"median": float(np.median(x)), "p90": float(np.percentile(x, 90)), "max": float(x.max()),
             "min": float(x.min()), "n": int(x.size)}
+
+
+def _step_probe(robots, design: dict, move: str, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Final angles (R, 4) and E at every t_s (R, K) of every run of ``robots`` at ode5 ``dt``."""
+    settings = replace(FAST, dt=dt)
+    sc, refs, t_s = monte_carlo_scenario(robots[0], design, move, settings)
+    runs = [None, *refs.values()]
+    b = run_batch([rb for rb in robots for _ in runs], sc, runs * len(robots),
+                  np.tile(np.array(list(t_s.values())), (len(robots) * len(runs), 1)))
+    return b["final_x"][:, :4], b["energy_at_query_J"]
+
+
+def monte_carlo_settings(robot: RobotDescription, design: dict, move: str,
+                         perturbation: float = 0.0) -> tuple[IntegratorSettings, dict]:
+    """The Monte Carlo's integrator: ode5 at the longest step of LONGER_STEPS that passes the
+    step-doubling test (its results against those at half the step, on the nominal and the
+    lightest corner robot: final angles within STEP_TOL_RAD, E at each t_s within
+    STEP_TOL_ENERGY), else FAST (4 ms). Returns the settings and the test's figures. On B the
+    5 ms step passes (and differs from ode3 at 0.1 ms by ~1e-9 rad); on C, which crosses two
+    parallel singularities, it does not, and 4 ms runs (7e-7 rad). integrator_check measures
+    the choice against the reference either way."""
+    robots = [robot] + ([perturbed_robot(robot, np.full(len(PERTURBED), 1.0 - perturbation))]
+                        if perturbation > 0 else [])
+    tried = []
+    for dt in LONGER_STEPS:
+        (qa, ea), (qb, eb) = _step_probe(robots, design, move, dt), _step_probe(robots, design, move, dt / 2)
+        d_q = float(np.max(np.abs(qa - qb)))
+        d_e = float(np.max(np.abs(ea - eb) / np.maximum(np.abs(eb), 1e-300)))
+        ok = bool(np.isfinite(d_q) and np.isfinite(d_e) and d_q < STEP_TOL_RAD and d_e < STEP_TOL_ENERGY)
+        tried.append({"dt": dt, "final_angle_difference_rad": d_q, "energy_relative_difference": d_e,
+                      "passed": ok})
+        if ok:
+            return replace(FAST, dt=dt), {"steps_tried": tried}
+    return FAST, {"steps_tried": tried}
 
 
 def run_monte_carlo(robot: RobotDescription, design: dict, move: str, factors: np.ndarray,
@@ -303,8 +345,8 @@ def run_monte_carlo(robot: RobotDescription, design: dict, move: str, factors: n
 
 
 def integrator_check(robot: RobotDescription, design: dict, move: str, factors=None,
-                     duration: float | None = None) -> dict:
-    """How far the Monte Carlo's setting (FAST) is from the reference (REFERENCE, 1 kHz).
+                     duration: float | None = None, settings: IntegratorSettings = FAST) -> dict:
+    """How far the Monte Carlo's setting (``settings``) is from the reference (REFERENCE, 1 kHz).
 
     For the nominal robot and, if given, each row of ``factors``: the unshaped step and every
     multi-mode shaper of ``design``, run with both settings (through runner.run); per run the
@@ -312,7 +354,7 @@ def integrator_check(robot: RobotDescription, design: dict, move: str, factors=N
     difference of PRE (pp) and the relative difference of the residual vibration of E after t_s
     as the Monte Carlo computes them (FAST's samples, each t_s among them).
     """
-    sc_fast, refs, t_s = monte_carlo_scenario(robot, design, move, FAST)
+    sc_fast, refs, t_s = monte_carlo_scenario(robot, design, move, settings)
     if duration is not None:
         sc_fast = replace(sc_fast, duration=float(duration))
     sc_ref = replace(sc_fast, integrator=REFERENCE, trace_rate=1000.0)
@@ -339,7 +381,7 @@ def integrator_check(robot: RobotDescription, design: dict, move: str, factors=N
                 vb = residual_vibration_m(b.t, b.ee, b.goal, ts)
                 row["rv_relative_difference"] = abs(va - vb) / vb if vb > 0 else 0.0
             cases.append(row)
-    return {"fast": {"method": FAST.method, "dt": FAST.dt, "trace_rate_hz": sc_fast.trace_rate},
+    return {"fast": {"method": settings.method, "dt": settings.dt, "trace_rate_hz": sc_fast.trace_rate},
             "reference": {"method": REFERENCE.method, "dt": REFERENCE.dt, "trace_rate_hz": sc_ref.trace_rate},
             "duration_s": sc_fast.duration,
             "max_angle_error_rad": max(c["max_angle_error_rad"] for c in cases),
@@ -543,6 +585,7 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
     t0 = time.perf_counter()
     design = design_shapers(robot, move, families)
     factors = sample_factors(int(n_runs), float(perturbation), int(seed))
+    settings, step_test = monte_carlo_settings(robot, design, move, float(perturbation))
     files = {"json": out_dir / "robustness.json", "markdown": out_dir / "robustness.md",
              "samples_csv": out_dir / "robustness_samples.csv",
              "sensitivity_png": out_dir / "sensitivity.png",
@@ -552,13 +595,14 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(1, thread_name_prefix="monte-carlo") as background:
-        mc_future = background.submit(run_monte_carlo, robot, design, move, factors, FAST, progress, workers,
-                                      scheduler, chunk_size, threads)
+        mc_future = background.submit(run_monte_carlo, robot, design, move, factors, settings, progress,
+                                      workers, scheduler, chunk_size, threads)
         try:
             sens = sensitivity_study(design)
             _plot_sensitivity(sens, design, files["sensitivity_png"], move)
             corner = [np.full(len(PERTURBED), 1.0 - perturbation)] if perturbation > 0 else None
-            ic = integrator_check(robot, design, move, factors=corner) if check_integrator else None
+            ic = (integrator_check(robot, design, move, factors=corner, settings=settings)
+                  if check_integrator else None)
         except BaseException:
             mc_future.cancel()
             raise
@@ -577,7 +621,7 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
                            "bands": sens["bands"], "widths": sens["widths"]},
            "monte_carlo": {**mc["scenario"], "runs": mc["runs"], "wall_s": mc["wall_s"],
                            "execution": mc["execution"], "startup_s": mc["startup_s"]},
-           "summary": summary, "integrator_check": ic}
+           "summary": summary, "integrator_check": ic, "step_test": step_test}
     _plot_monte_carlo(mc, families, files["monte_carlo_png"],
                       f"Trajectory {move}: {n_runs} robots with m1, m2, J1, J2, mp × "
                       f"U(1 ± {perturbation:g}); multi-mode mean shapers of the nominal model")
@@ -585,7 +629,7 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
     doc["wall_s"] = time.perf_counter() - t0
     doc["files"] = {k: str(v) for k, v in files.items()}
     if ic is None:
-        doc["integrator_check"] = {"fast": {"method": FAST.method, "dt": FAST.dt}, "reference": {
+        doc["integrator_check"] = {"fast": {"method": settings.method, "dt": settings.dt}, "reference": {
             "method": REFERENCE.method, "dt": REFERENCE.dt}, "cases": [], "max_angle_error_rad": float("nan"),
             "max_pre_difference_pp": float("nan"), "max_rv_relative_difference": float("nan")}
     _write_text(files["markdown"], _markdown(doc))

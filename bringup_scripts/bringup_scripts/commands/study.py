@@ -237,7 +237,7 @@ def add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     add_engine_args(parser, threads=True)
     add_budget_args(parser)
     parser.add_argument("--no-integrator-check", action="store_true",
-                        help="skip the check of the Monte Carlo's ode5 at 4 ms against ode3 at 0.1 ms")
+                        help="skip the check of the Monte Carlo's ode5 step against ode3 at 0.1 ms")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
