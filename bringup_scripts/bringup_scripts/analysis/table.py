@@ -216,6 +216,7 @@ def run_table(
     cluster the static designs are made once, on the workers, and sent with the jobs."""
     from bringup_scripts.campaign.engine import Execution, Session, map_items
 
+    t_study = time.perf_counter()
     settings = settings or STUDY_SETTINGS
     families = families or tuple(SHAPERS)
     out_dir = Path(out_dir)
@@ -275,6 +276,7 @@ def run_table(
         "integrator": {"method": settings.method, "dt": settings.dt},
         "runs": len(jobs) + len(moves),
         "wall_s": wall,
+        "study_wall_s": time.perf_counter() - t_study,
         "execution": res.execution,
         "moves": meta,
         "summary": summary,
@@ -359,7 +361,8 @@ def _markdown(doc) -> str:
         f"# Shaper study (preset `{doc['preset']}`, {doc['integrator']['method']} dt = "
         f"{doc['integrator']['dt']:g} s, continuous PD)",
         "",
-        f"{doc['runs']} runs in {doc['wall_s']:.1f} s. PRE = 100 E_shaped(t_s)/E_unshaped(t_s) at each "
+        f"{doc['runs']} runs in {doc['wall_s']:.1f} s ({doc['execution']}; the whole study with its "
+        f"designs and plots {doc['study_wall_s']:.1f} s). PRE = 100 E_shaped(t_s)/E_unshaped(t_s) at each "
         "design's own end t_s; E(T_c) = residual energy at one common time T_c (the end of the longest "
         "design) ranks designs of different length. Delay = time the shaper adds.",
         "",
