@@ -296,3 +296,24 @@ class GraphProbe(Probe):
 
     def wait_step(self, k: int, timeout: float = 120.0):
         wait_for(lambda: last_step(self.states) >= k, timeout, what=f"step {k}")
+
+
+def one_move_with_plant_file(tmp_path, plant_file, start, goal, steps: int) -> dict:
+    """A lockstep graph whose plant runs its own params file (a robot apart from the model),
+    started with E at ``start``; one goal, followed for ``steps`` steps after the move starts.
+
+    Returns {"states": {step: [q, qd]}, "started": the goal's started answer, "designed": its
+    designed answer, "k_end": the last step waited for}.
+    """
+    with Graph(tmp_path) as g, GraphProbe(g) as pr:
+        g.start("plant", "-p", f"plant.initial_position:=[{start[0]},{start[1]}]", params=plant_file)
+        g.start("controller")
+        g.start("shaper")
+        pr.wait_running()
+        stamp = pr.send_goal(*goal)
+        started = pr.answer(stamp, "started")
+        k_end = int(started["step"]) + int(steps)
+        pr.wait_step(k_end)
+        states = {step(m): list(m.position) + list(m.velocity) for _, m in list(pr.states)}
+        designed = pr.answer(stamp, "designed")
+    return {"states": states, "started": started, "designed": designed, "k_end": k_end}

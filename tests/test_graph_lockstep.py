@@ -20,7 +20,7 @@ from pkm_msgs_py.robot import load_preset
 from pkm_shaper.planning import ShaperConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rosutil import H, Graph, GraphProbe, start_graph, step  # noqa: E402
+from rosutil import H, Graph, GraphProbe, one_move_with_plant_file, start_graph, step  # noqa: E402
 
 pytestmark = pytest.mark.ros
 TOL_RAD = 1e-9
@@ -123,17 +123,9 @@ def test_plant_params_file_sets_the_robot_apart_from_the_model(tmp_path):
     (tmp_path / "true").mkdir()
     plant_file = _params_file_of(true, tmp_path / "true")
     start, goal = (0.6, 1.15), (0.7, 1.15)
-    with Graph(tmp_path) as g, GraphProbe(g) as pr:
-        g.start("plant", "-p", f"plant.initial_position:=[{start[0]},{start[1]}]", params=plant_file)
-        g.start("controller")
-        g.start("shaper")
-        pr.wait_running()
-        stamp = pr.send_goal(*goal)
-        started = pr.answer(stamp, "started")
-        k_end = int(started["step"]) + 1500
-        pr.wait_step(k_end)
-        states = {step(m): np.array(m.position) for _, m in list(pr.states)}
-        designed = pr.answer(stamp, "designed")
+    move = one_move_with_plant_file(tmp_path, plant_file, start, goal, 1500)
+    started, designed, k_end = move["started"], move["designed"], move["k_end"]
+    states = {k: np.array(x[:4]) for k, x in move["states"].items()}
     sc = Scenario(start, goal, duration=(k_end + 1) * H, control_rate=1000.0, goal_time=started["t_start"])
     out = simulate_move(nominal, sc, ShaperConfig("zv", "all", "refined"), plant_robot=true)
     ks = np.array(sorted(k for k in states if started["step"] <= k <= k_end))

@@ -21,7 +21,7 @@ from pkm_plant.sensor import SensorSettings, load_sensor_settings
 from pkm_shaper.planning import ShaperConfig
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rosutil import H, Graph, GraphProbe, step  # noqa: E402
+from rosutil import H, one_move_with_plant_file  # noqa: E402
 
 pytestmark = pytest.mark.ros
 TOL_RAD = 1e-9
@@ -40,16 +40,9 @@ def test_plant_with_friction_and_sensors_is_the_offline_runner(tmp_path):
     plant_file.write_text(yaml.safe_dump(doc))
     assert load_sensor_settings(plant_file) == sensor
     start, goal = (0.6, 1.15), (0.7, 1.15)
-    with Graph(tmp_path) as g, GraphProbe(g) as pr:
-        g.start("plant", "-p", f"plant.initial_position:=[{start[0]},{start[1]}]", params=plant_file)
-        g.start("controller")
-        g.start("shaper")
-        pr.wait_running()
-        stamp = pr.send_goal(*goal)
-        started = pr.answer(stamp, "started")
-        k_end = int(started["step"]) + 1000
-        pr.wait_step(k_end)
-        states = {step(m): np.array(list(m.position) + list(m.velocity)) for _, m in list(pr.states)}
+    move = one_move_with_plant_file(tmp_path, plant_file, start, goal, 1000)
+    started, k_end = move["started"], move["k_end"]
+    states = {k: np.array(x) for k, x in move["states"].items()}
     sc = Scenario(start, goal, duration=(k_end + 1) * H, control_rate=1000.0, goal_time=started["t_start"])
     out = simulate_move(nominal, sc, ShaperConfig("zv", "all", "refined"), plant_robot=true,
                         plant_sensor=sensor)
