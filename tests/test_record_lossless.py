@@ -29,7 +29,7 @@ import pytest
 from pkm_msgs_py.convert import stamp_ns
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rosutil import ROOT, Graph, GraphProbe, answers, goal_msg, last_step, start_graph, wait_for  # noqa: E402
+from rosutil import H, ROOT, Graph, GraphProbe, answers, goal_msg, last_step, start_graph, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.ros
 PKM = str(Path(sys.executable).parent / "pkm")
@@ -108,22 +108,33 @@ def test_lockstep_recording_under_load_holds_every_step(tmp_path, steps):
 
 
 # ---------------------------------------------------------------------------- realtime, stalled
-def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp_path):
+def _stalled_recording(tmp_path, stall_s: float):
+    """A realtime graph recorded by `pkm record`, whose recorder is stopped (SIGSTOP) for
+    ``stall_s`` s and continued; (the graph, the bag, the steps the probe got, the steps
+    recorded, the span of the recording the probe covers, how many of those the recording lacks)."""
     bag = tmp_path / "bag"
     with Graph(tmp_path) as g:
         rec = _recorder(g, bag)
         with GraphProbe(g) as pr:       # before the graph: it sees every state from step 0
+            from diagnostic_msgs.msg import KeyValue
+
+            from pkm_msgs_py import topics as tp
+            acks = pr.record(tp.RECORDER_ACK, KeyValue, tp.ACK_QOS)
             wait_for(lambda: pr.node.count_publishers(f"{g.ns}/recorder/ack"), 30, what="the recorder")
             start_graph(g, plant=["-p", "plant.mode:=realtime"], controller=["-p", "plant.mode:=realtime"],
                         shaper=["-p", "plant.mode:=realtime"])
             pr.wait_running()
             k0 = last_step(pr.states)
             wait_for(lambda: last_step(pr.states) > k0 + 1500, 60, what="1.5 s of realtime steps")
-            # 2 s: once in a full-suite run a 1 s stall lost nothing (the transports between the
-            # plant and the recorder held the ~3000 messages of a second); two seconds of three
-            # 1 kHz streams overflow them
+
+            def recorder_step() -> int:          # the last step the recorder holds on every stream
+                held = [tp.parse_ack(m.value, H) for _, m in list(acks) if m.value != "bye"]
+                return max((k for k, _ in held), default=-1)
+            # the stall must hit a recorder that is recording (its stream subscriptions match a
+            # little after the graph starts)
+            wait_for(lambda: recorder_step() > k0 + 500, 60, what="the recorder to hold 0.5 s of steps")
             rec.send(signal.SIGSTOP)
-            time.sleep(2.0)
+            time.sleep(stall_s)
             rec.send(signal.SIGCONT)
             k1 = last_step(pr.states)
             wait_for(lambda: last_step(pr.states) > k1 + 1500, 60, what="1.5 s more")
@@ -135,8 +146,23 @@ def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp
     # published (the probe, which loses nothing, got them) and not recorded; where the probe matched
     # the plant later than the recorder, the recording's own gaps are the plant's skips (no stall yet)
     span = {k for k in probe_steps if min(recorded) <= k <= max(recorded)}
-    truth = len(span - recorded)
-    assert truth > 50, f"the stall lost only {truth} joint_states: the test proves nothing"
+    return g, bag, probe_steps, recorded, span, len(span - recorded)
+
+
+def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp_path):
+    # On 2 cores what a stall costs is not always the recorder's: now and then the plant, starved
+    # while the continued recorder catches up, skips the very periods the recorder missed, and the
+    # recorder then lost nothing the plant published (the test would prove nothing). Then the
+    # stall is made again, 2 s, on a new graph.
+    tried = []
+    for k, stall_s in enumerate((1.0, 2.0)):
+        (tmp_path / f"try{k}").mkdir()
+        g, bag, probe_steps, recorded, span, truth = _stalled_recording(tmp_path / f"try{k}", stall_s)
+        tried.append((stall_s, truth))
+        if truth > 50:
+            break
+    assert truth > 50, f"the stalls lost only {tried} (stall s, joint_states): the test proves nothing"
+    js = f"{g.ns}/joint_states"
     skipped_by_plant = len(set(range(max(min(recorded), min(span)), max(recorded) + 1)) - span)
     info = _pkm_info(g, bag)
     losses = info["losses"]
@@ -145,7 +171,8 @@ def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp
     # the plant's skips are known once a second (plant/status): an estimate, within its own
     # uncertainty and a quarter of the loss (the exact part, the gaps, is asserted above)
     slack = losses["plant_skipped_uncertainty"] + max(20, 0.25 * truth)
-    print(f"\nstall: joint_states lost {truth} (probe), reported {losses['lost'][js]} (missing "
+    print(f"\nstall {tried[-1][0]:g} s (attempts {tried}): joint_states lost {truth} (probe), "
+          f"reported {losses['lost'][js]} (missing "
           f"{losses['missing'][js]}, plant skipped {skipped_by_plant}, estimated {losses['plant_skipped']} ± "
           f"{losses['plant_skipped_uncertainty']}); per topic {losses['lost']}")
     assert losses["lost"][js] == pytest.approx(truth, abs=slack), (truth, skipped_by_plant, losses)
