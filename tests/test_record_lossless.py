@@ -176,11 +176,14 @@ def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp
           f"{losses['missing'][js]}, plant skipped {skipped_by_plant}, estimated {losses['plant_skipped']} ± "
           f"{losses['plant_skipped_uncertainty']}); per topic {losses['lost']}")
     assert losses["lost"][js] == pytest.approx(truth, abs=slack), (truth, skipped_by_plant, losses)
-    for t in ("reference", "effort_command"):      # counted too, per topic
-        assert isinstance(losses["missing"][f"{g.ns}/{t}"], int), (t, losses)
-    # the shaper answers every state, so the stall cost the recorder references too (the controller's
-    # answers depend on its own timing and are often fewer)
-    assert losses["missing"][f"{g.ns}/reference"] >= truth // 2, losses
+    # per topic too: each stream's count is exactly what the bag lacks of it between its first and
+    # last step (how much of the stall each stream lost depends on the transports' timing: one CI
+    # run lost 48 references and 665 effort commands beside 668 states)
+    streams = _stamps(bag, [f"{g.ns}/{t}" for t in ("reference", "effort_command")])
+    for t, stamps in streams.items():
+        steps = _steps(stamps)
+        assert losses["missing"][t] == len(set(range(min(steps), max(steps) + 1)) - steps), (t, losses)
+    assert sum(losses["missing"][t] for t in streams) > 0, losses
     text = subprocess.run([PKM, "info", str(bag)], env=g.env, capture_output=True, text=True,
                           timeout=120, cwd=ROOT).stdout
     assert f"{js}: {losses['lost'][js]} lost" in text, text
