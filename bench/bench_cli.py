@@ -12,15 +12,13 @@ figure is the machine.
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-from benchutil import write_json
+from benchutil import run_timed, runs_parser, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = ROOT / ".venv" / "bin"
@@ -37,19 +35,11 @@ CASES = [
 
 
 def wall_times(cmd: list[str], runs: int) -> list[float]:
-    out = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
-        out.append(time.perf_counter() - t0)
-    return out
+    return [run_timed(cmd)[0] for _ in range(runs)]
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", type=int, default=15, help="processes per command (default 15)")
-    ap.add_argument("--json", metavar="PATH", help="also write the results as JSON ('-' = stdout)")
-    args = ap.parse_args(argv)
+    args = runs_parser(__doc__, 15, "processes per command").parse_args(argv)
     load0 = os.getloadavg()[0]
     for _, cmd, _ in CASES:          # warm the page cache (and numba's, which these must not need)
         subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)

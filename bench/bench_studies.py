@@ -14,17 +14,13 @@ the same machine at the same time; the 1-minute load average is printed (a share
 
 from __future__ import annotations
 
-import argparse
 import os
-import resource
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from benchutil import write_json
+from benchutil import run_timed, runs_parser, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = ROOT / ".venv" / "bin"
@@ -42,20 +38,11 @@ CASES = [
 def timed(args: list[str]) -> tuple[float, float]:
     """(wall, CPU of the children) of one `pkm study ...` in a fresh folder."""
     with tempfile.TemporaryDirectory() as out:
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t0 = time.perf_counter()
-        subprocess.run(PKM + ["study", *args, "--out", out], stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL, check=True)
-        wall = time.perf_counter() - t0
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+        return run_timed(PKM + ["study", *args, "--out", out])
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", type=int, default=3, help="runs of each command (default 3)")
-    ap.add_argument("--json", metavar="PATH", help="also write the results as JSON ('-' = stdout)")
-    args = ap.parse_args(argv)
+    args = runs_parser(__doc__, 3, "runs of each command").parse_args(argv)
     load0 = os.getloadavg()[0]
     timed(["robustness", "--runs", "20"])            # warm the page cache and numba's disk cache
     samples: dict[str, list[tuple[float, float]]] = {name: [] for name, _, _ in CASES}

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import resource
+import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -27,3 +31,21 @@ def write_json(target: str | None, doc: Any, indent: int = 2) -> None:
         print(text)
     else:
         Path(target).write_text(text + "\n")
+
+
+def runs_parser(doc: str, runs: int, what: str) -> argparse.ArgumentParser:
+    """The options of a script timing fresh processes: --runs N, --json PATH."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=runs, help=f"{what} (default {runs})")
+    ap.add_argument("--json", metavar="PATH", help="also write the results as JSON ('-' = stdout)")
+    return ap
+
+
+def run_timed(cmd: list[str]) -> tuple[float, float]:
+    """(wall time, CPU time of it and its children) of one fresh process, its output discarded."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
