@@ -18,7 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from benchutil import run_timed, runs_parser, write_json
+from benchutil import run_timed, runs_parser, target_status, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = ROOT / ".venv" / "bin"
@@ -55,10 +55,7 @@ def main(argv=None) -> int:
     print("| command | best wall time | median | minus `python -c pass` (best) | target | status |")
     print("|---|---:|---:|---:|---:|---|")
     for r in rows:
-        tgt = f"< {r['target_s']:g} s" if r["target_s"] else "-"
-        st = ("met" if r["best_s"] < r["target_s"] else "NOT met") if r["target_s"] else "-"
-        if r["target_s"] and st == "met" and r["median_s"] >= r["target_s"]:
-            st = "met (best; median not)"
+        tgt, st = target_status(r["best_s"], r["median_s"], r["target_s"])
         print(f"| `{r['command']}` | {1e3 * r['best_s']:.0f} ms | {1e3 * r['median_s']:.0f} ms | "
               f"{1e3 * (r['best_s'] - base):.0f} ms | {tgt} | {st} |")
     write_json(args.json, {"load_average": load0, "runs": args.runs, "rows": rows})

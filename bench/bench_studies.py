@@ -20,7 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from benchutil import run_timed, runs_parser, write_json
+from benchutil import run_timed, runs_parser, target_status, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 VENV = ROOT / ".venv" / "bin"
@@ -62,11 +62,7 @@ def main(argv=None) -> int:
     print("| command | best wall time | median | CPU (median) | target | status |")
     print("|---|---:|---:|---:|---:|---|")
     for r in rows:
-        tgt = f"< {r['target_s']:g} s" if r["target_s"] else "-"
-        st = "-"
-        if r["target_s"]:
-            st = ("met" if r["median_s"] < r["target_s"]
-                  else "met (best; median not)" if r["best_s"] < r["target_s"] else "NOT met")
+        tgt, st = target_status(r["best_s"], r["median_s"], r["target_s"])
         print(f"| `{r['command']}` | {r['best_s']:.2f} s | {r['median_s']:.2f} s | "
               f"{r['cpu_median_s']:.2f} s | {tgt} | {st} |")
     by = {r["command"]: r for r in rows}

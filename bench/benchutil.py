@@ -49,3 +49,13 @@ def run_timed(cmd: list[str]) -> tuple[float, float]:
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def target_status(best_s: float, median_s: float, target_s: float | None) -> tuple[str, str]:
+    """(``< T s`` or ``-``, status) of a timing against an absolute target: met when the median
+    is under it, "met (best; median not)" when only the best run is, else NOT met."""
+    if not target_s:
+        return "-", "-"
+    status = ("met" if median_s < target_s
+              else "met (best; median not)" if best_s < target_s else "NOT met")
+    return f"< {target_s:g} s", status
