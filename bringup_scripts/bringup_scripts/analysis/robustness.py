@@ -213,6 +213,14 @@ def _f_ratio(robot: RobotDescription, q_start, design_point, nominal_modes) -> l
         return [float("nan"), float("nan")]
 
 
+def _all_runs(robots, scenario: Scenario, refs: dict, t_s: dict) -> dict:
+    """runner.run_batch of every robot's unshaped step and shaped moves (in that order, per
+    robot: 1 + len(refs) runs), each queried at every family's t_s (columns in refs' order)."""
+    runs = [None, *(refs[f] for f in refs)]
+    return run_batch([rb for rb in robots for _ in runs], scenario, runs * len(robots),
+                     np.tile(np.array([t_s[f] for f in refs]), (len(robots) * len(runs), 1)))
+
+
 def _chunk_task(state: dict, factors: list) -> list[dict]:
     """The campaign engine's task: the metrics of each sample (row of factors) of a chunk.
 
@@ -222,16 +230,12 @@ def _chunk_task(state: dict, factors: list) -> list[dict]:
     residual vibration max_{t >= t_s} |p_E - p_goal| of the shaped and the unshaped run.
     """
     fams = list(state["refs"])
-    refs = [None] + [state["refs"][f] for f in fams]
     robots = [perturbed_robot(state["robot"], f) for f in factors]
-    t_s = np.array([state["t_s"][f] for f in fams])
-    n_runs = len(robots) * len(refs)
-    b = run_batch([rb for rb in robots for _ in refs], state["scenario"], refs * len(robots),
-                  np.tile(t_s, (n_runs, 1)))
+    b = _all_runs(robots, state["scenario"], state["refs"], state["t_s"])
     energy, rv = b["energy_at_query_J"], b["residual_vibration_m"]
     out = []
     for i, rb in enumerate(robots):
-        un = i * len(refs)
+        un = i * (1 + len(fams))
         sample = {"families": {}, "f_ratio": _f_ratio(rb, b["q_start"][un], state["point"], state["modes"])}
         for j, fam in enumerate(fams):
             sh = un + 1 + j
@@ -271,11 +275,8 @@ def _stats(x) -> dict:
 
 def _step_probe(robots, design: dict, move: str, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Final angles (R, 4) and E at every t_s (R, K) of every run of ``robots`` at ode5 ``dt``."""
-    settings = replace(FAST, dt=dt)
-    sc, refs, t_s = monte_carlo_scenario(robots[0], design, move, settings)
-    runs = [None, *refs.values()]
-    b = run_batch([rb for rb in robots for _ in runs], sc, runs * len(robots),
-                  np.tile(np.array(list(t_s.values())), (len(robots) * len(runs), 1)))
+    sc, refs, t_s = monte_carlo_scenario(robots[0], design, move, replace(FAST, dt=dt))
+    b = _all_runs(robots, sc, refs, t_s)
     return b["final_x"][:, :4], b["energy_at_query_J"]
 
 
