@@ -66,6 +66,17 @@ def test_engine_on_threads_of_this_process_gives_the_same_results_in_order():
         Execution(threads=0)
 
 
+def test_or_threads_fills_in_threads_only_where_nothing_says_where_to_run(monkeypatch):
+    from bringup_scripts.cpus import usable_cpus
+
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    assert Execution(chunk_size=7).or_threads() == Execution(None, None, 7, usable_cpus())
+    for ex in (Execution(workers=2), Execution(scheduler="tcp://127.0.0.1:1"), Execution(threads=3)):
+        assert ex.or_threads() == ex
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://127.0.0.1:2")
+    assert Execution().or_threads() == Execution()
+
+
 def test_robustness_runs_on_threads_by_default_and_the_cli_names_conflicts(monkeypatch, capsys):
     from bringup_scripts.analysis import robustness
     from bringup_scripts.cpus import usable_cpus

@@ -320,9 +320,7 @@ def run_monte_carlo(robot: RobotDescription, design: dict, move: str, factors: n
     {"nominal": metrics of the nominal robot, "samples": [metrics per sample, in order],
     "scenario", "runs", "wall_s", "execution"}.
     """
-    import os
-
-    from bringup_scripts.campaign.engine import SCHEDULER_ENV, Execution, map_items, usable_cpus
+    from bringup_scripts.campaign.engine import Execution, map_items
 
     sc, refs, t_s = monte_carlo_scenario(robot, design, move, settings)
     state = {"robot": robot, "scenario": sc, "refs": refs, "t_s": t_s, "point": design["point"],
@@ -331,9 +329,7 @@ def run_monte_carlo(robot: RobotDescription, design: dict, move: str, factors: n
     # worker or thread needs them.
     nominal = _chunk_task(state, [np.ones(len(PERTURBED))])[0]
     n = len(factors)
-    if threads is None and workers is None and scheduler is None and not os.environ.get(SCHEDULER_ENV, ""):
-        threads = usable_cpus()
-    execution = Execution(workers, scheduler, chunk_size, threads) if n > 1 else Execution(1)
+    execution = Execution(workers, scheduler, chunk_size, threads).or_threads() if n > 1 else Execution(1)
     t0 = time.perf_counter()
     res = map_items(_chunk_task, list(factors), state, execution, progress=progress)
     wall = time.perf_counter() - t0

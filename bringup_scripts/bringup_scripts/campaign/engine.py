@@ -105,6 +105,15 @@ class Execution:
             return Execution(usable_cpus(), None, self.chunk_size)
         return Execution(self.workers, None, self.chunk_size, self.threads if self.workers == 1 else None)
 
+    def or_threads(self) -> "Execution":
+        """This execution or, when it names nowhere to run (no workers, threads nor scheduler,
+        no $DASK_SCHEDULER_ADDRESS), the usable CPUs as threads of this process: the default of
+        a campaign whose task is compiled code that releases the GIL."""
+        if (self.workers is None and self.threads is None and self.scheduler is None
+                and not os.environ.get(SCHEDULER_ENV, "").strip()):
+            return Execution(None, None, self.chunk_size, usable_cpus())
+        return self
+
     @property
     def in_process(self) -> bool:
         r = self.resolved()

@@ -403,10 +403,9 @@ def execution_from(args: argparse.Namespace):
     if (scheduler is None and workers is None and threads is None
             and not os.environ.get(SCHEDULER_ENV, "").strip()):
         workers = getattr(args, "default_workers", None)
-        if workers is None and getattr(args, "engine_threads", False):
-            threads = usable_cpus()
     if workers is not None:
         workers = cap_workers(args, workers)
     if threads is not None:
         threads = cap_workers(args, threads, "--threads")
-    return Execution(workers=workers, scheduler=scheduler, chunk_size=args.chunk_size, threads=threads)
+    ex = Execution(workers=workers, scheduler=scheduler, chunk_size=args.chunk_size, threads=threads)
+    return ex.or_threads() if getattr(args, "engine_threads", False) else ex
