@@ -455,8 +455,12 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
     if progress:
         progress(n_done, n)
 
+    worker_s = task_cpu = 0.0
+
     def collect(part: dict) -> None:
-        nonlocal n_done
+        nonlocal n_done, worker_s, task_cpu
+        worker_s += part["worker_s"]
+        task_cpu += part["task_cpu_s"]
         if out_dir is not None:
             _write_chunk(out_dir, part["indices"], part["results"])
         else:
@@ -466,7 +470,6 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
         if progress:
             progress(n_done, n)
 
-    worker_s = task_cpu = 0.0
     t_start = time.perf_counter()
     if not pending:
         startup, t0, size, chunks = 0.0, time.perf_counter(), execution.chunk_size or 1, []
@@ -475,10 +478,7 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
         chunks = _chunks(pending, size)
         startup, t0 = 0.0, time.perf_counter()
         for idx in chunks:
-            part = _run_chunk(idx, [items[i] for i in idx], task, context)
-            worker_s += part["worker_s"]
-            task_cpu += part["task_cpu_s"]
-            collect(part)
+            collect(_run_chunk(idx, [items[i] for i in idx], task, context))
     elif execution.in_process:
         from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
@@ -492,10 +492,7 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
                 while running:
                     finished, running = wait(running, return_when=FIRST_COMPLETED)
                     for fut in sorted(finished, key=lambda f: f.result()["indices"][0]):
-                        part = fut.result()
-                        worker_s += part["worker_s"]
-                        task_cpu += part["task_cpu_s"]
-                        collect(part)
+                        collect(fut.result())
             except BaseException:
                 for fut in running:
                     fut.cancel()
@@ -513,10 +510,7 @@ def map_items(task: Callable[[Any, list], list], items: Sequence, context: Any =
                                  task=task, context=ctx, pure=False)
             try:
                 for fut in as_completed(futures):
-                    part = fut.result()
-                    worker_s += part["worker_s"]
-                    task_cpu += part["task_cpu_s"]
-                    collect(part)
+                    collect(fut.result())
                     fut.release()
             except BaseException:
                 client.cancel(futures)
