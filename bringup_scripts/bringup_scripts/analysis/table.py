@@ -135,25 +135,37 @@ def _no_sigint() -> None:
 
 
 @contextlib.contextmanager
-def _plots_beside(wanted: bool, robot, settings, moves, out_dir):
-    """Yields a function that returns the response plots' paths. With ``wanted`` and a CPU more
-    than the table's own process uses, they are drawn meanwhile in a second process (spawned
-    now: about 2 s of CPU of plotting and 1 s of imports off the table's critical path), else
-    by the function itself when called."""
-    from bringup_scripts.cpus import usable_cpus
-
-    if not wanted or usable_cpus() < 2:
+def _plots_beside(where: str | None, robot, settings, moves, out_dir):
+    """Yields a function that returns the response plots' paths, drawn meanwhile ``where``:
+    "process" (a spawned second process: about 2 s of CPU of plotting and 1 s of imports off an
+    in-process table's critical path), "thread" (of this process, while a cluster runs the
+    table), or None (by the function itself, when called)."""
+    if where is None:
         yield lambda: _response_plots(robot, settings, moves, out_dir)
         return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
-    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_no_sigint)
+    if where == "process":
+        import multiprocessing
+
+        pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_no_sigint)
+    else:
+        pool = ThreadPoolExecutor(1, thread_name_prefix="table-plots")
     try:
-        future = pool.submit(_response_plots, robot, settings, moves, out_dir)
-        yield future.result
+        yield pool.submit(_response_plots, robot, settings, moves, out_dir).result
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _plots_where(plots: bool, session) -> str | None:
+    """Where the response plots are drawn while the table runs (see _plots_beside)."""
+    from bringup_scripts.cpus import usable_cpus
+
+    if not plots:
+        return None
+    if not session.execution.in_process:
+        return "thread"               # this process only waits for the workers
+    return "process" if usable_cpus() >= 2 else None
 
 
 def _durations_task(robot, groups) -> list[tuple[list[float], dict]]:
@@ -238,7 +250,7 @@ def run_table(
     jobs, meta = [], {}
     execution = Execution(workers, scheduler, chunk_size or TABLE_CHUNK)
     with Session(execution, warm=_warm_worker) as session, \
-            _plots_beside(plots and session.execution.in_process, robot, settings, moves, out_dir) as beside:
+            _plots_beside(_plots_where(plots, session), robot, settings, moves, out_dir) as beside:
         # 1. every static design once, for T_c; on a cluster the (move, family) groups are
         # designed on the workers and their designs come back to be sent with the jobs
         durations, context = _all_durations(robot, moves, configs, session)
@@ -249,21 +261,9 @@ def run_table(
             jobs += [(robot, settings, mv, cfg, duration, t_c) for cfg in configs]
         bar = Progress(len(jobs), "study table", stream=open("/dev/null", "w") if quiet else None)
 
-        def table_runs():
-            return map_items(_table_chunk, jobs, context, execution, session=session,
-                             progress=lambda done, total: bar.update(done - bar.n) if done > bar.n else None)
-
-        if plots and not session.execution.in_process:
-            # the workers run the table while this process draws the response plots
-            from concurrent.futures import ThreadPoolExecutor
-
-            with ThreadPoolExecutor(1, thread_name_prefix="table") as background:
-                runs = background.submit(table_runs)
-                plot_paths = _response_plots(robot, settings, moves, out_dir)
-                res = runs.result()
-        else:
-            res = table_runs()
-            plot_paths = beside() if plots else None
+        res = map_items(_table_chunk, jobs, context, execution, session=session,
+                        progress=lambda done, total: bar.update(done - bar.n) if done > bar.n else None)
+        plot_paths = beside() if plots else None
     rows = list(res.results)
     wall = res.wall_s
     for mv in moves:
