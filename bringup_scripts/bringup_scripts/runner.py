@@ -21,18 +21,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 from pkm_msgs_py.jit import fixed_tuple, njit
 
-from pkm_controller.pd import PDController, PDGains, pd_torque
+from pkm_controller.pd import PDController, PDGains
 from pkm_msgs_py.robot import N_PARAMS, RobotDescription
+from pkm_plant import closed_loop
 from pkm_plant import integrators as itg
 from pkm_plant.integrators import N_CTL
 from pkm_plant.dynamics import kinetic_energy, sincos4
 from pkm_plant.kinematics import constraint_residual, inverse_kinematics
 from pkm_plant.plant import Plant, SingularityEvent
 from pkm_plant.sensor import SensorModel, SensorSettings
+
+from bringup_scripts.analysis.metrics import move_metrics, residual_vibration_m, value_at
 
 __all__ = ["Scenario", "RunResult", "SignalReference", "run", "run_batch", "BATCH_METRICS", "energy_series",
            "RunnerError"]
@@ -326,31 +330,11 @@ def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=No
 
 # ----------------------------------------------------------------------------- sampled, compiled
 @njit
-def _period_stops(t, t_end, t_out, i_out, stops, flags):
-    """The stops of one interval as Plant.advance builds them from the output times t_out[i_out:]
-    in [t + 1e-12, t_end + 1e-12): the samples strictly inside, then t_end (recorded if it is
-    a sample). Returns (number of stops, the next i_out)."""
-    tol = 1e-12 * max(1.0, abs(t_end))
-    m = 0
-    i0 = i_out
-    while i_out < t_out.shape[0] and t_out[i_out] < t_end + 1e-12:
-        tk = t_out[i_out]
-        if tk > t + tol and tk < t_end - tol:
-            stops[m] = tk
-            flags[m] = True
-            m += 1
-        i_out += 1
-    stops[m] = t_end
-    flags[m] = i_out > i0 and abs(t_out[i_out - 1] - t_end) <= tol
-    return m + 1, i_out
-
-
-@njit
 def _sampled_kernel(x, h, n_periods, r_k, rd_k, gains, t_out, dt, method, p, s, out_x, out_aux, events, state,
                     t_rows, ref, ref_dot):
-    """The runner's sampled loop for a known reference: at each t_k = k h the PD law
-    (pkm_controller.pd_torque) from the state and (r_k[k], rd_k[k]), the torque held over the
-    period, output rows from state[2] on. Returns (status, periods done); status 3: a
+    """The runner's sampled loop for a known reference: at each t_k = k h one closed-loop period
+    (pkm_plant.closed_loop.hold_period: the PD law from the state and (r_k[k], rd_k[k]), the
+    torque held), output rows from state[2] on. Returns (status, periods done); status 3: a
     non-finite reference or state reached the PD law."""
     n_out = t_out.shape[0]
     stops = np.empty(n_out + 1)
@@ -358,8 +342,6 @@ def _sampled_kernel(x, h, n_periods, r_k, rd_k, gains, t_out, dt, method, p, s, 
     K = np.empty((itg.MAX_STAGES, 8))
     y = np.empty(8)
     c = np.zeros(N_CTL)
-    c[itg.CTL_MODE] = itg.MODE_HOLD
-    c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = gains[4], gains[5]
     i_out = 0
     # the samples at or before t = 0 are the runner's row 0
     while i_out < n_out and t_out[i_out] < 1e-12:
@@ -370,13 +352,11 @@ def _sampled_kernel(x, h, n_periods, r_k, rd_k, gains, t_out, dt, method, p, s, 
         for v in (r_k[k, 0], r_k[k, 1], rd_k[k, 0], rd_k[k, 1], x[0], x[2], x[4], x[6]):
             if not math.isfinite(v):
                 return 3, k
-        tau1, _ = pd_torque(gains[0], gains[2], gains[4], r_k[k, 0], rd_k[k, 0], x[0], x[4])
-        tau2, _ = pd_torque(gains[1], gains[3], gains[5], r_k[k, 1], rd_k[k, 1], x[2], x[6])
-        c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau1, tau2
-        m, i_out = _period_stops(t_k, t_next, t_out, i_out, stops, flags)
+        m, i_out = closed_loop.interval_stops(t_k, t_next, t_out, i_out, stops, flags)
         n0 = int(state[2])
-        st, _ = itg.integrate_stops(x, t_k, stops[:m], flags[:m], dt, method, p, c, s, out_x, out_aux, events,
-                                    state, K, y)
+        st, _ = closed_loop.hold_period(x, t_k, stops[:m], flags[:m], r_k[k, 0], r_k[k, 1], rd_k[k, 0],
+                                        rd_k[k, 1], gains, dt, method, p, c, s, out_x, out_aux, events, state,
+                                        K, y)
         j = n0
         for i in range(m):
             if flags[i] and j < int(state[2]):
@@ -425,178 +405,103 @@ BATCH_METRICS = ("status", "t_fail", "final_x", "q_start", "q_goal", "overshoot_
                  "singularity_crossings", "energy_at_query_J", "residual_vibration_m", "query_time_s")
 
 
-@njit
-def _settling(t, ee, n, gx, gy, tol):
-    """metrics.settling_time on rows 0..n-1 of (t, ee): 0 if never outside, NaN if outside at the end."""
-    last = -1
-    for k in range(n):
-        if math.hypot(ee[k, 0] - gx, ee[k, 1] - gy) > tol:
-            last = k
-    if last < 0:
-        return 0.0
-    if last == n - 1:
-        return np.nan
-    d0 = math.hypot(ee[last, 0] - gx, ee[last, 1] - gy) - tol
-    d1 = math.hypot(ee[last + 1, 0] - gx, ee[last + 1, 1] - gy) - tol
-    return t[last] + (t[last + 1] - t[last]) * d0 / (d0 - d1)
-
-
 @njit(nogil=True)
-def _batch_kernel(X0, P, G, knot_t, knot_r0, knot_v, n_knots, initial, theta_goal, cart_start, cart_goal,
-                  t_query, t_out, duration, dt, method, s, status, t_fail, final_x, overshoot, settling,
-                  peak_tau, max_res, final_err, sat_frac, n_events, e_query, rv):
-    """Every run of :func:`run_batch` in one call: the runner's continuous loop (segments of the
-    piecewise-linear references, output samples at t_out) and the metrics of
-    bringup_scripts.analysis.metrics computed from the samples, per run r (row of each input)."""
+def _continuous_kernel(x, p, gains, knot_t, knot_r0, knot_v, nk, initial, t_out, duration, dt, method, s,
+                       out_x, out_aux, t_rows, state):
+    """One run of :func:`run_batch`: the runner's continuous loop (segments of the piecewise-linear
+    reference, each one closed-loop segment of pkm_plant.closed_loop.servo_segment; output
+    samples at t_out) from x (in place). Rows 0..state[2]-1 of out_x, out_aux and t_rows are
+    written (row 0: t = 0); state = [n_events, max drift, n_records, t_fail] as integrate_stops'.
+    Returns the status."""
     n_out = t_out.shape[0]
     cap = n_out + 1
-    out_x = np.empty((cap, 8))
-    out_aux = np.empty((cap, itg.N_AUX))
-    t_rows = np.empty(cap)
-    energy = np.empty(cap)
     stops = np.empty(cap)
     flags = np.empty(cap, dtype=np.bool_)
     events = np.empty((itg.MAX_EVENTS, 3))
-    state = np.empty(4)
     K = np.empty((itg.MAX_STAGES, 8))
     y = np.empty(8)
     c = np.zeros(itg.N_CTL)
-    x = np.empty(8)
-    for r in range(X0.shape[0]):
-        p = P[r]
-        for k in range(8):
-            x[k] = X0[r, k]
-        kp1, kp2, kd1, kd2, tm1, tm2 = G[r, 0], G[r, 1], G[r, 2], G[r, 3], G[r, 4], G[r, 5]
-        nk = n_knots[r]
-        # the segment at t = 0 (SignalReference.segment): knots <= 0 decide
-        k0 = -1
-        while k0 + 1 < nk and knot_t[r, k0 + 1] <= 0.0:
-            k0 += 1
-        if k0 < 0:
-            r1, r2, v1, v2 = initial[r, 0], initial[r, 1], 0.0, 0.0
+    kp1, kp2, kd1, kd2, tm1, tm2 = gains[0], gains[1], gains[2], gains[3], gains[4], gains[5]
+    # the segment at t = 0 (SignalReference.segment): knots <= 0 decide
+    k0 = -1
+    while k0 + 1 < nk and knot_t[k0 + 1] <= 0.0:
+        k0 += 1
+    if k0 < 0:
+        r1, r2, v1, v2 = initial[0], initial[1], 0.0, 0.0
+    else:
+        r1, r2, v1, v2 = knot_r0[k0, 0], knot_r0[k0, 1], knot_v[k0, 0], knot_v[k0, 1]
+    # row 0 (t = 0): the PD torque from the state at rest, as the runner's first sample
+    tau1, s1 = itg.servo_torque(kp1, kd1, tm1, r1, v1, x[0], x[4])
+    tau2, s2 = itg.servo_torque(kp2, kd2, tm2, r2, v2, x[2], x[6])
+    c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau1, tau2
+    c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = np.inf, np.inf
+    tr = sincos4(x[0], x[1], x[2], x[3])
+    v0 = itg.record_values(0.0, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], tr,
+                           fixed_tuple(p, N_PARAMS), fixed_tuple(c, N_CTL), False, 0.0, 0.0)
+    for k in range(8):
+        out_x[0, k] = x[k]
+    for k in range(itg.N_AUX):
+        out_aux[0, k] = v0[k]
+    out_aux[0, itg.AUX_SAT1] = 1.0 if s1 else 0.0
+    out_aux[0, itg.AUX_SAT2] = 1.0 if s2 else 0.0
+    t_rows[0] = 0.0
+    c[:] = 0.0
+    state[0], state[1], state[2], state[3] = 0.0, 0.0, 1.0, 0.0
+    t = 0.0
+    i_out = 0
+    while i_out < n_out and t_out[i_out] < 1e-12:      # the samples at t = 0 are row 0
+        i_out += 1
+    st = itg.STATUS_OK
+    kseg = k0
+    while t < duration - 1e-12:
+        if kseg < 0:
+            t_ref, c1, c2, w1, w2 = t, initial[0], initial[1], 0.0, 0.0
         else:
-            r1, r2, v1, v2 = knot_r0[r, k0, 0], knot_r0[r, k0, 1], knot_v[r, k0, 0], knot_v[r, k0, 1]
-        # row 0 (t = 0): the PD torque from the state at rest, as the runner's first sample
-        tau1, s1 = itg.servo_torque(kp1, kd1, tm1, r1, v1, x[0], x[4])
-        tau2, s2 = itg.servo_torque(kp2, kd2, tm2, r2, v2, x[2], x[6])
-        c[:] = 0.0
-        c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau1, tau2
-        c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = np.inf, np.inf
-        tr = sincos4(x[0], x[1], x[2], x[3])
-        v0 = itg.record_values(0.0, x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], tr,
-                               fixed_tuple(p, N_PARAMS), fixed_tuple(c, N_CTL), False, 0.0, 0.0)
-        for k in range(8):
-            out_x[0, k] = x[k]
-        for k in range(itg.N_AUX):
-            out_aux[0, k] = v0[k]
-        out_aux[0, itg.AUX_SAT1] = 1.0 if s1 else 0.0
-        out_aux[0, itg.AUX_SAT2] = 1.0 if s2 else 0.0
-        t_rows[0] = 0.0
-        # the PD servo about each segment's linear reference
-        c[:] = 0.0
-        c[itg.CTL_MODE] = itg.MODE_PD
-        c[itg.CTL_KP1], c[itg.CTL_KP2], c[itg.CTL_KD1], c[itg.CTL_KD2] = kp1, kp2, kd1, kd2
-        c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = tm1, tm2
-        state[0], state[1], state[2], state[3] = 0.0, 0.0, 1.0, 0.0
-        t = 0.0
-        i_out = 0
-        st = 0
-        kseg = k0
-        while t < duration - 1e-12:
-            if kseg < 0:
-                t_ref, c1, c2, w1, w2 = t, initial[r, 0], initial[r, 1], 0.0, 0.0
-            else:
-                t_ref = knot_t[r, kseg]
-                c1, c2 = knot_r0[r, kseg, 0], knot_r0[r, kseg, 1]
-                w1, w2 = knot_v[r, kseg, 0], knot_v[r, kseg, 1]
-            t_next = knot_t[r, kseg + 1] if kseg + 1 < nk else np.inf
-            t_end = min(t_next, duration)
-            c[itg.CTL_R1], c[itg.CTL_R2], c[itg.CTL_V1], c[itg.CTL_V2], c[itg.CTL_TR] = c1, c2, w1, w2, t_ref
-            # stops as Plant.advance builds them: samples strictly inside, then t_end
-            tol = 1e-12 * max(1.0, abs(t_end))
-            m = 0
-            while i_out < n_out and t_out[i_out] < t_end + 1e-12:
-                tk = t_out[i_out]
-                if tk >= t + 1e-12 and tk > t + tol and tk < t_end - tol:
-                    stops[m] = tk
-                    flags[m] = True
-                    m += 1
-                i_out += 1
-            stops[m] = t_end
-            flags[m] = i_out > 0 and abs(t_out[i_out - 1] - t_end) <= tol and t_out[i_out - 1] >= t + 1e-12
-            m += 1
-            n0 = int(state[2])
-            st, _ = itg.integrate_stops(x, t, stops[:m], flags[:m], dt, method, p, c, s, out_x, out_aux,
-                                        events, state, K, y)
-            nrec = int(state[2])
-            j = n0
-            for k in range(m):
-                if flags[k] and j < nrec:
-                    t_rows[j] = stops[k]
-                    j += 1
-            if st != itg.STATUS_OK:
-                break
-            t = t_end
-            kseg += 1
-        status[r] = st
-        t_fail[r] = state[3] if st != itg.STATUS_OK else np.nan
-        n = int(state[2])
-        n_events[r] = int(state[0])
-        for k in range(8):
-            final_x[r, k] = x[k]
-        # metrics (bringup_scripts.analysis.metrics), on rows 0..n-1
-        gx, gy = cart_goal[r, 0], cart_goal[r, 1]
-        for jnt in range(2):
-            col = 0 if jnt == 0 else 2
-            d = theta_goal[r, jnt] - out_x[0, col]
-            if abs(d) < 1e-12:
-                overshoot[r, jnt] = 0.0
-            else:
-                sg = 1.0 if d > 0 else -1.0
-                mx = -np.inf
-                for k in range(n):
-                    v = sg * (out_x[k, col] - theta_goal[r, jnt])
-                    if v > mx:
-                        mx = v
-                overshoot[r, jnt] = max(100.0 * mx / abs(d), 0.0)
-            pk = 0.0
-            sat = 0.0
-            for k in range(n):
-                pk = max(pk, abs(out_aux[k, itg.AUX_TAU1 + jnt]))
-                sat += out_aux[k, itg.AUX_SAT1 + jnt]
-            peak_tau[r, jnt] = pk
-            sat_frac[r, jnt] = sat / n
-        band = 0.02 * math.hypot(gx - cart_start[r, 0], gy - cart_start[r, 1])
-        settling[r] = _settling(t_rows, out_aux[:, itg.AUX_EE_X:itg.AUX_EE_Y + 1], n, gx, gy, band)
-        mres = state[1]
-        for k in range(n):
-            mres = max(mres, out_aux[k, itg.AUX_RESIDUAL])
-        max_res[r] = mres
-        final_err[r] = math.hypot(out_aux[n - 1, itg.AUX_EE_X] - gx, out_aux[n - 1, itg.AUX_EE_Y] - gy)
-        for k in range(n):
-            e1 = theta_goal[r, 0] - out_x[k, 0]
-            e2 = theta_goal[r, 1] - out_x[k, 2]
-            energy[k] = out_aux[k, itg.AUX_KINETIC] + 0.5 * (e1 * e1 * G[r, 0] + e2 * e2 * G[r, 1])
-        for jq in range(t_query.shape[1]):
-            tq = t_query[r, jq]
-            e_query[r, jq] = np.interp(tq, t_rows[:n], energy[:n]) if math.isfinite(tq) else np.nan
-            if math.isfinite(tq):
-                mv = -1.0
-                for k in range(n):
-                    if t_rows[k] >= tq - 1e-12:
-                        mv = max(mv, math.hypot(out_aux[k, itg.AUX_EE_X] - gx, out_aux[k, itg.AUX_EE_Y] - gy))
-                rv[r, jq] = mv if mv >= 0.0 else np.nan
-            else:
-                rv[r, jq] = np.nan
+            t_ref = knot_t[kseg]
+            c1, c2 = knot_r0[kseg, 0], knot_r0[kseg, 1]
+            w1, w2 = knot_v[kseg, 0], knot_v[kseg, 1]
+        t_next = knot_t[kseg + 1] if kseg + 1 < nk else np.inf
+        t_end = min(t_next, duration)
+        m, i_out = closed_loop.interval_stops(t, t_end, t_out, i_out, stops, flags)
+        n0 = int(state[2])
+        st, _ = closed_loop.servo_segment(x, t, stops[:m], flags[:m], t_ref, c1, c2, w1, w2, gains, dt,
+                                          method, p, c, s, out_x, out_aux, events, state, K, y)
+        nrec = int(state[2])
+        j = n0
+        for k in range(m):
+            if flags[k] and j < nrec:
+                t_rows[j] = stops[k]
+                j += 1
         if st != itg.STATUS_OK:
-            for a in (settling, max_res, final_err):
-                a[r] = np.nan
-            e_query[r, :] = np.nan
-            rv[r, :] = np.nan
+            break
+        t = t_end
+        kseg += 1
+    return st
+
+
+def _batch_row_metrics(out: dict, r: int, series, t_query) -> None:
+    """Row r of run_batch's metrics from one run's series, by analysis.metrics as for :func:`run`."""
+    m = move_metrics(series)
+    out["overshoot_pct"][r] = m["overshoot_pct"]
+    out["peak_torque"][r] = m["peak_torque"]
+    out["saturated_fraction"][r] = m["saturated_fraction"]
+    if out["status"][r] != itg.STATUS_OK:
+        out["settling_time_s"][r] = out["max_constraint_residual_m"][r] = out["final_error_m"][r] = np.nan
+        out["energy_at_query_J"][r] = out["residual_vibration_m"][r] = np.nan
+        return
+    ts = m["settling_time_s"]
+    out["settling_time_s"][r] = np.nan if ts is None else ts
+    out["max_constraint_residual_m"][r] = m["max_constraint_residual_m"]
+    out["final_error_m"][r] = m["final_error_m"]
+    for j, tq in enumerate(t_query):
+        finite = math.isfinite(tq)
+        out["energy_at_query_J"][r, j] = value_at(series.t, series.energy, tq) if finite else np.nan
+        out["residual_vibration_m"][r, j] = (residual_vibration_m(series.t, series.ee, series.goal, tq)
+                                             if finite else np.nan)
 
 
 def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str, np.ndarray]:
-    """Many continuous-PD runs in one compiled call; their metrics as arrays (one row per run).
+    """Many continuous-PD runs, compiled; their metrics as arrays (one row per run).
 
     robots : a RobotDescription or a sequence of them (one per run); scenarios : a Scenario or a
     sequence. Every scenario must use continuous PD (``control_rate=None``) with the same
@@ -609,7 +514,9 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
     times per run, and both metrics are then (N, K). Put them in the scenarios' ``trace_times``
     to have E there as a sample rather than interpolated.
 
-    The compiled call releases the GIL: batches on several threads run in parallel.
+    Each run is one compiled call that releases the GIL (batches on several threads run in
+    parallel); its metrics are analysis.metrics' (move_metrics, value_at, residual_vibration_m),
+    as for :func:`run`.
 
     Returns a dict of arrays (BATCH_METRICS): status (0 ok, else the plant fault; the metrics of a
     failed run are NaN), t_fail, final_x (N, 8), q_start, q_goal (N, 4), and the move metrics of
@@ -684,12 +591,26 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
     starts = np.array([sc.start for sc in scenarios], float)
     goals = np.array([sc.goal for sc in scenarios], float)
     theta_goal = np.ascontiguousarray(q_goal[:, [0, 2]])
-    _batch_kernel(X0, P, G, knot_t, knot_r0, knot_v, n_knots, initial, theta_goal, starts, goals, tq,
-                  _output_times(sc0), float(sc0.duration), float(sc0.integrator.dt),
-                  itg.METHODS[sc0.integrator.method], sc0.integrator.vector(), out["status"], out["t_fail"],
-                  out["final_x"], out["overshoot_pct"], out["settling_time_s"], out["peak_torque"],
-                  out["max_constraint_residual_m"], out["final_error_m"], out["saturated_fraction"],
-                  out["singularity_crossings"], out["energy_at_query_J"], out["residual_vibration_m"])
+    t_out = _output_times(sc0)
+    cap = t_out.size + 1
+    out_x, out_aux, t_rows = np.empty((cap, 8)), np.empty((cap, itg.N_AUX)), np.empty(cap)
+    state = np.empty(4)
+    method, dt, s = itg.METHODS[sc0.integrator.method], float(sc0.integrator.dt), sc0.integrator.vector()
+    for r in range(n):
+        x = X0[r].copy()
+        st = _continuous_kernel(x, P[r], G[r], knot_t[r], knot_r0[r], knot_v[r], n_knots[r], initial[r],
+                                t_out, float(sc0.duration), dt, method, s, out_x, out_aux, t_rows, state)
+        rows = int(state[2])
+        out["status"][r], out["t_fail"][r] = st, (state[3] if st != itg.STATUS_OK else np.nan)
+        out["final_x"][r], out["singularity_crossings"][r] = x, int(state[0])
+        q, aux = out_x[:rows, :4], out_aux[:rows]
+        e = theta_goal[r][None, :] - q[:, [0, 2]]
+        series = SimpleNamespace(
+            t=t_rows[:rows], q=q, tau=aux[:, :2], ee=aux[:, itg.AUX_EE_X:itg.AUX_EE_Y + 1],
+            residual=aux[:, itg.AUX_RESIDUAL], saturated=aux[:, itg.AUX_SAT1:itg.AUX_SAT2 + 1] > 0.5,
+            energy=aux[:, itg.AUX_KINETIC] + 0.5 * (e**2 * G[r, :2]).sum(axis=1), max_drift=float(state[1]),
+            q_start=X0[r, :4], q_goal=q_goal[r], start=starts[r], goal=goals[r], events=())
+        _batch_row_metrics(out, r, series, tq[r])
     if one_query:
         for key in ("energy_at_query_J", "residual_vibration_m"):
             out[key] = out[key][:, 0]

@@ -2,9 +2,8 @@
 
 The model-based design (:mod:`pkm_shaper.model_based`) asks "where is the robot when this
 command ends?" tens of times per goal. :func:`predict_kernel` answers it without Python in
-the loop: it runs the plant's own integration step and projection
-(:mod:`pkm_plant.integrators`, :mod:`pkm_plant.dynamics`) with the PD law
-(:mod:`pkm_controller.pd`) on a reference
+the loop: it runs the plant's closed-loop step (:mod:`pkm_plant.closed_loop`: the plant's
+integration step and projection with the saturated PD law, the runner's own) on a reference
 
     r(t) = base(t) + sum_i A_i delta u(t - t_i),
 
@@ -32,7 +31,7 @@ import math
 import numpy as np
 from pkm_msgs_py.jit import njit
 
-from pkm_controller.pd import pd_torque
+from pkm_plant import closed_loop
 from pkm_plant import integrators as itg
 
 __all__ = ["predict_kernel", "STATUS_OK", "STATUS_FAILED"]
@@ -82,17 +81,27 @@ def _reference(t, base_t, base_r0, base_v, base_init, imp_t, imp_a, delta, ramp_
 
 
 @njit(nogil=True)
-def _integrate(x, t, t_end, dt, method, p, c, s, work):
-    """Fixed steps from t to t_end (ceil of the span over dt), projected; False on failure.
+def _hold(x, tk, h, ref, gains, dt, method, p, c, s, work):
+    """One control period [tk, tk + h] of the sampled loop (closed_loop.hold_period); False on failure.
 
-    work: (stops, record flags, out_x, out_aux, events, state, K, y) of integrate_stops."""
-    if t_end - t <= 0.0:
-        return True
+    work: (stops, record flags, out_x, out_aux, events, state, K, y) of the plant's step."""
+    stops, record, out_x, out_aux, events, state, K, y = work
+    stops[0] = tk + h
+    state[0], state[1], state[2] = 0.0, 0.0, 0.0
+    status, _ = closed_loop.hold_period(x, tk, stops, record, ref[0], ref[1], ref[2], ref[3], gains, dt,
+                                        method, p, c, s, out_x, out_aux, events, state, K, y)
+    return status == itg.STATUS_OK
+
+
+@njit(nogil=True)
+def _servo(x, t, t_end, ref, gains, dt, method, p, c, s, work):
+    """The continuous loop from t to t_end about r + r_dot (t' - t) (closed_loop.servo_segment);
+    False on failure."""
     stops, record, out_x, out_aux, events, state, K, y = work
     stops[0] = t_end
     state[0], state[1], state[2] = 0.0, 0.0, 0.0
-    status, _ = itg.integrate_stops(x, t, stops, record, dt, method, p, c, s, out_x, out_aux, events, state,
-                                    K, y)
+    status, _ = closed_loop.servo_segment(x, t, stops, record, t, ref[0], ref[1], ref[2], ref[3], gains, dt,
+                                          method, p, c, s, out_x, out_aux, events, state, K, y)
     return status == itg.STATUS_OK
 
 
@@ -110,30 +119,22 @@ def predict_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_t, imp_
             np.empty((0, 3)), np.zeros(4), np.empty((itg.MAX_STAGES, 8)), np.empty(8))
     ref = np.empty(4)
     c = np.zeros(itg.N_CTL)
-    c[itg.CTL_KP1], c[itg.CTL_KP2] = gains[0], gains[1]
-    c[itg.CTL_KD1], c[itg.CTL_KD2] = gains[2], gains[3]
-    c[itg.CTL_TMAX1], c[itg.CTL_TMAX2] = gains[4], gains[5]
     s = np.zeros(itg.N_SET)              # no Baumgarte terms; projection after each step
     s[itg.SET_PROJ] = iters
     irec = 0
     if h > 0.0:
-        c[itg.CTL_MODE] = itg.MODE_HOLD
         h_smooth = h if smooth else 0.0
         n = int(math.ceil((t_end - t0) / h - 1e-9))
         for k in range(n):
             tk = t0 + k * h
             _reference(tk, base_t, base_r0, base_v, base_init, imp_t, imp_a, delta, ramp_s, h_smooth, ref)
-            tau1, _ = pd_torque(gains[0], gains[2], gains[4], ref[0], ref[2], x[0], x[4])
-            tau2, _ = pd_torque(gains[1], gains[3], gains[5], ref[1], ref[3], x[2], x[6])
-            c[itg.CTL_TAU1], c[itg.CTL_TAU2] = tau1, tau2
-            if not _integrate(x, tk, tk + h, dt, method, p, c, s, work):
+            if not _hold(x, tk, h, ref, gains, dt, method, p, c, s, work):
                 return STATUS_FAILED
             while irec < rec_t.shape[0] and rec_t[irec] <= tk + h + 1e-12:
                 for i in range(8):
                     out_x[irec, i] = x[i]
                 irec += 1
         return STATUS_OK
-    c[itg.CTL_MODE] = itg.MODE_PD
     # Breakpoints of r after t0: base knots, impulse times (and ramp ends), record times.
     nb = base_t.shape[0] + imp_t.shape[0] * (2 if ramp_s > 0.0 else 1) + rec_t.shape[0] + 1
     stops = np.empty(nb)
@@ -158,10 +159,7 @@ def predict_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_t, imp_
         te = min(stops[j], t_end)
         if te > t + 1e-12:
             _reference(t, base_t, base_r0, base_v, base_init, imp_t, imp_a, delta, ramp_s, 0.0, ref)
-            c[itg.CTL_R1], c[itg.CTL_R2] = ref[0], ref[1]
-            c[itg.CTL_V1], c[itg.CTL_V2] = ref[2], ref[3]
-            c[itg.CTL_TR] = t
-            if not _integrate(x, t, te, dt, method, p, c, s, work):
+            if not _servo(x, t, te, ref, gains, dt, method, p, c, s, work):
                 return STATUS_FAILED
             t = te
         while irec < rec_t.shape[0] and rec_t[irec] <= t + 1e-12:
