@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,6 +51,8 @@ __all__ = [
     "PlanningError",
     "GoalRejected",
     "ShapedReference",
+    "Design",
+    "DESIGN_TABLE",
     "parse_profile",
     "DESIGNS",
     "MODE_SETS",
@@ -105,10 +108,11 @@ class ShaperConfig:
             raise PlanningError(f"modes = {self.modes!r}: expected one of {', '.join(MODE_SETS)}")
         if self.design not in DESIGNS:
             raise PlanningError(f"design = {self.design!r}: expected one of {', '.join(DESIGNS)}")
-        if self.design == "refined" and parse_profile(self.profile)[0] == "multistep":
-            raise PlanningError(f"profile = {self.profile!r}: the refined design takes a step or a "
-                                "ramp profile")
-        parse_profile(self.profile)
+        kind, _ = parse_profile(self.profile)
+        allowed = DESIGN_TABLE[self.design].profiles
+        if kind not in allowed:
+            raise PlanningError(f"profile = {self.profile!r}: the {self.design} design takes a "
+                                f"{' or a '.join(allowed)} profile")
 
     @property
     def shaped(self) -> bool:
@@ -315,12 +319,9 @@ class ShapedReference:
                 inc = PiecewiseLinear.step(t, np.zeros(2), (q_goal - q_from)[[0, 2]])
             if sequence is not None:
                 plans = [_Move(t, inc, sequence, design_q=q_from, poles=[[("given", None, None)]])]
-            elif cfg.design == "refined" and cfg.shaped:
-                self._resolve_all()            # the earlier moves' commands must be final first
-                plans = [self._plan_refined(t, inc, q_from, q_goal, p_from, p_goal, x_measured,
-                                            arg if kind == "ramp" else 0.0)]
             else:
-                plans = [self._plan_one(t, inc, q_from, q_goal, p_from, p_goal, x_measured)]
+                plans = [self._plan_one(t, inc, q_from, q_goal, p_from, p_goal, x_measured,
+                                        arg if kind == "ramp" else 0.0)]
         for mv in plans:
             if mv.pending is not None:
                 self._pending.append(mv.pending)
@@ -351,6 +352,7 @@ class ShapedReference:
     def _plan_refined(self, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s: float) -> _Move:
         """The model-based design: seeded with the family's mean design, solved (now or on the
         submitted worker) from the measured state; its impulses start ``lead_s`` after t."""
+        self._resolve_all()            # the earlier moves' commands must be final first
         where = (np.asarray(p_a) + np.asarray(p_b)) / 2
         factors, poles = self._factors(inverse_kinematics(self.robot, where, near=q_a))
         seed = factors[0]
@@ -415,27 +417,16 @@ class ShapedReference:
         sk[-1] = 1.0
         return [p_a + (p_b - p_a) * v for v in sk]
 
-    def _plan_one(self, t, inc, q_a, q_b, p_a, p_b, x_measured) -> _Move:
-        cfg = self.config
-        if not cfg.shaped:
+    def _plan_one(self, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s: float = 0.0) -> _Move:
+        """One move from (q_a, p_a) to (q_b, p_b) by the configured design (DESIGN_TABLE)."""
+        if not self.config.shaped:
             return _Move(t, inc, None)
-        if cfg.design == "scheduled":
-            q_now = np.asarray(x_measured[:4], float) if x_measured is not None else q_a
-            seq, poles = self._design(q_now)
-            mv = _Move(t, inc, seq, scheduled_n=len(seq), design_q=q_now, poles=[poles])
-            return mv
-        if cfg.design == "swept":
-            seq, poles = self._design_swept(p_a, p_b)
-            return _Move(t, inc, seq, design_q=q_a, poles=[poles])
-        if cfg.design == "initial":
-            qd, where = q_a, p_a
-        elif cfg.design == "final":
-            qd, where = q_b, p_b
-        else:
-            where = (np.asarray(p_a) + np.asarray(p_b)) / 2
-            qd = inverse_kinematics(self.robot, where, near=q_a)
-        seq, poles = self._design(qd)
-        return _Move(t, inc, seq, design_q=qd, poles=[poles])
+        return DESIGN_TABLE[self.config.design].plan(self, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s)
+
+    def _plan_at(self, t, inc, q_design) -> _Move:
+        """A static design from the poles at the configuration q_design."""
+        seq, poles = self._design(q_design)
+        return _Move(t, inc, seq, design_q=q_design, poles=[poles])
 
     @staticmethod
     def _describe(mv: _Move) -> dict:
@@ -533,3 +524,62 @@ class ShapedReference:
                     amps += list(d["amplitudes"])
                     poles.append(d["poles"])
         return {"times_s": ts, "amplitudes": amps, "poles": poles}
+
+
+# ----------------------------------------------------------------------------- the designs
+def _plan_initial(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> _Move:
+    return ref._plan_at(t, inc, q_a)
+
+
+def _plan_final(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> _Move:
+    return ref._plan_at(t, inc, q_b)
+
+
+def _plan_mean(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> _Move:
+    where = (np.asarray(p_a) + np.asarray(p_b)) / 2
+    return ref._plan_at(t, inc, inverse_kinematics(ref.robot, where, near=q_a))
+
+
+def _plan_scheduled(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> _Move:
+    q_now = np.asarray(x_measured[:4], float) if x_measured is not None else q_a
+    seq, poles = ref._design(q_now)
+    return _Move(t, inc, seq, scheduled_n=len(seq), design_q=q_now, poles=[poles])
+
+
+def _plan_swept(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> _Move:
+    seq, poles = ref._design_swept(p_a, p_b)
+    return _Move(t, inc, seq, design_q=q_a, poles=[poles])
+
+
+def _plan_refined(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> _Move:
+    return ref._plan_refined(t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s)
+
+
+@dataclass(frozen=True)
+class Design:
+    """Where a move's shaper comes from: a row of :data:`DESIGN_TABLE`.
+
+    needs : what the design reads (said in ``pkm simulate --help`` terms); plan(reference, t,
+    increment, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> the move's contribution;
+    profiles : the unshaped profiles it shapes (parse_profile's kinds).
+    """
+
+    name: str
+    label: str
+    needs: str
+    plan: Callable
+    profiles: tuple[str, ...] = ("step", "multistep", "ramp")
+
+
+#: The designs, in the order of names.DESIGNS (the CLI's choices; pkm_shaper/test/test_planning.py
+#: checks that the two agree). A new design: one plan function and one row here.
+DESIGN_TABLE: dict[str, Design] = {d.name: d for d in (
+    Design("initial", "IVS", "the poles at the move's start point", _plan_initial),
+    Design("mean", "MVS", "the poles at the Cartesian mid-point of the move", _plan_mean),
+    Design("final", "FVS", "the poles at the goal", _plan_final),
+    Design("scheduled", "scheduled", "the poles at the state measured at each impulse time", _plan_scheduled),
+    Design("swept", "swept", "the poles at 21 points along the Cartesian line", _plan_swept),
+    Design("refined", "model-based",
+           "the measured state, the nonlinear model's prediction, the mean design as the seed",
+           _plan_refined, profiles=("step", "ramp")),
+)}

@@ -196,3 +196,14 @@ def test_command_is_the_reference_signal_known_ahead():
     sch.add_goal(0.0, B1, np.concatenate([Q0, np.zeros(4)]))
     with pytest.raises(ValueError, match="scheduled move"):
         sch.command()
+
+
+def test_the_plain_design_names_are_the_table_s():
+    from pkm_shaper.names import DESIGNS
+    from pkm_shaper.planning import DESIGN_TABLE
+
+    assert DESIGNS == tuple(DESIGN_TABLE)
+    assert all(d.needs and callable(d.plan) for d in DESIGN_TABLE.values())
+    # a design's profiles are checked from its row
+    with pytest.raises(PlanningError, match=r"the refined design takes a step or a ramp profile"):
+        ShaperConfig("zv", "all", "refined", profile="multistep:3")
