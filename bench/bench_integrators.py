@@ -8,7 +8,7 @@ One invocation measures, on the unshaped step C (0.2, 0.6) -> (0.5, 1.15), 6 s, 
 * a search for the fastest fixed-step setting whose max angle error is < 1e-6 rad
   (ode5 at 5e-3 ... 2e-3 s, RK4 at 5e-3 ... 1e-3 s, ode3 at 1e-3 ... 2.5e-4 s);
 * MuJoCo RK4 at 1e-4 s on the MJCF generated from the same preset
-  (bringup_scripts.analysis.mujoco_model), recording at 1 kHz like the runner, and its bare
+  (tests/mujoco_model.py), recording at 1 kHz like the runner, and its bare
   C stepping loop (no recording) as the fairest MuJoCo figure;
 
 each timed end to end (best of N repetitions after a warm-up that loads or compiles the
@@ -273,7 +273,8 @@ def main(argv=None) -> int:
     try:
         import mujoco
 
-        from bringup_scripts.analysis import mujoco_model as mm
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+        import mujoco_model as mm
         model = mm.build_model(robot, timestep=1e-4, integrator="RK4")
         mm.simulate(robot, *MOVE_C, DURATION, model=model)                       # warm-up
         wall, mres = best_of(lambda: mm.simulate(robot, *MOVE_C, DURATION, model=model), reps)

@@ -1,5 +1,8 @@
 """An independent MuJoCo model of the five-bar, for cross-checks and benchmarks.
 
+Used by tests/test_mujoco_crosscheck.py and bench/bench_integrators.py (test code: it is not
+part of the installed packages; ``pip install mujoco`` to run it).
+
 The model is generated (MJCF text) from a :class:`RobotDescription`; it shares no code with
 ``pkm_plant.dynamics``: MuJoCo builds the mass matrix, the bias forces and the loop-closure
 constraint itself from bodies, hinges and an equality. Use it to catch errors in the

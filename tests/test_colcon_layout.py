@@ -23,7 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ['pkm_msgs_py', 'pkm_controller', 'pkm_plant', 'pkm_shaper', 'bringup_scripts']
-# Workspace packages each one imports (DESIGN.md section 3).
+# Workspace packages each one imports (docs/architecture.md).
 WORKSPACE_DEPENDS = {
     'pkm_msgs_py': set(),
     'pkm_controller': {'pkm_msgs_py'},

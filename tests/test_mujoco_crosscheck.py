@@ -1,6 +1,6 @@
 """Cross-check of the plant against an independent MuJoCo model of the same robot.
 
-The MuJoCo model (bringup_scripts.analysis.mujoco_model) is generated from the preset and
+The MuJoCo model (tests/mujoco_model.py) is generated from the preset and
 shares no dynamics code with pkm_plant: MuJoCo derives the mass matrix, bias forces and
 loop-closure forces from bodies, hinges and a stiff equality ``connect``. On the unshaped
 steps A, B and C (6 s, continuous PD) the offline runner (ode3 at 1e-4 s) and MuJoCo (RK4 at
@@ -20,7 +20,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from bringup_scripts.analysis import mujoco_model as mm  # noqa: E402
+import mujoco_model as mm  # noqa: E402  (tests/ is on sys.path: pytest.ini)
 from bringup_scripts.runner import Scenario, run  # noqa: E402
 from pkm_msgs_py.robot import load_preset  # noqa: E402
 from pkm_plant.dynamics import mass_matrix  # noqa: E402
@@ -33,7 +33,7 @@ MOVES = {
     "C": ((0.2, 0.6), (0.5, 1.15)),
 }
 TOL_RAD = 1e-6
-# The independent reference figures (public, copied from shared/reference; data/reference/README.md).
+# The independent reference figures (data/reference/README.md).
 REFERENCE = Path(__file__).resolve().parent / "data" / "reference"
 
 

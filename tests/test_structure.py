@@ -209,3 +209,56 @@ def test_node_modules_are_thin_shells(node):
     classes = [n for n in tree.body if isinstance(n, ast.ClassDef)]
     assert classes and all(ast.get_docstring(c) for c in classes), f"{node}: a node class without a docstring"
     assert any(isinstance(n, ast.FunctionDef) and n.name == "main" for n in tree.body)
+
+
+# ----------------------------------------------------------------------------- a repository that stands alone
+SKIP_DIRS = {".git", ".venv", "build", "install", "log", "results", "__pycache__", ".pytest_cache",
+             ".ruff_cache"}
+TEXT_SUFFIXES = {".py", ".md", ".yaml", ".yml", ".txt", ".cfg", ".toml", ".ini", ".xml", ".json", ".urdf",
+                 ".launch"}
+
+
+def _text_files():
+    import os
+
+    for folder, dirs, files in os.walk(ROOT):
+        dirs[:] = [d for d in dirs if d not in SKIP_DIRS and not d.endswith(".egg-info")]
+        for f in files:
+            path = Path(folder) / f
+            if path.suffix in TEXT_SUFFIXES or f in ("Makefile", "LICENSE"):
+                yield path
+
+
+#: What a file outside the repository is cited as (split so that this file does not cite it).
+OUTSIDE = ("DESIGN" + ".md", "shared" + "/", "STYLE" + ".md")
+
+
+def test_nothing_cites_a_file_outside_the_repository():
+    bad = []
+    for path in _text_files():
+        text = path.read_text(errors="replace")
+        bad += [f"{path.relative_to(ROOT)}: {word}" for word in OUTSIDE if word in text]
+    assert not bad, ("citations of files that a clone does not have (docs/design-notes.md holds the "
+                     "design):\n" + "\n".join(bad))
+
+
+def test_readme_examples_use_files_in_the_repository_or_made_by_an_earlier_example():
+    """Every file a README example reads (--params, --plant-params, campaign run SPEC, a docs/ or
+    bringup_scripts/ path) is in the repository, or an earlier example writes it (--out)."""
+    made: set[str] = set()
+    missing = []
+    for line in (ROOT / "README.md").read_text().splitlines():
+        words = line.split("#", 1)[0].split()
+        if ".venv/bin/pkm" not in words:
+            continue
+        for i, w in enumerate(words[:-1]):
+            arg = words[i + 1]
+            if w == "--out":
+                made.add(arg)
+                made.add(str(Path(arg).with_suffix("")) + "_recording/")   # pkm calibrate's recording
+            elif w in ("--params", "--plant-params") or (w == "run" and "campaign" in words):
+                if arg not in made and not (ROOT / arg).exists():
+                    missing.append(line.strip())
+        missing += [line.strip() for w in words if w.startswith(("docs/", "bringup_scripts/"))
+                    and w not in made and not (ROOT / w).exists()]
+    assert not missing, "README examples that need a file nothing provides:\n" + "\n".join(missing)

@@ -1,6 +1,6 @@
 """Write-then-read round trips of BagWriter, read back by independent readers.
 
-The bag is written with the five message types of the node graph (DESIGN.md section 4),
+The bag is written with the five message types of the node graph (docs/graph.md),
 with integer-nanosecond times, and read back with ``rosbags`` (its own rosbag2 parser and
 CDR deserializer for the Jazzy type store), with ``mcap``'s reader plus
 ``mcap-ros2-support``'s decoder, and with :class:`BagReader`.

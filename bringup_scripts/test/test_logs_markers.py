@@ -172,7 +172,7 @@ def test_urdf_structure():
 def test_shipped_urdf_is_the_generated_one_of_the_paper_preset():
     shipped = (ROOT / "urdf" / "fivebar.urdf").read_text()
     assert shipped == mk.robot_urdf(load_preset("paper")), (
-        "regenerate it: python -m pkm_msgs_py.markers paper -o bringup_scripts/urdf/fivebar.urdf"
+        "regenerate it: pkm urdf -o bringup_scripts/urdf/fivebar.urdf"
     )
 
 
@@ -200,3 +200,18 @@ def test_foxglove_layout_names_existing_topics_and_panels():
     for tab in config["Tab!plots"]["tabs"]:
         walk(tab["layout"])
     assert panels <= set(config), panels - set(config)
+
+
+def test_pkm_urdf_writes_the_description_s_urdf(tmp_path, capsys):
+    from bringup_scripts.cli import main
+
+    from bringup_scripts.calibration import write_params_file
+    from pkm_msgs_py.robot import load_params_file
+
+    params = write_params_file(tmp_path / "heavier.yaml", load_preset("paper").replace(mp=0.8))
+    assert main(["urdf", "--params", str(params), "-o", str(tmp_path / "h.urdf")]) == 0
+    heavier = load_params_file(params)
+    assert heavier.mp == 0.8
+    assert (tmp_path / "h.urdf").read_text() == mk.robot_urdf(heavier)
+    assert main(["urdf"]) == 0
+    assert capsys.readouterr().out == (ROOT / "urdf" / "fivebar.urdf").read_text()

@@ -15,7 +15,7 @@ from pkm_shaper.planning import ShaperConfig
 
 ROBOT = load_preset("paper")
 MOVES = {"A": ((0.5, 0.5), (0.5, 0.6)), "B": ((0.6, 1.15), (0.7, 1.15)), "C": ((0.2, 0.6), (0.5, 1.15))}
-# The independent reference figures (public, copied from shared/reference; tests/data/reference/README.md).
+# The independent reference figures (tests/data/reference/README.md).
 REF = Path(__file__).resolve().parents[2] / "tests" / "data" / "reference"
 
 

@@ -357,36 +357,3 @@ def robot_urdf(robot: RobotDescription, name: str = "fivebar") -> str:
     out += _joint("tip2_mount", "fixed", "distal2", "tip2", (robot.L2, 0.0, 0.0))
     out.append("</robot>")
     return "\n".join(out) + "\n"
-
-
-def _main(argv=None) -> int:
-    """``python -m pkm_msgs_py.markers [PRESET|--params FILE] [-o FILE]``: write the URDF."""
-    import argparse
-    import sys
-
-    from pkm_msgs_py.robot import load_params_file, load_preset
-
-    ap = argparse.ArgumentParser(
-        prog="python -m pkm_msgs_py.markers",
-        description="Write the five-bar URDF of a preset or params file.",
-    )
-    ap.add_argument("preset", nargs="?", default="paper")
-    ap.add_argument("--params", metavar="FILE")
-    ap.add_argument("-o", "--output", metavar="FILE", help="default: stdout")
-    args = ap.parse_args(argv)
-    try:
-        robot = load_params_file(args.params) if args.params else load_preset(args.preset)
-    except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    text = robot_urdf(robot)
-    if args.output:
-        with open(args.output, "w", encoding="utf-8") as fh:
-            fh.write(text)
-    else:
-        sys.stdout.write(text)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(_main())

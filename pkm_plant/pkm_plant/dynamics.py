@@ -34,8 +34,8 @@ from pkm_msgs_py.jit import njit
 from pkm_msgs_py.robot import (P_B1X, P_B1Y, P_B2X, P_B2Y, P_FC, P_FEPS, P_FV, P_IP, P_J1, P_J2, P_L1,
                                P_L2, P_LC1, P_LC2, P_M1, P_M2, P_MP)
 
-__all__ = ["mass_matrix", "coriolis", "constraint", "constraint_jacobian", "constraint_bdot_qd",
-           "accel", "project", "kinetic_energy", "platform_position", "joint_velocities",
+__all__ = ["mass_matrix", "coriolis", "constraint", "constraint_jacobian",
+           "accel", "project", "kinetic_energy", "platform_position",
            "friction_forces", "friction_power", "friction_regressor", "JOINT_MAP", "sincos4", "accel_trig",
            "project_trig", "project_scalar", "constraint_norm_trig", "platform_trig", "kinetic_trig"]
 
@@ -133,30 +133,12 @@ def constraint_jacobian(q, p):
 
 
 @njit
-def constraint_bdot_qd(q, qd, p):
-    """Bdot(q, qd) qd, (2,): the velocity-product part of C''."""
-    L1, L2 = p[P_L1], p[P_L2]
-    w0, w1, w2, w3 = qd[0] ** 2, qd[1] ** 2, qd[2] ** 2, qd[3] ** 2
-    gx = (L1 * math.cos(q[0]) * w0 + L2 * math.cos(q[1]) * w1
-          - L1 * math.cos(q[2]) * w2 - L2 * math.cos(q[3]) * w3)
-    gy = (L1 * math.sin(q[0]) * w0 + L2 * math.sin(q[1]) * w1
-          - L1 * math.sin(q[2]) * w2 - L2 * math.sin(q[3]) * w3)
-    return np.array([gx, gy])
-
-
-@njit
 def _joint_friction(w, fv, fc, eps):
     """Friction torque (N m) of one joint at relative velocity w (rad/s): -fv w - fc tanh(w/eps)."""
     t = -fv * w
     if fc != 0.0:
         t -= fc * math.tanh(w / eps)
     return t
-
-
-@njit
-def joint_velocities(qd):
-    """w (4,) = JOINT_MAP qd: base joints theta_j', elbows phi_j' - theta_j' (rad/s)."""
-    return np.array([qd[0], qd[1] - qd[0], qd[2], qd[3] - qd[2]])
 
 
 @njit

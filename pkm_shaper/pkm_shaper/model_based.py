@@ -11,7 +11,7 @@ state. The residual is
 
     rho = [sqrt(Kp) (theta_goal - theta), L^T q_dot]  at T_end,   M(q) = L L^T,
 
-so that |rho|^2 / 2 is the residual energy E(T_end) of DESIGN.md section 7, scaled by the
+so that |rho|^2 / 2 is the residual energy E(T_end) of docs/design-notes.md (Metrics), scaled by the
 unshaped move's energy at the seed's end (|rho|^2 is then PRE as a fraction). Variables:
 the later impulses' times (>= ``lead_s`` after the move start, the time the design has
 before its first adjusted impulse) and all but the last amplitude (A > 0, sum = 1; the

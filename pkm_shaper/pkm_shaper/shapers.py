@@ -1,6 +1,6 @@
 """Input-shaper families: impulse sequences that cancel a lightly damped second-order mode.
 
-A shaper is an :class:`ImpulseSequence` (A_i, t_i) with sum(A_i) = 1 (DESIGN.md section 6);
+A shaper is an :class:`ImpulseSequence` (A_i, t_i) with sum(A_i) = 1 (docs/design-notes.md, Shaping);
 shaping is the convolution of the unshaped reference with it (:mod:`pkm_shaper.signals`,
 :mod:`pkm_shaper.shaping`). Each family is one small pure function
 ``family(omega_n, zeta, **options) -> ImpulseSequence`` of the mode's undamped natural
@@ -315,7 +315,7 @@ def zv(omega_n: float, zeta: float) -> ImpulseSequence:
     the exponent -ln K and not a time, and it swaps the amplitudes
     (A0 = K/(1+K), A1 = 1/(1+K)), which leaves a residual vibration of 1 - K (27 % at
     zeta = 0.1). The correct form (Singer and Seering 1990) is used here; at zeta = 0.1,
-    A = [0.5783, 0.4217] (DESIGN.md section 2).
+    A = [0.5783, 0.4217] (docs/design-notes.md, the paper's errors).
 
     References
     ----------

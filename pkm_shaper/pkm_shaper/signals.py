@@ -1,6 +1,6 @@
 """Piecewise-linear reference signals in R^n and their exact shaping.
 
-The unshaped references of DESIGN.md section 6 (a step, several steps, a ramp or another
+The unshaped references of docs/design-notes.md (Shaping) (a step, several steps, a ramp or another
 velocity-level profile) are all piecewise linear in time, and so is their convolution with
 an impulse sequence: ``shape(signal, seq) = sum_i A_i signal(t - t_i)`` has its knots at
 every original knot plus every impulse time. :func:`shape` computes that result exactly, so

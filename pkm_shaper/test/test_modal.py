@@ -15,7 +15,7 @@ from pkm_shaper.modal import (ModalError, modes, modes_at_point, modes_many, pol
 ROBOT = load_preset("paper")
 POINTS = [(0.5, 0.5), (0.5, 0.6), (0.6, 1.15), (0.65, 1.15), (0.7, 1.15), (0.2, 0.6), (0.35, 0.875),
           (0.5, 1.15), (0.8, 0.9)]
-# The independent reference cases (public, copied from shared/reference; tests/data/reference/README.md).
+# The independent reference cases (tests/data/reference/README.md).
 REFERENCE = Path(__file__).resolve().parents[2] / "tests" / "data" / "reference" / "public_cases.json"
 
 

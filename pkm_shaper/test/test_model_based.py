@@ -1,7 +1,7 @@
 """The model-based (refined) design: at rest on the goal, from any measured state, in budget.
 
 Checked against the offline runner (the plant core, not the design's own prediction), with
-the PRE and common-time energy of DESIGN.md section 7.
+the PRE and common-time energy of docs/design-notes.md (Metrics).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The metrics of a move (design section 7), defined once and used everywhere.
+"""The metrics of a move (docs/design-notes.md, Metrics), defined once and used everywhere.
 
 For a move from start to goal with actuated step d_i = theta_i,goal - theta_i,start:
 

@@ -1,4 +1,4 @@
-"""Reports of recordings: the metrics of design section 7 and PNG plots from a rosbag2/MCAP bag.
+"""Reports of recordings: the metrics of docs/design-notes.md (Metrics) and PNG plots from a rosbag2/MCAP bag.
 
 A recording made by ``pkm record`` (live graph), ``pkm simulate --record`` (offline) or
 ``ros2 bag record`` of the same topics is read into a :class:`Recording` (time series keyed
@@ -701,7 +701,7 @@ def _markdown(doc: dict) -> str:
         metrics_table(cols),
         "",
         "PRE = 100 E_shaped(t_s)/E_unshaped(t_s), PRV = 100 max_{t>=t_s}|p_E - p_goal| shaped / unshaped, "
-        "E = ½ q̇ᵀMq̇ + ½ eᵀKp e about the goal (design §7)."
+        "E = ½ q̇ᵀMq̇ + ½ eᵀKp e about the goal (docs/design-notes.md, Metrics)."
         + (f" Baseline: {base}." if base else " No unshaped baseline: PRE and PRV need `--baseline DIR`."),
         "",
     ]

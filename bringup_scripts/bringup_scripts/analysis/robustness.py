@@ -1,7 +1,7 @@
 """Robustness of the shapers to model error: sensitivity curves and a Monte Carlo over link inertia.
 
 Two parts, on one move (default trajectory B), all shapers designed from the NOMINAL model's
-poles at the Cartesian mid-point of the move (the mean-value design of DESIGN.md section 6):
+poles at the Cartesian mid-point of the move (the mean-value design of docs/design-notes.md, Shaping):
 
 (a) sensitivity curves V(omega / omega_n) over +-30 % for each family, single-mode at the low
     mode and the multi-mode product (low * high) at each of the two poles, with the width of the
@@ -10,7 +10,7 @@ poles at the Cartesian mid-point of the move (the mean-value design of DESIGN.md
     by an independent factor 1 + u, u ~ U(-p, +p) (numpy ``default_rng(seed)``, drawn all at
     once so the samples do not depend on workers or chunking). Every sample robot runs the
     unshaped step and every multi-mode shaper (designed once, on the nominal model), and gives
-    per family PRE (against that sample's own unshaped run, DESIGN.md section 7), PRV, and the
+    per family PRE (against that sample's own unshaped run, docs/design-notes.md, Metrics), PRV, and the
     residual vibration of E after the shaper's last impulse, max_{t >= t_s} |p_E - p_goal|.
 
 The Monte Carlo runs ode5 at 4 ms (``FAST``, the fastest fixed step under 1e-6 rad on C,

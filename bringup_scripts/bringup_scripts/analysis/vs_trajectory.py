@@ -1,6 +1,6 @@
 """Input shaping against a jerk-limited joint trajectory of the same duration, on moves A, B, C.
 
-For each move, the mean-value multi-mode ZV and ZVD shapers of a step (DESIGN.md section 6)
+For each move, the mean-value multi-mode ZV and ZVD shapers of a step (docs/design-notes.md, Shaping)
 are compared with a jerk-limited (7-segment S-curve) trajectory of the actuated joints that
 takes exactly as long as the shaper, computed offline by ruckig (time-optimal under per-joint
 velocity, acceleration and jerk limits chosen so that the optimum is the shaper's duration),

@@ -12,7 +12,7 @@ NAME = "report"
 HELP = "metrics (Markdown + JSON) and PNG plots of a recording"
 PARSER = {
     "description": "Turn a recording (pkm record, pkm simulate --record or any rosbag2 MCAP "
-    "with the graph's topics) into design section 7's metrics and plots: "
+    "with the graph's topics) into the metrics (docs/design-notes.md) and plots: "
     "joints with the shaped reference, the path of E on the workspace map, "
     "torques, residual energy, poles and impulses."
 }

@@ -1,4 +1,4 @@
-"""Recording and reading of rosbag2-compatible MCAP bags (DESIGN.md section 8).
+"""Recording and reading of rosbag2-compatible MCAP bags (docs/recording.md).
 
 ``BagWriter`` writes a bag directory from rclpy messages or CDR bytes without a ROS
 graph; ``BagReader`` reads one back with ``mcap-ros2-support``; ``full_definition``

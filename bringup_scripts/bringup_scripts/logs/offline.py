@@ -14,7 +14,7 @@ PointStamped at the scenario's goal time); ``goal/status`` (accepted, started wi
 done) and ``shaper/status`` (the shaper node's DiagnosticStatus key/values: at the start of
 the move, at every impulse a scheduled design places, when the shaped command is done, and
 every second), ``singularity`` (one status per crossing, at its time), ``energy``
-(std_msgs/Float64: the residual energy of design section 7, J, at every sample; no node
+(std_msgs/Float64: the residual energy of docs/design-notes.md (Metrics), J, at every sample; no node
 publishes it live) and ``markers`` (pkm_msgs_py.markers, at ``markers_rate``).
 
 ``custom_data`` (metadata.yaml) marks the recording as offline and carries, each as JSON

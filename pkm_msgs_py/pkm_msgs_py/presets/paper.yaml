@@ -1,4 +1,4 @@
-# Preset `paper`: the five-bar (2-RR) of the paper, with the corrections of docs/design.md.
+# Preset `paper`: the five-bar (2-RR) of the paper, with the corrections of docs/design-notes.md.
 #
 # Table I of the paper gives 0.2 m links and bases 1.0 m apart, so the arms can never meet.
 # Here the proximal links are 0.65 m and the distal links 0.70 m (mass centres at L/2, the
