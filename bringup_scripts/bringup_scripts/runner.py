@@ -479,20 +479,21 @@ def _continuous_kernel(x, p, gains, knot_t, knot_r0, knot_v, nk, initial, t_out,
     return st
 
 
-def _batch_row_metrics(out: dict, r: int, series, t_query) -> None:
+def _batch_row_metrics(out: dict, r: int, series, t_query, with_move_metrics: bool) -> None:
     """Row r of run_batch's metrics from one run's series, by analysis.metrics as for :func:`run`."""
-    m = move_metrics(series)
-    out["overshoot_pct"][r] = m["overshoot_pct"]
-    out["peak_torque"][r] = m["peak_torque"]
-    out["saturated_fraction"][r] = m["saturated_fraction"]
-    if out["status"][r] != itg.STATUS_OK:
-        out["settling_time_s"][r] = out["max_constraint_residual_m"][r] = out["final_error_m"][r] = np.nan
+    failed = out["status"][r] != itg.STATUS_OK
+    if with_move_metrics:
+        m = move_metrics(series)
+        out["overshoot_pct"][r] = m["overshoot_pct"]
+        out["peak_torque"][r] = m["peak_torque"]
+        out["saturated_fraction"][r] = m["saturated_fraction"]
+        ts = m["settling_time_s"]
+        out["settling_time_s"][r] = np.nan if ts is None or failed else ts
+        out["max_constraint_residual_m"][r] = np.nan if failed else m["max_constraint_residual_m"]
+        out["final_error_m"][r] = np.nan if failed else m["final_error_m"]
+    if failed:
         out["energy_at_query_J"][r] = out["residual_vibration_m"][r] = np.nan
         return
-    ts = m["settling_time_s"]
-    out["settling_time_s"][r] = np.nan if ts is None else ts
-    out["max_constraint_residual_m"][r] = m["max_constraint_residual_m"]
-    out["final_error_m"][r] = m["final_error_m"]
     for j, tq in enumerate(t_query):
         finite = math.isfinite(tq)
         out["energy_at_query_J"][r, j] = value_at(series.t, series.energy, tq) if finite else np.nan
@@ -500,7 +501,8 @@ def _batch_row_metrics(out: dict, r: int, series, t_query) -> None:
                                              if finite else np.nan)
 
 
-def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str, np.ndarray]:
+def run_batch(robots, scenarios, references=None, query_times=None,
+              with_move_metrics: bool = True) -> dict[str, np.ndarray]:
     """Many continuous-PD runs, compiled; their metrics as arrays (one row per run).
 
     robots : a RobotDescription or a sequence of them (one per run); scenarios : a Scenario or a
@@ -512,7 +514,9 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
     metrics.value_at) and ``residual_vibration_m`` (max |p_E - p_goal| from then on), e.g. the
     shaper's last impulse for PRE and PRV; NaN (default) skips them. An (N, K) array gives K
     times per run, and both metrics are then (N, K). Put them in the scenarios' ``trace_times``
-    to have E there as a sample rather than interpolated.
+    to have E there as a sample rather than interpolated. with_move_metrics=False leaves the
+    move metrics (overshoot ... final error) NaN, for a Monte Carlo that reads only the final
+    states and the query metrics (they cost a third of a short run).
 
     Each run is one compiled call that releases the GIL (batches on several threads run in
     parallel); its metrics are analysis.metrics' (move_metrics, value_at, residual_vibration_m),
@@ -583,9 +587,9 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
         knot_t[i, :k], knot_r0[i, :k], knot_v[i, :k], n_knots[i] = ref.t, ref.r0, ref.v, k
         initial[i] = ref.initial
     out = {"status": np.zeros(n, dtype=np.int64), "t_fail": np.empty(n), "final_x": np.empty((n, 8)),
-           "overshoot_pct": np.empty((n, 2)), "settling_time_s": np.empty(n), "peak_torque": np.empty((n, 2)),
-           "max_constraint_residual_m": np.empty(n), "final_error_m": np.empty(n),
-           "saturated_fraction": np.empty((n, 2)),
+           "overshoot_pct": np.full((n, 2), np.nan), "settling_time_s": np.full(n, np.nan),
+           "peak_torque": np.full((n, 2), np.nan), "max_constraint_residual_m": np.full(n, np.nan),
+           "final_error_m": np.full(n, np.nan), "saturated_fraction": np.full((n, 2), np.nan),
            "singularity_crossings": np.zeros(n, dtype=np.int64),
            "energy_at_query_J": np.empty(tq.shape), "residual_vibration_m": np.empty(tq.shape)}
     starts = np.array([sc.start for sc in scenarios], float)
@@ -610,7 +614,7 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
             residual=aux[:, itg.AUX_RESIDUAL], saturated=aux[:, itg.AUX_SAT1:itg.AUX_SAT2 + 1] > 0.5,
             energy=aux[:, itg.AUX_KINETIC] + 0.5 * (e**2 * G[r, :2]).sum(axis=1), max_drift=float(state[1]),
             q_start=X0[r, :4], q_goal=q_goal[r], start=starts[r], goal=goals[r], events=())
-        _batch_row_metrics(out, r, series, tq[r])
+        _batch_row_metrics(out, r, series, tq[r], with_move_metrics)
     if one_query:
         for key in ("energy_at_query_J", "residual_vibration_m"):
             out[key] = out[key][:, 0]

@@ -138,6 +138,11 @@ def test_trace_times_are_samples_and_several_queries_per_run_read_them(tmp_path)
     tq = np.array([[t1, t2], [t1, t2]])
     b2 = run_batch([ROBOT, ROBOT], sc, [None, ref], tq)
     assert b2["energy_at_query_J"].shape == (2, 2) and b2["query_time_s"].shape == (2, 2)
+    # without the move metrics: the same states and query metrics, the rest NaN
+    lean = run_batch([ROBOT, ROBOT], sc, [None, ref], tq, with_move_metrics=False)
+    for key in ("final_x", "energy_at_query_J", "residual_vibration_m", "status"):
+        np.testing.assert_array_equal(lean[key], b2[key])
+    assert np.isnan(lean["overshoot_pct"]).all() and np.isnan(lean["final_error_m"]).all()
     for j, t in enumerate((t1, t2)):
         b1 = run_batch([ROBOT, ROBOT], sc, [None, ref], tq[:, j])
         np.testing.assert_array_equal(b2["energy_at_query_J"][:, j], b1["energy_at_query_J"])

@@ -218,7 +218,8 @@ def _all_runs(robots, scenario: Scenario, refs: dict, t_s: dict) -> dict:
     robot: 1 + len(refs) runs), each queried at every family's t_s (columns in refs' order)."""
     runs = [None, *(refs[f] for f in refs)]
     return run_batch([rb for rb in robots for _ in runs], scenario, runs * len(robots),
-                     np.tile(np.array([t_s[f] for f in refs]), (len(robots) * len(runs), 1)))
+                     np.tile(np.array([t_s[f] for f in refs]), (len(robots) * len(runs), 1)),
+                     with_move_metrics=False)
 
 
 def _chunk_task(state: dict, factors: list) -> list[dict]:
