@@ -58,9 +58,9 @@ def main() -> int:
 
     from dask.distributed import Client
 
-    from bringup_scripts.campaign.engine import Execution, local_cluster, map_items, read_rows
-    from bringup_scripts.campaign.runs import context_of, run_scenarios, scenario_rows
-    from bringup_scripts.campaign.spec import expand, parse_spec
+    from bringup_scripts.studies.engine import Execution, local_cluster, map_items, read_rows
+    from bringup_scripts.studies.campaign_runs import context_of, run_scenarios, scenario_rows
+    from bringup_scripts.studies.campaign_spec import expand, parse_spec
     from pkm_msgs_py.json_values import finite_or_none
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

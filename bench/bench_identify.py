@@ -65,9 +65,9 @@ def main(argv=None) -> int:
         return sweep(args.sweep)
     repeat = 1 if args.quick else args.repeat
 
-    from bringup_scripts import calibration as cal
-    from bringup_scripts.analysis import identification as idn
-    from bringup_scripts.analysis.report import load_recording
+    from bringup_scripts.identification import calibration as cal
+    from bringup_scripts.identification import identify as idn
+    from bringup_scripts.reports.recording_report import load_recording
     from bringup_scripts.cli import main as pkm
     from pkm_msgs_py.robot import load_preset
     from pkm_plant.sensor import SensorSettings
@@ -151,8 +151,8 @@ def main(argv=None) -> int:
 
 
 def sweep(n_seeds: int) -> int:
-    from bringup_scripts import calibration as cal
-    from bringup_scripts.analysis import identification as idn
+    from bringup_scripts.identification import calibration as cal
+    from bringup_scripts.identification import identify as idn
     from pkm_msgs_py.robot import load_preset
     from pkm_plant.sensor import SensorSettings
     from pkm_shaper.modal import modes_at_point

@@ -46,7 +46,7 @@ from benchutil import use_workspace, write_json  # noqa: E402
 
 use_workspace()
 
-from bringup_scripts.runner import Scenario, run, run_batch  # noqa: E402
+from bringup_scripts.simulation.runner import Scenario, run, run_batch  # noqa: E402
 from pkm_msgs_py.robot import load_preset  # noqa: E402
 from pkm_plant.integrators import IntegratorSettings  # noqa: E402
 from pkm_plant.plant import PlantFault  # noqa: E402

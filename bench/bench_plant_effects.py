@@ -30,7 +30,7 @@ from benchutil import use_workspace  # noqa: E402
 
 use_workspace()
 
-from bringup_scripts.runner import Scenario, run  # noqa: E402
+from bringup_scripts.simulation.runner import Scenario, run  # noqa: E402
 from pkm_msgs_py.robot import load_preset  # noqa: E402
 from pkm_plant import integrators as itg  # noqa: E402
 from pkm_plant.kinematics import inverse_kinematics  # noqa: E402

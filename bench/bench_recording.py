@@ -246,7 +246,7 @@ def bench_throughput(tmp: Path, rate: float, seconds: float, domain: int) -> dic
 
 
 def bench_synthetic(tmp: Path, seconds: float, domain: int) -> dict:
-    from bringup_scripts.logs import BagReader
+    from bringup_scripts.recording import BagReader
 
     ns, bag, out, go = "/pkm", tmp / "synthetic", tmp / "sent.json", tmp / "go"
     env = env_for(domain)
@@ -329,7 +329,7 @@ def bench_graph(tmp: Path, seconds: float, domain: int, record_all: bool) -> dic
     """``pkm up --mode realtime`` for ``seconds``: with ``--record`` (every topic) or with a
     recorder of plant/status alone (the baseline: what the graph does without the load of
     recording everything). The plant's missed periods come from its plant/status (1 Hz)."""
-    from bringup_scripts.logs import BagReader
+    from bringup_scripts.recording import BagReader
 
     bag = tmp / ("graph_all" if record_all else "graph_status")
     env = env_for(domain)
@@ -396,8 +396,8 @@ def make_long_bag(path: Path, seconds: float) -> int:
     from rosgraph_msgs.msg import Clock
     from rclpy.serialization import serialize_message
 
-    from bringup_scripts.logs import BagWriter
-    from bringup_scripts.logs.msgdefs import exact_cdr
+    from bringup_scripts.recording import BagWriter
+    from bringup_scripts.recording.msgdefs import exact_cdr
     from pkm_msgs_py import convert as cv
     from pkm_msgs_py import topics as tp
 
@@ -522,11 +522,11 @@ def bench_replay(tmp: Path, seconds: float, domain: int) -> dict:
 
 
 def bench_offline(tmp: Path) -> dict:
-    from bringup_scripts.analysis.report import write_report
-    from bringup_scripts.analysis.simulation import simulate_move
-    from bringup_scripts.logs import BagReader
-    from bringup_scripts.logs.offline import record_run
-    from bringup_scripts.runner import Scenario
+    from bringup_scripts.reports.recording_report import write_report
+    from bringup_scripts.simulation.move import simulate_move
+    from bringup_scripts.recording import BagReader
+    from bringup_scripts.simulation.offline_recording import record_run
+    from bringup_scripts.simulation.runner import Scenario
     from pkm_msgs_py.robot import load_preset
     from pkm_shaper.planning import ShaperConfig
 

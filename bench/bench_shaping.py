@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from bringup_scripts.runner import Scenario, run
+from bringup_scripts.simulation.runner import Scenario, run
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.integrators import IntegratorSettings
 from pkm_plant.kinematics import inverse_kinematics
@@ -120,7 +120,7 @@ def main() -> int:
     )
 
     if not a.skip_studies:
-        from bringup_scripts.analysis.table import run_table
+        from bringup_scripts.studies.table import run_table
 
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
@@ -141,7 +141,7 @@ def main() -> int:
             )
         )
         try:
-            from bringup_scripts.analysis.robustness import run_robustness
+            from bringup_scripts.studies.robustness import run_robustness
         except ImportError:
             run_robustness = None
         if run_robustness is not None:
@@ -166,7 +166,7 @@ def main() -> int:
 def model_based(robot, rows, reps) -> None:
     """Design time per goal of the refined design beside the linear (mean) design, on A, B, C,
     from rest and mid-move, continuous and at 1 kHz; the PRE reached at each budget."""
-    from bringup_scripts.analysis.studies import TRAJECTORIES
+    from bringup_scripts.studies.workspace import TRAJECTORIES
     from pkm_shaper.model_based import RefineSettings
 
     def design_ms(design, start, goal, rate, x=None, settings=None):

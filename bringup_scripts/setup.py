@@ -33,7 +33,7 @@ setup(
         'matplotlib>=3.8',
         'mcap>=1.1',
         'mcap-ros2-support>=0.5',
-        # The campaign engine (bringup_scripts.campaign): a LocalCluster or an existing
+        # The campaign engine (bringup_scripts.studies.engine): a LocalCluster or an existing
         # scheduler; imported only when a campaign or study runs.
         'dask[distributed]>=2024.8',
         'tqdm>=4.66',

@@ -20,7 +20,7 @@ PKM = str(Path(sys.executable).parent / "pkm")
 
 
 def test_pkm_calibrate_identifies_the_robot_behind_a_live_graph(tmp_path):
-    from bringup_scripts.calibration import random_robot, spread_points, write_params_file
+    from bringup_scripts.identification.calibration import random_robot, spread_points, write_params_file
     from pkm_msgs_py.robot import load_params_file, load_preset
     from pkm_plant.sensor import SensorSettings
     from pkm_shaper.modal import modes_at_point

@@ -19,8 +19,8 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.runner import Scenario
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import topics as tp
 from pkm_msgs_py.robot import load_preset

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from rosgraph_msgs.msg import Clock
 
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.runner import Scenario
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py import topics as tp
 from pkm_msgs_py.robot import load_preset
 from pkm_shaper.planning import ShaperConfig
@@ -117,7 +117,7 @@ def test_plant_params_file_sets_the_robot_apart_from_the_model(tmp_path):
     """The plant node runs a robot with a heavier platform and arms (its own params file);
     controller and shaper design on the nominal preset. The graph is the offline runner with
     --plant-params, and the model-based design still ends near rest (PRE <= 2 %)."""
-    from bringup_scripts.graph import _params_file_of
+    from bringup_scripts.graph.bringup import _params_file_of
     nominal = load_preset("paper")
     true = nominal.replace(mp=nominal.mp * 1.1, m1=nominal.m1 * 0.92, J2=nominal.J2 * 1.08)
     (tmp_path / "true").mkdir()

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import yaml
 
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.runner import Scenario
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.sensor import SensorSettings, load_sensor_settings
 from pkm_shaper.planning import ShaperConfig
@@ -28,7 +28,7 @@ TOL_RAD = 1e-9
 
 
 def test_plant_with_friction_and_sensors_is_the_offline_runner(tmp_path):
-    from bringup_scripts.graph import _params_file_of
+    from bringup_scripts.graph.bringup import _params_file_of
     nominal = load_preset("paper")
     true = nominal.replace(friction_viscous=(0.02, 0.01, 0.03, 0.01),
                            friction_coulomb=(0.01, 0.005, 0.01, 0.005))

@@ -21,7 +21,7 @@ import pytest
 mujoco = pytest.importorskip("mujoco")
 
 import mujoco_model as mm  # noqa: E402  (tests/ is on sys.path: pytest.ini)
-from bringup_scripts.runner import Scenario, run  # noqa: E402
+from bringup_scripts.simulation.runner import Scenario, run  # noqa: E402
 from pkm_msgs_py.robot import load_preset  # noqa: E402
 from pkm_plant.dynamics import mass_matrix  # noqa: E402
 from pkm_plant.integrators import IntegratorSettings  # noqa: E402

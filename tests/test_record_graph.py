@@ -1,6 +1,6 @@
 """A recording of the live lockstep graph, reported and compared with the offline runner.
 
-The graph (plant, controller and shaper composed in this process, bringup_scripts.graph.
+The graph (plant, controller and shaper composed in this process, bringup_scripts.graph.bringup.
 run_scenario) runs trajectory B shaped and unshaped while the recorder (start_recorder,
 in process) records it. The report of the shaped recording, with the unshaped one as
 baseline, must give the offline sampled-PD metrics of the same scenario, and ``pkm
@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import pytest
 
-from bringup_scripts.analysis.report import compare_recordings, write_report
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.logs.offline import record_run
-from bringup_scripts.runner import Scenario
+from bringup_scripts.reports.recording_report import compare_recordings, write_report
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.offline_recording import record_run
+from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py.robot import load_preset
 from pkm_shaper.planning import ShaperConfig
 
-graph = pytest.importorskip("bringup_scripts.graph")
+graph = pytest.importorskip("bringup_scripts.graph.bringup")
 pytestmark = pytest.mark.ros
 B = ((0.6, 1.15), (0.7, 1.15))
 

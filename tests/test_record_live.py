@@ -32,7 +32,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from rosutil import RUN_TOKEN, Proc, new_domain, ros_env, wait_for
 
-from bringup_scripts.logs import BagReader
+from bringup_scripts.recording import BagReader
 
 pytestmark = pytest.mark.ros
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -298,7 +298,7 @@ def test_start_recorder_in_process_and_as_a_child(tmp_path):
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import JointState
 
-    from bringup_scripts.logs.recorder import start_recorder
+    from bringup_scripts.graph.recorder_node import start_recorder
     from pkm_msgs_py import convert as cv
     from pkm_msgs_py import topics as tp
 

@@ -29,7 +29,8 @@ import pytest
 from pkm_msgs_py.convert import stamp_ns
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rosutil import H, ROOT, Graph, GraphProbe, answers, goal_msg, last_step, start_graph, wait_for  # noqa: E402
+from rosutil import (H, ROOT, Graph, GraphProbe, answers, goal_msg, last_step, start_graph,  # noqa: E402
+                     wait_for)
 
 pytestmark = pytest.mark.ros
 PKM = str(Path(sys.executable).parent / "pkm")
@@ -44,7 +45,7 @@ def _recorder(g: Graph, bag: Path):
 
 
 def _stamps(bag: Path, topics) -> dict[str, list[int]]:
-    from bringup_scripts.logs import BagReader
+    from bringup_scripts.recording import BagReader
     out: dict[str, list[int]] = {t: [] for t in topics}
     for topic, _, _, msg in BagReader(bag).messages(list(topics)):
         out[topic].append(stamp_ns(msg.clock if topic == "/clock" else msg.header.stamp))
@@ -300,5 +301,5 @@ def _shaper_goal_durability_text(durable: bool) -> str:
 
 
 def _goal_msgs(bag: Path, topic: str):
-    from bringup_scripts.logs import BagReader
+    from bringup_scripts.recording import BagReader
     return [m for _, _, _, m in BagReader(bag).messages([topic])]

@@ -29,7 +29,7 @@ from rosgraph_msgs.msg import Clock
 from rosutil import RUN_TOKEN, Probe, Proc, new_domain, ros_env, wait_for
 from sensor_msgs.msg import JointState
 
-from bringup_scripts.logs import BagWriter
+from bringup_scripts.recording import BagWriter
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import topics as tp
 

@@ -245,7 +245,7 @@ def test_workers_are_capped_at_the_cpus(monkeypatch, capsys):
         seen.update(kw)
         raise RuntimeError("stop here")
 
-    import bringup_scripts.analysis.table as table
+    import bringup_scripts.studies.table as table
 
     monkeypatch.setattr(table, "run_table", fake_table)
     assert cli.main(["study", "table", "--workers", "10000", "--moves", "A", "--families", "zv"]) == 2

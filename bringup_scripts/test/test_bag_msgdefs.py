@@ -24,8 +24,8 @@ from std_msgs.msg import Empty
 from trajectory_msgs.msg import JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
-from bringup_scripts.logs import BagError, full_definition, type_description_hash
-from bringup_scripts.logs.msgdefs import cdr_length, exact_cdr, share_directory
+from bringup_scripts.recording import BagError, full_definition, type_description_hash
+from bringup_scripts.recording.msgdefs import cdr_length, exact_cdr, share_directory
 
 DELIMITER = "=" * 80
 MARKER = "visualization_msgs/msg/Marker"
@@ -197,7 +197,7 @@ def test_measuring_is_memoized_only_for_messages_of_the_same_shape():
     """The walk is cached on (type, size, the length fields it read): a message of the same
     size whose length fields differ (names 'ab','c' vs 'a','bc'; a different frame) must be
     walked again and give its own, correct result."""
-    from bringup_scripts.logs import msgdefs
+    from bringup_scripts.recording import msgdefs
 
     def js(names, frame=""):
         m = JointState(name=names, position=[0.5] * len(names))

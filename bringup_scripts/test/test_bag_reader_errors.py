@@ -15,7 +15,7 @@ from rosbags.rosbag2 import Reader, ReaderError
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from bringup_scripts.logs import BagError, BagReader, BagWriter, full_definition, recover
+from bringup_scripts.recording import BagError, BagReader, BagWriter, full_definition, recover
 
 T0 = 1_000_000_000
 N = 120

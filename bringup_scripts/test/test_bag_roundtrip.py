@@ -30,14 +30,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from bringup_scripts.logs import (
-    BagError,
-    BagReader,
-    BagWriter,
-    full_definition,
-    type_description_hash,
-)
-from bringup_scripts.logs.msgdefs import exact_cdr
+from bringup_scripts.recording import BagError, BagReader, BagWriter, full_definition, type_description_hash
+from bringup_scripts.recording.msgdefs import exact_cdr
 
 T0 = 1_700_000_000_123_456_789  # ns; not representable as a float, so times must stay ints
 PERIOD = 1_000_000  # 1 ms

@@ -26,7 +26,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 
 import bringup_scripts
-from bringup_scripts.logs import BagError, BagReader, BagWriter, install_signal_handlers, recover
+from bringup_scripts.recording import BagError, BagReader, BagWriter, install_signal_handlers, recover
 
 T0 = 1_700_000_000_000_000_000
 PACKAGE_ROOT = Path(bringup_scripts.__file__).resolve().parents[1]
@@ -39,7 +39,7 @@ CHILD = textwrap.dedent(
     from rosgraph_msgs.msg import Clock
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
-    from bringup_scripts.logs import BagWriter, install_signal_handlers
+    from bringup_scripts.recording import BagWriter, install_signal_handlers
 
     directory, ready, seed = sys.argv[1], Path(sys.argv[2]), int(sys.argv[3])
     rng = random.Random(seed)

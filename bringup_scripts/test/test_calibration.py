@@ -11,12 +11,12 @@ import json
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis import identification as idn
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.analysis.studies import TRAJECTORIES
-from bringup_scripts.calibration import (excitation_plan, random_robot, run_offline, spread_points,
-                                         write_params_file)
-from bringup_scripts.runner import Scenario
+from bringup_scripts.identification import identify as idn
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.studies.workspace import TRAJECTORIES
+from bringup_scripts.identification.calibration import (excitation_plan, random_robot, run_offline,
+                                                        spread_points, write_params_file)
+from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py.robot import load_params_file, load_preset
 from pkm_plant.sensor import SensorSettings
 from pkm_shaper.modal import modes_at_point
@@ -105,7 +105,7 @@ def test_identified_friction_and_inertia_lie_near_the_truth(calibrated_1):
 
 def test_pkm_calibrate_offline_writes_a_file_that_up_and_simulate_take(tmp_path, capsys):
     from bringup_scripts.cli import main
-    from bringup_scripts.graph import unknown_parameters
+    from bringup_scripts.graph.bringup import unknown_parameters
 
     true = random_robot(PAPER, 11)
     true_file = write_params_file(tmp_path / "true.yaml", true, _sensor(11))
@@ -132,7 +132,7 @@ def test_pkm_calibrate_offline_writes_a_file_that_up_and_simulate_take(tmp_path,
 
 def test_pkm_identify_errors_are_one_line(tmp_path, capsys):
     from bringup_scripts.cli import main
-    from bringup_scripts.logs.bag import BagWriter
+    from bringup_scripts.recording.bag import BagWriter
 
     assert main(["identify", str(tmp_path / "missing"), "--out", str(tmp_path / "t.yaml")]) == 2
     err = capsys.readouterr().err

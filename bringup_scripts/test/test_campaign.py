@@ -23,10 +23,10 @@ import numpy as np
 import pytest
 
 from bringup_scripts import cli
-from bringup_scripts.campaign import engine
-from bringup_scripts.campaign.report import campaign_report
-from bringup_scripts.campaign.runs import run_campaign
-from bringup_scripts.campaign.spec import SpecError, expand, load_spec, parse_spec
+from bringup_scripts.studies import engine
+from bringup_scripts.studies.campaign_report import campaign_report
+from bringup_scripts.studies.campaign_runs import run_campaign
+from bringup_scripts.studies.campaign_spec import SpecError, expand, load_spec, parse_spec
 
 SPEC = """\
 name: test
@@ -94,7 +94,7 @@ def test_item_rng_is_the_spawned_child_of_the_seed_sequence():
 def test_scenarios_follow_the_spec_and_do_not_depend_on_what_else_is_drawn(spec_file):
     from pkm_plant.kinematics import inverse_kinematics_many
     from pkm_plant.singularity import measures_many
-    from bringup_scripts.campaign.runs import plant_of
+    from bringup_scripts.studies.campaign_runs import plant_of
 
     spec = load_spec(spec_file)
     scs = expand(spec)

@@ -159,7 +159,7 @@ def test_help_on_every_subcommand():
 def test_simulate_refined_with_plant_params(tmp_path, capsys):
     """--design refined at --control-rate 1000 reports its design; --plant-params runs another
     robot than the model (the design is the same, the outcome is not)."""
-    from bringup_scripts.graph import _params_file_of
+    from bringup_scripts.graph.bringup import _params_file_of
     from pkm_msgs_py.robot import load_preset
 
     robot = load_preset("paper")

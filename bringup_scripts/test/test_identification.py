@@ -1,4 +1,4 @@
-"""Identification core (bringup_scripts.analysis.identification): the regressor against the
+"""Identification core (bringup_scripts.identification.identify): the regressor against the
 plant's dynamics, the identifiable set, exact recovery from a noise-free recording, the
 tuned-robot convention, the free-decay fit on known modes, and the refusals."""
 
@@ -8,8 +8,9 @@ import shutil
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis import identification as idn
-from bringup_scripts.calibration import excitation_plan, random_robot, run_offline, write_recording
+from bringup_scripts.identification import identify as idn
+from bringup_scripts.identification.calibration import (excitation_plan, random_robot, run_offline,
+                                                        write_recording)
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.dynamics import accel, coriolis, friction_forces, mass_matrix
 from pkm_plant.kinematics import consistent_velocity, inverse_kinematics
@@ -172,7 +173,7 @@ def test_excitation_plan_spreads_over_the_workspace_within_the_margins():
 
 
 def test_recording_without_efforts_is_refused_in_one_line(tmp_path):
-    from bringup_scripts.logs.bag import BagWriter
+    from bringup_scripts.recording.bag import BagWriter
     from pkm_msgs_py import convert as cv
 
     d = tmp_path / "noeffort"
@@ -190,11 +191,11 @@ def test_recording_without_efforts_is_refused_in_one_line(tmp_path):
 def test_fast_joint_state_reader_matches_the_generic_reader(tmp_path):
     """The one-pass reader (numpy CDR decode) against analysis.report.load_recording (mcap-ros2)
     on a `pkm simulate --record` recording, and on messages of two layouts (other frame, names)."""
-    from bringup_scripts.analysis.report import load_recording
-    from bringup_scripts.analysis.simulation import simulate_move
-    from bringup_scripts.logs.bag import BagWriter
-    from bringup_scripts.logs.offline import record_run
-    from bringup_scripts.runner import Scenario
+    from bringup_scripts.reports.recording_report import load_recording
+    from bringup_scripts.simulation.move import simulate_move
+    from bringup_scripts.recording.bag import BagWriter
+    from bringup_scripts.simulation.offline_recording import record_run
+    from bringup_scripts.simulation.runner import Scenario
     from pkm_msgs_py import convert as cv
 
     out = simulate_move(PAPER, Scenario((0.6, 1.15), (0.65, 1.12), duration=1.0))

@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 
 from bringup_scripts import cli
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.logs.offline import record_run
-from bringup_scripts.runner import Scenario
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.offline_recording import record_run
+from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.integrators import IntegratorSettings
 from pkm_shaper.planning import ShaperConfig

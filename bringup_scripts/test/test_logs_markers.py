@@ -23,7 +23,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import Marker, MarkerArray
 
 import bringup_scripts
-from bringup_scripts.logs.recorder import default_topics, extra_topics
+from bringup_scripts.graph.recorder_node import default_topics, extra_topics
 from pkm_msgs_py import markers as mk
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.kinematics import elbows, end_effector, inverse_kinematics
@@ -205,7 +205,7 @@ def test_foxglove_layout_names_existing_topics_and_panels():
 def test_pkm_urdf_writes_the_description_s_urdf(tmp_path, capsys):
     from bringup_scripts.cli import main
 
-    from bringup_scripts.calibration import write_params_file
+    from bringup_scripts.identification.calibration import write_params_file
     from pkm_msgs_py.robot import load_params_file
 
     params = write_params_file(tmp_path / "heavier.yaml", load_preset("paper").replace(mp=0.8))

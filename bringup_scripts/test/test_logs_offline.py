@@ -21,19 +21,13 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from bringup_scripts.analysis.metrics import comparison_metrics
-from bringup_scripts.analysis.report import (
-    baseline_digest,
-    compare_recordings,
-    digest_run,
-    load_recording,
-    recording_metrics,
-    robot_of,
-    write_report,
-)
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.logs.offline import record_run
-from bringup_scripts.runner import Scenario
+from bringup_scripts.simulation.metrics import comparison_metrics
+from bringup_scripts.reports.recording_report import (baseline_digest, compare_recordings, digest_run,
+                                                      load_recording, recording_metrics, robot_of,
+                                                      write_report)
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.offline_recording import record_run
+from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.integrators import IntegratorSettings
 from pkm_shaper.planning import ShaperConfig

@@ -14,11 +14,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.logs import BagError
-from bringup_scripts.logs.offline import record_run
-from bringup_scripts.logs.replay import ClockTick, Player, due_offset_ns, due_times, merge_clock, schedule
-from bringup_scripts.runner import Scenario
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.recording import BagError
+from bringup_scripts.simulation.offline_recording import record_run
+from bringup_scripts.graph.bag_replay import (ClockTick, Player, due_offset_ns, due_times, merge_clock,
+                                              schedule)
+from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.integrators import IntegratorSettings
 

@@ -21,9 +21,9 @@ import yaml
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
-from bringup_scripts.logs import bag as bag_module
-from bringup_scripts.logs.bag import BagWriteError, BagWriter, recover
-from bringup_scripts.logs.reader import BagReader
+from bringup_scripts.recording import bag as bag_module
+from bringup_scripts.recording.bag import BagWriteError, BagWriter, recover
+from bringup_scripts.recording.reader import BagReader
 
 TOPIC = "/pkm/joint_states"
 
@@ -114,7 +114,7 @@ def test_pkm_record_exits_1_with_one_line_on_a_full_disk(tmp_path, monkeypatch, 
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
     from rosutil import RUN_TOKEN, Probe, new_domain
 
-    from bringup_scripts.logs import recorder
+    from bringup_scripts.graph import recorder_node as recorder
     domain, ns = new_domain(), f"/disk_{os.getpid()}_{RUN_TOKEN}"
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

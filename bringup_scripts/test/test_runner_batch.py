@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis.metrics import move_metrics, residual_vibration_m, value_at
-from bringup_scripts.analysis.robustness import (design_shapers, perturbed_robot, sample_factors,
-                                                 shaped_reference)
-from bringup_scripts.runner import RunnerError, Scenario, SignalReference, run, run_batch
+from bringup_scripts.simulation.metrics import move_metrics, residual_vibration_m, value_at
+from bringup_scripts.studies.robustness import (design_shapers, perturbed_robot, sample_factors,
+                                                shaped_reference)
+from bringup_scripts.simulation.runner import RunnerError, Scenario, SignalReference, run, run_batch
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.integrators import IntegratorSettings
 
@@ -96,7 +96,7 @@ def test_sampled_timing_compiled_loop_equals_the_python_loop(tau_max):
 
 
 def test_default_step_reference_is_piecewise_linear_step():
-    from bringup_scripts.runner import _Step
+    from bringup_scripts.simulation.runner import _Step
     from pkm_shaper.signals import PiecewiseLinear
 
     a, b = np.array([1.25, -0.5]), np.array([2.0, 0.75])
@@ -154,7 +154,7 @@ def test_trace_times_are_samples_and_several_queries_per_run_read_them(tmp_path)
     near = run(ROBOT, replace(sc, trace_times=(1.0 + 1e-10,)))
     assert near.t.size == plain.t.size
     # a trace resampled to 50 Hz is on the 50 Hz grid although the rows are not uniform
-    from bringup_scripts.analysis.simulation import write_trace
+    from bringup_scripts.simulation.move import write_trace
 
     rows = np.loadtxt(write_trace(r, tmp_path / "t.csv", rate=50.0), delimiter=",", skiprows=1)
     np.testing.assert_allclose(rows[:, 0], np.arange(151) / 50.0, rtol=0, atol=1e-12)

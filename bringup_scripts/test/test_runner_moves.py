@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis.metrics import move_metrics, overshoot_pct, settling_time
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.runner import RunnerError, Scenario, run
+from bringup_scripts.simulation.metrics import move_metrics, overshoot_pct, settling_time
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.runner import RunnerError, Scenario, run
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.integrators import IntegratorSettings
 from pkm_shaper.planning import ShaperConfig

@@ -4,8 +4,8 @@ measured state, and the measurement is the plant core's SensorModel, call for ca
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.runner import RunnerError, Scenario, run
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.runner import RunnerError, Scenario, run
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.sensor import SensorModel, SensorSettings
 from pkm_shaper.planning import ShaperConfig
@@ -63,8 +63,8 @@ def test_continuous_pd_with_sensor_effects_is_refused():
 
 def test_offline_recording_carries_the_readings(tmp_path):
     """pkm simulate --record with the plant's sensors: joint_states are what the encoders read."""
-    from bringup_scripts.logs.offline import record_run
-    from bringup_scripts.logs.reader import BagReader
+    from bringup_scripts.simulation.offline_recording import record_run
+    from bringup_scripts.recording.reader import BagReader
     sc = Scenario(*B, duration=0.2, control_rate=1000.0)
     out = simulate_move(ROBOT, sc, None, plant_sensor=NOISY)
     record_run(out, tmp_path / "bag", markers_rate=None)
@@ -85,7 +85,7 @@ def test_simulate_reads_the_plants_friction_and_sensors_and_names_bad_ones(tmp_p
     import yaml
 
     from bringup_scripts.cli import main
-    from bringup_scripts.graph import _params_file_of
+    from bringup_scripts.graph.bringup import _params_file_of
     true = ROBOT.replace(friction_viscous=(0.02, 0.01, 0.02, 0.01))
     f = _params_file_of(true, tmp_path)
     doc = yaml.safe_load(f.read_text())

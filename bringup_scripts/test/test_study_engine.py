@@ -9,9 +9,12 @@ import numpy as np
 import pytest
 
 from bringup_scripts import cli
-from bringup_scripts.analysis import refine, studies, table, vs_trajectory
-from bringup_scripts.analysis.robustness import FAST
-from bringup_scripts.campaign.engine import Execution, map_items
+from bringup_scripts.studies import refine
+from bringup_scripts.studies import workspace as studies
+from bringup_scripts.studies import table
+from bringup_scripts.studies import vs_trajectory
+from bringup_scripts.studies.robustness import FAST
+from bringup_scripts.studies.engine import Execution, map_items
 from pkm_msgs_py.robot import load_preset
 
 
@@ -78,7 +81,7 @@ def test_or_threads_fills_in_threads_only_where_nothing_says_where_to_run(monkey
 
 
 def test_robustness_runs_on_threads_by_default_and_the_cli_names_conflicts(monkeypatch, capsys):
-    from bringup_scripts.analysis import robustness
+    from bringup_scripts.studies import robustness
     from bringup_scripts.cpus import usable_cpus
 
     seen = {}
@@ -108,7 +111,7 @@ def test_robustness_runs_on_threads_by_default_and_the_cli_names_conflicts(monke
 def test_table_designs_are_made_once_on_the_workers_and_sent_with_the_jobs(robot, monkeypatch):
     """On a cluster the table's first stage designs each (move, family) group on a worker; the
     designs come back and go out with the jobs, which then solve none of them again."""
-    from bringup_scripts.campaign.engine import Session
+    from bringup_scripts.studies.engine import Session
     from pkm_shaper import shapers
     from pkm_shaper.planning import ShaperConfig
 
@@ -252,8 +255,8 @@ def _warmed(context, items):
 
 
 def test_a_session_starts_the_cluster_once_for_several_maps_and_warms_each_worker(monkeypatch):
-    from bringup_scripts.campaign import engine
-    from bringup_scripts.campaign.engine import Session
+    from bringup_scripts.studies import engine
+    from bringup_scripts.studies.engine import Session
 
     with Session(Execution(workers=2), warm=_warm) as session:
         pids = set(session.client().run(_worker_pid).values())

@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis import robustness as rb
-from bringup_scripts.analysis.metrics import comparison_metrics, residual_vibration_m
-from bringup_scripts.analysis.simulation import simulate_move
+from bringup_scripts.studies import robustness as rb
+from bringup_scripts.simulation.metrics import comparison_metrics, residual_vibration_m
+from bringup_scripts.simulation.move import simulate_move
 from bringup_scripts.commands import study
-from bringup_scripts.runner import SignalReference, run
+from bringup_scripts.simulation.runner import SignalReference, run
 from pkm_msgs_py.robot import load_preset
 from pkm_shaper.planning import ShaperConfig
 from pkm_shaper.sensitivity import residual_vibration

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis import vs_trajectory as vt
-from bringup_scripts.analysis.robustness import FAST
+from bringup_scripts.studies import vs_trajectory as vt
+from bringup_scripts.studies.robustness import FAST
 from bringup_scripts.commands import study
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.kinematics import inverse_kinematics

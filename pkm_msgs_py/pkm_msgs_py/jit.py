@@ -27,7 +27,7 @@ __all__ = ["njit", "fixed_tuple", "interpreted", "Kernel", "CACHE_DIR", "KERNEL_
 # Every module with @njit(cache=True) functions (their sources form the cache key).
 KERNEL_MODULES = ("pkm_plant.dynamics", "pkm_plant.integrators", "pkm_plant.closed_loop", "pkm_controller.pd",
                   "pkm_shaper.modal", "pkm_shaper.prediction", "pkm_msgs_py.control_law",
-                  "bringup_scripts.runner", "pkm_msgs_py.jit")
+                  "bringup_scripts.simulation.runner", "pkm_msgs_py.jit")
 
 
 def _sources_hash() -> str:

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.runner import Scenario, SignalReference, run
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.runner import Scenario, SignalReference, run
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.dynamics import mass_matrix
 from pkm_plant.integrators import IntegratorSettings

@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis.metrics import comparison_metrics, value_at
-from bringup_scripts.analysis.refine import refined_monte_carlo
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.runner import Scenario, SignalReference, run
+from bringup_scripts.simulation.metrics import comparison_metrics, value_at
+from bringup_scripts.studies.refine import refined_monte_carlo
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.runner import Scenario, SignalReference, run
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.integrators import IntegratorSettings
 from pkm_plant.kinematics import inverse_kinematics

@@ -57,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
-    from bringup_scripts import calibration as cal
-    from bringup_scripts.analysis.identification import identify_recordings
+    from bringup_scripts.identification import calibration as cal
+    from bringup_scripts.identification.identify import identify_recordings
     from bringup_scripts.commands.common import load_robot
     from bringup_scripts.commands.identify import summary_lines
 

@@ -45,8 +45,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_action(args: argparse.Namespace) -> int:
-    from bringup_scripts.campaign.runs import estimate_steps, run_campaign
-    from bringup_scripts.campaign.spec import load_spec
+    from bringup_scripts.studies.campaign_runs import estimate_steps, run_campaign
+    from bringup_scripts.studies.campaign_spec import load_spec
 
     spec = load_spec(args.spec)
     execution = execution_from(args)
@@ -77,7 +77,7 @@ def run_action(args: argparse.Namespace) -> int:
 
 
 def report_action(args: argparse.Namespace) -> int:
-    from bringup_scripts.campaign.report import campaign_report, markdown
+    from bringup_scripts.studies.campaign_report import campaign_report, markdown
 
     if args.worst < 0:
         raise ValueError(f"--worst {args.worst}: expected a number of runs >= 0")

@@ -215,7 +215,7 @@ def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
 
 def scenario_from(args: argparse.Namespace, start, goal):
     """The runner.Scenario of the parsed simulation options."""
-    from bringup_scripts.runner import Scenario
+    from bringup_scripts.simulation.runner import Scenario
     from pkm_plant.integrators import IntegratorSettings
 
     return Scenario(
@@ -360,7 +360,7 @@ def process_main(argv: Sequence[str] | None, prog: str, description: str,
 def add_engine_args(p: argparse.ArgumentParser, default_workers: int | None = None,
                     threads: bool = False) -> None:
     """--workers N, --scheduler ADDR, --chunk-size K (and with ``threads`` --threads N): where a
-    campaign or study runs (bringup_scripts.campaign.engine)."""
+    campaign or study runs (bringup_scripts.studies.engine)."""
     if threads:
         default = "none: the work runs on threads, see --threads"
     elif default_workers is None:
@@ -389,7 +389,7 @@ def execution_from(args: argparse.Namespace):
     and threads capped at the usable CPUs, with a note)."""
     import os
 
-    from bringup_scripts.campaign.engine import SCHEDULER_ENV, Execution
+    from bringup_scripts.studies.engine import SCHEDULER_ENV, Execution
 
     workers, scheduler, threads = args.workers, args.scheduler, getattr(args, "threads", None)
     if scheduler is not None and workers is not None:

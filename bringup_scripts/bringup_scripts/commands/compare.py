@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.analysis.report import compare_markdown, compare_recordings
+    from bringup_scripts.reports.recording_report import compare_markdown, compare_recordings
     from pkm_msgs_py.json_values import json_default
 
     doc = compare_recordings(

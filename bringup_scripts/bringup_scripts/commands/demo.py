@@ -7,11 +7,11 @@ from pathlib import Path
 
 NAME = "demo"
 HELP = "the main job: A, B, C unshaped and shaped through the graph, recorded, reported"
-PARSER: dict = {}  # the description is bringup_scripts.demo's docstring (add_arguments)
+PARSER: dict = {}  # the description is bringup_scripts.demo_runs's docstring (add_arguments)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from bringup_scripts import demo
+    from bringup_scripts import demo_runs as demo
 
     p.description = demo.__doc__
     p.add_argument("--out", default="results/demo", help="output folder (default results/demo)")
@@ -26,8 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.analysis.studies import TRAJECTORIES
-    from bringup_scripts.demo import run_demo
+    from bringup_scripts.studies.workspace import TRAJECTORIES
+    from bringup_scripts.demo_runs import run_demo
     from pkm_shaper.planning import ShaperConfig
 
     ShaperConfig(args.shaper, "all", args.design)  # validates, names a bad value

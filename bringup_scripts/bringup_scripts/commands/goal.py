@@ -8,8 +8,8 @@ import io
 import json
 import sys
 
-from bringup_scripts.commands.common import add_point_args, add_robot_args, domain_id, error_line, positive, \
-    ros_namespace
+from bringup_scripts.commands.common import (add_point_args, add_robot_args, domain_id, error_line, positive,
+                                             ros_namespace)
 
 NAME = "goal"
 HELP = "send a goal to a running graph"
@@ -71,7 +71,7 @@ class _Captured(io.StringIO):
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.graph import cmd_goal
+    from bringup_scripts.graph.bringup import cmd_goal
 
     if not args.json:
         return cmd_goal(args)

@@ -25,8 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.logs import BagError, BagReader
-    from bringup_scripts.logs.integrity import check
+    from bringup_scripts.recording import BagError, BagReader
+    from bringup_scripts.recording.integrity import check
 
     result = check(args.directory)          # BagError (exit 2) only when nothing can be read
     reader, read_error = None, None
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         "integrity": result.to_dict(),
         "custom_data": dict(custom),
     }
-    from bringup_scripts.logs.losses import loss_lines, recording_losses
+    from bringup_scripts.recording.losses import loss_lines, recording_losses
 
     doc["losses"] = recording_losses(reader) if reader is not None else None
     status = 0 if result.ok else 1

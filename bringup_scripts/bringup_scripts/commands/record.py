@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.logs.recorder import run as record
+    from bringup_scripts.graph.recorder_node import run as record
 
     return record(args)
 

@@ -85,14 +85,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.logs.replay import run as replay
+    from bringup_scripts.graph.bag_replay import run as replay
 
     return replay(args)
 
 
 def main(argv: list[str] | None = None) -> int:
     """The player as a process of its own (one error line and exit status 2 on a bad recording)."""
-    from bringup_scripts.logs import replay
+    from bringup_scripts.graph import bag_replay as replay
 
     return process_main(argv, "python -m bringup_scripts.commands.replay", replay.__doc__.splitlines()[0],
                         add_arguments, run, "replay")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from bringup_scripts.commands.common import add_recording_arg, add_recording_robot_args, move_index, \
-    robot_or_none
+from bringup_scripts.commands.common import (add_recording_arg, add_recording_robot_args, move_index,
+                                             robot_or_none)
 
 NAME = "report"
 HELP = "metrics (Markdown + JSON) and PNG plots of a recording"
@@ -33,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.analysis.report import write_report
+    from bringup_scripts.reports.recording_report import write_report
     from bringup_scripts.formatting import fmt
     from pkm_msgs_py.json_values import json_default
 
@@ -47,8 +47,8 @@ def run(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
     )
     m = doc["metrics"]
-    from bringup_scripts.logs import BagReader
-    from bringup_scripts.logs.losses import loss_lines, recording_losses
+    from bringup_scripts.recording import BagReader
+    from bringup_scripts.recording.losses import loss_lines, recording_losses
 
     doc["losses"] = recording_losses(BagReader(args.directory))
     if args.json:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from bringup_scripts.commands.common import STAGES, add_budget_args, add_sim_args, check_budget, emit, \
-    load_robot, point, positive, scenario_from, shaper_config
+from bringup_scripts.commands.common import (STAGES, add_budget_args, add_sim_args, check_budget, emit,
+                                             load_robot, point, positive, scenario_from, shaper_config)
 
 NAME = "simulate"
 HELP = "simulate one move offline (unshaped or shaped)"
@@ -40,7 +40,7 @@ def estimate_steps(args: argparse.Namespace) -> tuple[float, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.analysis.simulation import simulate_move, write_trace
+    from bringup_scripts.simulation.move import simulate_move, write_trace
     from bringup_scripts.formatting import fmt
 
     from pkm_msgs_py.robot import load_params_file
@@ -65,14 +65,14 @@ def run(args: argparse.Namespace) -> int:
     if args.trace:
         write_trace(r, args.trace)
     if args.plot:
-        from bringup_scripts.analysis.plots import plot_run
+        from bringup_scripts.plots import plot_run
 
         runs = {"unshaped": out.unshaped}
         if out.shaped is not None:
             runs[f"{cfg.family} ({cfg.modes}, {cfg.design})"] = out.shaped
         plot_run(runs, args.plot, title=f"{args.start} → {args.goal}, preset {robot.name}")
     if getattr(args, "record", None):
-        from bringup_scripts.logs.offline import record_run
+        from bringup_scripts.simulation.offline_recording import record_run
 
         record_run(out, args.record)
     m = out.result["metrics"]

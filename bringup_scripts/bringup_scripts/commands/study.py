@@ -1,6 +1,6 @@
 """``pkm study table|map|geometry|robustness|vs-trajectory``: the paper's studies and ours.
 
-Each study is a function of bringup_scripts.analysis; this module holds their options and
+Each study is a function of bringup_scripts.studies; this module holds their options and
 what they print.
 """
 
@@ -10,8 +10,8 @@ import argparse
 import json
 from pathlib import Path
 
-from bringup_scripts.commands.common import add_budget_args, add_engine_args, add_robot_args, cap_workers, \
-    check_budget, execution_from, load_robot
+from bringup_scripts.commands.common import (add_budget_args, add_engine_args, add_robot_args, cap_workers,
+                                             check_budget, execution_from, load_robot)
 
 NAME = "study"
 HELP = "the paper's studies: table, map, robustness, vs-trajectory"
@@ -19,13 +19,13 @@ PARSER = {"description": "Reproduce and extend the paper's studies; results go t
 
 
 def _docstring(study: str) -> str:
-    """The docstring of the study module analysis/<study>.py, read without importing it (or its
+    """The docstring of the study module studies/<study>.py, read without importing it (or its
     package: scipy and numba take seconds)."""
     import ast
 
     import bringup_scripts
 
-    path = Path(bringup_scripts.__file__).parent / "analysis" / f"{study}.py"
+    path = Path(bringup_scripts.__file__).parent / "studies" / f"{study}.py"
     return ast.get_docstring(ast.parse(path.read_text())) or ""
 
 
@@ -109,9 +109,9 @@ def run(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- table, map, geometry
 def run_table(args: argparse.Namespace) -> int:
-    from bringup_scripts.analysis.studies import STUDY_SETTINGS, TRAJECTORIES
-    from bringup_scripts.analysis.table import design_label
-    from bringup_scripts.analysis.table import run_table as table
+    from bringup_scripts.studies.workspace import STUDY_SETTINGS, TRAJECTORIES
+    from bringup_scripts.studies.table import design_label
+    from bringup_scripts.studies.table import run_table as table
     from pkm_plant.integrators import IntegratorSettings
     from pkm_shaper.shapers import SHAPERS
 
@@ -162,7 +162,7 @@ RUN_SECONDS = 10.0
 
 def table_estimate(moves: int, families: int, profiles: int, dt: float) -> tuple[float, str]:
     """Integrator steps of the table study (an upper estimate) and how it is made."""
-    from bringup_scripts.analysis.table import LINEAR_DESIGNS
+    from bringup_scripts.studies.table import LINEAR_DESIGNS
     from pkm_shaper.planning import MODE_SETS
 
     runs = moves * (families * len(MODE_SETS) * len(LINEAR_DESIGNS) * profiles + 2)
@@ -189,7 +189,7 @@ def _grid_study(args: argparse.Namespace, study, lo: int, hi: int) -> dict | Non
 
 
 def run_map(args: argparse.Namespace) -> int:
-    from bringup_scripts.analysis.studies import run_map as modal_map
+    from bringup_scripts.studies.workspace import run_map as modal_map
 
     doc = _grid_study(args, modal_map, 10, 2000)
     if doc is not None:
@@ -204,7 +204,7 @@ def run_map(args: argparse.Namespace) -> int:
 
 
 def run_geometry(args: argparse.Namespace) -> int:
-    from bringup_scripts.analysis.studies import run_geometry as geometry
+    from bringup_scripts.studies.workspace import run_geometry as geometry
 
     doc = _grid_study(args, geometry, 3, 201)
     if doc is not None:
@@ -222,8 +222,8 @@ def run_geometry(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------- robustness
 def add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``pkm study robustness`` (the robot options --preset/--params are the caller's)."""
-    from bringup_scripts.analysis.robustness import DEFAULT_FAMILIES
-    from bringup_scripts.analysis.studies import TRAJECTORIES
+    from bringup_scripts.studies.robustness import DEFAULT_FAMILIES
+    from bringup_scripts.studies.workspace import TRAJECTORIES
 
     parser.add_argument("--out", default="results/robustness",
                         help="output folder (default results/robustness)")
@@ -243,13 +243,13 @@ def add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
 
 def robustness_study(args: argparse.Namespace, robot) -> int:
     """Run the robustness study from parsed ``args``; prints a summary (or JSON); the exit status."""
-    from bringup_scripts.analysis.robustness import band_width_text, run_robustness as robustness
-    from bringup_scripts.analysis.studies import Progress
+    from bringup_scripts.studies.robustness import band_width_text, run_robustness as robustness
+    from bringup_scripts.studies.workspace import Progress
     from bringup_scripts.formatting import fmt
     from pkm_msgs_py.json_values import finite_or_none, json_default
     from pkm_shaper.shapers import SHAPERS
 
-    from bringup_scripts.analysis.robustness import FAST
+    from bringup_scripts.studies.robustness import FAST
 
     families = tuple(f.strip() for f in args.families.split(",") if f.strip())
     ex = execution_from(args)
@@ -291,12 +291,12 @@ def run_robustness(args: argparse.Namespace) -> int:
     rc = robustness_study(args, robot)
     if rc or not args.refined:
         return rc
-    from bringup_scripts.analysis.refine import refined_monte_carlo
+    from bringup_scripts.studies.refine import refined_monte_carlo
 
     out_dir = Path(args.out)
     ex = execution_from(args)
     if ex.threads:      # the refined designs are Python (the GIL): processes, as the other studies
-        from bringup_scripts.campaign.engine import Execution
+        from bringup_scripts.studies.engine import Execution
 
         ex = Execution(workers=cap_workers(args, 2), chunk_size=ex.chunk_size)
     res = {mv: refined_monte_carlo(robot, mv, 200, args.seed, args.perturbation, execution=ex)
@@ -327,7 +327,7 @@ def add_vs_trajectory_arguments(parser: argparse.ArgumentParser) -> None:
 
 def vs_trajectory_study(args: argparse.Namespace, robot) -> int:
     """Run the study from parsed ``args``; prints a table (or JSON); the exit status."""
-    from bringup_scripts.analysis.vs_trajectory import run_vs_trajectory as vs_trajectory
+    from bringup_scripts.studies.vs_trajectory import run_vs_trajectory as vs_trajectory
     from bringup_scripts.formatting import fmt
     from pkm_msgs_py.json_values import finite_or_none
     from pkm_plant.integrators import IntegratorSettings

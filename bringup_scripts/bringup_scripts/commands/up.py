@@ -55,6 +55,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.graph import cmd_up
+    from bringup_scripts.graph.bringup import cmd_up
 
     return cmd_up(args)

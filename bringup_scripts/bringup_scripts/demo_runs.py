@@ -1,0 +1,184 @@
+"""`pkm demo`: the project's main job, end to end.
+
+Starts the graph (lockstep; the three nodes in one process), runs trajectories A, B and C
+unshaped, with mean multi-mode ZV and with the model-based design, records each run to MCAP (rosbag2
+layout), writes the report of every recording and one summary table with plots, and says
+where everything is. ``--offline`` does the same with the offline runner (no ROS), which
+makes the same calls in the same order.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+__all__ = ["run_demo"]
+
+MOVES = ("A", "B", "C")
+
+
+def _say(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def _offline_run(robot, name, start, goal, family, design, duration, rec_dir):
+    from bringup_scripts.simulation.move import simulate_move
+    from bringup_scripts.simulation.runner import Scenario
+    from pkm_shaper.planning import ShaperConfig
+
+    sc = Scenario(start, goal, duration, control_rate=1000.0)
+    out = simulate_move(robot, sc, ShaperConfig(family, "all", design))
+    try:
+        from bringup_scripts.simulation.offline_recording import record_run
+    except ImportError:
+        record_run = None
+    if record_run is not None:
+        record_run(out, rec_dir)
+    return out
+
+
+def run_demo(
+    out_dir: Path,
+    offline: bool = False,
+    family: str = "zv",
+    design: str = "refined",
+    duration: float = 6.0,
+    moves=MOVES,
+    keep: bool = False,
+) -> dict:
+    from bringup_scripts.plots import plot_run
+    from bringup_scripts.studies.workspace import TRAJECTORIES
+    from pkm_msgs_py.robot import load_preset
+
+    out_dir = Path(out_dir)
+    if out_dir.exists() and any(out_dir.iterdir()):
+        if not keep:
+            raise FileExistsError(f"{out_dir} exists and is not empty: pass --out NEW_DIR, or --overwrite")
+        shutil.rmtree(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    robot = load_preset("paper")
+    graph = None
+    if not offline:
+        try:
+            from bringup_scripts.graph.bringup import run_scenario as graph_run  # noqa: F401
+
+            graph = graph_run
+        except ImportError as exc:
+            _say(f"[demo] the ROS graph is not available ({exc}); running offline")
+            offline = True
+    t_all = time.perf_counter()
+    rows, plots = [], []
+    for i, name in enumerate(moves):
+        start, goal = TRAJECTORIES[name]
+        runs = {}
+        # unshaped, the paper's MVS-M (mean multi-mode ZV) and the design asked for (default:
+        # the model-based design, the graph's default)
+        kinds = [("unshaped", "none", "mean"), ("mean", "zv", "mean"), ("shaped", family, design)]
+        if (family, design) == ("zv", "mean"):
+            kinds = kinds[:2]
+        for j, (kind, fam, des) in enumerate(kinds):
+            rec = out_dir / "recordings" / f"{name}_{kind}"
+            t0 = time.perf_counter()
+            _say(
+                f"[demo {len(kinds) * i + j + 1}/{len(kinds) * len(moves)}] trajectory {name} "
+                f"{start} -> {goal}, "
+                f"{'unshaped' if fam == 'none' else f'{fam}/all/{des}'} "
+                f"({'offline' if offline else 'lockstep graph'}) ..."
+            )
+            if offline:
+                res = _offline_run(robot, name, start, goal, fam, des, duration, rec)
+                run, metrics = res.main, res.result["metrics"]
+                if kind != "unshaped":
+                    runs["unshaped"] = res.unshaped
+            else:
+                run, metrics = graph(robot, start, goal, fam, des, duration, rec)
+            runs["unshaped" if kind == "unshaped" else f"{fam} all {des}"] = run
+            rows.append(
+                {
+                    "move": name,
+                    "kind": kind,
+                    "design": "—" if fam == "none" else f"{fam}/all/{des}",
+                    **{
+                        k: metrics.get(k)
+                        for k in (
+                            "overshoot_pct",
+                            "settling_time_s",
+                            "peak_torque",
+                            "pre_pct",
+                            "prv_pct",
+                            "shaper_duration_s",
+                        )
+                    },
+                    "recording": str(rec) if rec.exists() else None,
+                    "wall_s": time.perf_counter() - t0,
+                }
+            )
+            ts = metrics["settling_time_s"]
+            ov = ", ".join(f"{v:.1f}" for v in metrics["overshoot_pct"])
+            _say(
+                f"          done in {time.perf_counter() - t0:.1f} s: overshoot {ov} %, settling "
+                + ("—" if ts is None else f"{ts:.2f} s")
+                + (f", PRE {metrics['pre_pct']:.3g} %" if metrics.get("pre_pct") is not None else "")
+            )
+        plots.append(
+            plot_run(
+                runs,
+                out_dir / f"demo_{name}.png",
+                title=f"Trajectory {name}: {start} → {goal}, unshaped vs mean ZV vs {family}/all/{design}",
+            )
+        )
+    reports = _reports(out_dir, rows)
+    table = _table(rows)
+    (out_dir / "summary.md").write_text("# pkm demo\n\n" + table + "\n")
+    (out_dir / "summary.json").write_text(json.dumps(rows, indent=1, default=str))
+    wall = time.perf_counter() - t_all
+    _say("")
+    _say(table)
+    _say(f"\n[demo] finished in {wall:.1f} s. Results in {out_dir}/:")
+    _say("  summary.md, summary.json      the table above")
+    for p in plots:
+        _say(f"  {p.name:30s}angles, path, torques, energy")
+    if any(r["recording"] for r in rows):
+        _say(
+            "  recordings/<move>_<kind>/     rosbag2 MCAP (open in Foxglove; "
+            "`pkm report DIR`, `pkm replay DIR`)"
+        )
+    for r in reports:
+        _say(f"  {r}")
+    return {"rows": rows, "plots": [str(p) for p in plots], "wall_s": wall, "offline": offline}
+
+
+def _reports(out_dir: Path, rows) -> list[str]:
+    try:
+        from bringup_scripts.reports.recording_report import write_report
+    except ImportError:
+        return []
+    out = []
+    for r in rows:
+        if r["recording"]:
+            dest = out_dir / "reports" / Path(r["recording"]).name
+            try:
+                write_report(Path(r["recording"]), dest)
+                out.append(f"reports/{dest.name}/")
+            except (ValueError, OSError) as exc:
+                out.append(f"reports/{dest.name}: failed ({exc})")
+    if out:
+        out = [f"{'reports/<move>_<kind>/':30s}report of each recording (metrics + plots)"]
+    return out
+
+
+def _table(rows) -> str:
+    f = lambda v, nd=2: "—" if v is None else f"{v:.{nd}f}"  # noqa: E731
+    lines = [
+        "| move | reference | Mp θ1, θ2 [%] | Ts (2 %) [s] | peak τ [N m] | PRE [%] | shaper [s] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['move']} | {r['design']} | {', '.join(f(v, 1) for v in r['overshoot_pct'])} | "
+            f"{f(r['settling_time_s'])} | {', '.join(f(v) for v in r['peak_torque'])} | "
+            f"{f(r['pre_pct'], 3)} | {f(r['shaper_duration_s'], 3)} |"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""Identification (regressor, estimate, decay modes, params file) and calibration."""

@@ -1,0 +1,1 @@
+"""Reports of recordings: a recording's moves and metrics, rendering, comparison."""

@@ -1,0 +1,1 @@
+"""The offline closed loop (runner), its metrics, shaped moves and their recordings."""
