@@ -22,7 +22,8 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
 from bringup_scripts.recording import bag as bag_module
-from bringup_scripts.recording.bag import BagWriteError, BagWriter, recover
+from bringup_scripts.recording.bag import BagWriteError, BagWriter
+from bringup_scripts.recording.recover import recover
 from bringup_scripts.recording.reader import BagReader
 
 TOPIC = "/pkm/joint_states"

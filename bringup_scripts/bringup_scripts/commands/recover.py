@@ -27,7 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.recording.integrity import check, salvage
+    from bringup_scripts.recording.integrity import check
+    from bringup_scripts.recording.recover import salvage
 
     first = check(args.directory)
     if first.ok:

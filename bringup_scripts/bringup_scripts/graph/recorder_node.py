@@ -436,7 +436,7 @@ class RecorderHandle:
         self.returncode = proc.returncode
         if proc.stdout is not None:
             proc.stdout.close()
-        from bringup_scripts.recording.bag import recover
+        from bringup_scripts.recording.recover import recover
 
         self.counts = recover(self.directory)
         return self.counts

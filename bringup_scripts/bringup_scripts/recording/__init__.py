@@ -5,10 +5,11 @@ graph; ``BagReader`` reads one back with ``mcap-ros2-support``; ``full_definitio
 gives the complete ros2msg definition rosbag2 stores for a type.
 """
 
-from bringup_scripts.recording.bag import (DEFAULT_QOS, METADATA_VERSION, BagWriter, install_signal_handlers,
-                                           recover)
+from bringup_scripts.recording.bag import BagWriter, install_signal_handlers
+from bringup_scripts.recording.metadata import DEFAULT_QOS, METADATA_VERSION
 from bringup_scripts.recording.msgdefs import BagError, full_definition, type_description_hash
 from bringup_scripts.recording.reader import BagMessage, BagReader, TopicInfo
+from bringup_scripts.recording.recover import recover
 
 __all__ = [
     "DEFAULT_QOS",

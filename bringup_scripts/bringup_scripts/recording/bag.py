@@ -41,22 +41,21 @@ Crash behaviour
 from __future__ import annotations
 
 import contextlib
-import functools
 import operator
 import os
 import signal
-import tempfile
 import threading
 import time
-import types
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any
 
-import yaml
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
+from mcap.writer import CompressionType, Writer
 
+from bringup_scripts.recording.metadata import (DEFAULT_QOS, INT64_MAX, LIBRARY, METADATA_VERSION,
+                                                bag_information, canonical_type, dump_yaml, qos_profiles,
+                                                write_metadata)
 from bringup_scripts.recording.msgdefs import (BagError, check_cdr_layout, exact_cdr, full_definition,
                                                type_description_hash)
 
@@ -67,40 +66,8 @@ __all__ = [
     "DEFAULT_QOS",
     "METADATA_VERSION",
     "install_signal_handlers",
-    "recover",
 ]
 
-#: rosbag2 metadata format version written (Jazzy).
-METADATA_VERSION = 9
-
-_INT64_MAX = 2**63 - 1
-# rmw's RMW_DURATION_INFINITE as rosbag2 serializes it.
-_INFINITE = {"sec": 9223372036, "nsec": 854775807}
-
-#: Offered QoS recorded for a topic when ``add_topic`` gets none: the rclpy default
-#: (reliable, keep last 10, volatile) with the infinite durations a Jazzy publisher reports.
-DEFAULT_QOS: Mapping[str, Any] = types.MappingProxyType(
-    {
-        "history": "keep_last",
-        "depth": 10,
-        "reliability": "reliable",
-        "durability": "volatile",
-        "deadline": dict(_INFINITE),
-        "lifespan": dict(_INFINITE),
-        "liveliness": "automatic",
-        "liveliness_lease_duration": dict(_INFINITE),
-        "avoid_ros_namespace_conventions": False,
-    }
-)
-
-_POLICIES = {
-    "history": {"system_default", "keep_last", "keep_all", "unknown"},
-    "reliability": {"system_default", "reliable", "best_effort", "unknown", "best_available"},
-    "durability": {"system_default", "transient_local", "volatile", "unknown", "best_available"},
-    "liveliness": {
-        "system_default", "automatic", "manual_by_node", "manual_by_topic", "unknown", "best_available",
-    },
-}  # fmt: skip
 
 _COMPRESSION = {
     None: CompressionType.NONE,
@@ -108,181 +75,6 @@ _COMPRESSION = {
     "zstd": CompressionType.ZSTD,
     "lz4": CompressionType.LZ4,
 }
-_LIBRARY = f"bringup_scripts.recording; {LIBRARY_IDENTIFIER}"
-
-
-def _duration_dict(value: Any, field: str) -> dict[str, int]:
-    """Convert an rclpy ``Duration``, a nanosecond count or a ``{sec, nsec}`` mapping."""
-    if isinstance(value, Mapping):
-        return {"sec": int(value["sec"]), "nsec": int(value["nsec"])}
-    nanoseconds = getattr(value, "nanoseconds", value)
-    try:
-        nanoseconds = operator.index(nanoseconds)
-    except TypeError:
-        raise BagError(
-            f"QoS {field} must be a Duration, integer ns or {{sec, nsec}}, got {value!r}"
-        ) from None
-    if nanoseconds >= _INT64_MAX:
-        return dict(_INFINITE)
-    sec, nsec = divmod(nanoseconds, 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
-
-
-def _policy_name(value: Any) -> str:
-    """QoS policy name as rosbag2 v9 writes it (``HistoryPolicy.KEEP_LAST``: ``keep_last``)."""
-    return str(getattr(value, "name", value)).lower()
-
-
-def _qos_profile(qos: Any) -> dict[str, Any]:
-    """Turn one QoS description (mapping or rclpy ``QoSProfile``) into a rosbag2 v9 mapping."""
-    profile = {key: (dict(val) if isinstance(val, Mapping) else val) for key, val in DEFAULT_QOS.items()}
-    if isinstance(qos, Mapping):
-        unknown = set(qos) - set(profile)
-        if unknown:
-            raise BagError(f"unknown QoS keys {sorted(unknown)}; expected some of {list(profile)}")
-        source: Callable[[str], Any] = qos.__getitem__
-        keys = list(qos)
-    elif hasattr(qos, "history") and hasattr(qos, "reliability"):
-        source = functools.partial(getattr, qos)
-        keys = [key for key in profile if hasattr(qos, key)]
-    else:
-        raise BagError(f"QoS must be None, a mapping, an rclpy QoSProfile or a list of those, got {qos!r}")
-    for key in keys:
-        value = source(key)
-        if key in ("deadline", "lifespan", "liveliness_lease_duration"):
-            profile[key] = _duration_dict(value, key)
-        elif key == "depth":
-            profile[key] = int(value)
-        elif key == "avoid_ros_namespace_conventions":
-            profile[key] = bool(value)
-        else:
-            name = _policy_name(value)
-            if name not in _POLICIES[key]:
-                raise BagError(f"QoS {key} {value!r} is not one of {sorted(_POLICIES[key])}")
-            profile[key] = name
-    return profile
-
-
-def _qos_profiles(qos: Any) -> list[dict[str, Any]]:
-    """Normalise ``add_topic``'s ``qos`` argument to a list of rosbag2 v9 QoS mappings."""
-    if qos is None:
-        return [_qos_profile({})]
-    if isinstance(qos, Sequence) and not isinstance(qos, (str, bytes)):
-        return [_qos_profile(item) for item in qos]
-    return [_qos_profile(qos)]
-
-
-def _dump_yaml(data: Any) -> str:
-    """Dump YAML in block style, keys in insertion order, as rosbag2's yaml-cpp output reads."""
-    return yaml.safe_dump(data, sort_keys=False, default_flow_style=False, width=2**16)
-
-
-def _canonical_type(type_name: str) -> str:
-    """``pkg/Type`` -> ``pkg/msg/Type``; other forms unchanged."""
-    parts = type_name.split("/")
-    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else type_name
-
-
-def _bag_information(
-    mcap_name: str,
-    topics: Sequence[tuple[str, str, list[dict[str, Any]], str]],
-    counts: Mapping[str, int],
-    start_ns: int | None,
-    end_ns: int | None,
-    custom_data: Mapping[str, str] | None,
-) -> dict[str, Any]:
-    """Build the ``rosbag2_bagfile_information`` mapping (rosbag2 metadata version 9).
-
-    Parameters
-    ----------
-    mcap_name : str
-        File name of the storage file, relative to the bag directory.
-    topics : sequence of (name, type, qos profiles, type hash)
-        Topics in the order they were added.
-    counts : mapping of str to int
-        Messages per topic name.
-    start_ns, end_ns : int or None
-        Earliest and latest log time in ns; None for an empty bag.
-    custom_data : mapping of str to str or None
-        Free-form key/value pairs.
-
-    Returns
-    -------
-    dict
-        The value of the top-level ``rosbag2_bagfile_information`` key.
-    """
-    total = sum(counts.values())
-    if start_ns is None or end_ns is None:
-        # rosbag2 leaves an empty bag's start at time_point::max().
-        start, duration = _INT64_MAX, 0
-    else:
-        start, duration = start_ns, end_ns - start_ns
-    return {
-        "version": METADATA_VERSION,
-        "storage_identifier": "mcap",
-        "duration": {"nanoseconds": duration},
-        "starting_time": {"nanoseconds_since_epoch": start},
-        "message_count": total,
-        "topics_with_message_count": [
-            {
-                "topic_metadata": {
-                    "name": name,
-                    "type": type_name,
-                    "serialization_format": "cdr",
-                    "offered_qos_profiles": profiles,
-                    "type_description_hash": type_hash,
-                },
-                "message_count": counts.get(name, 0),
-            }
-            for name, type_name, profiles, type_hash in topics
-        ],
-        "compression_format": "",
-        "compression_mode": "",
-        "relative_file_paths": [mcap_name],
-        "files": [
-            {
-                "path": mcap_name,
-                "starting_time": {"nanoseconds_since_epoch": start},
-                "duration": {"nanoseconds": duration},
-                "message_count": total,
-            }
-        ],
-        "custom_data": dict(custom_data or {}),
-        "ros_distro": "jazzy",
-    }
-
-
-def _replace_file(path: Path, text: str, *, fsync: bool) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file beside it, then ``os.replace``)."""
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write(text)
-            if fsync:
-                stream.flush()
-                os.fsync(stream.fileno())
-        os.chmod(temporary, 0o644)
-        os.replace(temporary, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(temporary)
-        raise
-
-
-def _write_metadata(directory: Path, information: Mapping[str, Any], *, fsync: bool = False,
-                    raw: bool = False) -> None:
-    """Atomically (re)write ``<directory>/metadata.yaml``; ``raw``: a failed write raises its
-    OSError as it is (the writer's checkpoint ends the recording on it), else a BagError."""
-    try:
-        _replace_file(
-            directory / "metadata.yaml",
-            _dump_yaml({"rosbag2_bagfile_information": information}),
-            fsync=fsync,
-        )
-    except OSError as exc:
-        if raw:
-            raise
-        raise BagError(f"{directory / 'metadata.yaml'}: cannot write metadata: {exc.strerror}") from None
 
 
 class BagWriteError(BagError):
@@ -434,7 +226,7 @@ class BagWriter:
             raise BagError(f"{self._directory / self._mcap_name}: cannot create: {exc.strerror}") from None
         try:
             self._mcap = Writer(self._stream, chunk_size=chunk_size, compression=_COMPRESSION[compression])
-            self._mcap.start(profile="ros2", library=_LIBRARY)
+            self._mcap.start(profile="ros2", library=LIBRARY)
             self._write_metadata()
             self._good = (self._stream.tell(), {})
         except Exception as exc:
@@ -529,10 +321,10 @@ class BagWriter:
         """
         if not isinstance(name, str) or not name.startswith("/") or len(name) < 2:
             raise BagError(f"topic name must be an absolute ROS name like '/pkm/goal', got {name!r}")
-        type_name = _canonical_type(type_name)
+        type_name = canonical_type(type_name)
         definition = full_definition(type_name)
         check_cdr_layout(type_name)
-        profiles = _qos_profiles(qos)
+        profiles = qos_profiles(qos)
         with self._critical():
             self._check_open()
             existing = self._topics.get(name)
@@ -550,7 +342,7 @@ class BagWriter:
                 "cdr",
                 schema_id,
                 {
-                    "offered_qos_profiles": _dump_yaml(profiles).strip(),
+                    "offered_qos_profiles": dump_yaml(profiles).strip(),
                     "topic_type_hash": topic.type_hash,
                 },
             )
@@ -661,7 +453,7 @@ class BagWriter:
         flush = getattr(self._mcap, "flush", None) or getattr(self._mcap, "_Writer__finalize_chunk")
         try:
             flush()
-            _write_metadata(self._directory, self._information(), raw=True)
+            write_metadata(self._directory, self._information(), raw=True)
         except OSError as exc:
             self.fail(exc)
         self._good = (self._stream.tell(), self.message_counts)
@@ -699,7 +491,7 @@ class BagWriter:
 
     def _information(self) -> dict[str, Any]:
         topics = [(t.name, t.type_name, t.profiles, t.type_hash) for t in self._topics.values()]
-        return _bag_information(
+        return bag_information(
             self._mcap_name,
             topics,
             self.message_counts,
@@ -709,7 +501,7 @@ class BagWriter:
         )
 
     def _write_metadata(self, *, fsync: bool = False) -> None:
-        _write_metadata(self._directory, self._information(), fsync=fsync)
+        write_metadata(self._directory, self._information(), fsync=fsync)
 
     def finish(self) -> None:
         """Write the MCAP summary and footer, close the file and write the final metadata.yaml.
@@ -727,14 +519,14 @@ class BagWriter:
             self._finished = True
             try:
                 information = self._information()
-                self._mcap.add_metadata("rosbag2", {"serialized_metadata": _dump_yaml(information)})
+                self._mcap.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(information)})
                 self._mcap.finish()
                 os.fsync(self._stream.fileno())
             except OSError as exc:
                 self.fail(exc)
             finally:
                 self._stream.close()
-            _write_metadata(self._directory, information, fsync=True)
+            write_metadata(self._directory, information, fsync=True)
 
     def __enter__(self) -> BagWriter:
         return self
@@ -760,7 +552,7 @@ def _check_time(value: Any, name: str) -> int:
         nanoseconds = operator.index(value)
     except TypeError:
         raise BagError(f"{name} must be an integer number of nanoseconds, got {value!r}") from None
-    if not 0 <= nanoseconds <= _INT64_MAX:
+    if not 0 <= nanoseconds <= INT64_MAX:
         raise BagError(f"{name} must be in [0, 2**63), got {nanoseconds}")
     return nanoseconds
 
@@ -853,90 +645,3 @@ def install_signal_handlers(
     return restore
 
 
-def recover(directory: str | os.PathLike[str]) -> dict[str, int]:
-    """Repair a recording whose writer was killed: re-index the MCAP and rewrite metadata.yaml.
-
-    Reads every complete record of the footer-less MCAP file in non-seeking mode,
-    writes them to a new MCAP with summary and footer, replaces the old file with it
-    and rewrites metadata.yaml with the true counts. A bag whose file is complete is
-    left untouched. Messages of a chunk the writer had not yet flushed are lost.
-
-    Parameters
-    ----------
-    directory : str or os.PathLike
-        Bag directory written by :class:`BagWriter`.
-
-    Returns
-    -------
-    dict of str to int
-        Messages per topic in the repaired bag (topics that never got a message in the
-        file are dropped).
-
-    Raises
-    ------
-    BagError
-        If the directory holds no readable MCAP file, or it is corrupt.
-    """
-    from bringup_scripts.recording.reader import BagReader, _Scan
-
-    reader = BagReader(directory)
-    for stray in Path(directory).glob(".metadata.yaml.*.tmp"):  # a rewrite cut by SIGKILL
-        with contextlib.suppress(OSError):
-            stray.unlink()
-    if not reader.truncated:
-        return {name: info.count for name, info in reader.topics.items()}
-    if len(reader.files) != 1:
-        raise BagError(f"{directory}: recover() handles single-file bags, found {len(reader.files)} files")
-    path = reader.files[0]
-    custom_data = (reader.metadata or {}).get("custom_data") or None
-    temporary = path.with_name(f".{path.name}.recovering")
-    counts: dict[str, int] = {}
-    topics: dict[str, tuple[str, str, list[dict[str, Any]], str]] = {}
-    start_ns: int | None = None
-    end_ns: int | None = None
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    try:
-        with open(temporary, "wb") as stream:
-            out = Writer(stream, compression=CompressionType.NONE)
-            out.start(profile="ros2", library=_LIBRARY)
-            for schemas, channels, message in _Scan(path):
-                channel = channels[message.channel_id]
-                if channel.id not in channel_ids:
-                    schema = schemas[channel.schema_id]
-                    if schema.id not in schema_ids:
-                        schema_ids[schema.id] = out.register_schema(schema.name, schema.encoding, schema.data)
-                    channel_ids[channel.id] = out.register_channel(
-                        channel.topic,
-                        channel.message_encoding,
-                        schema_ids[schema.id],
-                        dict(channel.metadata),
-                    )
-                    profiles = yaml.safe_load(channel.metadata.get("offered_qos_profiles") or "[]")
-                    type_hash = channel.metadata.get("topic_type_hash", "")
-                    topics[channel.topic] = (channel.topic, schema.name, profiles, type_hash)
-                out.add_message(
-                    channel_ids[channel.id],
-                    message.log_time,
-                    message.data,
-                    message.publish_time,
-                    message.sequence,
-                )
-                counts[channel.topic] = counts.get(channel.topic, 0) + 1
-                start_ns = message.log_time if start_ns is None else min(start_ns, message.log_time)
-                end_ns = message.log_time if end_ns is None else max(end_ns, message.log_time)
-            information = _bag_information(
-                path.name, list(topics.values()), counts, start_ns, end_ns, custom_data
-            )
-            out.add_metadata("rosbag2", {"serialized_metadata": _dump_yaml(information)})
-            out.finish()
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except OSError as exc:
-        raise BagError(f"{path}: cannot rewrite: {exc.strerror}") from None
-    finally:
-        with contextlib.suppress(OSError):
-            os.unlink(temporary)
-    _write_metadata(path.parent, information, fsync=True)
-    return counts

@@ -23,28 +23,25 @@ chunk that held the channel records.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import mmap
 import os
-import shutil
 import struct
-import tempfile
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, Footer, Message, MessageIndex, Schema, Statistics
-from mcap.writer import CompressionType, Writer
 
 from bringup_scripts.recording.msgdefs import BagError
+from bringup_scripts.recording.reader import opcode_name
+from bringup_scripts.recording.metadata import metadata_topic, metadata_topics, read_metadata
 
-__all__ = ["ChunkCheck", "FileCheck", "RecordingCheck", "check", "salvage", "SalvageResult", "damage_line"]
+__all__ = ["ChunkCheck", "FileCheck", "RecordingCheck", "check", "damage_line"]
 
 _MAGIC = b"\x89MCAP0\r\n"
 _HEAD = struct.Struct("<BQ")
@@ -145,7 +142,7 @@ class RecordingCheck:
         for f in self.files:
             for cid, n in f.counts.items():
                 ch = f.channel(cid)
-                name = ch.topic if ch else _metadata_topic(self.metadata, cid) or f"channel {cid}"
+                name = ch.topic if ch else metadata_topic(self.metadata, cid) or f"channel {cid}"
                 out[name] = out.get(name, 0) + n
         return out
 
@@ -167,7 +164,7 @@ class RecordingCheck:
                 schema = f.schema(ch.schema_id)
                 if schema is not None:
                     out.setdefault(ch.topic, schema.name)
-        out.update({t: ty for t, ty in _metadata_topics(self.metadata) if t not in out})
+        out.update({t: ty for t, ty in metadata_topics(self.metadata) if t not in out})
         return out
 
     def problems(self) -> list[str]:
@@ -201,19 +198,6 @@ def damage_line(result: RecordingCheck, path: os.PathLike[str] | str) -> str:
     what = f"{n} of {total} chunks damaged" if n else "bytes outside chunks damaged"
     return (f"{path}: the recording is damaged ({what}; {first}); "
             f"`pkm recover {path}` salvages the intact part into a new recording")
-
-
-def _metadata_topics(metadata: dict[str, Any] | None) -> list[tuple[str, str]]:
-    try:
-        return [(t["topic_metadata"]["name"], t["topic_metadata"]["type"])
-                for t in (metadata or {}).get("topics_with_message_count") or []]
-    except (KeyError, TypeError):
-        return []
-
-
-def _metadata_topic(metadata: dict[str, Any] | None, channel_id: int) -> str | None:
-    topics = _metadata_topics(metadata)
-    return topics[channel_id - 1][0] if 0 < channel_id <= len(topics) else None
 
 
 # ----------------------------------------------------------------------------- walking a file
@@ -419,12 +403,12 @@ def _walk(data, size: int, fc: FileCheck, index_offsets: list[int], keep: bool) 
             if opcode == Opcode.CHUNK and _partial_chunk(data, pos, size, fc, take):
                 return
             if fc.footer and not in_summary:   # a length flipped inside a complete file
-                nxt = resume(pos, f"a {_opcode_name(opcode)} record claims {length} bytes")
+                nxt = resume(pos, f"a {opcode_name(opcode)} record claims {length} bytes")
                 if nxt is None:
                     return
                 pos = nxt
                 continue
-            fc.truncated = (f"the {_opcode_name(opcode)} record at byte {pos} needs {length} bytes, "
+            fc.truncated = (f"the {opcode_name(opcode)} record at byte {pos} needs {length} bytes, "
                             f"{size - pos - _HEAD.size} remain")
             return
         body_at = pos + _HEAD.size
@@ -470,7 +454,7 @@ def _walk(data, size: int, fc: FileCheck, index_offsets: list[int], keep: bool) 
                 record = (Schema.read(stream) if opcode == Opcode.SCHEMA else Channel.read(stream)
                           if opcode == Opcode.CHANNEL else Message.read(stream, length))
             except Exception:  # noqa: BLE001
-                nxt = resume(pos, f"a {_opcode_name(opcode)} record that does not parse")
+                nxt = resume(pos, f"a {opcode_name(opcode)} record that does not parse")
                 if nxt is None:
                     return
                 pos = nxt
@@ -528,28 +512,12 @@ def _partial_chunk(data, pos: int, size: int, fc: FileCheck, take) -> bool:
     return True
 
 
-def _opcode_name(opcode: int) -> str:
-    try:
-        return Opcode(opcode).name.lower()
-    except ValueError:
-        return f"opcode 0x{opcode:02x}"
-
-
-def _read_metadata(directory: Path) -> dict[str, Any] | None:
-    try:
-        with open(directory / "metadata.yaml", encoding="utf-8") as fh:
-            info = yaml.safe_load(fh)["rosbag2_bagfile_information"]
-        return info if isinstance(info, dict) else None
-    except (OSError, yaml.YAMLError, KeyError, TypeError):
-        return None
-
-
 def _files_of(path: Path) -> tuple[list[Path], dict[str, Any] | None]:
     if not path.exists():
         raise BagError(f"{path}: no such bag directory or MCAP file")
     if path.is_file():
         return [path], None
-    metadata = _read_metadata(path)
+    metadata = read_metadata(path)
     files = sorted(path.glob("*.mcap"))
     if metadata:
         listed = [path / Path(str(n)).name for n in metadata.get("relative_file_paths") or []]
@@ -571,182 +539,3 @@ def check(path: str | os.PathLike[str], *, keep_messages: bool = False) -> Recor
     return RecordingCheck(p, [_check_file(f, keep_messages) for f in files], metadata)
 
 
-# ----------------------------------------------------------------------------- salvage
-@dataclass
-class SalvageResult:
-    """What :func:`salvage` wrote."""
-
-    output: Path
-    recovered: dict[str, int]
-    lost: dict[str, int]
-    """Per topic: messages of damaged chunks (their message index) and, where the file's
-    statistics or metadata.yaml count more than that, the difference."""
-    lost_exact: bool
-    """False when part of the loss is a lower bound (a truncated file: metadata.yaml is that of
-    the writer's last checkpoint)."""
-    check: RecordingCheck
-
-
-def _schema_for(fc: FileCheck, channel: Channel, metadata) -> Schema | None:
-    s = fc.schema(channel.schema_id) if channel.schema_id else None
-    if s is not None:
-        return s
-    types = dict(_metadata_topics(metadata))
-    if channel.topic in types:
-        from bringup_scripts.recording.msgdefs import full_definition
-
-        try:
-            return Schema(id=channel.schema_id, name=types[channel.topic], encoding="ros2msg",
-                          data=full_definition(types[channel.topic]).encode("utf-8"))
-        except BagError:
-            return None
-    return None
-
-
-def _channel_for(fc: FileCheck, channel_id: int, metadata) -> Channel | None:
-    ch = fc.channel(channel_id)
-    if ch is not None:
-        return ch
-    topic = _metadata_topic(metadata, channel_id)
-    if topic is None:
-        return None
-    qos = ""
-    for t in (metadata or {}).get("topics_with_message_count") or []:
-        if t.get("topic_metadata", {}).get("name") == topic:
-            profiles = t["topic_metadata"].get("offered_qos_profiles") or []
-            qos = yaml.safe_dump(profiles, sort_keys=False).strip() if profiles else ""
-            md = {"offered_qos_profiles": qos,
-                  "topic_type_hash": t["topic_metadata"].get("type_description_hash", "")}
-            # schema 0: the type metadata.yaml names (see _schema_for)
-            return Channel(id=channel_id, topic=topic, message_encoding="cdr", schema_id=0, metadata=md)
-    return None
-
-
-def salvage(source: str | os.PathLike[str], target: str | os.PathLike[str] | None = None) -> SalvageResult:
-    """Copy every intact message of ``source`` into the new recording ``target`` (default
-    ``<source>_recovered``), atomically; ``source`` is only read.
-
-    Raises BagError if there is nothing to read, ``target`` exists, or it cannot be written
-    (nothing is left behind then).
-    """
-    from bringup_scripts.recording.bag import _LIBRARY, _bag_information, _dump_yaml, _write_metadata
-
-    src = Path(source)
-    dst = Path(target) if target is not None else src.with_name(src.name.removesuffix(".mcap") + "_recovered")
-    if dst.exists() or dst.is_symlink():
-        raise BagError(f"{dst}: already exists; name a new directory with --out")
-    if src.resolve() == dst.resolve():
-        raise BagError(f"{dst}: the recovered recording must not overwrite the input")
-    result = check(src, keep_messages=True)
-    metadata = result.metadata
-    try:
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.", suffix=".recovering", dir=dst.parent))
-    except OSError as exc:
-        raise BagError(f"{dst}: cannot create: {exc.strerror}") from None
-    mcap_name = f"{dst.name}_0.mcap"
-    recovered: dict[str, int] = {}
-    lost: dict[str, int] = {}
-    try:
-        topics: dict[str, tuple[str, str, list[dict[str, Any]], str]] = {}
-        start_ns = end_ns = None
-        with open(tmp / mcap_name, "wb") as stream:
-            out = Writer(stream, compression=CompressionType.NONE)
-            out.start(profile="ros2", library=_LIBRARY)
-            schema_ids: dict[tuple[str, bytes], int] = {}
-            channel_ids: dict[str, int] = {}
-            topic_of: dict[int, str] = {}
-
-            def out_channel(fc: FileCheck, channel_id: int) -> int | None:
-                ch = _channel_for(fc, channel_id, metadata)
-                if ch is None:
-                    return None
-                if ch.topic in channel_ids:
-                    return channel_ids[ch.topic]
-                schema = _schema_for(fc, ch, metadata)
-                if schema is None:
-                    return None
-                key = (schema.name, schema.data)
-                if key not in schema_ids:
-                    schema_ids[key] = out.register_schema(schema.name, schema.encoding, schema.data)
-                oid = out.register_channel(ch.topic, ch.message_encoding, schema_ids[key], dict(ch.metadata))
-                channel_ids[ch.topic] = oid
-                profiles = yaml.safe_load(ch.metadata.get("offered_qos_profiles") or "[]") or []
-                topics[ch.topic] = (ch.topic, schema.name, profiles, ch.metadata.get("topic_type_hash", ""))
-                topic_of[oid] = ch.topic
-                recovered.setdefault(ch.topic, 0)
-                return channel_ids[ch.topic]
-
-            for fc in result.files:
-                for cid in sorted(set(fc.channels) | set(fc.summary_channels)):
-                    out_channel(fc, cid)
-                for m in sorted(fc.messages, key=lambda m: m.log_time):
-                    oid = out_channel(fc, m.channel_id)
-                    if oid is None:
-                        name = f"channel {m.channel_id} (no channel record survived)"
-                        lost[name] = lost.get(name, 0) + 1
-                        continue
-                    out.add_message(oid, m.log_time, m.data, m.publish_time, m.sequence)
-                    recovered[topic_of[oid]] += 1
-                    start_ns = m.log_time if start_ns is None else min(start_ns, m.log_time)
-                    end_ns = m.log_time if end_ns is None else max(end_ns, m.log_time)
-                for c in fc.damaged_chunks:
-                    for cid, n in c.lost_per_channel.items():
-                        ch = _channel_for(fc, cid, metadata)
-                        name = ch.topic if ch else f"channel {cid}"
-                        lost[name] = lost.get(name, 0) + n
-            exact = True
-            expected = _expected_counts(result)
-            if expected is not None:
-                counts, is_exact = expected
-                for topic, n in counts.items():
-                    missing = n - recovered.get(topic, 0) - lost.get(topic, 0)
-                    if missing > 0:
-                        lost[topic] = lost.get(topic, 0) + missing
-                        exact = exact and is_exact
-            if result.truncated and expected is not None and not expected[1]:
-                exact = False
-            custom = (metadata or {}).get("custom_data") or {}
-            custom = {**custom, "pkm.recovered_from": _json_str(str(src.resolve()))}
-            information = _bag_information(mcap_name, list(topics.values()), recovered, start_ns, end_ns,
-                                           custom)
-            out.add_metadata("rosbag2", {"serialized_metadata": _dump_yaml(information)})
-            out.finish()
-            stream.flush()
-            os.fsync(stream.fileno())
-        _write_metadata(tmp, information, fsync=True)
-        os.rename(tmp, dst)
-    except OSError as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise BagError(f"{dst}: cannot write the recovered recording: {exc.strerror or exc}") from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return SalvageResult(dst, recovered, {k: v for k, v in lost.items() if v}, exact, result)
-
-
-def _json_str(text: str) -> str:
-    import json
-
-    return json.dumps(text)
-
-
-def _expected_counts(result: RecordingCheck) -> tuple[dict[str, int], bool] | None:
-    """Messages per topic the recording should hold: the summary statistics (exact) of every
-    file, else metadata.yaml (the writer's last checkpoint: a lower bound)."""
-    counts: dict[str, int] = {}
-    complete = True
-    for f in result.files:
-        stats = f.statistics.channel_message_counts if f.statistics is not None else None
-        if stats is None or any(f.channel(cid) is None for cid in stats):
-            complete = False
-            break
-        for cid, n in stats.items():
-            topic = f.channel(cid).topic  # type: ignore[union-attr]
-            counts[topic] = counts.get(topic, 0) + n
-    if complete:
-        return counts, True
-    with contextlib.suppress(KeyError, TypeError, ValueError):
-        return ({t["topic_metadata"]["name"]: int(t["message_count"])
-                 for t in (result.metadata or {}).get("topics_with_message_count") or []}, False)
-    return None

@@ -29,7 +29,7 @@ from mcap_ros2.decoder import DecoderFactory
 
 from bringup_scripts.recording.msgdefs import BagError, undefined_types
 
-__all__ = ["BagMessage", "BagReader", "TopicInfo"]
+__all__ = ["BagMessage", "BagReader", "TopicInfo", "Scan", "opcode_name"]
 
 _MAGIC = b"\x89MCAP0\r\n"
 _FOOTER_SIZE = 1 + 8 + 20  # opcode, length, summary_start, summary_offset_start, crc
@@ -55,7 +55,8 @@ class BagMessage(NamedTuple):
     """Decoded message (attribute access like an rclpy message), or CDR bytes with ``raw=True``."""
 
 
-def _opcode_name(opcode: int) -> str:
+def opcode_name(opcode: int) -> str:
+    """An MCAP record opcode as its name (for messages)."""
     try:
         return Opcode(opcode).name.lower()
     except ValueError:
@@ -103,7 +104,7 @@ def _has_footer(handle: io.BufferedReader, size: int) -> bool:
     return tail[-len(_MAGIC) :] == _MAGIC and opcode == Opcode.FOOTER and length == 20
 
 
-class _Scan:
+class Scan:
     """Linear pass over an MCAP file's records that tolerates a cut-off end.
 
     Iterating yields ``(schemas, channels, message)`` for every complete message, where
@@ -139,7 +140,7 @@ class _Scan:
                 if length > size - position - _RECORD_HEAD.size:
                     self.truncated_at = position
                     self.reason = (
-                        f"the {_opcode_name(opcode)} record at byte {position} "
+                        f"the {opcode_name(opcode)} record at byte {position} "
                         f"needs {length} bytes, "
                         f"only {size - position - _RECORD_HEAD.size} remain"
                     )
@@ -149,7 +150,7 @@ class _Scan:
                     records = self._parse(opcode, body)
                 except Exception as exc:  # every parse fault of a complete record is corruption
                     raise BagError(
-                        f"{path}: corrupt {_opcode_name(opcode)} record at byte {position}: {_describe(exc)}"
+                        f"{path}: corrupt {opcode_name(opcode)} record at byte {position}: {_describe(exc)}"
                     ) from None
                 position += _RECORD_HEAD.size + length
                 for record in records:
@@ -318,7 +319,7 @@ class BagReader:
 
     def _scan_counts(self, file: _File) -> None:
         """Fill a file's channels and counts by reading it linearly."""
-        scan = _Scan(file.path)
+        scan = Scan(file.path)
         for _, _, message in scan:
             file.counts[message.channel_id] = file.counts.get(message.channel_id, 0) + 1
             file.scanned_messages += 1
@@ -393,7 +394,7 @@ class BagReader:
         if differ:
             warnings.append(
                 f"{self.path / 'metadata.yaml'}: message counts differ from the MCAP file "
-                f"(metadata vs file: {', '.join(differ)}); bag.recover() rewrites them"
+                f"(metadata vs file: {', '.join(differ)}); recover() rewrites them"
             )
 
     # --------------------------------------------------------------- properties
@@ -471,7 +472,7 @@ class BagReader:
     def _file_messages(self, file: _File, wanted: set[str] | None) -> Iterator[tuple[Channel, Message]]:
         if not file.indexed:
             limit = file.scanned_messages
-            for count, (_, channels, message) in enumerate(_Scan(file.path), start=1):
+            for count, (_, channels, message) in enumerate(Scan(file.path), start=1):
                 if count > limit:  # the file grew since it was opened
                     return
                 channel = channels[message.channel_id]
