@@ -166,7 +166,7 @@ def main() -> int:
 def model_based(robot, rows, reps) -> None:
     """Design time per goal of the refined design beside the linear (mean) design, on A, B, C,
     from rest and mid-move, continuous and at 1 kHz; the PRE reached at each budget."""
-    from bringup_scripts.studies.workspace import TRAJECTORIES
+    from bringup_scripts.simulation.trajectories import TRAJECTORIES
     from pkm_shaper.model_based import RefineSettings
 
     def design_ms(design, start, goal, rate, x=None, settings=None):

@@ -49,7 +49,7 @@ def run_demo(
     keep: bool = False,
 ) -> dict:
     from bringup_scripts.plots import plot_run
-    from bringup_scripts.studies.workspace import TRAJECTORIES
+    from bringup_scripts.simulation.trajectories import TRAJECTORIES
     from pkm_msgs_py.robot import load_preset
 
     out_dir = Path(out_dir)

@@ -11,9 +11,9 @@ import json
 import numpy as np
 import pytest
 
-from bringup_scripts.identification import identify as idn
+from bringup_scripts.identification import identify as idn, regressor as reg
 from bringup_scripts.simulation.move import simulate_move
-from bringup_scripts.studies.workspace import TRAJECTORIES
+from bringup_scripts.simulation.trajectories import TRAJECTORIES
 from bringup_scripts.identification.calibration import (excitation_plan, random_robot, run_offline,
                                                         spread_points, write_params_file)
 from bringup_scripts.simulation.runner import Scenario
@@ -95,7 +95,7 @@ def test_calibrated_model_on_more_robots(seed):
 
 def test_identified_friction_and_inertia_lie_near_the_truth(calibrated_1):
     true, ident = calibrated_1
-    beta, est = idn.base_parameters(true), ident.estimate
+    beta, est = reg.base_parameters(true), ident.estimate
     np.testing.assert_allclose(est.values[:3], beta[:3], rtol=2e-3)
     # viscous within 0.01 N m s/rad, Coulomb within 0.01 N m (the filter's bias, docs/identification.md)
     np.testing.assert_allclose(est.values[4:8], beta[4:8], atol=0.01)

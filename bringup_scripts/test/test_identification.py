@@ -8,7 +8,11 @@ import shutil
 import numpy as np
 import pytest
 
+from bringup_scripts.identification import decays as dec
+from bringup_scripts.identification import estimate as est
 from bringup_scripts.identification import identify as idn
+from bringup_scripts.identification import recordings as rec
+from bringup_scripts.identification import regressor as reg
 from bringup_scripts.identification.calibration import (excitation_plan, random_robot, run_offline,
                                                         write_recording)
 from pkm_msgs_py.robot import load_preset
@@ -41,18 +45,18 @@ def test_full_regressor_is_the_plants_mass_matrix_centrifugal_terms_and_friction
     for _ in range(10):
         q, qd, qdd = rng.normal(size=4), rng.normal(size=4), rng.normal(size=4)
         want = mass_matrix(q, p) @ qdd + coriolis(q, qd, p) - friction_forces(qd, p)
-        got = idn.regressor(robot, q, qd, qdd)[0] @ idn.full_parameters(robot)
+        got = reg.regressor(robot, q, qd, qdd)[0] @ reg.full_parameters(robot)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 
 def test_projected_equations_hold_on_the_robots_motions_with_the_base_parameters():
     robot = random_robot(PAPER, 6)
     q, qd, qdd, tau = _states(robot)
-    R, N, _ = idn.base_regressor(robot, q, qd, qdd)
+    R, N, _ = reg.base_regressor(robot, q, qd, qdd)
     tau_full = np.zeros((len(q), 4))
     tau_full[:, 0], tau_full[:, 2] = tau[:, 0], tau[:, 1]
     rhs = np.einsum("nia,ni->na", N, tau_full)
-    np.testing.assert_allclose(R @ idn.base_parameters(robot), rhs, atol=1e-10)
+    np.testing.assert_allclose(R @ reg.base_parameters(robot), rhs, atol=1e-10)
     # N is an orthonormal basis of B's null space
     from pkm_plant.dynamics import constraint_jacobian
     for qi, Ni in zip(q, N):
@@ -64,27 +68,27 @@ def test_a_mass_moved_from_chain_1s_tip_to_chain_2s_changes_nothing_so_mp_is_not
     # null direction of the projected full regressor: (a_theta, a_phi, k, mp) += x (L1^2, L2^2, L1 L2, -2)
     robot = PAPER
     q, qd, qdd, _ = _states(robot)
-    N, _ = idn.nullspace_basis(robot, q)
-    Yr = np.einsum("nia,nip->nap", N, idn.regressor(robot, q, qd, qdd))
+    N, _ = reg.nullspace_basis(robot, q)
+    Yr = np.einsum("nia,nip->nap", N, reg.regressor(robot, q, qd, qdd))
     n = np.zeros(13)
     n[:4] = robot.L1**2, robot.L2**2, robot.L1 * robot.L2, -2.0
     assert np.abs(Yr @ n).max() < 1e-12
     # ... and the base regressor has no such direction: 12 columns of full rank on a plan's data
     s = run_offline(excitation_plan(robot, moves=6, decay_s=1.5), robot, control_rate=None)
-    W, y, _ = idn._equations(robot, s, idn.IdentificationSettings(), None)
+    W, y, _ = est.equations(robot, s, reg.IdentificationSettings(), None)
     sv = np.linalg.svd(W / np.linalg.norm(W, axis=0), compute_uv=False)
     assert sv[-1] / sv[0] > 1e-3
 
 
 def test_tuned_robot_reproduces_the_identified_combinations_and_keeps_a_matching_nominal():
-    tuned, how = idn.tuned_robot(PAPER, idn.base_parameters(PAPER))
+    tuned, how = est.tuned_robot(PAPER, reg.base_parameters(PAPER))
     for k in ("m1", "m2", "J1", "J2", "mp", "platform_inertia"):
         assert getattr(tuned, k) == pytest.approx(getattr(PAPER, k), rel=1e-14)
     for seed in range(5):
         true = random_robot(PAPER, seed)
-        beta = idn.base_parameters(true)
-        tuned, how = idn.tuned_robot(PAPER, beta)
-        np.testing.assert_allclose(idn.base_parameters(tuned), beta, rtol=1e-12)
+        beta = reg.base_parameters(true)
+        tuned, how = est.tuned_robot(PAPER, beta)
+        np.testing.assert_allclose(reg.base_parameters(tuned), beta, rtol=1e-12)
         assert all(v >= 0 for v in (tuned.m1, tuned.m2, tuned.J1, tuned.J2, tuned.mp))
         assert how["m1"].startswith("closest to nominal")
 
@@ -103,7 +107,7 @@ def test_noise_free_recording_of_the_paper_preset_gives_the_presets_values(tmp_p
     tuned = load_params_file(out)
     for k in ("m1", "m2", "J1", "J2", "mp"):
         assert getattr(tuned, k) == pytest.approx(getattr(PAPER, k), rel=1e-6), k
-    scale = idn.base_parameters(PAPER)[:3].max()
+    scale = reg.base_parameters(PAPER)[:3].max()
     assert abs(tuned.platform_inertia) < 1e-6 * scale
     assert max(tuned.friction_viscous) < 1e-6 and max(tuned.friction_coulomb) < 1e-6
     assert (tuned.L1, tuned.kp, tuned.home) == (PAPER.L1, PAPER.kp, PAPER.home)
@@ -124,8 +128,8 @@ def test_decay_fit_recovers_known_modes():
         wd = wn * math.sqrt(1 - z * z)
         shape = rng.normal(size=3)
         y += np.exp(-z * wn * t)[:, None] * np.cos(wd * t + rng.uniform(0, 6))[:, None] * shape[None]
-    poles, fit = idn.decay_modes(dt, y)
-    got = idn._oscillatory(poles)
+    poles, fit = dec.decay_modes(dt, y)
+    got = dec.oscillatory(poles)
     assert len(got) == 2 and fit < 1e-6
     for (f, z), (fg, zg) in zip(modes, got):
         assert fg == pytest.approx(f, rel=1e-6) and zg == pytest.approx(z, rel=1e-6)
@@ -135,13 +139,13 @@ def test_a_robot_at_rest_is_not_exciting_enough_and_a_short_series_too_short():
     n = 2000
     t = np.arange(n) * 1e-3
     q = np.tile(inverse_kinematics(PAPER, PAPER.home), (n, 1))
-    rest = idn.JointSeries(t=t, q=q, effort=np.zeros((n, 2)))
-    with pytest.raises(idn.IdentificationError, match="too short|not exciting enough"):
-        idn.identify([rest], PAPER, idn.IdentificationSettings(min_joint_speed=0.0))
-    with pytest.raises(idn.IdentificationError, match="not exciting enough: the recording does not move"):
-        idn.estimate(np.zeros((400, 12)), np.zeros(400))
-    short = idn.JointSeries(t=t[:40], q=q[:40], effort=np.zeros((40, 2)))
-    with pytest.raises(idn.IdentificationError, match="too short"):
+    rest = reg.JointSeries(t=t, q=q, effort=np.zeros((n, 2)))
+    with pytest.raises(reg.IdentificationError, match="too short|not exciting enough"):
+        idn.identify([rest], PAPER, reg.IdentificationSettings(min_joint_speed=0.0))
+    with pytest.raises(reg.IdentificationError, match="not exciting enough: the recording does not move"):
+        est.estimate(np.zeros((400, 12)), np.zeros(400))
+    short = reg.JointSeries(t=t[:40], q=q[:40], effort=np.zeros((40, 2)))
+    with pytest.raises(reg.IdentificationError, match="too short"):
         idn.identify([short], PAPER)
 
 
@@ -149,9 +153,9 @@ def test_collinear_columns_are_named():
     rng = np.random.default_rng(0)
     W = rng.normal(size=(1000, 12))
     W[:, 3] = 2.0 * W[:, 0]                       # platform_inertia's column a copy of a_theta's
-    with pytest.raises(idn.IdentificationError, match="cannot separate .*a_theta.*platform_inertia|"
+    with pytest.raises(reg.IdentificationError, match="cannot separate .*a_theta.*platform_inertia|"
                                                       "cannot separate .*platform_inertia.*a_theta"):
-        idn.estimate(W, W @ np.ones(12))
+        est.estimate(W, W @ np.ones(12))
 
 
 def test_excitation_plan_spreads_over_the_workspace_within_the_margins():
@@ -183,8 +187,8 @@ def test_recording_without_efforts_is_refused_in_one_line(tmp_path):
             m = cv.joint_state_msg(cv.step_stamp(k, 1e-3), np.zeros(8), (0.0, 0.0, 0.0, 0.0))
             m.effort = []
             bag.write("/pkm/joint_states", m, k * 1_000_000)
-    with pytest.raises(idn.IdentificationError, match="no effort"):
-        idn.series_from_recording(d)
+    with pytest.raises(reg.IdentificationError, match="no effort"):
+        rec.series_from_recording(d)
     shutil.rmtree(d)
 
 
@@ -200,7 +204,7 @@ def test_fast_joint_state_reader_matches_the_generic_reader(tmp_path):
 
     out = simulate_move(PAPER, Scenario((0.6, 1.15), (0.65, 1.12), duration=1.0))
     rec = record_run(out, tmp_path / "sim")
-    (s,) = idn.series_from_recording(rec)
+    (s,) = rec.series_from_recording(rec)
     js = load_recording(rec).joint_states
     np.testing.assert_array_equal(s.q, js.data["position"])
     np.testing.assert_array_equal(s.qd, js.data["velocity"])
@@ -217,7 +221,7 @@ def test_fast_joint_state_reader_matches_the_generic_reader(tmp_path):
                 m.header.frame_id = "a_longer_frame"
                 m.name = ["j1", "joint_two", "j3", "the_fourth_joint"]
             bag.write("/pkm/joint_states", m, k * 1_000_000)
-    (s,) = idn.series_from_recording(d)
+    (s,) = rec.series_from_recording(d)
     js = load_recording(d).joint_states
     np.testing.assert_array_equal(s.q, js.data["position"])
     np.testing.assert_array_equal(s.effort, js.data["effort"][:, [0, 2]])

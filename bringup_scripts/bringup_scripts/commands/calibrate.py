@@ -57,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     import sys
     from pathlib import Path
 
+    from bringup_scripts.graph.calibration_live import run_live
     from bringup_scripts.identification import calibration as cal
     from bringup_scripts.identification.identify import identify_recordings
     from bringup_scripts.commands.common import load_robot
@@ -89,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         series = cal.run_offline(plan, true, sensor=sensor, progress=progress)
         cal.write_recording(series, record, true, namespace=args.namespace, sensor=sensor)
     else:
-        plan, _ = cal.run_live(nominal, record, options, namespace=args.namespace, domain_id=args.domain_id,
+        plan, _ = run_live(nominal, record, options, namespace=args.namespace, domain_id=args.domain_id,
                                timeout_s=args.timeout, progress=progress,
                                say=lambda s: print(s, file=stream, flush=True))
     print(f"[pkm calibrate] recorded {plan.duration_s:g} s of excitation to {record}; identifying ...",

@@ -26,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.studies.workspace import TRAJECTORIES
+    from bringup_scripts.simulation.trajectories import TRAJECTORIES
     from bringup_scripts.demo_runs import run_demo
     from pkm_shaper.planning import ShaperConfig
 

@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def summary_lines(ident, files) -> list[str]:
     """The text summary of an identification (also what `pkm calibrate` prints)."""
-    from bringup_scripts.identification.identify import PARAMETERS
+    from bringup_scripts.identification.regressor import PARAMETERS
 
     e = ident.estimate
     lines = [f"identified from {ident.duration_s:.1f} s of joint states ({e.samples} samples, "
@@ -51,7 +51,8 @@ def summary_lines(ident, files) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.identification.identify import IdentificationSettings, identify_recordings
+    from bringup_scripts.identification.identify import identify_recordings
+    from bringup_scripts.identification.regressor import IdentificationSettings
     from bringup_scripts.commands.common import load_robot
 
     nominal = load_robot(args)

@@ -109,7 +109,8 @@ def run(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- table, map, geometry
 def run_table(args: argparse.Namespace) -> int:
-    from bringup_scripts.studies.workspace import STUDY_SETTINGS, TRAJECTORIES
+    from bringup_scripts.studies.workspace import STUDY_SETTINGS
+    from bringup_scripts.simulation.trajectories import TRAJECTORIES
     from bringup_scripts.studies.table import design_label
     from bringup_scripts.studies.table import run_table as table
     from pkm_plant.integrators import IntegratorSettings
@@ -223,7 +224,7 @@ def run_geometry(args: argparse.Namespace) -> int:
 def add_robustness_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``pkm study robustness`` (the robot options --preset/--params are the caller's)."""
     from bringup_scripts.studies.robustness import DEFAULT_FAMILIES
-    from bringup_scripts.studies.workspace import TRAJECTORIES
+    from bringup_scripts.simulation.trajectories import TRAJECTORIES
 
     parser.add_argument("--out", default="results/robustness",
                         help="output folder (default results/robustness)")

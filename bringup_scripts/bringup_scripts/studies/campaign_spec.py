@@ -60,7 +60,7 @@ TIMING_KEYS = ("control_rate", "integrator", "dt", "duration")
 DEFAULT_TIMING = {"control_rate": "continuous", "integrator": "rk4", "dt": 1e-3, "duration": 4.0}
 INTEGRATORS = ("ode3", "rk4", "adaptive")
 DESIGN_KEYS = ("shaper", "modes", "design", "profile")
-#: The paper's trajectories A, B, C (bringup_scripts.studies.workspace.TRAJECTORIES).
+#: The paper's trajectories A, B, C (bringup_scripts.simulation.trajectories.TRAJECTORIES).
 TRAJECTORY_NAMES = ("A", "B", "C")
 MAX_SCENARIOS = 10_000_000
 #: Random moves: candidates drawn per batch, batches before a scenario's draw is given up.
@@ -259,7 +259,7 @@ class RandomMoves:
 
 
 def _named_moves(v: Any) -> tuple[NamedMove, ...]:
-    from bringup_scripts.studies.workspace import TRAJECTORIES
+    from bringup_scripts.simulation.trajectories import TRAJECTORIES
 
     if not isinstance(v, (list, tuple)) or not v:
         raise SpecError(f"moves.choice = {v!r}: empty choice (expected a non-empty list of moves)")

@@ -58,7 +58,7 @@ def refined_monte_carlo(robot: RobotDescription, move: str = "C", n_runs: int = 
     campaign engine (``execution``: a bringup_scripts.studies.engine.Execution, default
     this process)."""
     from bringup_scripts.studies.robustness import sample_factors
-    from bringup_scripts.studies.workspace import TRAJECTORIES
+    from bringup_scripts.simulation.trajectories import TRAJECTORIES
     from bringup_scripts.studies.engine import Execution, map_items
 
     start, goal = TRAJECTORIES[move]

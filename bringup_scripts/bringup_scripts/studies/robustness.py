@@ -37,7 +37,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from bringup_scripts.simulation.metrics import comparison_metrics, residual_vibration_m
-from bringup_scripts.studies.workspace import TRAJECTORIES
+from bringup_scripts.simulation.trajectories import TRAJECTORIES
 from bringup_scripts.formatting import fmt
 from bringup_scripts.simulation.runner import Scenario, SignalReference, run, run_batch
 from pkm_msgs_py.json_values import finite_or_none, json_default

@@ -18,7 +18,8 @@ from pathlib import Path
 
 
 from bringup_scripts.simulation.move import simulate_move
-from bringup_scripts.studies.workspace import PRE_TARGET, STUDY_SETTINGS, TRAJECTORIES, Progress
+from bringup_scripts.studies.workspace import PRE_TARGET, STUDY_SETTINGS, Progress
+from bringup_scripts.simulation.trajectories import TRAJECTORIES
 from bringup_scripts.simulation.runner import Scenario, run
 from pkm_msgs_py.robot import RobotDescription, load_preset
 from pkm_plant.integrators import IntegratorSettings

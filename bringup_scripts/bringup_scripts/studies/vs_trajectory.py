@@ -23,7 +23,7 @@ import numpy as np
 from bringup_scripts.simulation.metrics import (comparison_metrics, move_metrics, residual_vibration_m,
                                                 value_at)
 from bringup_scripts.simulation.move import simulate_move
-from bringup_scripts.studies.workspace import TRAJECTORIES
+from bringup_scripts.simulation.trajectories import TRAJECTORIES
 from bringup_scripts.formatting import fmt
 from bringup_scripts.simulation.runner import RunResult, Scenario, SignalReference, run
 from pkm_msgs_py.json_values import finite_or_none

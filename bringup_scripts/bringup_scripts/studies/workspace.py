@@ -1,5 +1,6 @@
-"""What the studies share (trajectories A, B, C, the PRE target, the integrator settings, a
-progress bar) and the workspace studies: `pkm study map` and `pkm study geometry`.
+"""What the studies share (the PRE target, the integrator settings, a progress bar; the
+trajectories A, B, C are simulation.trajectories') and the workspace studies: `pkm study map`
+and `pkm study geometry`.
 
 The other studies have modules of their own (table.py, robustness.py, vs_trajectory.py);
 each writes Markdown/CSV/JSON and PNG plots into ``--out``. This module imports no
@@ -17,14 +18,10 @@ import numpy as np
 from bringup_scripts.files import write_text_atomic
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.integrators import IntegratorSettings
+from bringup_scripts.simulation.trajectories import TRAJECTORIES
 
-__all__ = ["TRAJECTORIES", "PRE_TARGET", "STUDY_SETTINGS", "Progress", "run_map", "run_geometry"]
+__all__ = ["PRE_TARGET", "STUDY_SETTINGS", "Progress", "run_map", "run_geometry"]
 
-TRAJECTORIES = {
-    "A": ((0.5, 0.5), (0.5, 0.6)),
-    "B": ((0.6, 1.15), (0.7, 1.15)),
-    "C": ((0.2, 0.6), (0.5, 1.15)),
-}
 PRE_TARGET = 1.0
 # Studies integrate with RK4 at 1e-3 s: < 1e-6 rad from ode3 at 1e-4 s on A, B and C (bench/,
 # docs/performance.md) and PRE within 0.002 pp over the whole table; `--reference` switches back.
