@@ -74,7 +74,7 @@ def _is_package(name: str) -> bool:
     return SOURCES[name].name == "__init__.py"
 
 
-def _resolve(name: str) -> str | None:
+def resolve_name(name: str) -> str | None:
     """The workspace module an imported dotted name is (or is inside), None if outside."""
     parts = name.split(".")
     while parts:
@@ -112,7 +112,7 @@ def _graph() -> dict[str, set[str]]:
     graph = {}
     for module, path in SOURCES.items():
         tree = ast.parse(path.read_text(), filename=str(path))
-        targets = {_resolve(n) for n in _imported_names(module, tree)}
+        targets = {resolve_name(n) for n in _imported_names(module, tree)}
         graph[module] = {t for t in targets if t is not None and t != module}
     return graph
 
@@ -251,7 +251,7 @@ def _private_imports(module: str, tree: ast.AST) -> list[str]:
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
-                target = _resolve(a.name)
+                target = resolve_name(a.name)
                 if target is not None and target != module:
                     if any(_is_private(p) for p in a.name.split(".")):
                         bad.append(f"{module}: import {a.name}")
@@ -260,7 +260,7 @@ def _private_imports(module: str, tree: ast.AST) -> list[str]:
             stem = next(iter(_imported_names(module, ast.Module(body=[node], type_ignores=[]))), "")
             stems = _imported_names(module, ast.Module(body=[node], type_ignores=[]))
             base = min(stems, key=len) if stems else stem
-            target = _resolve(base) if base else None
+            target = resolve_name(base) if base else None
             if target is None or target == module:
                 continue
             for a in node.names:
@@ -271,7 +271,7 @@ def _private_imports(module: str, tree: ast.AST) -> list[str]:
                     aliases[a.asname or a.name] = full
     for node in ast.walk(tree):
         if (isinstance(node, ast.Attribute) and _is_private(node.attr) and isinstance(node.value, ast.Name)
-                and node.value.id in aliases and _resolve(aliases[node.value.id]) not in (None, module)):
+                and node.value.id in aliases and resolve_name(aliases[node.value.id]) not in (None, module)):
             bad.append(f"{module}: {node.value.id}.{node.attr} of {aliases[node.value.id]}")
     return bad
 
@@ -281,7 +281,7 @@ def _external_roots(module: str, tree: ast.AST) -> set[str]:
     serialization functions, pure CDR code, do not count: a bag writer handed an rclpy message
     serialises it)."""
     return {n.split(".")[0] for n in _imported_names(module, tree)
-            if n and _resolve(n) is None and not n.startswith("rclpy.serialization")}
+            if n and resolve_name(n) is None and not n.startswith("rclpy.serialization")}
 
 
 BRINGUP = sorted(m for m in SOURCES if m.startswith("bringup_scripts"))

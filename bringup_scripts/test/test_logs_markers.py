@@ -23,7 +23,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import Marker, MarkerArray
 
 import bringup_scripts
-from bringup_scripts.graph.recorder_node import default_topics, extra_topics
+from bringup_scripts.recording.recorder_core import default_topics, extra_topics
 from pkm_msgs_py import markers as mk
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.kinematics import elbows, end_effector, inverse_kinematics

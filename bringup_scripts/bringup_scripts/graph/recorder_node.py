@@ -39,68 +39,10 @@ from pathlib import Path
 
 from bringup_scripts.recording.bag import BagWriter, BagWriteError
 from bringup_scripts.recording.msgdefs import BagError
+from bringup_scripts.recording.recorder_core import (DEPTH, READY, default_topics, open_writer,
+                                                     resolve_name)
 
-__all__ = [
-    "ENERGY",
-    "extra_topics",
-    "recorder_node",
-    "RecorderHandle",
-    "default_topics",
-    "start_recorder",
-    "open_writer",
-    "run",
-]
-
-#: History depth of every recorder subscription: the recorder must never be the reader
-#: whose queue overflows while it writes a chunk or the machine is busy (10000 = 1.4 s of a
-#: 7 kHz stream, a few MB).
-DEPTH = 10000
-READY = "recording to"
-#: Relative name of the residual-energy topic (std_msgs/Float64, J).
-ENERGY = "energy"
-
-
-def _resolve(name: str, namespace: str) -> str:
-    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
-    return name if name.startswith("/") else f"{ns}/{name}"
-
-
-def extra_topics() -> dict[str, tuple[str, object]]:
-    """Topics outside the interface table that recordings carry when someone publishes them:
-    ``markers`` (pkm_msgs_py.markers) and ``energy`` (std_msgs/Float64, the residual energy in J;
-    offline recordings have it)."""
-    from pkm_msgs_py import markers as mk
-    from pkm_msgs_py import topics as tp
-
-    return {mk.MARKERS: (mk.MARKERS_TYPE, mk.MARKERS_QOS), ENERGY: ("std_msgs/msg/Float64", tp.STREAM_QOS)}
-
-
-def default_topics(namespace: str = "/pkm") -> dict[str, tuple[str, object]]:
-    """Absolute name -> (type, QoS) of the live graph's topics in ``namespace``: the interface
-    table and markers. Not ``energy``: no node publishes it (offline recordings carry it), and a
-    live recording should not list a topic that nothing sends."""
-    from pkm_msgs_py import topics as tp
-
-    table = dict(tp.TOPICS, **extra_topics())
-    table.pop(ENERGY)
-    return {_resolve(rel, namespace): (type_name, qos) for rel, (type_name, qos) in table.items()}
-
-
-def open_writer(
-    directory, namespace: str = "/pkm", compression: str | None = None, custom: dict | None = None,
-    open_file=None,
-) -> BagWriter:
-    """A BagWriter for a live recording (custom_data: source live, namespace); BagError if DIR
-    is used. ``open_file``: see :class:`BagWriter` (tests inject a full disk)."""
-    data = {
-        "pkm.source": json.dumps("live"),
-        "pkm.namespace": json.dumps(_resolve("", namespace).rstrip("/")),
-        "pkm.recorder": json.dumps(
-            {"host": os.uname().nodename, "pid": os.getpid(), "started_ns": time.time_ns()}
-        ),
-    }
-    data.update({f"pkm.{k}": json.dumps(v) for k, v in (custom or {}).items()})
-    return BagWriter(directory, compression=compression, custom_data=data, open_file=open_file)
+__all__ = ["recorder_node", "RecorderHandle", "start_recorder", "run"]
 
 
 def _subscription_qos(offered: list, hint):
@@ -198,7 +140,8 @@ def recorder_node(
             self.message_info = message_info
             known = default_topics(namespace)
             if topics:
-                self.wanted = {_resolve(t, namespace): known.get(_resolve(t, namespace)) for t in topics}
+                resolved = [resolve_name(t, namespace) for t in topics]
+                self.wanted = {t: known.get(t) for t in resolved}
             else:
                 self.wanted = dict(known)
             self.subs: dict[str, object] = {}
@@ -209,8 +152,8 @@ def recorder_node(
             self.queue: queue.SimpleQueue = queue.SimpleQueue()
             stream = [tp.JOINT_STATES, tp.REFERENCE, tp.EFFORT_COMMAND, tp.END_EFFECTOR,
                       tp.CONSTRAINT_FORCES, tp.CLOCK]
-            self.gaps = {_resolve(t, namespace): pr.StreamGaps() for t in stream}
-            self.loop_topics = [_resolve(t, namespace) for t in stream[:3]]
+            self.gaps = {resolve_name(t, namespace): pr.StreamGaps() for t in stream}
+            self.loop_topics = [resolve_name(t, namespace) for t in stream[:3]]
             self.last: dict[str, int] = {}
             self.matched: list[str] = []
             self.js_topic, self.js_count = self.loop_topics[0], 0
@@ -222,7 +165,7 @@ def recorder_node(
             steady = Clock(clock_type=ClockType.STEADY_TIME)
             self.pub_ack = None
             if self.js_topic in self.wanted:
-                ack_topic = _resolve(tp.RECORDER_ACK, namespace)
+                ack_topic = resolve_name(tp.RECORDER_ACK, namespace)
                 self.pub_ack = self.create_publisher(KeyValue, ack_topic, tp.ACK_QOS)
                 self.ack_timer = self.create_timer(0.1, self._heartbeat, clock=steady)
             self.timer = self.create_timer(0.2, self.discover, clock=steady)

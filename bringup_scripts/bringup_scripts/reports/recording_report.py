@@ -29,7 +29,6 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -40,6 +39,7 @@ from bringup_scripts.formatting import fmt
 from bringup_scripts.recording import BagError, BagReader
 from pkm_msgs_py.convert import stamp_ns, status_values
 from pkm_msgs_py.json_values import json_default
+from bringup_scripts.simulation.baseline import digest_run
 
 __all__ = [
     "Recording",
@@ -47,8 +47,6 @@ __all__ = [
     "load_recording",
     "recorded_run",
     "recording_metrics",
-    "baseline_digest",
-    "digest_run",
     "robot_of",
     "write_report",
     "metrics_table",
@@ -527,63 +525,6 @@ def shaper_end(rec: Recording, run, move: int | None = 0) -> float | None:
         return None
     moving = np.nonzero(np.any(ref != ref[-1][None, :], axis=1))[0]
     return float(run.t[moving[-1] + 1]) if moving.size and moving[-1] + 1 < len(run.t) else float(run.t[0])
-
-
-# ----------------------------------------------------------------------------- baselines
-def baseline_digest(run, t_s: float) -> dict:
-    """The samples of an unshaped run that ``comparison_metrics`` reads for the unshaped side.
-
-    ``comparison_metrics(shaped, digest_run(d), t_s)`` equals
-    ``comparison_metrics(shaped, run, t_s)`` exactly: the interpolation of the energy at t_s
-    uses the two samples around t_s; the residual vibration after t_s its largest sample;
-    the peak torques their peak samples; the settling time the last sample outside the
-    band and the one after it (every later sample being inside); the first and last
-    samples keep the ends. Kept in time order, they are what those functions meet.
-
-    Returns
-    -------
-    dict
-        JSON-ready: ``t_s``, ``start``, ``goal``, ``t``, ``energy``, ``ee``, ``tau``,
-        ``metrics`` (``move_metrics`` of the run).
-    """
-    t = np.asarray(run.t, float)
-    n = len(t)
-    keep = {0, n - 1}
-    j = int(np.searchsorted(t, t_s, side="right")) - 1
-    keep.update(k for k in (j, j + 1) if 0 <= k < n)
-    after = np.nonzero(t >= t_s - 1e-12)[0]
-    if after.size:
-        dev = np.linalg.norm(run.ee[after] - np.asarray(run.goal)[None], axis=1)
-        keep.add(int(after[int(np.argmax(dev))]))
-    keep.update(int(k) for k in np.argmax(np.abs(run.tau), axis=0))
-    dist = np.linalg.norm(run.ee - np.asarray(run.goal)[None], axis=1)
-    tol = 0.02 * float(np.linalg.norm(np.asarray(run.goal, float) - np.asarray(run.start, float)))
-    out = np.nonzero(dist > tol)[0]
-    if out.size:
-        keep.update(k for k in (int(out[-1]), int(out[-1]) + 1) if k < n)
-    idx = sorted(keep)
-    return {
-        "t_s": float(t_s),
-        "start": np.asarray(run.start, float).tolist(),
-        "goal": np.asarray(run.goal, float).tolist(),
-        "t": t[idx].tolist(),
-        "energy": np.asarray(run.energy)[idx].tolist(),
-        "ee": np.asarray(run.ee)[idx].tolist(),
-        "tau": np.asarray(run.tau)[idx].tolist(),
-        "metrics": move_metrics(run),
-    }
-
-
-def digest_run(digest: dict) -> SimpleNamespace:
-    """A stand-in run of a :func:`baseline_digest` for ``comparison_metrics``."""
-    return SimpleNamespace(
-        t=np.asarray(digest["t"], float),
-        energy=np.asarray(digest["energy"], float),
-        ee=np.asarray(digest["ee"], float).reshape(-1, 2),
-        tau=np.asarray(digest["tau"], float).reshape(-1, 2),
-        start=np.asarray(digest["start"], float),
-        goal=np.asarray(digest["goal"], float),
-    )
 
 
 # ----------------------------------------------------------------------------- metrics

@@ -23,7 +23,7 @@ under a ``pkm.`` key: ``source`` ("offline"), ``namespace``, ``scenario``, ``rob
 ``t_s`` (end of the shaped command), ``max_drift`` (the plant's internal constraint
 drift), ``metrics`` (the offline metrics, as ``pkm simulate --json`` prints them) and, for
 a shaped run, ``baseline``: the unshaped run's metrics and the few of its samples PRE,
-PRV and the torque and settling ratios need (analysis.report.baseline_digest). The
+PRV and the torque and settling ratios need (simulation.baseline.baseline_digest). The
 unshaped run itself is not written.
 """
 
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from bringup_scripts.recording.bag import BagWriter
-from bringup_scripts.graph.recorder_node import extra_topics
+from bringup_scripts.recording.recorder_core import extra_topics
 
 __all__ = ["record_run", "OFFLINE_TOPICS"]
 
@@ -253,7 +253,7 @@ def record_run(
     from std_msgs.msg import Float64
     from visualization_msgs.msg import MarkerArray
 
-    from bringup_scripts.reports.recording_report import baseline_digest
+    from bringup_scripts.simulation.baseline import baseline_digest
     from pkm_msgs_py import convert as cv
     from pkm_msgs_py import markers as mk
     from pkm_msgs_py import topics as tp
