@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     repeat = 1 if args.quick else args.repeat
 
     from bringup_scripts.identification import calibration as cal
-    from bringup_scripts.identification import identify as idn, recordings as rec
+    from bringup_scripts.identification import identify as idn, recordings as idrec
     from bringup_scripts.reports.recording_report import load_recording
     from bringup_scripts.cli import main as pkm
     from pkm_msgs_py.robot import load_preset
@@ -84,8 +84,8 @@ def main(argv=None) -> int:
             plan = cal.excitation_plan(paper, moves=moves, decay_s=2.5)
             series = cal.run_offline(plan, true, sensor=sensor)
             rec = cal.write_recording(series, tmp / f"rec_{moves}", true, sensor=sensor)
-            rec.series_from_recording(rec)                                # warm (imports, page cache)
-            got, read_w, read_c = _timed(lambda: rec.series_from_recording(rec), repeat)
+            idrec.series_from_recording(rec)                                # warm (imports, page cache)
+            got, read_w, read_c = _timed(lambda: idrec.series_from_recording(rec), repeat)
             ident, id_w, id_c = _timed(lambda: idn.identify(got, paper), repeat)
             _, base_w, base_c = _timed(lambda: load_recording(rec), 1)
             seconds = float(series.t[-1] - series.t[0])
@@ -108,7 +108,7 @@ def main(argv=None) -> int:
             # its parts, separately
             plan = cal.excitation_plan(paper, moves=24, decay_s=2.5)
             _, calib["excitation_run_s"], _ = _timed(lambda: cal.run_offline(plan, true, sensor=sensor), 1)
-            tuned = idn.identify(rec.series_from_recording(tmp / "rec_24"), paper).tuned
+            tuned = idn.identify(idrec.series_from_recording(tmp / "rec_24"), paper).tuned
             _, calib["before_after_s"], _ = _timed(
                 lambda: cal.before_after(paper, tuned, cal.thin_points(plan.goals, 12), true=true,
                                          sensor=sensor), 1)

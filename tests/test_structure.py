@@ -403,8 +403,10 @@ def _text_files():
                 yield path
 
 
-#: What a file outside the repository is cited as (split so that this file does not cite it).
-OUTSIDE = ("DESIGN" + ".md", "shared" + "/", "STYLE" + ".md")
+#: What a file outside the repository is cited as (split so that this file does not cite it): the
+#: design card by name or by section number (either spelling), the shared folder.
+OUTSIDE = ("DESIGN" + ".md", "DESIGN" + " §", "shared" + "/", "STYLE" + ".md", "esign" + " section",
+           "esign" + " §")
 
 
 def test_nothing_cites_a_file_outside_the_repository():

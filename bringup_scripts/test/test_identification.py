@@ -11,7 +11,7 @@ import pytest
 from bringup_scripts.identification import decays as dec
 from bringup_scripts.identification import estimate as est
 from bringup_scripts.identification import identify as idn
-from bringup_scripts.identification import recordings as rec
+from bringup_scripts.identification import recordings as idrec
 from bringup_scripts.identification import regressor as reg
 from bringup_scripts.identification.calibration import (excitation_plan, random_robot, run_offline,
                                                         write_recording)
@@ -188,7 +188,7 @@ def test_recording_without_efforts_is_refused_in_one_line(tmp_path):
             m.effort = []
             bag.write("/pkm/joint_states", m, k * 1_000_000)
     with pytest.raises(reg.IdentificationError, match="no effort"):
-        rec.series_from_recording(d)
+        idrec.series_from_recording(d)
     shutil.rmtree(d)
 
 
@@ -204,7 +204,7 @@ def test_fast_joint_state_reader_matches_the_generic_reader(tmp_path):
 
     out = simulate_move(PAPER, Scenario((0.6, 1.15), (0.65, 1.12), duration=1.0))
     rec = record_run(out, tmp_path / "sim")
-    (s,) = rec.series_from_recording(rec)
+    (s,) = idrec.series_from_recording(rec)
     js = load_recording(rec).joint_states
     np.testing.assert_array_equal(s.q, js.data["position"])
     np.testing.assert_array_equal(s.qd, js.data["velocity"])
@@ -221,7 +221,7 @@ def test_fast_joint_state_reader_matches_the_generic_reader(tmp_path):
                 m.header.frame_id = "a_longer_frame"
                 m.name = ["j1", "joint_two", "j3", "the_fourth_joint"]
             bag.write("/pkm/joint_states", m, k * 1_000_000)
-    (s,) = rec.series_from_recording(d)
+    (s,) = idrec.series_from_recording(d)
     js = load_recording(d).joint_states
     np.testing.assert_array_equal(s.q, js.data["position"])
     np.testing.assert_array_equal(s.effort, js.data["effort"][:, [0, 2]])

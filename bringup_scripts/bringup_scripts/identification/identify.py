@@ -1,6 +1,6 @@
 """Identification of the five-bar's inertial parameters, joint friction and modes from recordings.
 
-The constrained dynamics (pkm_plant.dynamics, paper eqs. 12-18, joint friction from DESIGN §11)
+The constrained dynamics (pkm_plant.dynamics, paper eqs. 12-18, joint friction: docs/plant-effects.md)
 
     M(q) q'' + H(q, q') - Q_f(q') = tau - B(q)^T lambda
 

@@ -531,7 +531,7 @@ def shaper_end(rec: Recording, run, move: int | None = 0) -> float | None:
 def recording_metrics(
     rec: Recording, robot, move: int | None = 0, baseline: Recording | None = None, baseline_robot=None
 ) -> tuple[dict, Any, Any]:
-    """Design section 7 metrics of one move of a recording.
+    """The metrics (docs/design-notes.md) of one move of a recording.
 
     Returns
     -------
