@@ -354,26 +354,16 @@ def default_design(params_path=None):
 def write_params_file(path, robot: RobotDescription, sensor=None) -> Path:
     """A ROS 2 params file of ``robot`` (its robot, control and limits sections) and, if given,
     its joint sensors (``sensor`` section): the kind of file ``--plant-params`` takes. Atomic."""
-    import yaml
-
     from bringup_scripts.files import write_text_atomic
-
-    def plain(v):
-        if isinstance(v, (list, tuple)):
-            return [plain(x) for x in v]
-        if isinstance(v, (np.floating, float)):
-            return float(v)
-        if isinstance(v, (np.integer, int)) and not isinstance(v, bool):
-            return int(v)
-        return v
+    from bringup_scripts.params_yaml import params_text
 
     nested: dict = {}
     for key, v in robot.to_flat().items():
         sec, short = key.split(".", 1)
-        nested.setdefault(sec, {})[short] = plain(v)
+        nested.setdefault(sec, {})[short] = v
     if sensor is not None:
-        nested["sensor"] = {k.split(".", 1)[1]: plain(v) for k, v in sensor.to_flat().items()}
-    return write_text_atomic(path, yaml.safe_dump({"/**": {"ros__parameters": nested}}, sort_keys=False))
+        nested["sensor"] = {k.split(".", 1)[1]: v for k, v in sensor.to_flat().items()}
+    return write_text_atomic(path, params_text(nested))
 
 
 def random_robot(nominal: RobotDescription, seed: int, spread: float = 0.25, payload=(0.3, 0.8),

@@ -3,12 +3,10 @@ comment saying how each was obtained."""
 
 from __future__ import annotations
 
-import math
-
-
 from bringup_scripts.identification.regressor import JOINTS, PARAMETERS, BASE_NAMES
 from bringup_scripts.identification.estimate import INERTIAL
 from bringup_scripts.identification.result import Identification
+from bringup_scripts.params_yaml import section_lines, yaml_value
 
 
 # ----------------------------------------------------------------------------- output files
@@ -18,16 +16,6 @@ _UNITS = {"base1": "m", "base2": "m", "L1": "m", "L2": "m", "lc1": "m", "lc2": "
           "friction_velocity_eps": "rad/s", "kp": "N m/rad", "kd": "N m s/rad", "tau_max": "N m"}
 
 
-def _yaml_scalar(v) -> str:
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_yaml_scalar(x) for x in v) + "]"
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return ".inf" if v == math.inf else "-.inf" if v == -math.inf else repr(float(v))
-    return str(v)
-
-
 def params_yaml(ident: Identification, nominal_source: str, extra_sections: dict | None = None,
                 when: str | None = None) -> str:
     """The tuned params file: the preset's keys, tuned values, comments saying where each came from.
@@ -35,8 +23,6 @@ def params_yaml(ident: Identification, nominal_source: str, extra_sections: dict
     ``extra_sections``: the nominal file's other sections (shaper, plant, sensor ...), kept as
     they are.
     """
-    import yaml
-
     e, t, nom = ident.estimate, ident.tuned, ident.nominal
     ci = {n: (float(v), float(c)) for n, v, c in zip(BASE_NAMES, e.values, e.ci95)}
     lines = [
@@ -76,14 +62,13 @@ def params_yaml(ident: Identification, nominal_source: str, extra_sections: dict
                     (f" (held at 0: {', '.join(held)})" if held else "")
             else:
                 note = "nominal"
-            text = f"      {short}: {_yaml_scalar(v)}"
+            text = f"      {short}: {yaml_value(v)}"
             lines.append(f"{text:44s} # {unit + ', ' if unit else ''}{note}")
     for sec, body in (extra_sections or {}).items():
         if sec in sections or not isinstance(body, dict):
             continue
         lines.append(f"    {sec}:                                    # as in the nominal file")
-        dumped = yaml.safe_dump(body, default_flow_style=False, sort_keys=False).rstrip().splitlines()
-        lines += ["      " + ln for ln in dumped]
+        lines += section_lines(sec, body)[1:]
     return "\n".join(lines) + "\n"
 
 
