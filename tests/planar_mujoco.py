@@ -185,6 +185,9 @@ def load_description(src: str | Path | Mapping[str, Any]) -> dict:
         ch["base"] = _floats(sec.get("base"), f"{key}.base", 2)
         ch["base_angle"] = float(sec.get("base_angle", 0.0))
         ch["attach"] = _floats(sec.get("attach", [0.0, 0.0]), f"{key}.attach", 2)
+        if dof == 2 and any(ch["attach"]):
+            raise DescriptionError(f"{key}.attach: a dof-2 platform is a point, expected [0, 0], got "
+                                   f"{ch['attach']}")
         wm = sec.get("working_mode", 1)
         if wm not in (1, -1):
             raise DescriptionError(f"{key}.working_mode: expected +1 or -1, got {wm!r}")
@@ -504,52 +507,51 @@ def _phi(desc: dict, qpos: np.ndarray):
     return ch["base_angle"] + sum(qpos[..., k] for k in range(len(ch["joints"])) if ch["joints"][k] == "R")
 
 
-def platform_pose(desc, model, qpos) -> np.ndarray:
-    """Platform pose rows (..., dof) from qpos rows: (x, y) of the platform body after
-    ``mj_kinematics`` and, for dof 3, phi as the sum of chain 1's revolute values (continuous
-    along a trace; equal to the pose's angle modulo 2 pi)."""
+def _kinematics_rows(desc: dict, model, qpos) -> tuple[np.ndarray, np.ndarray]:
+    """(platform body (x, y), largest loop-closure gap) per qpos row, after ``mj_kinematics``."""
     import mujoco
 
-    desc = load_description(desc)
-    qpos = np.atleast_2d(np.asarray(qpos, float))
     d = mujoco.MjData(model)
     bid = model.body("platform").id
+    pairs = [(model.site(f"tip_{c['name']}").id,
+              model.site(f"pc_{c['name']}" if desc["dof"] == 3 else "pc").id) for c in desc["chains"][1:]]
     xy = np.empty((len(qpos), 2))
+    gap = np.empty(len(qpos))
     for n, row in enumerate(qpos):
         d.qpos[:] = row
         mujoco.mj_kinematics(model, d)
         xy[n] = d.xpos[bid][:2]
-    if desc["dof"] == 2:
-        return xy
-    return np.column_stack([xy, _phi(desc, qpos)])
+        gap[n] = max(np.linalg.norm(d.site_xpos[a] - d.site_xpos[b]) for a, b in pairs)
+    return xy, gap
+
+
+def platform_pose(desc, model, qpos) -> np.ndarray:
+    """Platform pose rows (N, dof) from qpos rows: (x, y) of the platform body after
+    ``mj_kinematics`` and, for dof 3, phi as the sum of chain 1's revolute values (continuous
+    along a trace; equal to the pose's angle modulo 2 pi)."""
+    desc = load_description(desc)
+    qpos = np.atleast_2d(np.asarray(qpos, float))
+    xy = _kinematics_rows(desc, model, qpos)[0]
+    return xy if desc["dof"] == 2 else np.column_stack([xy, _phi(desc, qpos)])
 
 
 def connect_residual(desc, model, qpos) -> np.ndarray:
-    """max over the loop closures of |tip - platform joint| (m), per qpos row."""
-    import mujoco
-
+    """max over the loop closures of |tip - platform joint| (m), per qpos row (N,)."""
     desc = load_description(desc)
-    qpos = np.atleast_2d(np.asarray(qpos, float))
-    d = mujoco.MjData(model)
-    pairs = [(model.site(f"tip_{c['name']}").id,
-              model.site(f"pc_{c['name']}" if desc["dof"] == 3 else "pc").id) for c in desc["chains"][1:]]
-    out = np.empty(len(qpos))
-    for n, row in enumerate(qpos):
-        d.qpos[:] = row
-        mujoco.mj_kinematics(model, d)
-        out[n] = max(np.linalg.norm(d.site_xpos[a] - d.site_xpos[b]) for a, b in pairs)
-    return out
+    return _kinematics_rows(desc, model, np.atleast_2d(np.asarray(qpos, float)))[1]
 
 
 # --------------------------------------------------------------------------------------------
 # Simulation and poles
 # --------------------------------------------------------------------------------------------
 
-def simulate(desc, model, qpos0, qvel0, ctrl, T: float = 4.0, *, rate: float = 1000.0) -> dict:
+def simulate(model, qpos0, qvel0, ctrl, T: float = 4.0, *, rate: float = 1000.0,
+             energy: bool = True) -> dict:
     """Integrate ``model`` from (qpos0, qvel0) with constant ``ctrl`` for ``T`` s.
 
     Returns a dict: ``t`` (N,), ``qpos``, ``qvel`` (N, nq) every 1/rate s, ``energy`` (N,)
-    (kinetic + potential, MuJoCo's ``d.energy``), ``wall_s`` (stepping only).
+    (kinetic + potential of each recorded state, MuJoCo's ``d.energy``; None unless
+    ``energy``), ``wall_s`` (stepping only).
     """
     import mujoco
 
@@ -565,19 +567,20 @@ def simulate(desc, model, qpos0, qvel0, ctrl, T: float = 4.0, *, rate: float = 1
     mujoco.mj_forward(model, d)
     qpos = np.empty((n_out + 1, model.nq))
     qvel = np.empty((n_out + 1, model.nv))
-    energy = np.empty(n_out + 1)
-    qpos[0], qvel[0], energy[0] = d.qpos, d.qvel, d.energy.sum()
+    qpos[0], qvel[0] = d.qpos, d.qvel
     w0 = time.perf_counter()
     for n in range(1, n_out + 1):
         mujoco.mj_step(model, d, nstep=per)
         qpos[n], qvel[n] = d.qpos, d.qvel
-        energy[n] = np.nan  # d.energy after an RK4 step belongs to a stage: recomputed below
     wall = time.perf_counter() - w0
-    for n in range(1, n_out + 1):
-        d.qpos[:], d.qvel[:] = qpos[n], qvel[n]
-        mujoco.mj_forward(model, d)
-        energy[n] = d.energy.sum()
-    return {"t": np.arange(n_out + 1) / rate, "qpos": qpos, "qvel": qvel, "energy": energy, "wall_s": wall}
+    E = None
+    if energy:  # d.energy after an RK4 step belongs to a stage: evaluate each recorded state
+        E = np.empty(n_out + 1)
+        for n in range(n_out + 1):
+            d.qpos[:], d.qvel[:] = qpos[n], qvel[n]
+            mujoco.mj_forward(model, d)
+            E[n] = d.energy.sum()
+    return {"t": np.arange(n_out + 1) / rate, "qpos": qpos, "qvel": qvel, "energy": E, "wall_s": wall}
 
 
 def _actuated_values(desc: dict, q_chains) -> np.ndarray:
@@ -598,10 +601,11 @@ def simulate_step(desc, pose0, pose1, T: float = 4.0, dt: float = 1e-4, *, rate:
     q0 = inverse_kinematics(desc, pose0)
     q1 = inverse_kinematics(desc, pose1, near=q0)
     qa1 = _actuated_values(desc, q1)
-    run = simulate(desc, m, qpos_from_joints(desc, q0), np.zeros(m.nv), qa1, T, rate=rate)
+    run = simulate(m, qpos_from_joints(desc, q0), np.zeros(m.nv), qa1, T, rate=rate, energy=False)
     names = joint_names(desc)
     q = joints_from_qpos(desc, run["qpos"])
-    pose = platform_pose(desc, m, run["qpos"])
+    xy, gap = _kinematics_rows(desc, m, run["qpos"])
+    pose = xy if desc["dof"] == 2 else np.column_stack([xy, _phi(desc, run["qpos"])])
     # Sums of revolute values are angles modulo 2 pi: start them at the IK's values.
     isR = np.array([j == "R" for c in desc["chains"] for j in c["joints"]])
     q[:, isR] += 2 * np.pi * np.round((np.concatenate(q0)[isR] - q[0, isR]) / (2 * np.pi))
@@ -609,7 +613,7 @@ def simulate_step(desc, pose0, pose1, T: float = 4.0, dt: float = 1e-4, *, rate:
         pose[:, 2] += 2 * np.pi * np.round((float(pose0[2]) - pose[0, 2]) / (2 * np.pi))
     out = {"t": run["t"], "joint_names": names, "joints": {n: q[:, j] for j, n in enumerate(names)}, "q": q,
            "pose": pose, "x": pose[:, 0], "y": pose[:, 1],
-           "residual": connect_residual(desc, m, run["qpos"]),
+           "residual": gap,
            "qa_start": _actuated_values(desc, q0), "qa_goal": qa1, "wall_s": run["wall_s"]}
     if desc["dof"] == 3:
         out["phi"] = pose[:, 2]

@@ -271,7 +271,7 @@ def test_unseen_robot_conserves_energy_without_control(name):
     desc = pm.load_description(UNSEEN[name]())
     m = pm.build_model(desc, kp=[0.0] * 3, kd=[0.0] * 3)
     qpos, qvel = _free_state(desc, m, [0.01, 0.02, -0.05], seed=3)
-    run = pm.simulate(desc, m, qpos, qvel, np.zeros(3), T=1.0)
+    run = pm.simulate(m, qpos, qvel, np.zeros(3), T=1.0)
     E = run["energy"]
     assert E[0] > 1e-3
     drift = np.abs(E - E[0]).max() / E[0]
@@ -289,7 +289,7 @@ def test_viscous_friction_dissipates_as_its_law():
     desc = pm.load_description(raw)
     m = pm.build_model(desc, kp=[0.0] * 3, kd=[0.0] * 3)
     qpos, qvel = _free_state(desc, m, [0.0, 0.0, 0.0], seed=5)
-    run = pm.simulate(desc, m, qpos, qvel, np.zeros(3), T=0.5, rate=10000.0)
+    run = pm.simulate(m, qpos, qvel, np.zeros(3), T=0.5, rate=10000.0)
     # Joint velocities, the closing chains' platform revolutes included: joints_from_qpos is
     # affine (linear plus the base angles), so apply it to qvel and remove its constant part.
     qd = pm.joints_from_qpos(desc, run["qvel"]) - pm.joints_from_qpos(desc, np.zeros(m.nq))
@@ -327,3 +327,10 @@ def test_unreachable_pose_is_refused():
     desc = pm.load_description(PLANAR / "3rrr.yaml")
     with pytest.raises(pm.DescriptionError, match="cannot reach"):
         pm.inverse_kinematics(desc, [0.6, 0.0, 0.0])
+
+
+def test_dof2_platform_is_a_point():
+    raw = five_bar()
+    raw["robot"]["c1"]["attach"] = [0.1, 0.0]
+    with pytest.raises(pm.DescriptionError, match=r"robot\.c1\.attach"):
+        pm.load_description(raw)
