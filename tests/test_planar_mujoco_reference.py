@@ -14,7 +14,8 @@ absolute coordinates (scipy DOP853, rtol 1e-11). Here the generated MJCF must re
 
 Then robots nobody has checked: a 3-RRR with unequal links, mass centres off the middle (one
 behind its joint), turned bases and unequal gains, and a mixed RRR / PRR / RPR robot: loops
-closed to < 1e-9 m along a step, energy conserved with the PD off, and the energy lost to
+closed to < 1e-9 m along a step, energy conserved with the PD off (also on a dof-2 robot of
+an [R, P] and a [P, R] chain), and the energy lost to
 viscous joint friction equal to the friction's dissipation integral. So later tests can use
 the generator on unseen robots.
 """
@@ -220,7 +221,23 @@ def unseen_mixed() -> dict:
             "control": {"kp": [16.0, 200.0, 180.0], "kd": [0.16, 2.0, 1.8]}}
 
 
+def unseen_rp_pr() -> dict:
+    """dof 2: a point platform between an actuated telescopic leg [R, P] (joint offsets on the
+    leg, its piston's mass centre behind its joint) and an actuated slider [P, R] on a vertical
+    rail."""
+    leg = {"joints": ["R", "P"], "actuated": 1, "base": [0.0, 0.0], "base_angle": 0.2, "lengths": [0.05, 0.1],
+           "com": [0.1, -0.05], "masses": [0.3, 0.2], "inertias": [0.002, 0.001], "working_mode": 1}
+    rail = {"joints": ["P", "R"], "actuated": 0, "base": [0.5, 0.0], "base_angle": 1.5708,
+            "lengths": [0.0, 0.4], "com": [0.0, 0.22], "masses": [0.4, 0.25], "inertias": [0.0, 0.004],
+            "working_mode": 1}
+    return {"robot": {"kind": "planar", "dof": 2, "chains": ["leg", "rail"], "leg": leg, "rail": rail,
+                      "platform": {"mass": 0.5}, "home": [0.3, 0.2]},
+            "control": {"kp": [150.0, 200.0], "kd": [1.5, 2.0]}}
+
+
 UNSEEN = {"3rrr_unequal": unseen_3rrr, "mixed_rrr_prr_rpr": unseen_mixed}
+FREE_POSE = {"3rrr_unequal": [0.01, 0.02, -0.05], "mixed_rrr_prr_rpr": [0.01, 0.02, -0.05],
+             "dof2_rp_pr": [0.3, 0.2]}
 
 
 def _free_state(desc, m, pose, seed):
@@ -266,12 +283,13 @@ def test_unseen_robot_step_keeps_loops_closed(name):
     assert len(modes) == 3 and all(f > 0.1 and 0 < z < 1 for f, z in modes)
 
 
-@pytest.mark.parametrize("name", list(UNSEEN))
+@pytest.mark.parametrize("name", list(FREE_POSE))
 def test_unseen_robot_conserves_energy_without_control(name):
-    desc = pm.load_description(UNSEEN[name]())
-    m = pm.build_model(desc, kp=[0.0] * 3, kd=[0.0] * 3)
-    qpos, qvel = _free_state(desc, m, [0.01, 0.02, -0.05], seed=3)
-    run = pm.simulate(m, qpos, qvel, np.zeros(3), T=1.0)
+    desc = pm.load_description({**UNSEEN, "dof2_rp_pr": unseen_rp_pr}[name]())
+    n = desc["dof"]
+    m = pm.build_model(desc, kp=[0.0] * n, kd=[0.0] * n)
+    qpos, qvel = _free_state(desc, m, FREE_POSE[name], seed=3)
+    run = pm.simulate(m, qpos, qvel, np.zeros(n), T=1.0)
     E = run["energy"]
     assert E[0] > 1e-3
     drift = np.abs(E - E[0]).max() / E[0]
@@ -327,6 +345,18 @@ def test_unreachable_pose_is_refused():
     desc = pm.load_description(PLANAR / "3rrr.yaml")
     with pytest.raises(pm.DescriptionError, match="cannot reach"):
         pm.inverse_kinematics(desc, [0.6, 0.0, 0.0])
+
+
+def test_dof2_robot_step_and_poles():
+    desc = pm.load_description(unseen_rp_pr())
+    m = pm.build_model(desc)
+    assert (m.nq, m.neq) == (4, 1)
+    out = pm.simulate_step(desc, [0.3, 0.2], [0.33, 0.17], T=1.0, model=m)
+    assert out["pose"].shape == (1001, 2) and out["residual"].max() < 1e-9
+    np.testing.assert_allclose(out["pose"][0], [0.3, 0.2], atol=1e-12)
+    assert np.linalg.norm(out["pose"][500:].mean(axis=0) - [0.33, 0.17]) < 0.3 * math.hypot(0.03, 0.03)
+    modes = pm.poles(desc, [0.3, 0.2], model=m)
+    assert len(modes) == 2 and all(f > 0.1 and 0 < z < 1 for f, z in modes)
 
 
 def test_dof2_platform_is_a_point():
