@@ -111,16 +111,21 @@ def run_demo(
                             "shaper_duration_s",
                         )
                     },
+                    "outcome": (metrics.get("outcome") or {}).get("verdict"),
+                    "final_error_m": (metrics.get("outcome") or {}).get("final_error_m"),
+                    "why": (metrics.get("outcome") or {}).get("why"),
                     "recording": str(rec) if rec.exists() else None,
                     "wall_s": time.perf_counter() - t0,
                 }
             )
             ts = metrics["settling_time_s"]
             ov = ", ".join(f"{v:.1f}" for v in metrics["overshoot_pct"])
+            failed = rows[-1]["outcome"] == "failed"
             _say(
                 f"          done in {time.perf_counter() - t0:.1f} s: overshoot {ov} %, settling "
                 + ("—" if ts is None else f"{ts:.2f} s")
-                + (f", PRE {metrics['pre_pct']:.3g} %" if metrics.get("pre_pct") is not None else "")
+                + (f", PRE — (failed: {rows[-1]['why']})" if failed else
+                   f", PRE {metrics['pre_pct']:.3g} %" if metrics.get("pre_pct") is not None else "")
             )
         plots.append(
             plot_run(
@@ -175,10 +180,14 @@ def _table(rows) -> str:
         "| move | reference | Mp θ1, θ2 [%] | Ts (2 %) [s] | peak τ [N m] | PRE [%] | shaper [s] |",
         "|---|---|---|---|---|---|---|",
     ]
+    failed = [r for r in rows if r.get("outcome") == "failed"]
     for r in rows:
+        # a move that ended off its goal or in other modes shows no PRE (its figure is no success)
+        pre = "✗ failed" if r in failed else f(r["pre_pct"], 3)
         lines.append(
             f"| {r['move']} | {r['design']} | {', '.join(f(v, 1) for v in r['overshoot_pct'])} | "
             f"{f(r['settling_time_s'])} | {', '.join(f(v) for v in r['peak_torque'])} | "
-            f"{f(r['pre_pct'], 3)} | {f(r['shaper_duration_s'], 3)} |"
+            f"{pre} | {f(r['shaper_duration_s'], 3)} |"
         )
+    lines += [f"\n✗ {r['move']} {r['design']}: {r['why']}" for r in failed]
     return "\n".join(lines)

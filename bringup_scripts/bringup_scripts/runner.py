@@ -31,6 +31,7 @@ from pkm_plant import integrators as itg
 from pkm_plant.integrators import N_CTL
 from pkm_plant.dynamics import kinetic_energy, sincos4
 from pkm_plant.kinematics import constraint_residual, inverse_kinematics
+from pkm_plant.outcome import TAIL_S
 from pkm_plant.plant import Plant, SingularityEvent
 from pkm_plant.sensor import SensorModel, SensorSettings
 
@@ -422,7 +423,8 @@ def _run_sampled_compiled(plant, robot, scenario, signal, t_out, t_all, x_all, a
 #: Columns of run_batch's "gains" input: kp1, kp2, kd1, kd2, tau_max1, tau_max2.
 BATCH_METRICS = ("status", "t_fail", "final_x", "q_start", "q_goal", "overshoot_pct", "settling_time_s",
                  "peak_torque", "max_constraint_residual_m", "final_error_m", "saturated_fraction",
-                 "singularity_crossings", "energy_at_query_J", "residual_vibration_m", "query_time_s")
+                 "singularity_crossings", "energy_at_query_J", "residual_vibration_m", "query_time_s",
+                 "tail_motion_m")
 
 
 @njit
@@ -444,7 +446,7 @@ def _settling(t, ee, n, gx, gy, tol):
 @njit(nogil=True)
 def _batch_kernel(X0, P, G, knot_t, knot_r0, knot_v, n_knots, initial, theta_goal, cart_start, cart_goal,
                   t_query, t_out, duration, dt, method, s, status, t_fail, final_x, overshoot, settling,
-                  peak_tau, max_res, final_err, sat_frac, n_events, e_query, rv):
+                  peak_tau, max_res, final_err, sat_frac, n_events, e_query, rv, tail):
     """Every run of :func:`run_batch` in one call: the runner's continuous loop (segments of the
     piecewise-linear references, output samples at t_out) and the metrics of
     bringup_scripts.analysis.metrics computed from the samples, per run r (row of each input)."""
@@ -573,6 +575,12 @@ def _batch_kernel(X0, P, G, knot_t, knot_r0, knot_v, n_knots, initial, theta_goa
             mres = max(mres, out_aux[k, itg.AUX_RESIDUAL])
         max_res[r] = mres
         final_err[r] = math.hypot(out_aux[n - 1, itg.AUX_EE_X] - gx, out_aux[n - 1, itg.AUX_EE_Y] - gy)
+        tm = 0.0             # pkm_plant.outcome.tail_motion_m: how far E moved over the last TAIL_S
+        for k in range(n):
+            if t_rows[k] >= t_rows[n - 1] - TAIL_S - 1e-12:
+                tm = max(tm, math.hypot(out_aux[k, itg.AUX_EE_X] - out_aux[n - 1, itg.AUX_EE_X],
+                                        out_aux[k, itg.AUX_EE_Y] - out_aux[n - 1, itg.AUX_EE_Y]))
+        tail[r] = tm
         for k in range(n):
             e1 = theta_goal[r, 0] - out_x[k, 0]
             e2 = theta_goal[r, 1] - out_x[k, 2]
@@ -589,7 +597,7 @@ def _batch_kernel(X0, P, G, knot_t, knot_r0, knot_v, n_knots, initial, theta_goa
             else:
                 rv[r, jq] = np.nan
         if st != itg.STATUS_OK:
-            for a in (settling, max_res, final_err):
+            for a in (settling, max_res, final_err, tail):
                 a[r] = np.nan
             e_query[r, :] = np.nan
             rv[r, :] = np.nan
@@ -615,8 +623,9 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
     failed run are NaN), t_fail, final_x (N, 8), q_start, q_goal (N, 4), and the move metrics of
     bringup_scripts.analysis.metrics: overshoot_pct (N, 2), settling_time_s (NaN: not settled),
     peak_torque (N, 2), max_constraint_residual_m, final_error_m, saturated_fraction (N, 2),
-    singularity_crossings (counts). Each run equals :func:`run` of the same robot, scenario and
-    reference (same samples, same metrics to round-off).
+    singularity_crossings (counts), tail_motion_m (pkm_plant.outcome.tail_motion_m: what
+    task_space_outcome needs, with final_x, to tell a run still moving). Each run equals
+    :func:`run` of the same robot, scenario and reference (same samples, same metrics to round-off).
     """
     from pkm_shaper.signals import PiecewiseLinear
 
@@ -680,7 +689,8 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
            "max_constraint_residual_m": np.empty(n), "final_error_m": np.empty(n),
            "saturated_fraction": np.empty((n, 2)),
            "singularity_crossings": np.zeros(n, dtype=np.int64),
-           "energy_at_query_J": np.empty(tq.shape), "residual_vibration_m": np.empty(tq.shape)}
+           "energy_at_query_J": np.empty(tq.shape), "residual_vibration_m": np.empty(tq.shape),
+           "tail_motion_m": np.empty(n)}
     starts = np.array([sc.start for sc in scenarios], float)
     goals = np.array([sc.goal for sc in scenarios], float)
     theta_goal = np.ascontiguousarray(q_goal[:, [0, 2]])
@@ -689,7 +699,8 @@ def run_batch(robots, scenarios, references=None, query_times=None) -> dict[str,
                   itg.METHODS[sc0.integrator.method], sc0.integrator.vector(), out["status"], out["t_fail"],
                   out["final_x"], out["overshoot_pct"], out["settling_time_s"], out["peak_torque"],
                   out["max_constraint_residual_m"], out["final_error_m"], out["saturated_fraction"],
-                  out["singularity_crossings"], out["energy_at_query_J"], out["residual_vibration_m"])
+                  out["singularity_crossings"], out["energy_at_query_J"], out["residual_vibration_m"],
+                  out["tail_motion_m"])
     if one_query:
         for key in ("energy_at_query_J", "residual_vibration_m"):
             out[key] = out[key][:, 0]

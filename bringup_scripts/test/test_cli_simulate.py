@@ -178,3 +178,38 @@ def test_simulate_refined_with_plant_params(tmp_path, capsys):
     r = run_cli("simulate", "--start", "0.2,0.6", "--goal", "0.5,1.15",
                 "--plant-params", str(tmp_path / "no.yaml"))
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "no.yaml" in r.stderr
+
+
+def test_a_move_that_ends_in_the_other_assembly_mode_fails_and_prints_no_pre(capsys):
+    """(1.5, 0.2) -> (0.5, 0): the actuated joints reach their goal, the platform ends on the other
+    branch, 1.38 m away; the residual energy (about the actuated goal) is tiny, so only the
+    task-space outcome tells: exit 1, the reason, and PRE printed as no success."""
+    args = ["simulate", "--start", "1.5,0.2", "--goal", "0.5,0", "--shaper", "zv", "--modes", "all",
+            "--design", "refined", "--duration", "3", "--integrator", "rk4", "--dt", "1e-3"]
+    assert main(args) == 1
+    text = capsys.readouterr().out
+    assert "outcome            FAILED: ended in the other assembly mode" in text
+    assert "PRE — (failed: ended in the other assembly mode" in text and "PRE 0." not in text
+    assert main(args + ["--json"]) == 1
+    cap = capsys.readouterr()
+    doc = json.loads(cap.out)
+    oc = doc["outcome"]
+    assert oc["failed"] and not oc["mode_ok"] and oc["final_error_m"] > 1.0
+    assert doc["metrics"]["outcome"] == oc and "the move failed: ended in the other assembly mode" in cap.err
+
+
+def test_a_normal_move_ends_ok_on_its_goal(capsys):
+    assert main(["simulate", "--start", "0.6,1.15", "--goal", "0.7,1.15", "--shaper", "zv", "--design", "refined",
+                 "--integrator", "rk4", "--dt", "1e-3", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["outcome"]["ok"] and doc["outcome"]["final_error_m"] < 1e-4
+    assert doc["outcome"]["final_error_m"] == doc["metrics"]["final_error_m"]
+
+
+def test_a_move_still_ringing_when_the_run_ends_is_not_settled_not_failed(capsys):
+    """A under mean ZV has not settled after 6 s (Ts None): said so, exit 0 (the run was too short
+    to tell where it comes to rest), its PRE marked."""
+    assert main(["simulate", "--start", "0.5,0.5", "--goal", "0.5,0.6", "--shaper", "zv",
+                 "--integrator", "rk4", "--dt", "1e-3"]) == 0
+    text = capsys.readouterr().out
+    assert "outcome            not settled: E 9.89 mm from the goal" in text and "(not settled)" in text

@@ -10,7 +10,10 @@ For a move from start to goal with actuated step d_i = theta_i,goal - theta_i,st
   PRE = 100 E_shaped(t_s) / E_unshaped(t_s), t_s = the shaped command's last impulse;
 * PRV = 100 max_{t >= t_s}|p_E - p_goal| shaped / the same unshaped;
 * residual energy at a common time T_c (for designs of different length);
-* the move delay the shaper adds (its duration).
+* the move delay the shaper adds (its duration);
+* the outcome, in task space (pkm_plant.outcome.task_space_outcome): E within the move's
+  band of the goal and the robot in the goal's modes, else ``failed`` (or ``not_settled``
+  while still moving about the goal when the run ends). No figure above is a success without it.
 
 The paper's PRE = sum tau_i thetadot_i^2 is not an energy and is not used.
 """
@@ -21,8 +24,11 @@ import math
 
 import numpy as np
 
+from pkm_plant.health import modes_of
+from pkm_plant.outcome import tail_motion_m, task_space_outcome
+
 __all__ = ["overshoot_pct", "settling_time", "peak_torque", "value_at", "residual_vibration_m",
-           "move_metrics", "comparison_metrics"]
+           "move_metrics", "comparison_metrics", "run_outcome", "task_space_outcome"]
 
 
 def overshoot_pct(theta: np.ndarray, theta_start, theta_goal) -> list[float]:
@@ -72,6 +78,13 @@ def residual_vibration_m(t: np.ndarray, ee: np.ndarray, goal, t_from: float) -> 
     return float(np.max(np.linalg.norm(np.asarray(ee)[m] - np.asarray(goal)[None], axis=1)))
 
 
+def run_outcome(run) -> dict:
+    """task_space_outcome of a run (a RunResult): its robot's E at the last sample against the
+    goal, the modes of the goal's inverse kinematics, the motion over the last second."""
+    return task_space_outcome(run.robot, run.q[-1], run.goal, run.start, modes_of(run.q_goal),
+                              tail_motion=tail_motion_m(run.t, run.ee))
+
+
 def move_metrics(run) -> dict:
     """Metrics of one run (a bringup_scripts.runner.RunResult or anything with its fields)."""
     theta = run.q[:, [0, 2]]
@@ -84,6 +97,7 @@ def move_metrics(run) -> dict:
         "final_error_m": float(np.linalg.norm(run.ee[-1] - run.goal)),
         "saturated_fraction": [float(v) for v in np.mean(run.saturated, axis=0)],
         "singularity_crossings": [e.to_dict() for e in run.events],
+        "outcome": run_outcome(run),
     }
 
 

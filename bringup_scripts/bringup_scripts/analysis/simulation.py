@@ -32,6 +32,11 @@ class MoveOutcome:
     result: dict           # the JSON document of `pkm simulate --json`
 
     @property
+    def outcome(self) -> dict:
+        """The main run's task-space outcome (bringup_scripts.analysis.metrics.run_outcome)."""
+        return self.result["outcome"]
+
+    @property
     def main(self) -> RunResult:
         return self.shaped if self.shaped is not None else self.unshaped
 
@@ -65,6 +70,7 @@ def simulate_move(robot: RobotDescription, scenario: Scenario, config: ShaperCon
         doc["shaper"] = {"family": "none", "times_s": [0.0], "amplitudes": [1.0], "poles": []}
         doc["final"] = _final(unshaped)
         doc["metrics"] = move_metrics(unshaped)
+        doc["outcome"] = doc["metrics"]["outcome"]
         return MoveOutcome(None, unshaped, None, doc)
     # the shaper holds the start as first measured (with the plant's sensors: its first reading)
     q_hold = unshaped.q_start if unshaped.measured_x is None else unshaped.measured_x[0, :4]
@@ -84,6 +90,7 @@ def simulate_move(robot: RobotDescription, scenario: Scenario, config: ShaperCon
     m.update(comparison_metrics(shaped, unshaped, t_s, common_time))
     m["unshaped"] = move_metrics(unshaped)
     doc["metrics"] = m
+    doc["outcome"] = m["outcome"]
     return MoveOutcome(shaped, unshaped, ref, doc)
 
 

@@ -48,6 +48,7 @@ def _table_task(job):
     m = out.result["metrics"]
     return {
         **row,
+        **_outcome_fields(out.outcome),
         "n_impulses": len(out.result["shaper"]["times_s"]),
         "delay_s": m["shaper_duration_s"],
         "overshoot_pct": m["overshoot_pct"],
@@ -59,6 +60,11 @@ def _table_task(job):
         "energy_common_J": m["energy_at_common_time_J"],
         "wall_s": time.perf_counter() - t0,
     }
+
+
+def _outcome_fields(oc: dict) -> dict:
+    """A row's task-space outcome: where E ended and whether that is on the goal, in its modes."""
+    return {"final_error_m": oc["final_error_m"], "outcome": oc["verdict"], "why": oc["why"]}
 
 
 _table_task.cache = {}
@@ -91,6 +97,7 @@ def _baseline(robot, settings, move, duration, common_time):
 
     m = move_metrics(r)
     return {
+        **_outcome_fields(m["outcome"]),
         "move": move,
         "family": "none",
         "modes": "-",
@@ -259,15 +266,19 @@ def run_table(
             duration = max(6.0, math.ceil(t_c * 1.1 + 2.0))
             meta[mv] = {"common_time_s": t_c, "duration_s": duration}
             jobs += [(robot, settings, mv, cfg, duration, t_c) for cfg in configs]
-        bar = Progress(len(jobs), "study table", stream=open("/dev/null", "w") if quiet else None)
+        # the bar counts every run: the shaped jobs, then each move's unshaped baseline
+        bar = Progress(len(jobs) + len(moves), "study table",
+                       stream=open("/dev/null", "w") if quiet else None)
 
         res = map_items(_table_chunk, jobs, context, execution, session=session,
                         progress=lambda done, total: bar.update(done - bar.n) if done > bar.n else None)
+        rows = list(res.results)
+        t_base = time.perf_counter()
+        for mv in moves:
+            rows.append(_baseline(robot, settings, mv, meta[mv]["duration_s"], meta[mv]["common_time_s"]))
+            bar.update(1)
+        wall = res.wall_s + time.perf_counter() - t_base
         plot_paths = beside() if plots else None
-    rows = list(res.results)
-    wall = res.wall_s
-    for mv in moves:
-        rows.append(_baseline(robot, settings, mv, meta[mv]["duration_s"], meta[mv]["common_time_s"]))
     key = {f: i for i, f in enumerate(("none",) + tuple(families))}
     rows.sort(key=lambda r: (r["move"], key.get(r["family"], 99), r["modes"], r["design"], r["profile"]))
     summary = _summarise(rows, moves, meta)
@@ -296,10 +307,17 @@ def _ok(v):
     return v is not None and isinstance(v, (int, float)) and math.isfinite(v)
 
 
+def _failed(r: dict) -> bool:
+    """The row's move ended off its goal or in other modes: none of its figures is a success."""
+    return r.get("outcome") == "failed"
+
+
 def _summarise(rows, moves, meta):
     out = {}
     for mv in moves:
-        rs = [r for r in rows if r["move"] == mv and "error" not in r and r["family"] != "none"]
+        # a move that ended off its goal or in other modes is neither ranked nor a candidate
+        rs = [r for r in rows
+              if r["move"] == mv and "error" not in r and r["family"] != "none" and not _failed(r)]
         base = next(r for r in rows if r["move"] == mv and r["family"] == "none")
         mean_zv = next(
             (
@@ -314,12 +332,13 @@ def _summarise(rows, moves, meta):
             r
             for r in rs
             if _ok(r["pre_pct"])
+            and r.get("outcome") == "ok"
             and r["pre_pct"] <= PRE_TARGET
             and mean_zv is not None
             and r["energy_common_J"] < mean_zv["energy_common_J"]
         ]
         best = min(meets, key=lambda r: r["delay_s"]) if meets else None
-        lowest_pre = min((r for r in rs if _ok(r["pre_pct"])), key=lambda r: r["pre_pct"])
+        lowest_pre = min((r for r in rs if _ok(r["pre_pct"])), key=lambda r: r["pre_pct"], default=None)
         out[mv] = {
             "common_time_s": meta[mv]["common_time_s"],
             "unshaped": base,
@@ -339,20 +358,32 @@ def design_label(r: dict) -> str:
     )
 
 
+def _end_md(r) -> str:
+    """The row's end: E's distance from the goal, 'moving' if not settled, the reason if failed."""
+    if "outcome" not in r:
+        return "—"
+    if _failed(r):
+        return f"✗ {r['why']}"
+    from pkm_plant.outcome import distance_text
+
+    return distance_text(r["final_error_m"]) + (", moving" if r["outcome"] == "not_settled" else "")
+
+
 def _row_md(r):
     f = lambda v, nd=2: "—" if not _ok(v) else f"{v:.{nd}f}"  # noqa: E731
     ov = ", ".join(f(v, 1) for v in r["overshoot_pct"])
     tq = ", ".join(f(v * 100, 0) for v in r["peak_torque_ratio"])
+    pre, prv = ("✗", "✗") if _failed(r) else (f(r["pre_pct"]), f(r["prv_pct"], 1))
     return (
         f"| {design_label(r)} | {ov} | {tq} | {f(r['settling_time_s'])} | "
         f"{f(r['settling_reduction_pct'], 0)} | "
-        f"{f(r['pre_pct'])} | {f(r['prv_pct'], 1)} | {r['energy_common_J']:.2e} | {f(r['delay_s'], 3)} |"
+        f"{pre} | {prv} | {r['energy_common_J']:.2e} | {f(r['delay_s'], 3)} | {_end_md(r)} |"
     )
 
 
 HEADER = (
     "| design | Mp θ1, θ2 [%] | τ peak / unshaped [%] | Ts [s] | Ts reduction [%] | PRE [%] | PRV [%] "
-    "| E(T_c) [J] | delay [s] |\n|---|---|---|---|---|---|---|---|---|"
+    "| E(T_c) [J] | delay [s] | E at the end |\n|---|---|---|---|---|---|---|---|---|---|"
 )
 
 
@@ -361,7 +392,8 @@ def _markdown(doc) -> str:
         f"# Shaper study (preset `{doc['preset']}`, {doc['integrator']['method']} dt = "
         f"{doc['integrator']['dt']:g} s, continuous PD)",
         "",
-        f"{doc['runs']} runs in {doc['wall_s']:.1f} s ({doc['execution']}; the whole study with its "
+        f"{doc['runs']} runs ({doc['runs'] - len(doc['moves'])} shaped, {len(doc['moves'])} unshaped "
+        f"baselines) in {doc['wall_s']:.1f} s ({doc['execution']}; the whole study with its "
         f"designs and plots {doc['study_wall_s']:.1f} s). PRE = 100 E_shaped(t_s)/E_unshaped(t_s) at each "
         "design's own end t_s; E(T_c) = residual energy at one common time T_c (the end of the longest "
         "design) ranks designs of different length. Delay = time the shaper adds.",
@@ -396,14 +428,21 @@ def _markdown(doc) -> str:
                 f"E(T_c) = {r['energy_common_J']:.2e} J (mean ZV: {s['mean_zv']['energy_common_J']:.2e} J) "
                 f"with {r['delay_s']:.3f} s added, the least of the designs that meet it.",
             ]
-        else:
+        elif s["lowest_pre"] is not None:
             r = s["lowest_pre"]
             lines += [
                 "",
                 f"**Target not met on {mv}:** the lowest PRE found is {r['pre_pct']:.2f} % "
                 f"({design_label(r)}, {r['delay_s']:.3f} s added).",
             ]
+        else:
+            lines += ["", f"**Target not met on {mv}:** no design ended on the goal."]
         lines.append("")
+    failed = [r for r in doc["rows"] if _failed(r)]
+    if failed:
+        lines += ["Moves that ended off their goal or in other modes (their PRE and PRV are no success; "
+                  "left out of the rankings):", ""] + [
+            f"- {design_label(r)} on {r['move']}: {r['why']}" for r in failed] + [""]
     errs = [r for r in doc["rows"] if "error" in r]
     if errs:
         lines += ["Designs that could not be made:", ""] + [
@@ -431,6 +470,8 @@ def _write_csv(rows, path):
         "prv_pct",
         "energy_common_J",
         "error",
+        "final_error_m",
+        "outcome",
     ]
     from bringup_scripts.files import atomic_path
 
@@ -459,6 +500,8 @@ def _write_csv(rows, path):
                     r.get("prv_pct"),
                     r.get("energy_common_J"),
                     r.get("error", ""),
+                    r.get("final_error_m"),
+                    r.get("outcome", ""),
                 ]
             )
 

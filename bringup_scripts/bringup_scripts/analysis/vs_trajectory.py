@@ -184,6 +184,7 @@ def _row(label: str, kind: str, r: RunResult, t_end: float, unshaped: RunResult,
             "pre_pct": 100.0 if c is None else c["pre_pct"],
             "peak_torque": m["peak_torque"], "overshoot_pct": m["overshoot_pct"],
             "settling_time_s": m["settling_time_s"], "final_error_m": m["final_error_m"],
+            "outcome": m["outcome"]["verdict"], "why": m["outcome"]["why"],
             "singularity_crossings": len(m["singularity_crossings"])}
 
 
@@ -277,14 +278,19 @@ def _markdown(doc: dict) -> str:
         lines += [f"## Trajectory {mv}: {tuple(res['start'])} → {tuple(res['goal'])} "
                   f"(T_c = {res['common_time_s']:.3f} s)", "",
                   "| command | move time [s] | residual vib. [mm] | E(T_c) [J] | PRE [%] | peak τ1, τ2 [N m] "
-                  "| overshoot θ1, θ2 [%] | Ts (2 %) [s] | singularity crossings |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| overshoot θ1, θ2 [%] | Ts (2 %) [s] | singularity crossings | E at the end [mm] |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for r in res["rows"]:
+            # a command whose move ended off its goal or in other modes shows no PRE
+            failed = r.get("outcome") == "failed"
+            pre = "✗" if failed else fmt(r["pre_pct"], 3)
+            end = f"✗ {r['why']}" if failed else fmt(r["final_error_m"], 3, 1e3) + (
+                ", moving" if r.get("outcome") == "not_settled" else "")
             lines.append(f"| {r['label']} | {r['move_time_s']:.4f} "
                          f"| {fmt(r['residual_vibration_m'], 4, 1e3)} "
-                         f"| {r['energy_at_common_time_J']:.3e} | {fmt(r['pre_pct'], 3)} "
+                         f"| {r['energy_at_common_time_J']:.3e} | {pre} "
                          f"| {fmt(r['peak_torque'], 3)} | {fmt(r['overshoot_pct'], 2)} "
-                         f"| {fmt(r['settling_time_s'], 3)} | {r['singularity_crossings']} |")
+                         f"| {fmt(r['settling_time_s'], 3)} | {r['singularity_crossings']} | {end} |")
         lines.append("")
     return "\n".join(lines)
 

@@ -1,7 +1,9 @@
 """``pkm campaign report DIR``: the distributions of a campaign and its worst cases.
 
 Per design: PRE percentiles (p50/p95/p99/max), a histogram and CDF of PRE, PRE over the
-workspace (each move at its mid-point), and the worst runs, each with the single
+workspace (each move at its mid-point), the runs that failed (the platform ended off its goal
+or in other modes: counted apart, left out of the PRE figures and listed first among the
+worst), and the worst runs, each with the single
 ``pkm simulate`` command that reproduces it (its drawn robot written as a params file
 under ``report/robots/``). Writes ``report/report.md``, ``report/report.json``,
 ``report/rows.csv``, ``report/pre_distribution.png`` and ``report/pre_workspace.png``.
@@ -82,6 +84,8 @@ def _plots(rows_by_design: dict, out: Path, title: str) -> list[Path]:
 
     from bringup_scripts.analysis.plots import save
 
+    rows_by_design = {k: [r for r in rs if not _failed(r)] for k, rs in rows_by_design.items()}
+
     paths = []
     fig, (ah, ac) = plt.subplots(1, 2, figsize=(14, 5))
     finite = [r["pre_pct"] for rs in rows_by_design.values() for r in rs
@@ -128,7 +132,8 @@ def _write_csv(rows: list[dict], path: Path) -> None:
     params = sorted({k for r in rows for k in r.get("params", {})})
     scalar = ["item", "scenario", "design", "move", "start_x", "start_y", "goal_x", "goal_y", "control_rate",
               *params, "pre_pct", "prv_pct", "t_s", "settling_time_s", "unshaped_settling_time_s",
-              "final_error_m", "crossings", "design_status", "error", "unshaped_s", "run_s"]
+              "final_error_m", "crossings", "design_status", "error", "unshaped_s", "run_s", "outcome",
+              "outcome_why"]
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(scalar)
@@ -140,7 +145,8 @@ def _write_csv(rows: list[dict], path: Path) -> None:
                         *[json.dumps(p[k]) if isinstance(p.get(k), list) else p.get(k) for k in params],
                         r.get("pre_pct"), r.get("prv_pct"), r.get("t_s"), r.get("settling_time_s"),
                         r.get("unshaped_settling_time_s"), r.get("final_error_m"), r.get("crossings"),
-                        r.get("design_status"), r.get("error") or "", t.get("unshaped_s"), t.get("run_s")])
+                        r.get("design_status"), r.get("error") or "", t.get("unshaped_s"), t.get("run_s"),
+                        r.get("outcome") or "", r.get("outcome_why") or ""])
 
 
 def campaign_report(campaign_dir, out_dir=None, worst: int = 5, plots: bool = True) -> dict:
@@ -172,7 +178,12 @@ def campaign_report(campaign_dir, out_dir=None, worst: int = 5, plots: bool = Tr
         by_design.setdefault(r["design"], []).append(r)
     summary = {}
     for label, rs in by_design.items():
-        ranked = sorted((r for r in rs if r.get("pre_pct") is not None), key=lambda r: -r["pre_pct"])
+        # a run that ended off its goal or in other modes is the worst there is, and its PRE no
+        # success: such runs come first among the worst and stay out of the PRE statistics
+        failed = [r for r in rs if _failed(r)]
+        kept = [r for r in rs if not _failed(r)]
+        ranked = failed + sorted((r for r in kept if r.get("pre_pct") is not None),
+                                 key=lambda r: -r["pre_pct"])
         cases = []
         for r in ranked[:worst]:
             plant_file = None
@@ -181,14 +192,15 @@ def campaign_report(campaign_dir, out_dir=None, worst: int = 5, plots: bool = Tr
                 plant_file.parent.mkdir(parents=True, exist_ok=True)
                 write_params_file(plant_of(nominal, r["params"]), plant_file)
             cases.append({"item": r["item"], "scenario": r["scenario"], "pre_pct": r["pre_pct"],
+                          "outcome": r.get("outcome"), "why": r.get("outcome_why"),
                           "move": r["move"], "start": r["start"], "goal": r["goal"], "params": r["params"],
                           "control_rate": r["control_rate"],
                           "command": reproduce_command(r, spec, campaign_dir, plant_file)})
         errors = [r for r in rs if r.get("error")]
-        summary[label] = {"runs": len(rs), "errors": len(errors),
+        summary[label] = {"runs": len(rs), "errors": len(errors), "failed": len(failed),
                           "first_errors": [f"scenario {r['scenario']}: {r['error']}" for r in errors[:3]],
-                          "pre_pct": pre_stats(r.get("pre_pct") for r in rs),
-                          "settling_time_s": pre_stats(r.get("settling_time_s") for r in rs),
+                          "pre_pct": pre_stats(r.get("pre_pct") for r in kept),
+                          "settling_time_s": pre_stats(r.get("settling_time_s") for r in kept),
                           "worst": cases}
     last = manifest.get("last_run", {})
     doc = {"campaign": spec["name"], "dir": str(campaign_dir), "scenarios": manifest["items"],
@@ -203,6 +215,11 @@ def campaign_report(campaign_dir, out_dir=None, worst: int = 5, plots: bool = Tr
     write_text_atomic(out / "report.json", json.dumps(doc, indent=1))
     doc["files"]["markdown"], doc["files"]["json"] = str(out / "report.md"), str(out / "report.json")
     return doc
+
+
+def _failed(r: dict) -> bool:
+    """The run ended off its goal or in other modes (its row's outcome, pkm_plant.outcome)."""
+    return r.get("outcome") == "failed"
 
 
 def _f(v, nd=4) -> str:
@@ -221,11 +238,13 @@ def markdown(doc: dict) -> str:
         lines += [f"Last run: {last.get('items_run')} scenarios on {last.get('execution')} in "
                   f"{_f(last.get('wall_s'), 4)} s (+ {_f(last.get('startup_s'), 3)} s start-up), chunks of "
                   f"{last.get('chunk_size')}.", ""]
-    lines += ["| design | runs | errors | PRE mean [%] | p50 | p95 | p99 | max | settling p50 / p95 [s] |",
-              "|---|---|---|---|---|---|---|---|---|"]
+    lines += ["| design | runs | errors | failed | PRE mean [%] | p50 | p95 | p99 | max "
+              "| settling p50 / p95 [s] |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for label, s in doc["designs"].items():
         p, ts = s["pre_pct"], s["settling_time_s"]
-        lines.append(f"| {label} | {s['runs']} | {s['errors']} | {_f(p['mean'])} | {_f(p['p50'])} "
+        lines.append(f"| {label} | {s['runs']} | {s['errors']} | {s.get('failed', 0)} | {_f(p['mean'])} "
+                     f"| {_f(p['p50'])} "
                      f"| {_f(p['p95'])} | {_f(p['p99'])} | {_f(p['max'])} "
                      f"| {_f(ts['p50'], 3)} / {_f(ts['p95'], 3)} |")
     for label, s in doc["designs"].items():
@@ -235,7 +254,8 @@ def markdown(doc: dict) -> str:
         for c in s["worst"]:
             params = ", ".join(f"{k} = {_f(v, 5) if not isinstance(v, list) else v}"
                                for k, v in c["params"].items())
-            lines += [f"- scenario {c['scenario']}: PRE {_f(c['pre_pct'])} %, move {c['move']} "
+            pre = (f"failed ({c['why']})" if c.get("outcome") == "failed" else f"PRE {_f(c['pre_pct'])} %")
+            lines += [f"- scenario {c['scenario']}: {pre}, move {c['move']} "
                       f"({c['start'][0]:.4f}, {c['start'][1]:.4f}) → ({c['goal'][0]:.4f}, {c['goal'][1]:.4f})"
                       + (f", {params}" if params else ""),
                       f"  `{c['command']}`"]

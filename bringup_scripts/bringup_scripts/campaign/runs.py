@@ -94,6 +94,8 @@ def scenario_rows(ctx: RunContext, sc: dict) -> list[dict]:
                 m = out.result["metrics"]
                 row.update({k: m.get(k) for k in METRICS})
                 row["crossings"] = len(m["singularity_crossings"])
+                # where the drawn robot's platform ended: no figure above is a success without it
+                row["outcome"], row["outcome_why"] = out.outcome["verdict"], out.outcome["why"]
                 row["unshaped_settling_time_s"] = m["unshaped"]["settling_time_s"]
                 row["unshaped_overshoot_pct"] = m["unshaped"]["overshoot_pct"]
                 row["impulses"] = len(out.result["shaper"]["times_s"])

@@ -90,17 +90,27 @@ def run(args: argparse.Namespace) -> int:
             "  singularity crossings: "
             + ", ".join(f"{e['kind']} at {e['t']:.4f} s" for e in m["singularity_crossings"])
         )
+    oc = out.outcome
+    verdict = {"ok": "ok", "not_settled": "not settled", "failed": "FAILED"}[oc["verdict"]]
+    lines.append(f"  outcome            {verdict}: {oc['why']}")
     if out.shaped is not None:
         sh = out.result["shaper"]
+        # a PRE is a success only where the move ended on its goal: a failed one prints none
+        pre = (f"PRE — (failed: {oc['why']})" if oc["failed"] else
+               f"PRE {m['pre_pct']:.3f} %   PRV {fmt(m['prv_pct'], 2)} %"
+               + (" (not settled)" if oc["verdict"] == "not_settled" else ""))
         lines += [
             f"  shaper {cfg.family}/{cfg.modes}/{cfg.design}/{cfg.profile}: {len(sh['times_s'])} impulses, "
             f"duration {m['shaper_duration_s']:.4f} s",
-            f"  PRE {m['pre_pct']:.3f} %   PRV {fmt(m['prv_pct'], 2)} %   "
-            f"unshaped overshoot {fmt(m['unshaped']['overshoot_pct'], 2)} %, "
+            f"  {pre}   unshaped overshoot {fmt(m['unshaped']['overshoot_pct'], 2)} %, "
             f"settling {fmt(m['unshaped']['settling_time_s'])} s",
         ]
     for f in (args.trace, args.plot, getattr(args, "record", None)):
         if f:
             lines.append(f"  wrote {f}")
     emit(args, out.result, "\n".join(lines))
-    return 0
+    if oc["failed"] and args.json:       # the text says it on its outcome line
+        import sys
+
+        print(f"pkm simulate: the move failed: {oc['why']}", file=sys.stderr)
+    return 1 if oc["failed"] else 0

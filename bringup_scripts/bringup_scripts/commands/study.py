@@ -143,11 +143,20 @@ def run_table(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(doc["summary"], default=str))
     else:
-        print(f"{doc['runs']} runs in {doc['wall_s']:.1f} s")
+        print(f"{doc['runs']} runs ({doc['runs'] - len(moves)} shaped, {len(moves)} unshaped baselines) "
+              f"in {doc['wall_s']:.1f} s")
         for mv, s in doc["summary"].items():
             r = s["best_meeting_target"] if s["target_met"] else s["lowest_pre"]
+            if r is None:
+                print(f"  {mv}: target not met: no design ended on the goal")
+                continue
             tag = "target met" if s["target_met"] else "target not met; lowest PRE"
             print(f"  {mv}: {tag}: {design_label(r)} PRE {r['pre_pct']:.2f} %, delay {r['delay_s']:.3f} s")
+        failed = [r for r in doc["rows"] if r.get("outcome") == "failed"]
+        if failed:
+            names = ", ".join(f"{design_label(r)} on {r['move']}" for r in failed[:5])
+            print(f"  {len(failed)} move{'s' if len(failed) > 1 else ''} ended off the goal or in other "
+                  f"modes (no success; listed in table.md): {names}" + (", ..." if len(failed) > 5 else ""))
         print(
             f"wrote {args.out}/table.md, table.csv, table.json"
             + ("" if args.no_plots else ", response_*.png")
