@@ -199,8 +199,8 @@ def test_a_move_that_ends_in_the_other_assembly_mode_fails_and_prints_no_pre(cap
 
 
 def test_a_normal_move_ends_ok_on_its_goal(capsys):
-    assert main(["simulate", "--start", "0.6,1.15", "--goal", "0.7,1.15", "--shaper", "zv", "--design", "refined",
-                 "--integrator", "rk4", "--dt", "1e-3", "--json"]) == 0
+    assert main(["simulate", "--start", "0.6,1.15", "--goal", "0.7,1.15", "--shaper", "zv", "--design",
+                 "refined", "--integrator", "rk4", "--dt", "1e-3", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["outcome"]["ok"] and doc["outcome"]["final_error_m"] < 1e-4
     assert doc["outcome"]["final_error_m"] == doc["metrics"]["final_error_m"]

@@ -42,8 +42,10 @@ from bringup_scripts.formatting import fmt
 from bringup_scripts.runner import Scenario, SignalReference, run, run_batch
 from pkm_msgs_py.json_values import finite_or_none, json_default
 from pkm_msgs_py.robot import RobotDescription
+from pkm_plant.health import modes_of
 from pkm_plant.integrators import IntegratorSettings
 from pkm_plant.kinematics import end_effector, inverse_kinematics
+from pkm_plant.outcome import task_space_outcome
 from pkm_shaper.modal import modes
 from pkm_shaper.sensitivity import BAND_SLACK, insensitivity_band, residual_vibration
 from pkm_shaper.shapers import SHAPERS, ImpulseSequence
@@ -230,6 +232,7 @@ def _chunk_task(state: dict, factors: list) -> list[dict]:
     residual vibration max_{t >= t_s} |p_E - p_goal| of the shaped and the unshaped run.
     """
     fams = list(state["refs"])
+    sc = state["scenario"]
     robots = [perturbed_robot(state["robot"], f) for f in factors]
     b = _all_runs(robots, state["scenario"], state["refs"], state["t_s"])
     energy, rv = b["energy_at_query_J"], b["residual_vibration_m"]
@@ -239,10 +242,15 @@ def _chunk_task(state: dict, factors: list) -> list[dict]:
         sample = {"families": {}, "f_ratio": _f_ratio(rb, b["q_start"][un], state["point"], state["modes"])}
         for j, fam in enumerate(fams):
             sh = un + 1 + j
+            # where the perturbed robot's platform ended (pkm_plant.outcome): a failed run's PRE is
+            # no success, and the statistics leave it out
+            oc = task_space_outcome(rb, b["final_x"][sh, :4], sc.goal, sc.start, modes_of(b["q_goal"][sh]),
+                                    tail_motion=float(b["tail_motion_m"][sh]))
             sample["families"][fam] = {
                 "pre_pct": _ratio_pct(energy[sh, j], energy[un, j]),
                 "prv_pct": _ratio_pct(rv[sh, j], rv[un, j]),
-                "rv_m": float(rv[sh, j]), "rv_unshaped_m": float(rv[un, j])}
+                "rv_m": float(rv[sh, j]), "rv_unshaped_m": float(rv[un, j]),
+                "final_error_m": oc["final_error_m"], "outcome": oc["verdict"]}
         out.append(sample)
     return out
 
@@ -390,9 +398,11 @@ def integrator_check(robot: RobotDescription, design: dict, move: str, factors=N
 def _summarise(mc: dict, families) -> dict:
     out = {}
     for fam in families:
-        rows = [s["families"][fam] for s in mc["samples"]]
+        every = [s["families"][fam] for s in mc["samples"]]
+        rows = [r for r in every if r.get("outcome") != "failed"]
         nom = mc["nominal"]["families"][fam]
-        out[fam] = {"t_s": mc["t_s"][fam], "nominal": nom,
+        out[fam] = {"t_s": mc["t_s"][fam], "nominal": nom, "failed": len(every) - len(rows),
+                    "final_error_m": _stats([r.get("final_error_m") for r in rows]),
                     **{k: _stats([r[k] for r in rows])
                        for k in ("pre_pct", "prv_pct", "rv_m", "rv_unshaped_m")}}
     fr = np.array([s["f_ratio"] for s in mc["samples"]], float)
@@ -468,8 +478,9 @@ def _markdown(doc: dict) -> str:
               f"{fmt(fr['high']['max'], 4)}.", "",
               "| family | t_s [s] | PRE nominal [%] | PRE median / p90 / max [%] "
               "| PRV median / p90 / max [%] "
-              "| residual vib. median / p90 / max [mm] | unshaped, same window, median / max [mm] |",
-              "|---|---|---|---|---|---|---|"]
+              "| residual vib. median / p90 / max [mm] | unshaped, same window, median / max [mm] "
+              "| E at the end, max [mm] | failed |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for fam in cfg["families"]:
         s = summ[fam]
         def trip(d, sc=1.0, nd=3):
@@ -477,10 +488,13 @@ def _markdown(doc: dict) -> str:
         rvu = s["rv_unshaped_m"]
         lines.append(f"| {SHAPERS[fam].label} | {s['t_s']:.4f} | {fmt(s['nominal']['pre_pct'], 4)} | "
                      f"{trip(s['pre_pct'])} | {trip(s['prv_pct'], 1.0, 2)} | {trip(s['rv_m'], 1e3, 4)} | "
-                     f"{fmt(rvu['median'], 3, 1e3)} / {fmt(rvu['max'], 3, 1e3)} |")
+                     f"{fmt(rvu['median'], 3, 1e3)} / {fmt(rvu['max'], 3, 1e3)} "
+                     f"| {fmt(s['final_error_m']['max'], 3, 1e3)} | {s['failed']} |")
     lines += ["", "PRE = 100 E_shaped(t_s) / E_unshaped(t_s) with E the residual energy about the goal and "
               "t_s the shaper's last impulse, each sample against its own unshaped run; PRV = the same ratio "
-              "of max_{t ≥ t_s} |p_E − p_goal|; residual vibration = that maximum for the shaped run.", ""]
+              "of max_{t ≥ t_s} |p_E − p_goal|; residual vibration = that maximum for the shaped run. "
+              "Failed: samples whose platform ended off the goal (outside the move's 2 % band, at rest) or "
+              "in other modes; they are left out of the other columns.", ""]
     if ic["cases"]:
         lines += [f"Integrator check: {ic['fast']['method']} at {ic['fast']['dt']:g} s against "
                   f"{ic['reference']['method']} at {ic['reference']['dt']:g} s on {len(ic['cases'])} runs "
@@ -495,7 +509,8 @@ def _markdown(doc: dict) -> str:
 def _write_samples_csv(mc: dict, factors: np.ndarray, families, path: Path) -> None:
     cols = ["sample", *PERTURBED, "f_ratio_low", "f_ratio_high"]
     for f in families:
-        cols += [f"{f}_pre_pct", f"{f}_prv_pct", f"{f}_rv_m", f"{f}_rv_unshaped_m"]
+        cols += [f"{f}_pre_pct", f"{f}_prv_pct", f"{f}_rv_m", f"{f}_rv_unshaped_m", f"{f}_final_error_m",
+                 f"{f}_outcome"]
     from bringup_scripts.files import atomic_path
 
     with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
@@ -505,7 +520,8 @@ def _write_samples_csv(mc: dict, factors: np.ndarray, families, path: Path) -> N
             row = [i, *[f"{v:.17g}" for v in fac], *[f"{v:.17g}" for v in s["f_ratio"]]]
             for f in families:
                 m = s["families"][f]
-                row += [m["pre_pct"], m["prv_pct"], f"{m['rv_m']:.17g}", f"{m['rv_unshaped_m']:.17g}"]
+                row += [m["pre_pct"], m["prv_pct"], f"{m['rv_m']:.17g}", f"{m['rv_unshaped_m']:.17g}",
+                        f"{m['final_error_m']:.17g}", m["outcome"]]
             w.writerow(row)
 
 
