@@ -22,7 +22,7 @@ from bringup_scripts.commands import (calibrate, campaign, compare, demo, goal, 
                                       recover, replay, report, simulate, study, up)
 from bringup_scripts.commands.common import error_line
 
-__all__ = ["main", "build_parser", "COMMANDS"]
+__all__ = ["main", "build_parser", "parse_args", "COMMANDS"]
 
 #: The subcommands, in the order ``pkm --help`` lists them.
 COMMANDS: tuple[ModuleType, ...] = (simulate, poles, study, campaign, up, goal, record, replay, report,
@@ -101,11 +101,32 @@ def single_threaded_blas() -> None:
             os.environ.setdefault(var, "1")
 
 
+def parse_args(ap: argparse.ArgumentParser, argv: Sequence[str]) -> argparse.Namespace:
+    """``ap.parse_args(argv)``, except that an option the subcommand does not know (``pkm goal
+    0.7 1.15 --wiat``) is refused with that subcommand's usage, not ``pkm``'s: argparse leaves
+    unknown arguments to the top-level parser, whose usage lists only the commands."""
+    args, extra = ap.parse_known_args(argv)
+    if extra:
+        _innermost(ap, args).error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
+def _innermost(ap: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The parser of the (sub)command that ran: down the subparsers by the names chosen
+    (``pkm study table``: study's parser, then table's)."""
+    while True:
+        subs = [a for a in ap._actions if isinstance(a, argparse._SubParsersAction)]
+        name = getattr(args, subs[0].dest, None) if subs else None
+        if name not in (subs[0].choices if subs else {}):
+            return ap
+        ap = subs[0].choices[name]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     single_threaded_blas()
     argv = join_negative_values(sys.argv[1:] if argv is None else argv)
     ap = build_parser(argv[0] if argv and not argv[0].startswith("-") else "")
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv)
     try:
         return int(args.func(args) or 0)
     except BrokenPipeError:   # the reader of stdout went away (`pkm info DIR | head`): not an error

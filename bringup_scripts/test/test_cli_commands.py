@@ -83,3 +83,28 @@ def test_pkm_help_imports_no_numerical_or_ros_library():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "", f"pkm --help imported {p.stdout.strip()}"
+
+
+@pytest.mark.parametrize("argv", [["goal", "0.7", "1.15", "--wiat"], ["study", "table", "--wiat"],
+                                  ["campaign", "run", "spec.yaml", "--out", "d", "--threads", "2"],
+                                  ["simulate", "--start", "0.6,1.15", "--goal", "0.7,1.15", "--wiat"]],
+                         ids=["goal", "study table", "campaign run", "simulate"])
+def test_a_mistyped_option_gets_the_subcommands_usage(argv, capsys):
+    """argparse leaves a subcommand's unknown options to the top parser, whose usage lists only
+    the commands; pkm refuses them with the usage of the (sub)subcommand that was run."""
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    err = capsys.readouterr().err
+    name = " ".join(argv[:2] if argv[0] in ("study", "campaign") else argv[:1])
+    assert exc.value.code == 2
+    unknown = "--threads 2" if argv[0] == "campaign" else "--wiat"
+    assert err.startswith(f"usage: pkm {name} ")
+    assert f"pkm {name}: error: unrecognized arguments: {unknown}" in err
+
+
+@pytest.mark.parametrize("module", cli.COMMANDS, ids=lambda m: m.NAME)
+def test_every_subcommand_refuses_an_unknown_option_with_its_own_usage(module, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main([module.NAME, "--wiat"])
+    assert exc.value.code == 2
+    assert capsys.readouterr().err.startswith(f"usage: pkm {module.NAME} ")

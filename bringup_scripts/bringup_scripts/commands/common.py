@@ -370,9 +370,11 @@ def add_engine_args(p: argparse.ArgumentParser, default_workers: int | None = No
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help=f"processes of the embedded Dask LocalCluster, one thread each; 1 runs in this "
                    f"process without Dask (default {default})")
+    # only the commands with --threads name it (campaign run and study table have none)
+    unset = "neither --workers nor --threads is given" if threads else "--workers is not given"
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                   help="run on an existing Dask scheduler instead (also $DASK_SCHEDULER_ADDRESS when "
-                   "neither --workers nor --threads is given)")
+                   help=f"run on an existing Dask scheduler instead (also $DASK_SCHEDULER_ADDRESS when "
+                   f"{unset})")
     if threads:
         p.add_argument("--threads", type=int, default=None, metavar="N",
                        help="threads of this process, without Dask (default: the CPUs this process may use; "
