@@ -6,8 +6,11 @@ reference, as a drive would (the reference generator runs on its own). When no r
 comes for ``controller.timeout`` s the node holds the last one (at zero velocity) and
 answers every state at once, saying so; a fresh reference ends the hold. Before the first
 reference there is nothing to hold: states wait quietly (one info line; in lockstep the
-plant re-publishes them until the shaper is there). The hold decision is
-:class:`pkm_msgs_py.protocol.ReferenceHold`; the law is :class:`pkm_controller.pd.PDController`.
+plant re-publishes them until the shaper is there). No joint_states for ``controller.timeout``
+s is a warning once the plant steps; before its second step (its start-up) only after
+``state_watch.STARTUP_GRACE_S`` (:class:`pkm_controller.state_watch.StateWatch`). The hold
+decision is :class:`pkm_msgs_py.protocol.ReferenceHold`; the law is
+:class:`pkm_controller.pd.PDController`.
 """
 
 import sys
@@ -20,6 +23,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from pkm_controller.pd import ControllerError, PDController, PDGains
+from pkm_controller.state_watch import STARTUP_GRACE_S, StateWatch
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import protocol as pr
 from pkm_msgs_py import topics as tp
@@ -30,7 +34,8 @@ PARAMETERS = (
     cv.ParamSpec("plant.mode", "lockstep", "the plant's stepping: in realtime each state is answered at "
                  "once with the newest reference", choices=("lockstep", "realtime")),
     cv.ParamSpec("controller.timeout", 1.0, "hold the last reference after this long without one, "
-                 "warn after this long without joint_states (s)", (0.01, 60.0)))
+                 f"warn after this long without joint_states (s; during the plant's start-up, before "
+                 f"its second step, after {STARTUP_GRACE_S:g} s)", (0.01, 60.0)))
 
 
 class ControllerNode(Node):
@@ -48,7 +53,8 @@ class ControllerNode(Node):
         self.ref = None                   # (k, r, r_dot) of the newest reference
         self.pending = None               # (k, x, arrival) of a state not answered yet
         self.hold = pr.ReferenceHold(self.timeout)
-        self.last_state, self.answered, self.dropped = None, 0, 0
+        self.watch = StateWatch(self.timeout)
+        self.answered, self.dropped = 0, 0
         self.drop_log, self.msg = cv.DropLog(self.get_logger()), None
         self.pub = self.create_publisher(JointState, tp.EFFORT_COMMAND, tp.STREAM_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, tp.EVENTS_QOS)
@@ -67,10 +73,11 @@ class ControllerNode(Node):
             k, x = cv.step_index(msg.header.stamp, self.h), cv.state_from_msg(msg)
         except cv.MessageError as exc:
             return self._drop("a message", exc)
-        if self.last_state is None or time.monotonic() - self.last_state > self.timeout:
-            self.get_logger().info(f"joint_states {'back' if self.last_state else 'received'} at step {k}")
-        self.last_state = time.monotonic()
-        since = self.pending[2] if self.pending is not None and self.pending[0] == k else self.last_state
+        now = time.monotonic()
+        line = self.watch.state(k, now)
+        if line:
+            self.get_logger().info(line)
+        since = self.pending[2] if self.pending is not None and self.pending[0] == k else now
         self.pending = (k, x, since)                    # a re-published state keeps its first arrival
         if self.hold.holding or (self.ref is not None and (self.realtime or self.ref[0] == k)):
             self.answer()
@@ -112,9 +119,9 @@ class ControllerNode(Node):
                                    f"{self.ref[0]})")
             if self.pending is not None:
                 self.answer()
-        if self.last_state is not None and now - self.last_state > self.timeout:
-            self.get_logger().warn(f"no joint_states for {now - self.last_state:.1f} s",
-                                   throttle_duration_sec=5.0)
+        gap = self.watch.missing(now)
+        if gap is not None:
+            self.get_logger().warn(f"no joint_states for {gap:.1f} s", throttle_duration_sec=5.0)
 
     def publish_diagnostics(self):
         self.drop_log.flush()
