@@ -103,7 +103,12 @@ def run_map(robot: RobotDescription, out_dir: Path, n: int = 200, quiet: bool = 
     wall = time.perf_counter() - t0
     q = mm["q"]
     s_par = np.sin(q[..., 1] - q[..., 3])
-    s1, s2 = np.sin(q[..., 0] - q[..., 1]), np.sin(q[..., 2] - q[..., 3])
+    # serial (type-1) singularities: chain j stretched or folded, |p - b_j| = L1 + L2 or |L1 - L2|.
+    # In one working mode sin(theta_j - phi_j) keeps its sign wherever the IK exists, so these
+    # loci are the circles that bound chain j's reach, not a contour of the grid.
+    phi = np.linspace(0.0, 2 * np.pi, 721)
+    serial = [[(b[j] + r * np.column_stack([np.cos(phi), np.sin(phi)])) for r in
+               (robot.L1 + robot.L2, abs(robot.L1 - robot.L2)) if r > 1e-12] for j in range(2)]
     fig, axs = plt.subplots(2, 2, figsize=(13, 11))
     panels = [
         ("f_low", "low mode f [Hz]", "viridis"),
@@ -116,8 +121,10 @@ def run_map(robot: RobotDescription, out_dir: Path, n: int = 200, quiet: bool = 
         im = ax.pcolormesh(X, Y, data, cmap=cmap, shading="auto")
         fig.colorbar(im, ax=ax, shrink=0.85)
         ax.contour(X, Y, s_par, levels=[0], colors="red", linewidths=1.2)
-        ax.contour(X, Y, s1, levels=[0], colors="white", linewidths=0.8, linestyles="--")
-        ax.contour(X, Y, s2, levels=[0], colors="orange", linewidths=0.8, linestyles="--")
+        for j, color in enumerate(("deepskyblue", "orange")):
+            for c in serial[j]:
+                ax.plot(c[:, 0], c[:, 1], "--", color=color, lw=1.6, dashes=(4, 2))
+        ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]))
         for name, (a, c) in TRAJECTORIES.items():
             ax.plot([a[0], c[0]], [a[1], c[1]], "w-", lw=2.5)
             ax.plot([a[0], c[0]], [a[1], c[1]], "k-", lw=1.2)
@@ -128,7 +135,8 @@ def run_map(robot: RobotDescription, out_dir: Path, n: int = 200, quiet: bool = 
         ax.set(title=title, xlabel="x [m]", ylabel="y [m]", aspect="equal")
     fig.suptitle(
         f"Workspace of working mode {robot.working_mode} (preset {robot.name}): red = parallel "
-        "singularity, dashed = serial singularities of chain 1 (white) / 2 (orange)"
+        "singularity,\ndashed = serial singularities (the chain stretched or folded: the edge of its reach) "
+        "of chain 1 (blue) / 2 (orange)"
     )
     png = save(fig, out_dir / "map.png")
     np.savez_compressed(
