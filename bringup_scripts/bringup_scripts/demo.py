@@ -39,6 +39,25 @@ def _offline_run(robot, name, start, goal, family, design, duration, rec_dir):
     return out
 
 
+def _fill_reference(run, robot, start, goal, family, design, duration) -> None:
+    """A graph run carries no reference (its joint_states have none): the offline runner's, which
+    makes the same calls (the two agree to 1e-9 rad), at the run's samples, for the plot."""
+    import numpy as np
+
+    from bringup_scripts.analysis.simulation import simulate_move
+    from bringup_scripts.runner import Scenario
+    from pkm_shaper.planning import ShaperConfig
+
+    if not np.isnan(run.ref).all():
+        return
+    try:
+        off = simulate_move(robot, Scenario(start, goal, duration, control_rate=1000.0),
+                            ShaperConfig(family, "all", design)).main
+    except ValueError:
+        return
+    run.ref = np.column_stack([np.interp(run.t, off.t, off.ref[:, j]) for j in range(2)])
+
+
 def run_demo(
     out_dir: Path,
     offline: bool = False,
@@ -94,6 +113,7 @@ def run_demo(
                     runs["unshaped"] = res.unshaped
             else:
                 run, metrics = graph(robot, start, goal, fam, des, duration, rec)
+                _fill_reference(run, robot, start, goal, fam, des, duration)
             runs["unshaped" if kind == "unshaped" else f"{fam} all {des}"] = run
             rows.append(
                 {

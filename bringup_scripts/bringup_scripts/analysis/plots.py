@@ -48,7 +48,9 @@ def plot_run(runs: dict, path: str | Path, title: str = "") -> Path:
         for j, name in enumerate(("θ1", "θ2")):
             ax[0, 0].plot(r.t, r.q[:, 2 * j], ls, color=c, lw=1.2 if j == 0 else 0.9,
                           label=f"{label} {name}")
-            ax[0, 0].plot(r.t, r.ref[:, j], ":", color=c, lw=0.8)
+            # the reference on top of the angles, dotted thick enough to be seen beside them
+            ax[0, 0].plot(r.t, r.ref[:, j], color=c, lw=2.0, ls=(0, (1, 1.6)), zorder=3, alpha=0.95,
+                          dash_capstyle="round")
         ax[0, 1].plot(r.ee[:, 0], r.ee[:, 1], ls, color=c, lw=1.0, label=label)
         for j in range(2):
             ax[1, 0].plot(r.t, r.tau[:, j], ls, color=c, lw=1.0 if j == 0 else 0.8,
