@@ -33,6 +33,7 @@ from pkm_plant import integrators as itg
 from pkm_plant.integrators import N_CTL
 from pkm_plant.dynamics import kinetic_energy, sincos4
 from pkm_plant.kinematics import constraint_residual, inverse_kinematics
+from pkm_plant.outcome import tail_motion_m
 from pkm_plant.plant import Plant, SingularityEvent
 from pkm_plant.sensor import SensorModel, SensorSettings
 
@@ -402,7 +403,8 @@ def _run_sampled_compiled(plant, robot, scenario, signal, t_out, t_all, x_all, a
 #: Columns of run_batch's "gains" input: kp1, kp2, kd1, kd2, tau_max1, tau_max2.
 BATCH_METRICS = ("status", "t_fail", "final_x", "q_start", "q_goal", "overshoot_pct", "settling_time_s",
                  "peak_torque", "max_constraint_residual_m", "final_error_m", "saturated_fraction",
-                 "singularity_crossings", "energy_at_query_J", "residual_vibration_m", "query_time_s")
+                 "singularity_crossings", "energy_at_query_J", "residual_vibration_m", "query_time_s",
+                 "tail_motion_m")
 
 
 @njit(nogil=True)
@@ -492,8 +494,9 @@ def _batch_row_metrics(out: dict, r: int, series, t_query, with_move_metrics: bo
         out["max_constraint_residual_m"][r] = np.nan if failed else m["max_constraint_residual_m"]
         out["final_error_m"][r] = np.nan if failed else m["final_error_m"]
     if failed:
-        out["energy_at_query_J"][r] = out["residual_vibration_m"][r] = np.nan
+        out["energy_at_query_J"][r] = out["residual_vibration_m"][r] = out["tail_motion_m"][r] = np.nan
         return
+    out["tail_motion_m"][r] = tail_motion_m(series.t, series.ee)
     for j, tq in enumerate(t_query):
         finite = math.isfinite(tq)
         out["energy_at_query_J"][r, j] = value_at(series.t, series.energy, tq) if finite else np.nan
@@ -526,7 +529,9 @@ def run_batch(robots, scenarios, references=None, query_times=None,
     failed run are NaN), t_fail, final_x (N, 8), q_start, q_goal (N, 4), and the move metrics of
     bringup_scripts.simulation.metrics: overshoot_pct (N, 2), settling_time_s (NaN: not settled),
     peak_torque (N, 2), max_constraint_residual_m, final_error_m, saturated_fraction (N, 2),
-    singularity_crossings (counts). Each run equals :func:`run` of the same robot, scenario and
+    singularity_crossings (counts), tail_motion_m (pkm_plant.outcome.tail_motion_m: what
+    task_space_outcome needs, with final_x, to tell a run still moving; kept with
+    with_move_metrics=False). Each run equals :func:`run` of the same robot, scenario and
     reference (same samples, same metrics to round-off).
     """
     from pkm_shaper.signals import PiecewiseLinear
@@ -591,7 +596,8 @@ def run_batch(robots, scenarios, references=None, query_times=None,
            "peak_torque": np.full((n, 2), np.nan), "max_constraint_residual_m": np.full(n, np.nan),
            "final_error_m": np.full(n, np.nan), "saturated_fraction": np.full((n, 2), np.nan),
            "singularity_crossings": np.zeros(n, dtype=np.int64),
-           "energy_at_query_J": np.empty(tq.shape), "residual_vibration_m": np.empty(tq.shape)}
+           "energy_at_query_J": np.empty(tq.shape), "residual_vibration_m": np.empty(tq.shape),
+           "tail_motion_m": np.empty(n)}
     starts = np.array([sc.start for sc in scenarios], float)
     goals = np.array([sc.goal for sc in scenarios], float)
     theta_goal = np.ascontiguousarray(q_goal[:, [0, 2]])
@@ -613,7 +619,7 @@ def run_batch(robots, scenarios, references=None, query_times=None,
             t=t_rows[:rows], q=q, tau=aux[:, :2], ee=aux[:, itg.AUX_EE_X:itg.AUX_EE_Y + 1],
             residual=aux[:, itg.AUX_RESIDUAL], saturated=aux[:, itg.AUX_SAT1:itg.AUX_SAT2 + 1] > 0.5,
             energy=aux[:, itg.AUX_KINETIC] + 0.5 * (e**2 * G[r, :2]).sum(axis=1), max_drift=float(state[1]),
-            q_start=X0[r, :4], q_goal=q_goal[r], start=starts[r], goal=goals[r], events=())
+            q_start=X0[r, :4], q_goal=q_goal[r], start=starts[r], goal=goals[r], events=(), robot=robots[r])
         _batch_row_metrics(out, r, series, tq[r], with_move_metrics)
     if one_query:
         for key in ("energy_at_query_J", "residual_vibration_m"):
