@@ -8,7 +8,7 @@ calibrate --offline` end to end.
    moves of 2.5 s). Per recording: reading it (one pass: the integrity check, joint_states
    decoded from CDR with numpy) and identifying (least squares + the decay fits), best of
    ``--repeat``, wall and CPU time. Baseline in the same invocation: reading the same
-   recording with the reports' generic reader (analysis.report.load_recording, every topic
+   recording with the reports' generic reader (reports.recording_report.load_recording, every topic
    decoded message by message), the way a first version did.
 2. **Calibrate offline**: the whole `pkm calibrate --offline --plant-params TRUE.yaml`
    (24 moves x 2.5 s: excitation run, recording, identification, tuned file, before/after

@@ -59,7 +59,7 @@ REF_RATE = 4000.0          # converged reference sampled at 4 kHz: holds every c
 CANDIDATES = [("ode5", 5e-3), ("ode5", 4e-3), ("ode5", 2.5e-3), ("ode5", 2e-3),
               ("rk4", 5e-3), ("rk4", 2.5e-3), ("rk4", 2e-3), ("rk4", 1.25e-3), ("rk4", 1e-3),
               ("ode3", 1e-3), ("ode3", 5e-4), ("ode3", 2.5e-4)]
-#: The studies' setting (analysis.robustness.FAST, analysis.studies.STUDY_SETTINGS).
+#: The studies' setting (studies.robustness.FAST, studies.workspace.STUDY_SETTINGS).
 STUDY = ("rk4", 1e-3)
 BASELINES = [("ode3", 1e-4), ("rk4", 1e-4)]
 

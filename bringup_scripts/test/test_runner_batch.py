@@ -1,4 +1,4 @@
-"""runner.run_batch: many runs in one compiled call give what run + analysis.metrics give."""
+"""runner.run_batch: many runs in one compiled call give what run + simulation.metrics give."""
 
 import numpy as np
 import pytest

@@ -1,7 +1,7 @@
-"""``pkm record DIR``: record the graph's topics to a rosbag2/MCAP directory (logs.recorder.run).
+"""``pkm record DIR``: record the graph's topics to a rosbag2/MCAP directory (graph.recorder_node.run).
 
 Also the recorder's own process: ``python -m bringup_scripts.commands.record DIR ...`` (what
-``logs.recorder.start_recorder(process=True)`` starts), with the same options.
+``graph.recorder_node.start_recorder(process=True)`` starts), with the same options.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``pkm replay DIR``: republish a recording with its original timing (logs.replay.run).
+"""``pkm replay DIR``: republish a recording with its original timing (graph.bag_replay.run).
 
 Also a process of its own: ``python -m bringup_scripts.commands.replay DIR ...``.
 """

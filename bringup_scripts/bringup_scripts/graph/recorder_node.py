@@ -39,8 +39,7 @@ from pathlib import Path
 
 from bringup_scripts.recording.bag import BagWriter, BagWriteError
 from bringup_scripts.recording.msgdefs import BagError
-from bringup_scripts.recording.recorder_core import (DEPTH, READY, default_topics, open_writer,
-                                                     resolve_name)
+from bringup_scripts.recording.recorder_core import DEPTH, READY, default_topics, open_writer, resolve_name
 
 __all__ = ["recorder_node", "RecorderHandle", "start_recorder", "run"]
 
@@ -222,7 +221,7 @@ def recorder_node(
         def losses(self) -> dict:
             """``gaps`` per stream topic ({missing, gaps, longest} steps, from the stamps) and
             ``missing_steps_total``. In realtime a state the plant never published (a missed
-            period) is missing too; ``logs.losses`` tells the two apart with plant/status."""
+            period) is missing too; ``recording.losses`` tells the two apart with plant/status."""
             gaps = {t: g.summary() for t, g in self.gaps.items() if g.last is not None}
             return {"gaps": gaps, "missing_steps_total": sum(g["missing"] for g in gaps.values())}
 

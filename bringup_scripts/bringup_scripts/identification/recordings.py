@@ -82,7 +82,7 @@ def _joint_state_arrays(raws: list[bytes]):
 def _read_recording(path, namespace: str | None):
     """(namespace, custom, joint_states arrays, moves) of a recording, in one pass over it.
 
-    The integrity check every report makes (logs.integrity.check: each chunk's CRC, the
+    The integrity check every report makes (recording.integrity.check: each chunk's CRC, the
     refusal of a damaged or cut recording with report.open_bag's message) keeps the intact
     messages; joint_states are decoded from their CDR with numpy, the few goal/status
     messages with mcap-ros2 (no ROS needed)."""

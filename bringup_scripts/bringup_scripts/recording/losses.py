@@ -1,6 +1,6 @@
 """What a live recording lost: its recorder's gap counts, told apart from the plant's own skips.
 
-The recorder (``logs.recorder``) stores custom_data ``pkm.losses``: per stream topic the
+The recorder (``graph.recorder_node``) stores custom_data ``pkm.losses``: per stream topic the
 steps missing between its first and last stamp (``missing``), the number of holes and the
 longest. In lockstep the plant publishes every step, so missing = lost by the recorder. In
 realtime a late tick integrates several periods and publishes only the last state, so those

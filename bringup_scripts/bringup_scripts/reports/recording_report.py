@@ -70,7 +70,7 @@ def open_bag(path) -> BagReader:
     """A BagReader of a complete, intact recording; BagError (one line, pointing to ``pkm
     recover``) for a missing, damaged (a chunk's CRC fails) or cut file.
 
-    Every chunk's CRC is checked first (logs.integrity.check), so a report is never made of a
+    Every chunk's CRC is checked first (recording.integrity.check), so a report is never made of a
     recording with damaged bytes, and a damaged one is refused before any of it is decoded.
     """
     from bringup_scripts.recording.integrity import check, damage_line

@@ -482,7 +482,7 @@ def _continuous_kernel(x, p, gains, knot_t, knot_r0, knot_v, nk, initial, t_out,
 
 
 def _batch_row_metrics(out: dict, r: int, series, t_query, with_move_metrics: bool) -> None:
-    """Row r of run_batch's metrics from one run's series, by analysis.metrics as for :func:`run`."""
+    """Row r of run_batch's metrics from one run's series, by simulation.metrics as for :func:`run`."""
     failed = out["status"][r] != itg.STATUS_OK
     if with_move_metrics:
         m = move_metrics(series)
@@ -522,7 +522,7 @@ def run_batch(robots, scenarios, references=None, query_times=None,
     states and the query metrics (they cost a third of a short run).
 
     Each run is one compiled call that releases the GIL (batches on several threads run in
-    parallel); its metrics are analysis.metrics' (move_metrics, value_at, residual_vibration_m),
+    parallel); its metrics are simulation.metrics' (move_metrics, value_at, residual_vibration_m),
     as for :func:`run`.
 
     Returns a dict of arrays (BATCH_METRICS): status (0 ok, else the plant fault; the metrics of a
