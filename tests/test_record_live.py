@@ -298,7 +298,7 @@ def test_start_recorder_in_process_and_as_a_child(tmp_path):
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import JointState
 
-    from bringup_scripts.graph.recorder_node import start_recorder
+    from bringup_scripts.graph.recorder_process import start_recorder
     from pkm_msgs_py import convert as cv
     from pkm_msgs_py import topics as tp
 

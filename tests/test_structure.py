@@ -342,7 +342,8 @@ def test_node_modules_are_thin_shells(node):
     assert len(path.read_text().splitlines()) <= NODE_MAX_LINES, f"{node}: move logic into its ROS-free core"
     classes = [n for n in tree.body if isinstance(n, ast.ClassDef)]
     assert classes and all(ast.get_docstring(c) for c in classes), f"{node}: a node class without a docstring"
-    assert any(isinstance(n, ast.FunctionDef) and n.name == "main" for n in tree.body)
+    if not node.startswith("bringup_scripts"):      # a `ros2 run` entry point: the ros2/examples main()
+        assert any(isinstance(n, ast.FunctionDef) and n.name == "main" for n in tree.body)
 
 
 def test_the_checks_fail_on_planted_faults():

@@ -13,7 +13,6 @@ import os
 import sys
 import threading
 import time
-import types
 from pathlib import Path
 
 import pytest
@@ -110,12 +109,13 @@ def test_the_writer_fails_the_same_way_when_the_summary_does_not_fit(tmp_path):
 
 
 def test_pkm_record_exits_1_with_one_line_on_a_full_disk(tmp_path, monkeypatch, capfd):
-    """The recorder process's own run(): a publisher floods joint_states; the writer's disk
-    fills; the recorder stops within a second with exit status 1 and one line on stderr."""
+    """The recorder process's own loop (recorder_process.record): a publisher floods joint_states;
+    the writer's disk fills; the recorder stops within a second with exit status 1 and one line
+    on stderr."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
     from rosutil import RUN_TOKEN, Probe, new_domain
 
-    from bringup_scripts.graph import recorder_node as recorder
+    from bringup_scripts.graph import recorder_process as recorder
     domain, ns = new_domain(), f"/disk_{os.getpid()}_{RUN_TOKEN}"
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -140,12 +140,9 @@ def test_pkm_record_exits_1_with_one_line_on_a_full_disk(tmp_path, monkeypatch, 
                 time.sleep(0.0005)
         t = threading.Thread(target=flood, daemon=True)
         t.start()
-        args = types.SimpleNamespace(directory=str(tmp_path / "rec"), namespace=ns, topics=None,
-                                     all_topics=False,
-                                     duration=60.0, compression=None, executor="events", quiet=True)
         t0 = time.monotonic()
         try:
-            rc = recorder.run(args)
+            rc = recorder.record(str(tmp_path / "rec"), namespace=ns, duration=60.0, quiet=True)
         finally:
             stop.set()
             t.join(timeout=5)

@@ -1,7 +1,7 @@
-"""``pkm record DIR``: record the graph's topics to a rosbag2/MCAP directory (graph.recorder_node.run).
+"""``pkm record DIR``: record the graph's topics to a rosbag2/MCAP directory
+(graph.recorder_process.record).
 
-Also the recorder's own process: ``python -m bringup_scripts.commands.record DIR ...`` (what
-``graph.recorder_node.start_recorder(process=True)`` starts), with the same options.
+Also a process of its own with the same options: ``python -m bringup_scripts.commands.record DIR ...``.
 """
 
 from __future__ import annotations
@@ -52,9 +52,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.graph.recorder_node import run as record
+    from bringup_scripts.graph.recorder_process import record
 
-    return record(args)
+    return record(args.directory, namespace=args.namespace, topics=args.topics, all_topics=args.all_topics,
+                  duration=args.duration, compression=args.compression, executor=args.executor,
+                  quiet=args.quiet)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -365,7 +365,7 @@ class Player:
     def create_publishers(self, node) -> None:
         """One publisher per replayed topic with the recorded offered QoS (and /clock if asked)."""
         from pkm_msgs_py import topics as tp
-        from bringup_scripts.graph.recorder_node import _message_class
+        from bringup_scripts.recording.msgdefs import message_class
 
         profiles = {}
         for item in (self.reader.metadata or {}).get("topics_with_message_count", []):
@@ -379,7 +379,7 @@ class Player:
         }
         for topic in list(self.topics):
             try:
-                cls = _message_class(self.types[topic])
+                cls = message_class(self.types[topic])
             except (ImportError, AttributeError, ValueError):
                 print(f"replay: skipping {topic}: type {self.types[topic]} is not installed", file=sys.stderr)
                 self.topics.remove(topic)

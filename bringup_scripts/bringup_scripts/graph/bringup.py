@@ -271,7 +271,7 @@ def cmd_up(args) -> int:
         mon = _Monitor(ctx, args.namespace, args.status_period, args.quiet)
         ex.add_node(mon.node)
         if args.record:
-            from bringup_scripts.graph.recorder_node import start_recorder
+            from bringup_scripts.graph.recorder_process import start_recorder
             recorder = start_recorder(args.record, namespace=args.namespace, executor=ex, context=ctx,
                                       process=not args.single_process,
                                       env={**os.environ, **({"ROS_DOMAIN_ID": str(args.domain_id)}
@@ -631,7 +631,7 @@ def run_scenario(robot, start, goal, family: str = "zv", design: str = "mean", d
     deadline = time.monotonic() + timeout
     try:
         if record_dir is not None:
-            from bringup_scripts.graph.recorder_node import start_recorder
+            from bringup_scripts.graph.recorder_process import start_recorder
             recorder = start_recorder(record_dir, namespace=ns, executor=ex, context=ctx)
 
         def spin_until(cond, what):

@@ -31,7 +31,7 @@ def run_live(robot: RobotDescription, record_dir, plan_options: dict | None = No
     from rcl_interfaces.srv import GetParameters, SetParameters
 
     from bringup_scripts.graph.bringup import _GoalClient
-    from bringup_scripts.graph.recorder_node import start_recorder
+    from bringup_scripts.graph.recorder_process import start_recorder
     from pkm_msgs_py import convert as cv
     from pkm_plant.kinematics import end_effector
 

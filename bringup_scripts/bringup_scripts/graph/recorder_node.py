@@ -1,552 +1,149 @@
-"""The recorder: an rclpy node that writes the graph's topics to a rosbag2/MCAP recording.
-
-Subscriptions are raw (the CDR bytes go to :class:`~bringup_scripts.recording.bag.BagWriter`
-as they arrive, nothing is deserialized); the log time is the receive time, the system
-clock in integer ns (with ``--executor single`` the middleware's receive and source
-timestamps of each message, which the EventsExecutor of Jazzy cannot deliver).
-
-Topics: by default every topic of the interface table (pkm_msgs_py.topics.TOPICS) in the
-namespace, ``markers``, ``/clock`` and ``/diagnostics``; ``--topics`` names others (relative
-names resolve in the namespace); ``--all`` adds every topic the graph shows, as it
-appears. Topics of the table are subscribed at once with the table's QoS (so nothing
-published after discovery is missed, even before a publisher exists), others when
-discovered, with a QoS that matches every publisher (reliable if all of them are,
-transient-local if all of them are), like ``ros2 bag record``. The offered QoS written to
-the bag is the table's, or the publishers' own.
-
-Stopping: SIGINT or SIGTERM at any moment end the spin loop (the handler only sets a flag,
-it never raises inside a write), and ``finally`` finishes the writer: the MCAP gets its
-summary and footer, metadata.yaml its exact counts. In the meantime the writer's
-checkpoints (every second) bound what a SIGKILL can lose; ``pkm recover`` repairs that.
-A write that fails (a full disk) stops the recorder at once: the writer cuts the file back
-to its last checkpoint and closes it (:class:`~bringup_scripts.recording.bag.BagWriteError`),
-the node's ``failure`` is that one line, ``pkm record`` prints it and exits 1.
-
-Use :func:`start_recorder` to record from another program (``pkm up --record``), in its
-process on its executor or as a child process.
-"""
+"""The recorder node: an rclpy shell around recording.recorder_core.RecorderCore, run by
+graph/recorder_process.py. Raw subscriptions (CDR bytes to the core's queue, receive time in ns;
+with ``message_info`` the middleware's receive and source stamps); table topics subscribed at
+once with the table's QoS, others when discovered with a QoS matching every publisher, like
+``ros2 bag record``; the core's ``recorder/ack`` every 10 joint_states and 0.1 s."""
 
 from __future__ import annotations
 
-import json
 import os
-import signal
-import subprocess
-import sys
-import threading
 import time
-from pathlib import Path
 
-from bringup_scripts.recording.bag import BagWriter, BagWriteError
-from bringup_scripts.recording.msgdefs import BagError
-from bringup_scripts.recording.recorder_core import DEPTH, READY, default_topics, open_writer, resolve_name
+from diagnostic_msgs.msg import KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-__all__ = ["recorder_node", "RecorderHandle", "start_recorder", "run"]
+from bringup_scripts.recording.msgdefs import BagError, message_class
+from bringup_scripts.recording.recorder_core import DEPTH, RecorderCore, resolve_name
+from pkm_msgs_py import topics as tp
+
+__all__ = ["RecorderNode", "subscription_qos"]
 
 
-def _subscription_qos(offered: list, hint):
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
+def subscription_qos(offered: list, hint) -> QoSProfile:
+    """A QoS that matches every offered one (or the table's ``hint`` before any publisher)."""
     if offered:
         reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
         latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
     else:
         reliable = hint is None or hint.reliability != ReliabilityPolicy.BEST_EFFORT
         latched = hint is not None and hint.durability == DurabilityPolicy.TRANSIENT_LOCAL
-    return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
-        depth=DEPTH,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
-    )
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-def _message_class(type_name: str):
-    import importlib
+class RecorderNode(Node):
+    """Raw subscriptions to what the core wants; each message goes to the core's queue with its
+    receive time; ack, losses and discovery on steady timers. ``close()`` finishes the bag."""
 
-    package, kind, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
+    def __init__(self, writer, *, namespace="/pkm", topics=None, all_topics=False, message_info=False,
+                 context=None, name=None, log_failure=True):
+        super().__init__(name or f"pkm_recorder_{os.getpid()}", context=context,
+                         start_parameter_services=False)
+        self.core = RecorderCore(writer, namespace, topics, all_topics, self._log, log_failure)
+        self.writer, self.message_info = writer, message_info
+        self.subs: dict[str, object] = {}
+        self.resubscribe: set[str] = set()
+        for topic, spec in self.core.wanted.items():
+            if spec is not None:
+                self._subscribe(topic, spec[0], spec[1], offered=None)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.pub_ack = None
+        if self.core.js_topic in self.core.wanted:
+            ack_topic = resolve_name(tp.RECORDER_ACK, namespace)
+            self.pub_ack = self.create_publisher(KeyValue, ack_topic, tp.ACK_QOS)
+            self.ack_timer = self.create_timer(0.1, self._heartbeat, clock=steady)
+        self.timer = self.create_timer(0.2, self.discover, clock=steady)
+        self.loss_timer = self.create_timer(1.0, self.core.store_losses, clock=steady)
+        self.discover()
 
+    failure = property(lambda self: self.core.failure)
 
-def recorder_node(
-    writer: BagWriter,
-    *,
-    namespace: str = "/pkm",
-    topics=None,
-    all_topics: bool = False,
-    message_info: bool = False,
-    context=None,
-    name: str | None = None,
-    log_failure: bool = True,
-):
-    """The recorder node (an rclpy Node) writing to ``writer``; its ``close()`` finishes the bag.
+    def _log(self, level: str, text: str) -> None:
+        """The core's log lines (``dropped`` ones at most once a second)."""
+        if level == "error":
+            self.get_logger().error(text)
+        elif level == "dropped":
+            self.get_logger().warn(text, throttle_duration_sec=1.0)
+        else:
+            self.get_logger().warn(text)
 
-    Built by a function so that importing this module does not import rclpy (the ``pkm``
-    CLI imports it for every command).
-
-    Parameters
-    ----------
-    writer : BagWriter
-        Open recording.
-    namespace : str
-        The graph's namespace; relative topic names resolve in it.
-    topics : list of str, optional
-        Record these instead of the graph's topics.
-    all_topics : bool
-        Also record every other (non-hidden) topic that appears.
-    message_info : bool
-        Take log and publish times from the middleware's receive and source timestamps
-        (needs a SingleThreadedExecutor: the Jazzy EventsExecutor fails on such callbacks).
-    context : rclpy Context, optional
-    name : str, optional
-        Node name (default ``pkm_recorder_<pid>``).
-    log_failure : bool
-        Log a write error (its one line) at once; :func:`run` prints it itself instead.
-    """
-    import queue
-    import struct
-
-    from diagnostic_msgs.msg import KeyValue
-    from rclpy.clock import Clock, ClockType
-    from rclpy.event_handler import SubscriptionEventCallbacks
-    from rclpy.node import Node
-
-    from pkm_msgs_py import protocol as pr
-    from pkm_msgs_py import topics as tp
-
-    stamp_of = struct.Struct("<iI").unpack_from
-
-    class _Recorder(Node):
-        """Raw subscriptions to the wanted topics; each message is queued with its receive time
-        and written by a writer thread, so that the executor only takes messages.
-
-        Lockstep back-pressure: every 10 joint_states and every 0.1 s the recorder publishes on
-        ``recorder/ack`` the last stamp it holds on every stream topic of the control loop
-        (joint_states, reference, effort_command, among those with a matched publisher), and
-        whether all three have matched; the lockstep plant runs at most
-        ``protocol.RECORDER_WINDOW`` steps ahead of it. Losses: the gaps in each stream's stamp
-        sequence, in custom_data ``pkm.losses`` (every second and at
-        the end).
-        """
-
-        def __init__(self):
-            super().__init__(
-                name or f"pkm_recorder_{os.getpid()}", context=context, start_parameter_services=False
-            )
-            self.writer = writer
-            self.namespace = namespace
-            self.all_topics = all_topics
-            self.message_info = message_info
-            known = default_topics(namespace)
-            if topics:
-                resolved = [resolve_name(t, namespace) for t in topics]
-                self.wanted = {t: known.get(t) for t in resolved}
-            else:
-                self.wanted = dict(known)
-            self.subs: dict[str, object] = {}
-            self.resubscribe: set[str] = set()
-            self.rejected: dict[str, int] = {}
-            self.warned: set[str] = set()
-            self.failure: str | None = None       # the write error that stopped the recording
-            self.queue: queue.SimpleQueue = queue.SimpleQueue()
-            stream = [tp.JOINT_STATES, tp.REFERENCE, tp.EFFORT_COMMAND, tp.END_EFFECTOR,
-                      tp.CONSTRAINT_FORCES, tp.CLOCK]
-            self.gaps = {resolve_name(t, namespace): pr.StreamGaps() for t in stream}
-            self.loop_topics = [resolve_name(t, namespace) for t in stream[:3]]
-            self.last: dict[str, int] = {}
-            self.matched: list[str] = []
-            self.js_topic, self.js_count = self.loop_topics[0], 0
-            self.writer_thread = threading.Thread(target=self._drain, name="bag-writer", daemon=True)
-            self.writer_thread.start()
-            for topic, spec in self.wanted.items():
-                if spec is not None:
-                    self._subscribe(topic, spec[0], spec[1], offered=None)
-            steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self.pub_ack = None
-            if self.js_topic in self.wanted:
-                ack_topic = resolve_name(tp.RECORDER_ACK, namespace)
-                self.pub_ack = self.create_publisher(KeyValue, ack_topic, tp.ACK_QOS)
-                self.ack_timer = self.create_timer(0.1, self._heartbeat, clock=steady)
-            self.timer = self.create_timer(0.2, self.discover, clock=steady)
-            self.loss_timer = self.create_timer(1.0, self._store_losses, clock=steady)
-            self.discover()
-
-        # -------------------------------------------------------------- writing
-        def _drain(self) -> None:
-            """The writer thread: write queued messages until the sentinel None."""
-            get, get_nowait, write = self.queue.get, self.queue.get_nowait, self.writer.write_batch
-            while True:
-                batch = [get()]
-                try:
-                    while len(batch) < 500 and batch[-1] is not None:
-                        batch.append(get_nowait())
-                except queue.Empty:
-                    pass
-                done = batch[-1] is None
-                try:
-                    for topic, exc in write([b for b in batch if b is not None]):
-                        self._reject(topic, exc)
-                except BagWriteError as exc:      # a full disk: stop at once, say it once
-                    self.failure = str(exc)
-                    if log_failure:
-                        self.get_logger().error(self.failure)
-                    return self._discard()
-                except BagError as exc:           # finished: nothing more can be written
-                    self._reject(batch[0][0] if batch[0] else "", exc)
-                if done:
-                    return
-
-        def _discard(self) -> None:
-            """After a write error: take what is still queued (nothing is written) until the sentinel."""
-            while self.queue.get() is not None:
-                pass
-
-        # -------------------------------------------------------------- back-pressure, losses
-        def _ack(self) -> None:
-            if self.pub_ack is None or self.writer.finished:
-                return
-            held = [self.last.get(t) for t in self.matched]
-            step_ns = None if not held or None in held else min(held)
-            # ready once every control-loop topic it records has a matched publisher: a topic
-            # matched late (a shaper started last) would otherwise lose its first steps
-            ready = all(t in self.matched for t in self.loop_topics if t in self.wanted)
-            value = tp.ack_value(step_ns, ready)
+    def _ack(self) -> None:
+        value = self.core.ack() if self.pub_ack is not None else None
+        if value is not None:
             self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value=value))
 
-        def _heartbeat(self) -> None:
-            subs = self.subs
-            self.matched = [t for t in self.loop_topics if t in subs and subs[t].get_publisher_count()]
-            self._ack()
+    def _heartbeat(self) -> None:
+        self.core.matched = [t for t in self.core.loop_topics
+                             if t in self.subs and self.subs[t].get_publisher_count()]
+        self._ack()
 
-        def losses(self) -> dict:
-            """``gaps`` per stream topic ({missing, gaps, longest} steps, from the stamps) and
-            ``missing_steps_total``. In realtime a state the plant never published (a missed
-            period) is missing too; ``recording.losses`` tells the two apart with plant/status."""
-            gaps = {t: g.summary() for t, g in self.gaps.items() if g.last is not None}
-            return {"gaps": gaps, "missing_steps_total": sum(g["missing"] for g in gaps.values())}
+    def _subscribe(self, topic: str, type_name: str, hint, offered) -> None:
+        try:
+            cls = message_class(type_name)
+            self.writer.add_topic(topic, type_name, offered if offered else hint)
+        except (BagError, ImportError, AttributeError, ValueError) as exc:
+            self.core.warn_once(topic, f"not recording {topic} ({type_name}): {exc}")
+            return
+        # No message_lost callback: with the EventsExecutor it deadlocks rmw_fastrtps in Jazzy
+        # (take_event vs on_sample_lost lock-order inversion, ros2/rmw_fastrtps#890).
+        events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self._incompatible(t))
+        self.subs[topic] = self.create_subscription(cls, topic, self._callback(topic),
+                                                    subscription_qos(offered or [], hint), raw=True,
+                                                    event_callbacks=events)
 
-        def _store_losses(self) -> None:
-            self.writer.set_custom_data("pkm.losses", json.dumps(self.losses()))
+    def _incompatible(self, topic: str) -> None:
+        if topic not in self.resubscribe:
+            self.get_logger().warn(f"{topic}: a publisher's QoS is incompatible with the table's; "
+                                   "subscribing again with a QoS that matches every publisher")
+            self.resubscribe.add(topic)
 
-        # -------------------------------------------------------------- subscriptions
-        def _subscribe(self, topic: str, type_name: str, hint, offered) -> None:
-            try:
-                cls = _message_class(type_name)
-                self.writer.add_topic(topic, type_name, offered if offered else hint)
-            except (BagError, ImportError, AttributeError, ValueError) as exc:
-                if topic not in self.warned:
-                    self.warned.add(topic)
-                    self.get_logger().warn(f"not recording {topic} ({type_name}): {exc}")
-                return
-            qos = _subscription_qos(offered or [], hint)
-            # No message_lost callback: with the EventsExecutor it deadlocks rmw_fastrtps in Jazzy
-            # (take_event vs on_sample_lost lock-order inversion, ros2/rmw_fastrtps#890).
-            events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self._incompatible(t))
-            self.subs[topic] = self.create_subscription(
-                cls, topic, self._callback(topic), qos, raw=True, event_callbacks=events
-            )
-
-        def _incompatible(self, topic: str) -> None:
-            if topic not in self.resubscribe:
-                self.get_logger().warn(
-                    f"{topic}: a publisher's QoS is incompatible with the table's; "
-                    "subscribing again with a QoS that matches every publisher"
-                )
-                self.resubscribe.add(topic)
-
-        def _callback(self, topic: str):
-            put, now_ns = self.queue.put, time.time_ns
-            gaps = self.gaps.get(topic)
-            loop = topic in self.loop_topics
-            is_js = topic == self.js_topic
-
-            def account(data) -> None:
-                if len(data) < 12 or data[1] != 1:      # not little-endian CDR with a stamp first
-                    return
-                sec, nsec = stamp_of(data, 4)
-                ns = sec * 1_000_000_000 + nsec
-                gaps.add(ns)
-                if loop:
-                    self.last[topic] = ns
-                    if is_js:
-                        self.js_count += 1
-                        if self.js_count % 10 == 0:
-                            self._ack()
-
-            def on_message(data) -> None:
-                put((topic, data, now_ns()))
-                if gaps is not None:
-                    account(data)
-
+    def _callback(self, topic: str):
+        put, now_ns, ack = self.core.put, time.time_ns, self._ack
+        if self.message_info:
             def on_message_info(data, info) -> None:
                 received = info.get("received_timestamp") or now_ns()
-                source = info.get("source_timestamp") or received
-                put((topic, data, int(received), int(source)))
-                if gaps is not None:
-                    account(data)
+                if put(topic, data, int(received), int(info.get("source_timestamp") or received)):
+                    ack()
+            return on_message_info
 
-            return on_message_info if self.message_info else on_message
+        def on_message(data) -> None:
+            if put(topic, data, now_ns()):
+                ack()
+        return on_message
 
-        def _reject(self, topic: str, exc: BagError) -> None:
-            if self.writer.finished:
-                return
-            self.rejected[topic] = self.rejected.get(topic, 0) + 1
-            self.get_logger().warn(f"dropped a message on {topic}: {exc}", throttle_duration_sec=1.0)
+    def discover(self) -> None:
+        """Subscribe to wanted topics that appeared; re-subscribe after a QoS mismatch."""
+        if self.writer.finished:
+            return
+        for topic, types in self.get_topic_names_and_types():
+            if (topic in self.subs and topic not in self.resubscribe) or not self.core.records(topic):
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            spec = self.core.wanted.get(topic)
+            type_name = spec[0] if spec else types[0]
+            if len(types) > 1:
+                self.core.warn_once(topic, f"{topic} has several types {types}; recording {type_name}")
+            offered = [i.qos_profile for i in infos if i.topic_type == type_name]
+            if topic in self.resubscribe:
+                self.resubscribe.discard(topic)
+                self.destroy_subscription(self.subs.pop(topic))
+                self._subscribe(topic, type_name, None, offered)
+            else:
+                self._subscribe(topic, type_name, spec[1] if spec else None, offered)
 
-        def discover(self) -> None:
-            """Subscribe to wanted topics that appeared; re-subscribe after a QoS mismatch."""
-            if self.writer.finished:
-                return
-            for topic, types in self.get_topic_names_and_types():
-                if topic in self.subs and topic not in self.resubscribe:
-                    continue
-                if topic not in self.wanted and not (self.all_topics and "/_" not in topic):
-                    continue
-                infos = self.get_publishers_info_by_topic(topic)
-                if not infos:
-                    continue
-                spec = self.wanted.get(topic)
-                type_name = spec[0] if spec else types[0]
-                if len(types) > 1 and topic not in self.warned:
-                    self.warned.add(topic)
-                    self.get_logger().warn(f"{topic} has several types {types}; recording {type_name}")
-                offered = [i.qos_profile for i in infos if i.topic_type == type_name]
-                if topic in self.resubscribe:
-                    self.resubscribe.discard(topic)
-                    self.destroy_subscription(self.subs.pop(topic))
-                    self._subscribe(topic, type_name, None, offered)
-                else:
-                    self._subscribe(topic, type_name, spec[1] if spec else None, offered)
+    def close(self) -> dict[str, int]:
+        """Finish the recording (idempotent): say goodbye to the plant, write what is queued,
+        store the losses, finish the bag; the messages written per topic."""
+        self.timer.cancel()
+        self.loss_timer.cancel()
+        if self.pub_ack is not None and not self.ack_timer.is_canceled():   # a failed one says it too
+            self.ack_timer.cancel()
+            self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value="bye"))
+        return self.core.close()
 
-        def close(self) -> dict[str, int]:
-            """Finish the recording (idempotent): say goodbye to the plant, write what is
-            queued, store the losses, finish the bag; the messages written per topic."""
-            self.timer.cancel()
-            self.loss_timer.cancel()
-            if self.pub_ack is not None and not self.ack_timer.is_canceled():   # a failed one says it too
-                self.ack_timer.cancel()
-                self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value="bye"))
-            if self.writer_thread.is_alive():
-                self.queue.put(None)
-                self.writer_thread.join()
-            if not self.writer.finished:
-                self._store_losses()
-            self.writer.finish()
-            return self.writer.message_counts
-
-    return _Recorder()
-
-
-# ----------------------------------------------------------------------------- running it
-class RecorderHandle:
-    """A recorder started by :func:`start_recorder`; ``stop()`` finishes it (idempotent)."""
-
-    def __init__(self, directory: Path, node=None, executor=None, process: subprocess.Popen | None = None):
-        self.directory = directory
-        self.node, self.executor, self.process = node, executor, process
-        self.counts: dict[str, int] | None = None
-        self.returncode: int | None = None
-
-    @property
-    def in_process(self) -> bool:
-        return self.node is not None
-
-    def stop(self, timeout: float = 10.0) -> dict[str, int]:
-        """Finish the recording: in process, finish the writer and destroy the node; a child
-        gets SIGINT (SIGKILL after ``timeout`` s, then the bag is repaired with ``recover``).
-
-        Returns the messages recorded per topic.
-        """
-        if self.counts is not None:
-            return self.counts
-        if self.node is not None:
-            if self.executor is not None:
-                self.executor.remove_node(self.node)
-            try:
-                self.counts = self.node.close()
-            finally:
-                self.node.destroy_node()
-            return self.counts
-        proc = self.process
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
-        self.returncode = proc.returncode
-        if proc.stdout is not None:
-            proc.stdout.close()
-        from bringup_scripts.recording.recover import recover
-
-        self.counts = recover(self.directory)
-        return self.counts
-
-
-def start_recorder(
-    directory,
-    *,
-    namespace: str = "/pkm",
-    topics=None,
-    all_topics: bool = False,
-    executor=None,
-    context=None,
-    process: bool = False,
-    env=None,
-    compression: str | None = None,
-    ready_timeout: float = 20.0,
-) -> RecorderHandle:
-    """Start recording the graph into ``directory``; the handle's ``stop()`` finishes the bag.
-
-    Parameters
-    ----------
-    directory : str or Path
-        New (or empty) bag directory; BagError if it holds anything.
-    namespace, topics, all_topics
-        What to record (see ``pkm record --help``).
-    executor : rclpy executor, optional
-        In process (``process=False``): the recorder node is added to this executor, which
-        the caller spins (e.g. the single-process graph's); required then.
-    context : rclpy Context, optional
-        Context of the in-process node (default: the global one).
-    process : bool
-        Run the recorder as a child process (``python -m bringup_scripts.commands.record``)
-        instead; returns once it has subscribed (within ``ready_timeout`` s).
-    env : dict, optional
-        Environment of the child (ROS_DOMAIN_ID etc.; default: this process's).
-
-    Returns
-    -------
-    RecorderHandle
-
-    Raises
-    ------
-    BagError
-        The directory is in use, or the child did not start.
-    """
-    directory = Path(directory).absolute()
-    if not process:
-        if executor is None:
-            raise ValueError("start_recorder(process=False) needs the executor that spins the graph")
-        writer = open_writer(directory, namespace, compression)
-        try:
-            node = recorder_node(
-                writer, namespace=namespace, topics=topics, all_topics=all_topics, context=context
-            )
-        except BaseException:
-            writer.finish()
-            raise
-        executor.add_node(node)
-        return RecorderHandle(directory, node=node, executor=executor)
-    if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
-        raise BagError(f"{directory}: bag directory exists and is not empty; refusing to overwrite it")
-    argv = [sys.executable, "-m", "bringup_scripts.commands.record", str(directory), "--namespace", namespace]
-    if topics:
-        argv += ["--topics", *topics]
-    if all_topics:
-        argv.append("--all")
-    if compression:
-        argv += ["--compression", compression]
-    from bringup_scripts.processes import die_with_parent
-    proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
-                            preexec_fn=die_with_parent)     # SIGTERM (closes the file) if we die
-    line: list[str] = []
-    reader = threading.Thread(target=lambda: line.append(proc.stdout.readline()), daemon=True)
-    reader.start()
-    reader.join(ready_timeout)
-    if not line or not line[0].startswith(READY):
-        proc.kill()
-        proc.wait(timeout=10)
-        raise BagError(
-            f"{directory}: the recorder process did not start within {ready_timeout:g} s "
-            f"(exit status {proc.returncode})"
-        )
-    return RecorderHandle(directory, process=proc)
-
-
-def run(args) -> int:
-    """Record until SIGINT/SIGTERM (or ``--duration``); the writer is finished in ``finally``."""
-    stop: list[int] = []
-
-    def request(signum, frame):
-        stop.append(signum)
-
-    previous = {s: signal.signal(s, request) for s in (signal.SIGINT, signal.SIGTERM)}
-    writer = node = executor = None
-    context = None
-    counts: dict[str, int] = {}
-    t0 = time.monotonic()
-    try:
-        if args.duration is not None and not args.duration > 0:
-            raise ValueError(f"--duration {args.duration}: expected a number of seconds > 0")
-        writer = open_writer(args.directory, args.namespace, args.compression)
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.signals import SignalHandlerOptions
-
-        context = Context()
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-        node = recorder_node(
-            writer,
-            namespace=args.namespace,
-            topics=args.topics,
-            all_topics=args.all_topics,
-            message_info=args.executor == "single",
-            context=context,
-            log_failure=False,
-        )
-        if args.executor == "events":
-            from rclpy.experimental import EventsExecutor
-
-            executor = EventsExecutor(context=context)
-        else:
-            from rclpy.executors import SingleThreadedExecutor
-
-            executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        print(
-            f"{READY} {writer.directory}: {len(node.subs)} topics now (namespace {args.namespace}"
-            f"{', and every topic that appears' if args.all_topics else ''}); Ctrl-C to stop",
-            flush=True,
-        )
-        deadline = None if args.duration is None else t0 + args.duration
-        while not stop and context.ok() and node.failure is None:
-            if deadline is not None and time.monotonic() >= deadline:
-                break
-            executor.spin_once(timeout_sec=0.1)
-    finally:
-        if node is not None:
-            counts = node.close()
-        elif writer is not None:
-            writer.finish()
-            counts = writer.message_counts
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        if context is not None:
-            context.try_shutdown()
-        if writer is None or not writer.finished:
-            for s, old in previous.items():
-                signal.signal(s, old)
-    if node is not None and node.failure is not None:
-        print(f"pkm record: {node.failure}", file=sys.stderr, flush=True)
-        for s, old in previous.items():
-            signal.signal(s, old)
-        return 1
-    try:
-        total = sum(counts.values())
-        if not args.quiet:
-            for topic, n in counts.items():
-                print(f"  {n:8d}  {topic}")
-        why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
-        print(
-            f"recorded {total} messages on {sum(1 for n in counts.values() if n)} topics in "
-            f"{time.monotonic() - t0:.1f} s to {writer.directory} ({why})",
-            flush=True,
-        )
-    finally:
-        for s, old in previous.items():
-            signal.signal(s, old)
-    return 0

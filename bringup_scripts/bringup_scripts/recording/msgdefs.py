@@ -516,3 +516,12 @@ def exact_cdr(type_name: str, data: bytes) -> bytes:
 def _canonical(type_name: str) -> str:
     package, namespace, name = _split_type(type_name)
     return f"{package}/{namespace}/{name}"
+
+
+def message_class(type_name: str):
+    """The Python message class of a ROS type name (``sensor_msgs/msg/JointState``); ImportError or
+    AttributeError if it is not installed."""
+    import importlib
+
+    package, kind, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.{kind}"), name)

@@ -5,12 +5,16 @@ from __future__ import annotations
 
 import json
 import os
+import struct
+import threading
 import time
 
-from bringup_scripts.recording.bag import BagWriter
+from bringup_scripts.recording.bag import BagWriter, BagWriteError
+from bringup_scripts.recording.msgdefs import BagError
 
 
-__all__ = ["DEPTH", "READY", "ENERGY", "resolve_name", "extra_topics", "default_topics", "open_writer"]
+__all__ = ["DEPTH", "READY", "ENERGY", "resolve_name", "extra_topics", "default_topics", "open_writer",
+           "RecorderCore"]
 
 #: History depth of every recorder subscription: the recorder must never be the reader
 #: whose queue overflows while it writes a chunk or the machine is busy (10000 = 1.4 s of a
@@ -63,3 +67,148 @@ def open_writer(
     }
     data.update({f"pkm.{k}": json.dumps(v) for k, v in (custom or {}).items()})
     return BagWriter(directory, compression=compression, custom_data=data, open_file=open_file)
+
+
+class RecorderCore:
+    """What the recorder does besides ROS (the node, graph/recorder_node.py, only subscribes,
+    discovers and publishes): the topics it wants, the queue its callbacks fill and the writer
+    thread that drains it into the BagWriter, the stamps' gaps of each stream topic, the
+    back-pressure ack of the lockstep plant, and the losses written to custom_data.
+
+    ``log(level, text)`` (level ``"warn"``, ``"dropped"`` (a dropped message: throttled) or
+    ``"error"``) reports what the node would log;
+    ``log_failure``: say a write error at once (``pkm record`` prints it itself).
+    """
+
+    def __init__(self, writer: BagWriter, namespace: str = "/pkm", topics=None, all_topics: bool = False,
+                 log=None, log_failure: bool = True):
+        import queue
+
+        from pkm_msgs_py import protocol as pr
+        from pkm_msgs_py import topics as tp
+
+        self.writer, self.namespace, self.all_topics = writer, namespace, all_topics
+        self.log = log or (lambda level, text: None)
+        self.log_failure = log_failure
+        known = default_topics(namespace)
+        if topics:
+            resolved = [resolve_name(t, namespace) for t in topics]
+            self.wanted = {t: known.get(t) for t in resolved}
+        else:
+            self.wanted = dict(known)
+        self.rejected: dict[str, int] = {}
+        self.warned: set[str] = set()
+        self.failure: str | None = None        # the write error that stopped the recording
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
+        stream = [tp.JOINT_STATES, tp.REFERENCE, tp.EFFORT_COMMAND, tp.END_EFFECTOR, tp.CONSTRAINT_FORCES,
+                  tp.CLOCK]
+        self.gaps = {resolve_name(t, namespace): pr.StreamGaps() for t in stream}
+        self.loop_topics = [resolve_name(t, namespace) for t in stream[:3]]
+        self.last: dict[str, int] = {}
+        self.matched: list[str] = []
+        self.js_topic, self.js_count = self.loop_topics[0], 0
+        self.writer_thread = threading.Thread(target=self._drain, name="bag-writer", daemon=True)
+        self.writer_thread.start()
+
+    # -------------------------------------------------------------- what to record
+    def records(self, topic: str) -> bool:
+        """Whether a topic that appeared is recorded (wanted, or any visible one with all_topics)."""
+        return topic in self.wanted or (self.all_topics and "/_" not in topic)
+
+    def warn_once(self, topic: str, text: str) -> None:
+        if topic not in self.warned:
+            self.warned.add(topic)
+            self.log("warn", text)
+
+    # -------------------------------------------------------------- messages
+    def put(self, topic: str, data, log_ns: int, publish_ns: int | None = None) -> bool:
+        """Queue a message (its CDR bytes) for the writer; account its stamp. True when an ack
+        is due (every 10th joint_states)."""
+        self.queue.put((topic, data, log_ns) if publish_ns is None else (topic, data, log_ns, publish_ns))
+        gaps = self.gaps.get(topic)
+        if gaps is None or len(data) < 12 or data[1] != 1:   # not little-endian CDR with a stamp first
+            return False
+        sec, nsec = _STAMP(data, 4)
+        ns = sec * 1_000_000_000 + nsec
+        gaps.add(ns)
+        if topic in self.loop_topics:
+            self.last[topic] = ns
+            if topic == self.js_topic:
+                self.js_count += 1
+                return self.js_count % 10 == 0
+        return False
+
+    def _drain(self) -> None:
+        """The writer thread: write queued messages until the sentinel None."""
+        import queue
+
+        get, get_nowait, write = self.queue.get, self.queue.get_nowait, self.writer.write_batch
+        while True:
+            batch = [get()]
+            try:
+                while len(batch) < 500 and batch[-1] is not None:
+                    batch.append(get_nowait())
+            except queue.Empty:
+                pass
+            done = batch[-1] is None
+            try:
+                for topic, exc in write([b for b in batch if b is not None]):
+                    self.reject(topic, exc)
+            except BagWriteError as exc:      # a full disk: stop at once, say it once
+                self.failure = str(exc)
+                if self.log_failure:
+                    self.log("error", self.failure)
+                return None if done else self._discard()     # the sentinel may be in this batch
+            except BagError as exc:           # finished: nothing more can be written
+                self.reject(batch[0][0] if batch[0] else "", exc)
+            if done:
+                return
+
+    def _discard(self) -> None:
+        """After a write error: take what is still queued (nothing is written) until the sentinel."""
+        while self.queue.get() is not None:
+            pass
+
+    def reject(self, topic: str, exc: BagError) -> None:
+        if self.writer.finished:
+            return
+        self.rejected[topic] = self.rejected.get(topic, 0) + 1
+        self.log("dropped", f"dropped a message on {topic}: {exc}")
+
+    # -------------------------------------------------------------- back-pressure, losses
+    def ack(self) -> str | None:
+        """The recorder/ack value now (None once finished): the last stamp held on every matched
+        control-loop topic, and whether every one it records has a matched publisher (a topic
+        matched late, a shaper started last, would otherwise lose its first steps)."""
+        if self.writer.finished:
+            return None
+        from pkm_msgs_py import topics as tp
+
+        held = [self.last.get(t) for t in self.matched]
+        step_ns = None if not held or None in held else min(held)
+        ready = all(t in self.matched for t in self.loop_topics if t in self.wanted)
+        return tp.ack_value(step_ns, ready)
+
+    def losses(self) -> dict:
+        """``gaps`` per stream topic ({missing, gaps, longest} steps, from the stamps) and
+        ``missing_steps_total``. In realtime a state the plant never published (a missed
+        period) is missing too; ``recording.losses`` tells the two apart with plant/status."""
+        gaps = {t: g.summary() for t, g in self.gaps.items() if g.last is not None}
+        return {"gaps": gaps, "missing_steps_total": sum(g["missing"] for g in gaps.values())}
+
+    def store_losses(self) -> None:
+        self.writer.set_custom_data("pkm.losses", json.dumps(self.losses()))
+
+    def close(self) -> dict[str, int]:
+        """Write what is queued, store the losses, finish the bag (idempotent); the messages
+        written per topic."""
+        if self.writer_thread.is_alive():
+            self.queue.put(None)
+            self.writer_thread.join()
+        if not self.writer.finished:
+            self.store_losses()
+        self.writer.finish()
+        return self.writer.message_counts
+
+
+_STAMP = struct.Struct("<iI").unpack_from
