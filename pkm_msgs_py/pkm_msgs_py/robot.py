@@ -1,4 +1,5 @@
-"""Robot description of the five-bar (2-RR): parameters, presets and their validation.
+"""Robot description of the five-bar (2-RR): parameters, presets and their validation; the
+loader of every robot description (``robot.kind: planar``: :mod:`pkm_msgs_py.planar`).
 
 The description is one frozen dataclass. It is loaded from a ROS 2 params file (the same
 file the nodes take with ``--ros-args --params-file``), from a flat ``{"robot.L1": ..}``
@@ -28,6 +29,7 @@ __all__ = [
     "load_flat_params",
     "from_flat",
     "preset_path",
+    "PLANAR_PRESETS",
 ]
 
 
@@ -208,7 +210,9 @@ def _validate(r: RobotDescription) -> None:
 
 
 # ---------------------------------------------------------------------------- loading
-PRESETS = ("paper",)
+PRESETS = ("paper", "3rrr", "3prr", "3rpr")
+#: Presets of ``robot.kind: planar`` (pkm_msgs_py.planar.PlanarDescription).
+PLANAR_PRESETS = ("3rrr", "3prr", "3rpr")
 
 
 def preset_path(name: str) -> Path:
@@ -218,8 +222,9 @@ def preset_path(name: str) -> Path:
     return Path(str(resources.files("pkm_msgs_py") / "presets" / f"{name}.yaml"))
 
 
-def load_preset(name: str = "paper") -> RobotDescription:
-    """The robot description of a shipped preset (``paper``)."""
+def load_preset(name: str = "paper") -> Any:
+    """The robot description of a shipped preset: ``paper`` (a :class:`RobotDescription`) or
+    ``3rrr``, ``3prr``, ``3rpr`` (a :class:`pkm_msgs_py.planar.PlanarDescription`)."""
     return load_params_file(preset_path(name), name=name)
 
 
@@ -267,13 +272,14 @@ def load_flat_params(path: str | Path) -> dict[str, Any]:
 
 
 def load_params_file(path: str | Path, name: str | None = None,
-                     ignore_unknown_sections: bool = True) -> RobotDescription:
+                     ignore_unknown_sections: bool = True) -> Any:
     """Read a robot description from a ROS 2 params file.
 
     Only the ``robot``, ``control`` and ``limits`` sections are read; other top-level
     sections (node settings such as ``shaper.*``, the plant's ``sensor.*``) are left to
     the nodes when ``ignore_unknown_sections`` is true. Missing keys take the ``paper``
-    preset's value.
+    preset's value. ``robot.kind: planar`` gives a :class:`pkm_msgs_py.planar.PlanarDescription`
+    (its keys all required but friction and limits); ``kind: five_bar`` or none the five-bar.
     """
     path = Path(path)
     flat = load_flat_params(path)
@@ -282,8 +288,19 @@ def load_params_file(path: str | Path, name: str | None = None,
     return from_flat(flat, name=name or path.stem)
 
 
-def from_flat(flat: Mapping[str, Any], name: str = "custom") -> RobotDescription:
-    """Build from dotted keys (``robot.L1``, ``control.kp`` ...); unknown keys are an error."""
+def from_flat(flat: Mapping[str, Any], name: str = "custom") -> Any:
+    """Build from dotted keys (``robot.L1``, ``control.kp`` ...); unknown keys are an error.
+
+    ``robot.kind``: ``five_bar`` (or absent) the five-bar's :class:`RobotDescription`,
+    ``planar`` a :class:`pkm_msgs_py.planar.PlanarDescription`."""
+    kind = flat.get("robot.kind", "five_bar")
+    if kind == "planar":
+        from pkm_msgs_py.planar import planar_from_flat
+
+        return planar_from_flat(flat, name=name)
+    if kind != "five_bar":
+        raise RobotDescriptionError(f"robot.kind = {kind!r}: expected five_bar or planar")
+    flat = {k: v for k, v in flat.items() if k != "robot.kind"}
     kwargs: dict[str, Any] = {}
     for key, value in flat.items():
         section, _, short = key.partition(".")
