@@ -1,0 +1,590 @@
+"""Constrained dynamics of any planar parallel manipulator (``robot.kind: planar``), compiled.
+
+Coordinates q (n): one per joint of every chain, chain by chain, except the platform joints of
+chains 2.. of a rigid platform: a revolute's coordinate is the *absolute* angle of the body it
+turns (rad, from +x), a prismatic joint's its travel (m). Chain 1 carries the platform (its
+platform joint's coordinate is the platform angle phi; for ``dof: 2`` the platform point mass
+rides on chain 1's tip), and every other chain closes on it:
+
+    M(q) qdd + h(q, qd) = T^T tau_joint - B(q)^T lambda,    B(q) qdd = -Bdot(q, qd) qd   (C(q) = 0)
+
+with C_i(q) = tip_i(q) - (the platform joint i of chain 1's platform), i = 2..; for the
+five-bar these are exactly the four absolute angles and C = H^2 - H^1 of pkm_plant.dynamics.
+Every point of the mechanism is a sum of *terms* l e(theta_a + delta): a length l = c0 + c1
+q_s (constant, or a P joint's travel) along a direction that turns with coordinate a (or is
+fixed), so positions, Jacobians and the velocity-product terms Jdot qd follow from one table
+(:class:`pkm_plant.planar_model.PlanarModel` builds it from the description):
+
+    M = sum_b m_b J_b^T J_b + I_b g_b g_b^T,    h = sum_b m_b J_b^T (Jdot_b qd)
+
+(J_b the Jacobian of body b's mass centre, g_b the unit row of the coordinate of its angle).
+Joint values are affine in q, w = T q + w0 (relative angles, travels); actuator efforts and
+joint friction act through T^T. The KKT system is solved by Cholesky factors of M and of
+W = B M^-1 B^T (n and 2 (chains - 1) unknowns).
+
+Model tuple (``mdl``, the arrays of PlanarModel, indices ``MDL_*``): terms (nt, 6) [a, cos delta,
+sin delta, c0, c1, s], points (npt, 2) [first term, end], point bases (npt, 2), bodies (nb, 4)
+[point, angle coordinate or -1, mass, inertia], constraints (nk,) [point], T (nj, n), w0 (nj,),
+actuated joints (dof,), friction (nj, 2) [viscous, Coulomb], scalars [eps, pose point, phi
+coordinate or -1, platform radius].
+
+The integrators are the five-bar's (Bogacki-Shampine ``ode3``, RK4, Dormand-Prince ``ode5``,
+fixed step, stepping to every stop), with the same projection onto C = 0, B qd = 0 after each
+step; the actuators a continuous PD at every stage (``MODE_PD``), held efforts (``MODE_HOLD``)
+or a PD sampled at the stops flagged in ``sample`` and held in between (``MODE_SAMPLED``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pkm_msgs_py.jit import njit
+
+from pkm_plant.integrators import _BS3_A, _BS3_B, _BS3_C, _DP5_A, _DP5_B, _DP5_C, _RK4_A, _RK4_B, _RK4_C
+
+__all__ = ["MDL_TERMS", "MDL_POINTS", "MDL_PBASE", "MDL_BODIES", "MDL_CONS", "MDL_T", "MDL_W0", "MDL_ACT",
+           "MDL_FRIC", "MDL_SCAL", "Work", "make_work", "eval_terms", "point_jacobian", "point_position",
+           "mass_matrix", "dynamics_terms", "accel", "project", "integrate", "pose", "kinetic",
+           "MODE_HOLD", "MODE_PD", "MODE_SAMPLED", "N_AUX", "AUX_X", "AUX_Y", "AUX_PHI", "AUX_RESIDUAL",
+           "AUX_KINETIC", "AUX_TAU", "CTL_MODE", "CTL_TR", "CTL_ACT", "CTL_STRIDE", "STATUS_OK",
+           "STATUS_NONFINITE", "STATUS_CONSTRAINT", "CONSTRAINT_LIMIT_M"]
+
+(MDL_TERMS, MDL_POINTS, MDL_PBASE, MDL_BODIES, MDL_CONS, MDL_T, MDL_W0, MDL_ACT, MDL_FRIC,
+ MDL_SCAL) = range(10)
+MODE_HOLD, MODE_PD, MODE_SAMPLED = 0.0, 1.0, 2.0
+# control vector: [mode, t_ref, then per actuator i at CTL_ACT + CTL_STRIDE i: kp, kd, effort
+# limit, reference at t_ref, reference slope, feed-forward (MODE_HOLD: the held effort)]
+CTL_MODE, CTL_TR, CTL_ACT, CTL_STRIDE = 0, 1, 2, 6
+# recorded aux columns: platform pose, |C|_inf (m), kinetic energy (J), actuator efforts
+AUX_X, AUX_Y, AUX_PHI, AUX_RESIDUAL, AUX_KINETIC, AUX_TAU = range(6)
+N_AUX = AUX_TAU + 3
+STATUS_OK, STATUS_NONFINITE, STATUS_CONSTRAINT = 0, 1, 2
+CONSTRAINT_LIMIT_M = 1e-3
+
+
+@njit
+def make_work(n, nt, nk):
+    """Work arrays of one evaluation (a tuple; ``Work`` names the fields)."""
+    m = 2 * nk
+    return (np.empty(n), np.empty(n), np.empty((nt, 2)), np.empty(nt), np.empty((n, n)), np.empty(n),
+            np.empty((2, n)), np.empty((m, n)), np.empty(m), np.empty(m), np.empty((n, m)), np.empty((m, m)),
+            np.empty(n), np.empty(m), np.empty(n), np.zeros(n, dtype=np.int64), np.empty((nt, 4)),
+            np.empty((nt, 2)))
+
+
+class Work:
+    """Field indices of :func:`make_work`'s tuple: cos q, sin q, term directions, term lengths,
+    M, h, a point Jacobian, B, gamma, C, X = M^-1 B^T, W, f / u, lambda, scratch, column list,
+    the terms' Jacobian entries [d/dq_a x, y, d/dq_s x, y] and their Jdot qd."""
+
+    COS, SIN, TE, TL, M, H, J, B, GAM, C, X, W, F, LAM, TMP, COLS, TJ, TB = range(18)
+
+
+@njit
+def _eval_terms(terms, q, qd, cq, sq, te, tl, tj, tb):
+    """Every term at (q, qd): direction te, length tl, Jacobian entries tj (along its angle
+    coordinate a: l e_perp; along its travel s: c1 e) and velocity product tb (Jdot qd)."""
+    for i in range(q.shape[0]):
+        cq[i] = math.cos(q[i])
+        sq[i] = math.sin(q[i])
+    for t in range(terms.shape[0]):
+        a = int(terms[t, 0])
+        cd, sd = terms[t, 1], terms[t, 2]
+        if a >= 0:
+            c, s = cq[a], sq[a]
+            ex = c * cd - s * sd
+            ey = s * cd + c * sd
+        else:
+            ex, ey = cd, sd
+        c1 = terms[t, 4]
+        si = int(terms[t, 5])
+        ln = terms[t, 3] + c1 * q[si] if c1 != 0.0 else terms[t, 3]
+        te[t, 0], te[t, 1] = ex, ey
+        tl[t] = ln
+        tj[t, 0], tj[t, 1] = -ln * ey, ln * ex
+        tj[t, 2], tj[t, 3] = c1 * ex, c1 * ey
+        bx, by = 0.0, 0.0
+        if a >= 0:
+            w = qd[a]
+            bx = -ln * w * w * ex
+            by = -ln * w * w * ey
+            if c1 != 0.0:
+                ld = c1 * qd[si]
+                bx += -2.0 * ld * w * ey
+                by += 2.0 * ld * w * ex
+        tb[t, 0], tb[t, 1] = bx, by
+
+
+@njit
+def eval_terms(mdl, q, wk):
+    """:func:`_eval_terms` at (q, 0) into wk (positions and Jacobians)."""
+    _eval_terms(mdl[MDL_TERMS], q, np.zeros(q.shape[0]), wk[0], wk[1], wk[2], wk[3], wk[16], wk[17])
+
+
+@njit
+def point_position(mdl, k, wk):
+    """(x, y) of point k from the evaluated terms."""
+    te, tl = wk[2], wk[3]
+    pts = mdl[MDL_POINTS]
+    x, y = mdl[MDL_PBASE][k, 0], mdl[MDL_PBASE][k, 1]
+    for t in range(pts[k, 0], pts[k, 1]):
+        x += tl[t] * te[t, 0]
+        y += tl[t] * te[t, 1]
+    return x, y
+
+
+@njit
+def point_jacobian(mdl, k, wk, J, row):
+    """Rows row, row+1 of J (zeroed by the caller) += d point_k / dq, from the evaluated terms."""
+    terms, pts, tj = mdl[MDL_TERMS], mdl[MDL_POINTS], wk[16]
+    for t in range(pts[k, 0], pts[k, 1]):
+        a = int(terms[t, 0])
+        if a >= 0:
+            J[row, a] += tj[t, 0]
+            J[row + 1, a] += tj[t, 1]
+        if terms[t, 4] != 0.0:
+            s = int(terms[t, 5])
+            J[row, s] += tj[t, 2]
+            J[row + 1, s] += tj[t, 3]
+
+
+@njit
+def _rows(terms, pts, pbase, k, tl, te, tj, tb, B, r, cols, nc):
+    """B[r:r+2] += d point_k / dq (B's rows zeroed by the caller; columns touched appended to
+    cols from nc on); returns (x, y, bias_x, bias_y, nc)."""
+    x, y = pbase[k, 0], pbase[k, 1]
+    bx, by = 0.0, 0.0
+    for t in range(pts[k, 0], pts[k, 1]):
+        x += tl[t] * te[t, 0]
+        y += tl[t] * te[t, 1]
+        bx += tb[t, 0]
+        by += tb[t, 1]
+        a = int(terms[t, 0])
+        for kind in range(2):
+            if kind == 0:
+                col = a
+                jx, jy = tj[t, 0], tj[t, 1]
+            else:
+                if terms[t, 4] == 0.0:
+                    continue
+                col = int(terms[t, 5])
+                jx, jy = tj[t, 2], tj[t, 3]
+            if col < 0:
+                continue
+            B[r, col] += jx
+            B[r + 1, col] += jy
+            new = True
+            for m in range(nc):
+                if cols[m] == col:
+                    new = False
+            if new:
+                cols[nc] = col
+                nc += 1
+    return x, y, bx, by, nc
+
+
+@njit
+def _cholesky(A, n):
+    """In-place lower Cholesky factor of A[:n, :n]; False if not positive definite."""
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= A[j, k] * A[j, k]
+        if not d > 0.0:
+            return False
+        d = math.sqrt(d)
+        A[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= A[i, k] * A[j, k]
+            A[i, j] = s / d
+    return True
+
+
+@njit
+def _chol_solve(L, n, x):
+    """x <- A^-1 x with L the Cholesky factor of A."""
+    for i in range(n):
+        s = x[i]
+        for k in range(i):
+            s -= L[i, k] * x[k]
+        x[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * x[k]
+        x[i] = s / L[i, i]
+
+
+@njit
+def dynamics_terms(mdl, q, qd, wk):
+    """M (wk.M), h (wk.H), B (wk.B), gamma = -Bdot qd (wk.GAM) and C (wk.C) at (q, qd)."""
+    terms, pts, pbase, bodies, cons = mdl[0], mdl[1], mdl[2], mdl[3], mdl[4]
+    cq, sq, te, tl, M, h, J, B, gam, C = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5], wk[6], wk[7], wk[8], wk[9]
+    cols, tj, tb = wk[15], wk[16], wk[17]
+    _eval_terms(terms, q, qd, cq, sq, te, tl, tj, tb)
+    n = q.shape[0]
+    for i in range(n):
+        h[i] = 0.0
+        for j in range(n):
+            M[i, j] = 0.0
+    for b in range(bodies.shape[0]):
+        m = bodies[b, 2]
+        a = int(bodies[b, 1])
+        if a >= 0:
+            M[a, a] += bodies[b, 3]
+        if m == 0.0:
+            continue
+        for i in range(n):
+            J[0, i] = 0.0
+            J[1, i] = 0.0
+        _, _, bx, by, nc = _rows(terms, pts, pbase, int(bodies[b, 0]), tl, te, tj, tb, J, 0, cols, 0)
+        for ii in range(nc):
+            i = cols[ii]
+            h[i] += m * (J[0, i] * bx + J[1, i] * by)
+            for jj in range(nc):
+                j = cols[jj]
+                M[i, j] += m * (J[0, i] * J[0, j] + J[1, i] * J[1, j])
+    for k in range(cons.shape[0]):
+        r = 2 * k
+        for i in range(n):
+            B[r, i] = 0.0
+            B[r + 1, i] = 0.0
+        x, y, bx, by, _ = _rows(terms, pts, pbase, cons[k], tl, te, tj, tb, B, r, cols, 0)
+        gam[r] = -bx
+        gam[r + 1] = -by
+        C[r] = x
+        C[r + 1] = y
+
+
+@njit
+def _joint_effort(w, fv, fc, eps):
+    t = -fv * w
+    if fc != 0.0:
+        t -= fc * math.tanh(w / eps)
+    return t
+
+
+@njit
+def _generalised_forces(T, fr, act, eps, qd, tau, f):
+    """f += T^T (actuator efforts tau at the actuated joints + joint friction at T qd)."""
+    nj, n = T.shape[0], T.shape[1]
+    for j in range(nj):
+        e = 0.0
+        if fr[j, 0] != 0.0 or fr[j, 1] != 0.0:
+            w = 0.0
+            for i in range(n):
+                w += T[j, i] * qd[i]
+            e = _joint_effort(w, fr[j, 0], fr[j, 1], eps)
+        for a in range(act.shape[0]):
+            if act[a] == j:
+                e += tau[a]
+        if e != 0.0:
+            for i in range(n):
+                if T[j, i] != 0.0:
+                    f[i] += T[j, i] * e
+
+
+@njit
+def accel(mdl, q, qd, tau, alpha, beta, wk, qdd):
+    """Constrained accelerations into qdd (n,) (lambda into wk.LAM); True if M and W factor.
+
+    M qdd + h = f - B^T lambda, B qdd = gamma - 2 alpha B qd - beta^2 C (Baumgarte; 0, 0 the
+    exact index-1 form): u = M^-1 f, X = M^-1 B^T, lambda = W^-1 (B u - gamma), qdd = u - X lambda.
+    """
+    dynamics_terms(mdl, q, qd, wk)
+    n = q.shape[0]
+    M, h, B, gam, C, X, W, f, lam = wk[4], wk[5], wk[7], wk[8], wk[9], wk[10], wk[11], wk[12], wk[13]
+    tmp = wk[14]
+    m = B.shape[0]
+    for i in range(n):
+        f[i] = -h[i]
+    _generalised_forces(mdl[MDL_T], mdl[MDL_FRIC], mdl[MDL_ACT], mdl[MDL_SCAL][0], qd, tau, f)
+    if not _cholesky(M, n):
+        return False
+    _chol_solve(M, n, f)
+    for r in range(m):
+        for i in range(n):
+            tmp[i] = B[r, i]
+        _chol_solve(M, n, tmp)
+        for i in range(n):
+            X[i, r] = tmp[i]
+    for r in range(m):
+        for c in range(r + 1):
+            s = 0.0
+            for i in range(n):
+                s += B[r, i] * X[i, c]
+            W[r, c] = s
+            W[c, r] = s
+        g = gam[r]
+        if alpha != 0.0 or beta != 0.0:
+            v = 0.0
+            for i in range(n):
+                v += B[r, i] * qd[i]
+            g -= 2.0 * alpha * v + beta * beta * C[r]
+        s = 0.0
+        for i in range(n):
+            s += B[r, i] * f[i]
+        lam[r] = s - g
+    if m > 0:
+        if not _cholesky(W, m):
+            return False
+        _chol_solve(W, m, lam)
+    for i in range(n):
+        s = f[i]
+        for r in range(m):
+            s -= X[i, r] * lam[r]
+        qdd[i] = s
+    return True
+
+
+@njit
+def _constraint_rows(mdl, q, wk):
+    """B (wk.B) and C (wk.C) at q; returns |C|_inf."""
+    terms, pts, pbase, cons = mdl[0], mdl[1], mdl[2], mdl[4]
+    cq, sq, te, tl, B, C = wk[0], wk[1], wk[2], wk[3], wk[7], wk[9]
+    zero, cols, tj, tb = wk[14], wk[15], wk[16], wk[17]
+    n = q.shape[0]
+    for i in range(n):
+        zero[i] = 0.0
+    _eval_terms(terms, q, zero, cq, sq, te, tl, tj, tb)
+    cmax = 0.0
+    for k in range(cons.shape[0]):
+        r = 2 * k
+        for i in range(n):
+            B[r, i] = 0.0
+            B[r + 1, i] = 0.0
+        x, y, _, _, _ = _rows(terms, pts, pbase, cons[k], tl, te, tj, tb, B, r, cols, 0)
+        C[r] = x
+        C[r + 1] = y
+        cmax = max(cmax, abs(x), abs(y))
+    return cmax
+
+
+@njit
+def _min_norm_correction(B, W, r, out, n):
+    """out (n) = B^T (B B^T)^-1 r (r overwritten)."""
+    m = B.shape[0]
+    for a in range(m):
+        for b in range(a + 1):
+            s = 0.0
+            for i in range(n):
+                s += B[a, i] * B[b, i]
+            W[a, b] = s
+            W[b, a] = s
+    _cholesky(W, m)
+    _chol_solve(W, m, r)
+    for i in range(n):
+        s = 0.0
+        for a in range(m):
+            s += B[a, i] * r[a]
+        out[i] = s
+
+
+@njit
+def project(mdl, q, qd, iterations, wk):
+    """Project (q, qd) in place onto C(q) = 0 (Gauss-Newton, minimum norm) and B(q) qd = 0, as the
+    five-bar's pkm_plant.dynamics.project. Returns |C|_inf before the correction (the drift)."""
+    n = q.shape[0]
+    m = mdl[MDL_CONS].shape[0] * 2
+    if m == 0:
+        return 0.0
+    B, C, W, lam, tmp = wk[7], wk[9], wk[11], wk[13], wk[14]
+    drift = _constraint_rows(mdl, q, wk)
+    cm = drift
+    for it in range(iterations):
+        if cm < 1e-15:
+            break
+        for r in range(m):
+            lam[r] = C[r]
+        _min_norm_correction(B, W, lam, tmp, n)
+        for i in range(n):
+            q[i] -= tmp[i]
+        cm = _constraint_rows(mdl, q, wk)
+    for r in range(m):
+        s = 0.0
+        for i in range(n):
+            s += B[r, i] * qd[i]
+        lam[r] = s
+    _min_norm_correction(B, W, lam, tmp, n)
+    for i in range(n):
+        qd[i] -= tmp[i]
+    return drift
+
+
+@njit
+def mass_matrix(mdl, q):
+    """M(q) (n, n) (a copy)."""
+    n = q.shape[0]
+    wk = make_work(n, mdl[MDL_TERMS].shape[0], mdl[MDL_CONS].shape[0])
+    dynamics_terms(mdl, q, np.zeros(n), wk)
+    return wk[4].copy()
+
+
+@njit
+def pose(mdl, q, wk):
+    """Platform pose (x, y, phi) from the evaluated terms at q (phi: the platform's coordinate,
+    continuous, never wrapped; 0 for a point platform)."""
+    sc = mdl[MDL_SCAL]
+    x, y = point_position(mdl, int(sc[1]), wk)
+    a = int(sc[2])
+    return x, y, (0.0 if a < 0 else q[a])
+
+
+@njit
+def kinetic(mdl, qd, wk):
+    """1/2 qd^T M qd from wk.M (before factorisation)."""
+    n = qd.shape[0]
+    M = wk[4]
+    s = 0.0
+    for i in range(n):
+        for j in range(n):
+            s += qd[i] * M[i, j] * qd[j]
+    return 0.5 * s
+
+
+@njit
+def _efforts(mdl, t, q, qd, c, hold, tau):
+    """Actuator efforts into tau (dof): held (MODE_HOLD: c's feed-forward; MODE_SAMPLED: hold)
+    or the saturated PD about r(t) = r0 + v (t - t_ref) at (q, qd), plus the feed-forward."""
+    act = mdl[MDL_ACT]
+    T, w0 = mdl[MDL_T], mdl[MDL_W0]
+    mode = c[CTL_MODE]
+    n = q.shape[0]
+    for a in range(act.shape[0]):
+        o = CTL_ACT + CTL_STRIDE * a
+        tmax = c[o + 2]
+        if mode == MODE_HOLD:
+            tau[a] = min(max(c[o + 5], -tmax), tmax)
+        elif mode == MODE_SAMPLED:
+            tau[a] = hold[a]
+        else:
+            j = act[a]
+            w, wd = w0[j], 0.0
+            for i in range(n):
+                w += T[j, i] * q[i]
+                wd += T[j, i] * qd[i]
+            v = c[o + 4]
+            e = c[o] * (c[o + 3] + v * (t - c[CTL_TR]) - w) + c[o + 1] * (v - wd)
+            tau[a] = min(max(e, -tmax), tmax) + c[o + 5]
+
+
+@njit
+def _sample_hold(mdl, t, q, qd, c, hold):
+    """The sampled PD: hold <- sat(kp (r(t) - w) + kd (v - wd)) + feed-forward at this state."""
+    c2 = c.copy()
+    c2[CTL_MODE] = MODE_PD
+    _efforts(mdl, t, q, qd, c2, hold, hold)
+
+
+@njit
+def integrate(x, t0, stops, record, sample, dt, method, mdl, c, alpha, beta, iters, out_x, out_aux, state):
+    """Integrate x = [q, qd] (2n) in place from t0 through each time in ``stops``.
+
+    Intervals between stops are divided into ceil(length / dt) equal steps of the fixed-step
+    method (0 ode3, 1 rk4, 3 ode5, pkm_plant.integrators.METHODS), each followed by the
+    projection (``iters`` Gauss-Newton iterations; 0: none). After stop i with ``record[i]`` the
+    state goes to the next row of out_x and the AUX_* values to out_aux; in MODE_SAMPLED the
+    held efforts are recomputed from the state at t0 and at every stop with ``sample[i]``.
+    ``state`` (4,): [unused, max drift, n records, t_fail] in and out. Returns (status, t).
+    """
+    if method == 0:
+        A, b, cn = _BS3_A, _BS3_B, _BS3_C
+    elif method == 1:
+        A, b, cn = _RK4_A, _RK4_B, _RK4_C
+    else:
+        A, b, cn = _DP5_A, _DP5_B, _DP5_C
+    ns = b.shape[0]
+    n2 = x.shape[0]
+    n = n2 // 2
+    nd = mdl[MDL_ACT].shape[0]
+    wk = make_work(n, mdl[MDL_TERMS].shape[0], mdl[MDL_CONS].shape[0])
+    K = np.empty((ns, n2))
+    y = np.empty(n2)
+    qdd = np.empty(n)
+    tau = np.zeros(nd)
+    hold = np.zeros(nd)
+    if c[CTL_MODE] == MODE_SAMPLED:
+        _sample_hold(mdl, t0, x[:n], x[n:], c, hold)
+    drift_max = state[1]
+    nrec = int(state[2])
+    t = t0
+    for i_stop in range(stops.shape[0]):
+        t_end = stops[i_stop]
+        span = t_end - t
+        if span > 0.0:
+            nstep = int(math.ceil(span / dt - 1e-9))
+            if nstep < 1:
+                nstep = 1
+            h = span / nstep
+            for j in range(nstep):
+                tj = t + j * h
+                hj = (t_end - tj) if j == nstep - 1 else h
+                for i in range(ns):
+                    if i == 0:
+                        for m in range(n2):
+                            y[m] = x[m]
+                    else:
+                        for m in range(n2):
+                            acc = 0.0
+                            for k in range(i):
+                                a = A[i, k]
+                                if a != 0.0:
+                                    acc += a * K[k, m]
+                            y[m] = x[m] + hj * acc
+                    yq, yv = y[:n], y[n:]
+                    _efforts(mdl, tj + cn[i] * hj, yq, yv, c, hold, tau)
+                    if not accel(mdl, yq, yv, tau, alpha, beta, wk, qdd):
+                        state[1] = drift_max
+                        state[2] = nrec
+                        state[3] = tj
+                        return STATUS_NONFINITE, tj
+                    for m in range(n):
+                        K[i, m] = y[n + m]
+                        K[i, n + m] = qdd[m]
+                for m in range(n2):
+                    acc = 0.0
+                    for i in range(ns):
+                        a = b[i]
+                        if a != 0.0:
+                            acc += a * K[i, m]
+                    x[m] += hj * acc
+                if iters > 0:
+                    d = project(mdl, x[:n], x[n:], iters, wk)
+                else:
+                    d = _constraint_rows(mdl, x[:n], wk)
+                if d > drift_max:
+                    drift_max = d
+                ok = True
+                for m in range(n2):
+                    if not math.isfinite(x[m]):
+                        ok = False
+                if not ok or d > CONSTRAINT_LIMIT_M:
+                    state[1] = drift_max
+                    state[2] = nrec
+                    state[3] = tj + hj
+                    return (STATUS_NONFINITE if not ok else STATUS_CONSTRAINT), tj
+            t = t_end
+        if record[i_stop]:
+            xq, xv = x[:n], x[n:]
+            _efforts(mdl, t, xq, xv, c, hold, tau)
+            res = _constraint_rows(mdl, xq, wk)
+            dynamics_terms(mdl, xq, xv, wk)
+            px, py, pphi = pose(mdl, xq, wk)
+            for m in range(n2):
+                out_x[nrec, m] = x[m]
+            out_aux[nrec, AUX_X] = px
+            out_aux[nrec, AUX_Y] = py
+            out_aux[nrec, AUX_PHI] = pphi
+            out_aux[nrec, AUX_RESIDUAL] = res
+            out_aux[nrec, AUX_KINETIC] = kinetic(mdl, xv, wk)
+            for a in range(3):
+                out_aux[nrec, AUX_TAU + a] = tau[a] if a < nd else 0.0
+            nrec += 1
+        if sample[i_stop] and c[CTL_MODE] == MODE_SAMPLED:
+            _sample_hold(mdl, t, x[:n], x[n:], c, hold)
+    state[1] = drift_max
+    state[2] = nrec
+    return STATUS_OK, t

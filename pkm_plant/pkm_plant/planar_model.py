@@ -1,0 +1,423 @@
+"""The model of a planar parallel manipulator from its description: coordinates, the term
+tables of pkm_plant.planar_dynamics, inverse and forward kinematics, singularity measures.
+
+Coordinates (:mod:`pkm_plant.planar_dynamics`): per chain, per joint, the absolute angle of the
+body a revolute turns or a prismatic joint's travel; chain 1 also carries the platform angle
+phi (``dof: 3``), the platform joints of chains 2.. are not coordinates (their values follow,
+w = T q + w0). For the five-bar (``five_bar_as_planar``) q = [theta1, phi1, theta2, phi2], the
+five-bar kernel's own coordinates.
+
+Inverse kinematics per chain in closed form (the platform joint C_i = (x, y) + R(phi) c_i placed
+by the chain's first two joints):
+
+* RR: theta_0 = atan2(C - A) + s acos((L0^2 + r^2 - L1^2) / (2 L0 r)), s = +1 the elbow to the
+  left of A -> C;
+* PR: the slider's travel u.(C - P) + s sqrt(L1^2 - d^2) - L0 (d the distance of C from the
+  rail), s = +1 beyond the foot of the perpendicular in the rail's direction;
+* RP: alpha = atan2(C - A) (+ pi for s = -1), the travel s |C - A| - L0 - L1.
+
+Forward kinematics by Newton on [C(q); T_a q + w0_a - w_a] = 0 from a configuration of the
+assembly mode wanted (the mode is kept: Newton from a nearby configuration, the sign of det A
+checked). Singularity measures as the velocity relation A Xdot + B qa_dot = 0 (rows A_i = [n_i^T,
+(R(phi) c_i) x n_i], n_i the unit normal of the passive joint's tip velocity, b_i = -n_i . J_a,i),
+A homogenised by the platform radius.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pkm_msgs_py.jit import njit
+from pkm_msgs_py.planar import PlanarDescription
+
+from pkm_plant import planar_dynamics as pdyn
+
+__all__ = ["PlanarModel", "PlanarKinematicsError", "Coordinate"]
+
+
+class PlanarKinematicsError(ValueError):
+    """A pose is out of reach, or a configuration does not close; the message says which."""
+
+
+@dataclass(frozen=True)
+class Coordinate:
+    """One coordinate: ``R`` an absolute body angle (rad) or ``P`` a travel (m); chain, joint."""
+
+    kind: str
+    chain: int
+    joint: int
+    name: str
+
+
+def _term(a: int, offset: tuple[float, float] | float, c1: float = 0.0, s: int = 0) -> tuple:
+    """A term row: length c0 + c1 q_s along e(theta_a + delta); offset a length along the body's x
+    axis (float) or a 2-vector in the body frame; a = -1 with delta the fixed direction."""
+    if isinstance(offset, tuple):
+        c0, delta = math.hypot(*offset), math.atan2(offset[1], offset[0])
+    else:
+        c0, delta = float(offset), 0.0
+    return (a, delta, c0, c1, s)
+
+
+def _fixed(a_angle: tuple[int, float], length: float, c1: float = 0.0, s: int = 0) -> tuple:
+    a, beta = a_angle
+    return (a, beta if a < 0 else 0.0, length, c1, s)
+
+
+@njit
+def _constraint_eval(mdl, q):
+    n = q.shape[0]
+    wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
+    pdyn._constraint_rows(mdl, q, wk)
+    return wk[9].copy(), wk[7].copy()
+
+
+@njit
+def _point_eval(mdl, k, q):
+    n = q.shape[0]
+    wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
+    pdyn.eval_terms(mdl, q, wk)
+    J = np.zeros((2, n))
+    pdyn.point_jacobian(mdl, k, wk, J, 0)
+    x, y = pdyn.point_position(mdl, k, wk)
+    return x, y, J
+
+
+@njit
+def _pose_eval(mdl, q):
+    n = q.shape[0]
+    wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
+    pdyn.eval_terms(mdl, q, wk)
+    return pdyn.pose(mdl, q, wk)
+
+
+class PlanarModel:
+    """The compiled model's tables and the kinematics of one :class:`PlanarDescription`.
+
+    Attributes: ``n`` coordinates, ``dof``, ``coords`` (:class:`Coordinate` each), ``T``, ``w0``
+    (joint values w = T q + w0, one row per joint chain by chain), ``act`` (the actuated joints'
+    rows), ``mdl`` (the tuple the kernels take).
+    """
+
+    def __init__(self, desc: PlanarDescription):
+        self.desc = desc
+        self.dof = desc.dof
+        coords: list[Coordinate] = []
+        terms: list[tuple] = []
+        points: list[tuple[int, int, float, float]] = []
+        bodies: list[list[float]] = []
+        t_rows: list[tuple[dict[int, float], float]] = []
+
+        def point(base, tl) -> int:
+            bx, by = float(base[0]), float(base[1])
+            start = len(terms)
+            for (a, delta, c0, c1, s) in tl:
+                if c0 == 0.0 and c1 == 0.0:
+                    continue
+                if a < 0 and c1 == 0.0:                 # fixed direction, fixed length: into the base
+                    bx += c0 * math.cos(delta)
+                    by += c0 * math.sin(delta)
+                    continue
+                terms.append((float(a), math.cos(delta), math.sin(delta), c0, c1, float(s)))
+            points.append((start, len(terms), bx, by))
+            return len(points) - 1
+
+        def neg(tl):
+            return [(a, d, -c0, -c1, s) for (a, d, c0, c1, s) in tl]
+
+        def angle_row(a: int, prev: tuple[int, float]) -> tuple[dict[int, float], float]:
+            row = {a: 1.0}
+            if prev[0] >= 0:
+                row[prev[0]] = row.get(prev[0], 0.0) - 1.0
+                return row, 0.0
+            return row, -prev[1]
+
+        tips: list[list[tuple]] = []
+        chain_coords: list[list[int]] = []
+        self.phi_index = -1
+        platform_point = -1
+        last_body_of_chain0 = -1
+        for ci, c in enumerate(desc.chains):
+            cur: list[tuple] = []
+            ang: tuple[int, float] = (-1, c.base_angle)
+            cc: list[int] = []
+            for k, j in enumerate(c.joints):
+                if desc.dof == 3 and k == len(c.joints) - 1:           # the platform joint
+                    if ci == 0:
+                        self.phi_index = len(coords)
+                        coords.append(Coordinate("R", ci, k, "phi"))
+                        t_rows.append(angle_row(self.phi_index, ang))
+                        ax, ay = c.attach
+                        platform_point = point(c.base, cur + [_term(self.phi_index, (-ax, -ay))])
+                        bodies.append([platform_point, self.phi_index, desc.platform_mass,
+                                       desc.platform_inertia])
+                    else:
+                        t_rows.append(angle_row(self.phi_index, ang))
+                    break
+                idx = len(coords)
+                cc.append(idx)
+                coords.append(Coordinate(j, ci, k, f"{c.name}_{k}{j}"))
+                if j == "R":
+                    t_rows.append(angle_row(idx, ang))
+                    ang = (idx, 0.0)
+                    origin = list(cur)
+                else:
+                    t_rows.append(({idx: 1.0}, 0.0))
+                    origin = cur + [_fixed(ang, 0.0, 1.0, idx)]
+                com_pt = point(c.base, origin + [_fixed(ang, c.com[k])])
+                bodies.append([com_pt, ang[0], c.masses[k], c.inertias[k]])
+                if ci == 0:
+                    last_body_of_chain0 = len(bodies) - 1
+                cur = origin + [_fixed(ang, c.lengths[k])]
+            tips.append(cur)
+            chain_coords.append(cc)
+        c0 = desc.chains[0]
+        cons: list[int] = []
+        if desc.dof == 2:
+            platform_point = point(c0.base, tips[0])
+            bodies.append([platform_point, -1, desc.platform_mass, 0.0])
+            bodies[last_body_of_chain0][3] += desc.platform_inertia
+            for ci in range(1, len(desc.chains)):
+                b = np.subtract(desc.chains[ci].base, c0.base)
+                cons.append(point(b, tips[ci] + neg(tips[0])))
+        else:
+            for ci in range(1, len(desc.chains)):
+                c = desc.chains[ci]
+                off = (c.attach[0] - c0.attach[0], c.attach[1] - c0.attach[1])
+                b = np.subtract(c.base, c0.base)
+                cons.append(point(b, tips[ci] + neg(tips[0] + [_term(self.phi_index, off)])))
+        self.target_points = [point(c.base, tips[ci]) for ci, c in enumerate(desc.chains)]
+        n = len(coords)
+        nj = desc.n_joints
+        T = np.zeros((nj, n))
+        w0 = np.zeros(nj)
+        for j, (row, off) in enumerate(t_rows):
+            for a, v in row.items():
+                T[j, a] = v
+            w0[j] = off
+        act = []
+        j0 = 0
+        for c in desc.chains:
+            act.append(j0 + c.actuated)
+            j0 += len(c.joints)
+        self.n = n
+        self.coords = coords
+        self.chain_coords = chain_coords
+        self.T, self.w0 = T, w0
+        self.act = np.array(act, dtype=np.int64)
+        self.platform_point = platform_point
+        fric = np.column_stack([desc.friction_viscous, desc.friction_coulomb]).astype(float)
+        scal = np.array([desc.friction_velocity_eps, float(platform_point), float(self.phi_index),
+                         desc.platform_radius])
+        self.mdl = (np.array(terms, dtype=float).reshape(-1, 6),
+                    np.array([p[:2] for p in points], dtype=np.int64).reshape(-1, 2),
+                    np.array([p[2:] for p in points], dtype=float).reshape(-1, 2),
+                    np.array(bodies, dtype=float).reshape(-1, 4),
+                    np.array(cons, dtype=np.int64),
+                    T, w0, self.act, fric, scal)
+        self.kp = np.array(desc.kp, float)
+        self.kd = np.array(desc.kd, float)
+        self.tau_max = np.array(desc.tau_max, float)
+        self.is_angle = np.array([c.kind == "R" for c in coords])
+
+    # ------------------------------------------------------------------ views
+    def joint_values(self, q) -> np.ndarray:
+        """w (..., nj) = T q + w0: every joint's value (relative angle rad, travel m)."""
+        return np.asarray(q, float) @ self.T.T + self.w0
+
+    def actuated(self, q) -> np.ndarray:
+        """The actuated joints' values (..., dof)."""
+        return self.joint_values(q)[..., self.act]
+
+    def pose(self, q) -> np.ndarray:
+        """Platform pose (x, y, phi) (3,) (phi = 0 for a point platform; not wrapped)."""
+        return np.array(_pose_eval(self.mdl, np.asarray(q, float)))
+
+    def constraint(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """(C (m,), B (m, n)) at q: the loop closures (m) and their Jacobian."""
+        return _constraint_eval(self.mdl, np.asarray(q, float))
+
+    def mass_matrix(self, q) -> np.ndarray:
+        return pdyn.mass_matrix(self.mdl, np.asarray(q, float))
+
+    def wrap_like(self, q, ref) -> np.ndarray:
+        """q with each angle coordinate shifted by multiples of 2 pi to within pi of ref."""
+        q = np.array(q, float)
+        d = np.where(self.is_angle, np.round((q - ref) / (2 * np.pi)), 0.0)
+        return q - 2 * np.pi * d
+
+    # ------------------------------------------------------------------ kinematics
+    def _pose_array(self, poses) -> np.ndarray:
+        p = np.asarray(poses, float)
+        if p.shape[-1] != self.dof:
+            raise PlanarKinematicsError(f"pose {p.tolist()}: expected {self.dof} values "
+                                        + ("(x, y)" if self.dof == 2 else "(x, y, phi)"))
+        return p
+
+    def ik_many(self, poses, working_mode=None) -> tuple[np.ndarray, np.ndarray]:
+        """Inverse kinematics of an (..., dof) array of poses: (q (..., n), reachable (...)).
+
+        ``working_mode``: one sign per chain (default the description's). Body angles in
+        [-pi, pi), the platform angle as given. Unreachable poses give NaN rows."""
+        p = self._pose_array(poses)
+        d = self.desc
+        modes = working_mode if working_mode is not None else [c.working_mode for c in d.chains]
+        x, y = p[..., 0], p[..., 1]
+        phi = p[..., 2] if self.dof == 3 else np.zeros_like(x)
+        cph, sph = np.cos(phi), np.sin(phi)
+        q = np.full(p.shape[:-1] + (self.n,), np.nan)
+        ok = np.all(np.isfinite(p), axis=-1)
+        for ci, c in enumerate(d.chains):
+            s = modes[ci]
+            cx = x + cph * c.attach[0] - sph * c.attach[1]
+            cy = y + sph * c.attach[0] + cph * c.attach[1]
+            dx, dy = cx - c.base[0], cy - c.base[1]
+            i0, i1 = self.chain_coords[ci][:2]
+            kinds = "".join(c.joints[:2])
+            L0, L1 = c.lengths
+            with np.errstate(invalid="ignore", divide="ignore"):
+                if kinds == "RR":
+                    r = np.hypot(dx, dy)
+                    cosg = (L0 * L0 + r * r - L1 * L1) / (2 * L0 * r)
+                    good = np.isfinite(cosg) & (np.abs(cosg) <= 1.0)
+                    th0 = np.arctan2(dy, dx) + s * np.arccos(np.clip(cosg, -1.0, 1.0))
+                    ex, ey = c.base[0] + L0 * np.cos(th0), c.base[1] + L0 * np.sin(th0)
+                    q[..., i0], q[..., i1] = th0, np.arctan2(cy - ey, cx - ex)
+                elif kinds == "PR":
+                    ux, uy = math.cos(c.base_angle), math.sin(c.base_angle)
+                    along = ux * dx + uy * dy
+                    dist = -uy * dx + ux * dy
+                    root = L1 * L1 - dist * dist
+                    good = root >= 0
+                    sl = along + s * np.sqrt(np.maximum(root, 0.0)) - L0
+                    jx, jy = c.base[0] + (sl + L0) * ux, c.base[1] + (sl + L0) * uy
+                    lo, hi = c.p_travel(0)
+                    good &= (sl >= lo) & (sl <= hi)
+                    q[..., i0], q[..., i1] = sl, np.arctan2(cy - jy, cx - jx)
+                else:                                                     # RP
+                    r = np.hypot(dx, dy)
+                    al = np.arctan2(dy, dx) + (0.0 if s > 0 else np.pi)
+                    rho = s * r - L0 - L1
+                    lo, hi = c.p_travel(1)
+                    good = (rho >= lo) & (rho <= hi) & (r > 0)
+                    q[..., i0], q[..., i1] = al, rho
+            ok &= good
+        ang = self.is_angle.copy()
+        if self.dof == 3:
+            ang[self.phi_index] = False
+        q[..., ang] = (q[..., ang] + np.pi) % (2 * np.pi) - np.pi     # body angles in [-pi, pi)
+        if self.dof == 3:
+            q[..., self.phi_index] = phi                                # the platform's as given
+        q[~ok] = np.nan
+        return q, ok
+
+    def ik(self, pose, working_mode=None, near=None) -> np.ndarray:
+        """Coordinates q (n,) with the platform at ``pose`` in the working mode (default the
+        description's); angles shifted by 2 pi multiples to within pi of ``near`` if given.
+
+        Raises PlanarKinematicsError naming the chain that cannot reach."""
+        p = self._pose_array(pose).reshape(self.dof)
+        q, ok = self.ik_many(p, working_mode)
+        if not ok:
+            for ci, c in enumerate(self.desc.chains):
+                _, okc = self._chain_ok(p, ci, working_mode)
+                if not okc:
+                    raise PlanarKinematicsError(f"pose {np.round(p, 6).tolist()} is out of reach of chain "
+                                                f"{c.name} ({c.kinds})")
+            raise PlanarKinematicsError(f"pose {np.round(p, 6).tolist()} is out of reach")
+        if self.dof == 3:
+            q[self.phi_index] = p[2]
+        return self.wrap_like(q, near) if near is not None else q
+
+    def _chain_ok(self, p, ci, working_mode):
+        from pkm_msgs_py.planar import _unreachable
+
+        c = self.desc.chains[ci]
+        phi = p[2] if self.dof == 3 else 0.0
+        cx = p[0] + math.cos(phi) * c.attach[0] - math.sin(phi) * c.attach[1]
+        cy = p[1] + math.sin(phi) * c.attach[0] + math.cos(phi) * c.attach[1]
+        s = working_mode[ci] if working_mode is not None else c.working_mode
+        import dataclasses
+
+        return None, not _unreachable(dataclasses.replace(c, working_mode=int(s)), self.dof, cx, cy)
+
+    def rest_state(self, pose, near=None) -> np.ndarray:
+        """[q, 0] (2n,) at rest with the platform at ``pose``."""
+        return np.concatenate([self.ik(pose, near=near), np.zeros(self.n)])
+
+    def fk(self, qa, guess, tol: float = 1e-13, max_iter: int = 30) -> np.ndarray:
+        """q (n,) with the actuated joint values ``qa`` and C(q) = 0, by Newton from ``guess``
+        (a configuration of the assembly mode wanted); the mode is checked (sign of det A).
+
+        Raises PlanarKinematicsError if Newton does not converge or the mode changed."""
+        q = np.array(guess, float)
+        qa = np.asarray(qa, float)
+        Ta, wa0 = self.T[self.act], self.w0[self.act]
+        sign0 = np.sign(self.measures(q)["det_A"])
+        for _ in range(max_iter):
+            C, B = self.constraint(q)
+            F = np.concatenate([C, Ta @ q + wa0 - qa])
+            if np.max(np.abs(F)) < tol:
+                break
+            try:
+                q = q - np.linalg.solve(np.vstack([B, Ta]), F)
+            except np.linalg.LinAlgError:
+                raise PlanarKinematicsError(f"qa = {np.round(qa, 6).tolist()}: singular configuration, "
+                                            "no forward kinematics") from None
+        else:
+            raise PlanarKinematicsError(f"qa = {np.round(qa, 6).tolist()}: forward kinematics did not "
+                                        f"converge from the guess (|residual| {np.max(np.abs(F)):.3g})")
+        if np.sign(self.measures(q)["det_A"]) != sign0:
+            raise PlanarKinematicsError(f"qa = {np.round(qa, 6).tolist()}: Newton left the assembly mode "
+                                        "of the guess (det A changed sign)")
+        return q
+
+    # ------------------------------------------------------------------ singularities
+    def chain_jacobians(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(J_a, J_p, J_a_coord) (dof, 2): per chain the velocity of its platform joint per unit
+        rate of the actuated and of the passive joint (the other joint held), and per unit rate of
+        the actuated joint's coordinate (the other coordinate held: the normalising length)."""
+        q = np.asarray(q, float)
+        Ja, Jp, Jc = (np.zeros((self.dof, 2)) for _ in range(3))
+        for ci, c in enumerate(self.desc.chains):
+            _, _, J = _point_eval(self.mdl, self.target_points[ci], q)
+            idx = self.chain_coords[ci][:2]
+            j0 = sum(len(cc.joints) for cc in self.desc.chains[:ci])
+            Tc = self.T[j0:j0 + 2][:, idx]                  # joint values of the chain's first two joints
+            Jw = J[:, idx] @ np.linalg.inv(Tc)
+            a = c.actuated
+            Ja[ci], Jp[ci], Jc[ci] = Jw[:, a], Jw[:, 1 - a], J[:, idx[a]]
+        return Ja, Jp, Jc
+
+    def measures(self, q) -> dict:
+        """Singularity measures at q (the independent reference's definitions).
+
+        ``A_sigma_ratio`` sigma_min / sigma_max of A_h = A diag(1, 1, 1 / r_p) (type 2; r_p the
+        platform radius), ``A_sigma_min``, ``A_sigma_max``, ``A_raw_sigma_ratio`` (A unscaled),
+        ``det_A`` (raw A: its sign is the assembly mode), ``B_diag`` b_i = -n_i . J_a,i,
+        ``B_sigma_ratio`` min |b| / max |b|, ``B_min_abs_normalised`` min_i |b_i| / |J_a,i|
+        (type 1: 0 where chain i's actuated joint loses control)."""
+        q = np.asarray(q, float)
+        Ja, Jp, Jc = self.chain_jacobians(q)
+        nrm = np.hypot(Jp[:, 0], Jp[:, 1])
+        n_i = np.column_stack([Jp[:, 1], -Jp[:, 0]]) / nrm[:, None]
+        b = -np.sum(n_i * Ja, axis=1)
+        if self.dof == 3:
+            phi = q[self.phi_index]
+            cph, sph = math.cos(phi), math.sin(phi)
+            rc = np.array([[cph * c.attach[0] - sph * c.attach[1], sph * c.attach[0] + cph * c.attach[1]]
+                           for c in self.desc.chains])
+            A = np.column_stack([n_i, rc[:, 0] * n_i[:, 1] - rc[:, 1] * n_i[:, 0]])
+            Ah = A * np.array([1.0, 1.0, 1.0 / self.desc.platform_radius])
+        else:
+            A = n_i
+            Ah = A
+        s = np.linalg.svd(Ah, compute_uv=False)
+        sr = np.linalg.svd(A, compute_uv=False)
+        ab = np.abs(b)
+        return {"A_sigma_ratio": float(s[-1] / s[0]), "A_sigma_min": float(s[-1]), "A_sigma_max": float(s[0]),
+                "A_raw_sigma_ratio": float(sr[-1] / sr[0]), "det_A": float(np.linalg.det(A)),
+                "B_diag": b.tolist(), "B_sigma_ratio": float(ab.min() / ab.max()) if ab.max() > 0 else 0.0,
+                "B_min_abs_normalised": float(np.min(ab / np.hypot(Jc[:, 0], Jc[:, 1])))}
