@@ -1,0 +1,156 @@
+"""The plant of a planar parallel manipulator: state, stepping and step moves (no ROS).
+
+:class:`PlanarPlant` is pkm_plant.plant.Plant for any description: a state x = [q, qd] (2n) in
+the coordinates of :mod:`pkm_plant.planar_dynamics`, advanced by the compiled kernel under a
+control vector (:func:`make_control`: continuous PD about a reference linear in time, held
+efforts, or a PD sampled at a rate and held, the zero-order hold of the graph).
+:func:`simulate_step` runs the unshaped step of the reference (start at rest at IK(P0), the
+reference jumps to IK(P1) at t = 0).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pkm_msgs_py.planar import PlanarDescription
+
+from pkm_plant import planar_dynamics as pdyn
+from pkm_plant.integrators import METHODS, IntegratorError, IntegratorSettings
+from pkm_plant.plant import PlantFault
+from pkm_plant.planar_model import PlanarModel
+
+__all__ = ["PlanarPlant", "StepResult", "make_control", "simulate_step"]
+
+
+def make_control(model: PlanarModel, *, mode: str = "pd", ref=None, ref_slope=None, ref_time: float = 0.0,
+                 effort=None, kp=None, kd=None) -> np.ndarray:
+    """Control vector of :func:`pkm_plant.planar_dynamics.integrate`.
+
+    mode ``pd`` (continuous PD at every stage about r(t) = ref + ref_slope (t - ref_time), in
+    actuated joint values), ``sampled`` (the same PD evaluated at the sample stops and held),
+    ``hold`` (the efforts ``effort`` held). Gains default to the description's; efforts are
+    limited by its ``tau_max``; ``effort`` is a feed-forward added to the PD.
+    """
+    d = model.dof
+    c = np.zeros(pdyn.CTL_ACT + pdyn.CTL_STRIDE * d)
+    c[pdyn.CTL_MODE] = {"hold": pdyn.MODE_HOLD, "pd": pdyn.MODE_PD, "sampled": pdyn.MODE_SAMPLED}[mode]
+    c[pdyn.CTL_TR] = ref_time
+    kp = model.kp if kp is None else np.asarray(kp, float)
+    kd = model.kd if kd is None else np.asarray(kd, float)
+    ref = np.zeros(d) if ref is None else np.asarray(ref, float)
+    slope = np.zeros(d) if ref_slope is None else np.asarray(ref_slope, float)
+    eff = np.zeros(d) if effort is None else np.asarray(effort, float)
+    for a in range(d):
+        o = pdyn.CTL_ACT + pdyn.CTL_STRIDE * a
+        c[o:o + 6] = kp[a], kd[a], model.tau_max[a], ref[a], slope[a], eff[a]
+    return c
+
+
+class PlanarPlant:
+    """State x = [q, qd] of a planar manipulator at time t, and how it is advanced."""
+
+    def __init__(self, model: PlanarModel | PlanarDescription, settings: IntegratorSettings | None = None,
+                 x0=None, t0: float = 0.0):
+        self.model = model if isinstance(model, PlanarModel) else PlanarModel(model)
+        self.settings = settings or IntegratorSettings()
+        if self.settings.method == "adaptive":
+            raise IntegratorError("integrator = 'adaptive': the planar plant has the fixed-step methods "
+                                  "(ode3, rk4, ode5)")
+        m = self.model
+        self.x = np.array(x0, float) if x0 is not None else m.rest_state(m.desc.home)
+        self.t = float(t0)
+        self.max_drift = 0.0
+        self._state = np.zeros(4)
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.x[:self.model.n]
+
+    @property
+    def qd(self) -> np.ndarray:
+        return self.x[self.model.n:]
+
+    def advance(self, t_end: float, control: np.ndarray, record_times=None, sample_times=None):
+        """Integrate to ``t_end``; returns (t (N,), x (N, 2n), aux (N, N_AUX)) at ``record_times``
+        (increasing, in (t, t_end]); ``sample_times``: the sampled PD's instants in (t, t_end).
+
+        Raises PlantFault on a non-finite state or a drift off the loop closure > 1 mm."""
+        if not t_end >= self.t:
+            raise ValueError(f"t_end = {t_end!r} is before the plant time {self.t!r}")
+        tol = 1e-12 * max(1.0, abs(t_end))
+        rec = np.asarray(record_times if record_times is not None else [], float)
+        smp = np.asarray(sample_times if sample_times is not None else [], float)
+        rec = rec[(rec > self.t + tol) & (rec <= t_end + tol)]
+        smp = smp[(smp > self.t + tol) & (smp < t_end - tol)]
+        stops = np.union1d(np.union1d(rec, smp), [t_end])
+        stops = stops[np.concatenate([[True], np.diff(stops) > tol])]
+        rflag = np.zeros(len(stops), dtype=np.bool_)
+        sflag = np.zeros(len(stops), dtype=np.bool_)
+        rflag[np.minimum(np.searchsorted(stops, rec - tol), len(stops) - 1)] = True
+        sflag[np.minimum(np.searchsorted(stops, smp - tol), len(stops) - 1)] = True
+        nrec = int(rflag.sum())
+        out_x = np.empty((nrec, 2 * self.model.n))
+        out_aux = np.empty((nrec, pdyn.N_AUX))
+        self._state[:] = (0.0, self.max_drift, 0.0, 0.0)
+        s = self.settings
+        status, _ = pdyn.integrate(self.x, self.t, stops, rflag, sflag, s.dt, METHODS[s.method],
+                                   self.model.mdl, control, s.alpha, s.beta, s.projection_iterations,
+                                   out_x, out_aux, self._state)
+        self.max_drift = float(self._state[1])
+        if status != pdyn.STATUS_OK:
+            self.t = float(self._state[3])
+            why = ("the state became non-finite (diverged)" if status == pdyn.STATUS_NONFINITE else
+                   f"a step drifted off the loop closure by more than {pdyn.CONSTRAINT_LIMIT_M:g} m")
+            raise PlantFault(f"plant stopped at t = {self.t:.6f} s: {why}")
+        self.t = float(t_end)
+        k = int(self._state[2])
+        return stops[rflag][:k], out_x[:k], out_aux[:k]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """A step move: samples t (N,), x (N, 2n) = [q, qd], pose (N, 3), efforts (N, dof), the
+    actuated start and goal, the goal configuration, and the largest drift off the closure."""
+
+    t: np.ndarray
+    x: np.ndarray
+    pose: np.ndarray
+    efforts: np.ndarray
+    residual: np.ndarray
+    qa_start: np.ndarray
+    qa_goal: np.ndarray
+    q_goal: np.ndarray
+    max_drift: float
+
+
+def simulate_step(model: PlanarModel | PlanarDescription, start, goal, duration: float = 4.0,
+                  settings: IntegratorSettings | None = None, control_rate: float | None = None,
+                  trace_rate: float = 1000.0) -> StepResult:
+    """The unshaped step from rest at IK(start) to the reference IK(goal) (unwrapped to within
+    pi of the start), continuous PD (``control_rate`` None) or sampled at ``control_rate`` Hz
+    and held; samples every 1 / trace_rate s from t = 0 (included) to ``duration``."""
+    m = model if isinstance(model, PlanarModel) else PlanarModel(model)
+    q0 = m.ik(start)
+    q_goal = m.ik(goal, near=q0)
+    qa0, qa1 = m.actuated(q0), m.actuated(q_goal)
+    plant = PlanarPlant(m, settings, np.concatenate([q0, np.zeros(m.n)]))
+    n_out = int(round(duration * trace_rate))
+    t_out = np.arange(1, n_out + 1) / trace_rate
+    if control_rate is None:
+        c = make_control(m, mode="pd", ref=qa1)
+        samples = None
+    else:
+        c = make_control(m, mode="sampled", ref=qa1)
+        k = int(math.floor(duration * control_rate + 1e-9))
+        samples = np.arange(1, k + 1) / control_rate
+    t, x, aux = plant.advance(float(duration), c, t_out, samples)
+    x0 = np.concatenate([q0, np.zeros(m.n)])
+    p0 = m.pose(q0)
+    e0 = np.clip(m.kp * (qa1 - qa0), -m.tau_max, m.tau_max)
+    return StepResult(t=np.concatenate([[0.0], t]), x=np.vstack([x0, x]),
+                      pose=np.vstack([p0, aux[:, pdyn.AUX_X:pdyn.AUX_PHI + 1]]),
+                      efforts=np.vstack([e0, aux[:, pdyn.AUX_TAU:pdyn.AUX_TAU + m.dof]]),
+                      residual=np.concatenate([[0.0], aux[:, pdyn.AUX_RESIDUAL]]),
+                      qa_start=qa0, qa_goal=qa1, q_goal=q_goal, max_drift=plant.max_drift)

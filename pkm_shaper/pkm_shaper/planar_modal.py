@@ -1,0 +1,265 @@
+"""Poles of the PD closed loop of any planar parallel manipulator, linearised about a pose.
+
+At rest at q0 (reference = the actuated joint values, lambda0 = 0, so the velocity terms and
+d(B^T lambda)/dq vanish) the closed loop in the coordinates of pkm_plant.planar_dynamics is
+
+    M(q0) dq'' + D dq' + K dq + B(q0)^T dlambda = 0,    B(q0) dq = 0,
+
+K = T_a^T Kp T_a, D = T_a^T Kd T_a + T^T diag(fv) T (PD on the actuated joint values w_a =
+T_a q + w0_a, viscous friction on every joint; Coulomb friction is not linearised, as for the
+five-bar: pkm_shaper.modal). Two ways to the poles, which must agree:
+
+(a) :func:`poles_reduced`: q' = Z w_a' with [B; T_a] Z = [0; I] (the velocity null space of the
+    constraints, parametrised by the actuated joint rates); Mr = Z^T M Z, Dr = Z^T D Z = Kd + ..,
+    and the 2 dof eigenvalues of [[0, I], [-Mr^-1 Kp, -Mr^-1 Dr]] (compiled; :class:`PlanarPoleSolver`
+    for one robot, :func:`modes_grid` over many poses);
+(b) :func:`poles_descriptor`: the descriptor pencil E x' = A x in x = [dq, dq', dlambda]
+    (2 n + m states), solved as a generalised eigenproblem; its 2 dof finite eigenvalues.
+
+Modes: one per task coordinate (dof), sorted by natural frequency, f_hz = |s| / (2 pi),
+zeta = -Re s / |s| (the independent reference's definitions), as pkm_shaper.modal.Mode with the
+mode shape in the actuated joint values.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pkm_msgs_py.jit import njit
+from pkm_msgs_py.planar import PlanarDescription
+from pkm_plant import planar_dynamics as pdyn
+from pkm_plant.planar_model import PlanarModel
+
+from pkm_shaper.modal import ModalError, Mode
+
+__all__ = ["PlanarPoleSolver", "poles_reduced", "poles_descriptor", "reduced_matrices", "planar_modes",
+           "modes_at_pose", "modes_grid", "mode_labels"]
+
+
+def mode_labels(dof: int) -> tuple[str, ...]:
+    """``low``, ``high`` (dof 2) or ``low``, ``mid``, ``high`` (dof 3), by frequency."""
+    return ("low", "high") if dof == 2 else ("low", "mid", "high")
+
+
+@njit
+def _reduced_kernel(mdl, q, kp, kd, wk, S, R, Dq, Ac):
+    """(ev (2 dof,) complex, Mr, Z, ok) at rest at q; Dq = T^T diag(fv) T (n, n) precomputed."""
+    n = q.shape[0]
+    nd = kp.shape[0]
+    T, act = mdl[pdyn.MDL_T], mdl[pdyn.MDL_ACT]
+    pdyn.dynamics_terms(mdl, q, np.zeros(n), wk)
+    M, B = wk[4], wk[7]
+    m = B.shape[0]
+    for i in range(n):
+        for r in range(m):
+            S[r, i] = B[r, i]
+        for a in range(nd):
+            S[m + a, i] = T[act[a], i]
+    for i in range(n):
+        for a in range(nd):
+            R[i, a] = 0.0
+    for a in range(nd):
+        R[m + a, a] = 1.0
+    # Z = S^-1 R by Gaussian elimination with partial pivoting (S n x n, small)
+    for col in range(n):
+        piv = col
+        big = abs(S[col, col])
+        for r in range(col + 1, n):
+            if abs(S[r, col]) > big:
+                big, piv = abs(S[r, col]), r
+        if not big > 1e-12:
+            return np.zeros(2 * nd, dtype=np.complex128), np.zeros((nd, nd)), np.zeros((n, nd)), False
+        if piv != col:
+            for j in range(n):
+                S[col, j], S[piv, j] = S[piv, j], S[col, j]
+            for j in range(nd):
+                R[col, j], R[piv, j] = R[piv, j], R[col, j]
+        for r in range(col + 1, n):
+            f = S[r, col] / S[col, col]
+            if f != 0.0:
+                for j in range(col, n):
+                    S[r, j] -= f * S[col, j]
+                for j in range(nd):
+                    R[r, j] -= f * R[col, j]
+    Z = np.empty((n, nd))
+    for j in range(nd):
+        for i in range(n - 1, -1, -1):
+            v = R[i, j]
+            for k in range(i + 1, n):
+                v -= S[i, k] * Z[k, j]
+            Z[i, j] = v / S[i, i]
+    Mr = Z.T @ M @ Z
+    Dr = Z.T @ Dq @ Z
+    for a in range(nd):
+        Dr[a, a] += kd[a]
+    Mi = np.linalg.inv(Mr)
+    for i in range(2 * nd):
+        for j in range(2 * nd):
+            Ac[i, j] = 0.0
+    for a in range(nd):
+        Ac[a, nd + a] = 1.0
+        for b in range(nd):
+            Ac[nd + a, b] = -Mi[a, b] * kp[b]
+            s = 0.0
+            for c in range(nd):
+                s += Mi[a, c] * Dr[c, b]
+            Ac[nd + a, nd + b] = -s
+    return np.linalg.eigvals(Ac.astype(np.complex128)), Mr, Z, True
+
+
+@njit
+def _poles_one(mdl, q, kp, kd, Dq):
+    """_reduced_kernel with its work arrays made here (one call from Python: fewer arguments to
+    unbox than the work tuple)."""
+    n = q.shape[0]
+    nd = kp.shape[0]
+    wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
+    return _reduced_kernel(mdl, q, kp, kd, wk, np.empty((n, n)), np.empty((n, nd)), Dq,
+                           np.empty((2 * nd, 2 * nd)))
+
+
+@njit
+def _grid_kernel(mdl, Q, kp, kd, Dq, out):
+    """Reduced poles of every row of Q (N, n) (NaN rows skipped) into out (N, 2 dof) complex."""
+    n = Q.shape[1]
+    nd = kp.shape[0]
+    wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
+    S = np.empty((n, n))
+    R = np.empty((n, nd))
+    Ac = np.empty((2 * nd, 2 * nd))
+    for k in range(Q.shape[0]):
+        if not math.isfinite(Q[k, 0]):
+            for i in range(2 * nd):
+                out[k, i] = np.nan
+            continue
+        ev, _, _, ok = _reduced_kernel(mdl, Q[k], kp, kd, wk, S, R, Dq, Ac)
+        for i in range(2 * nd):
+            out[k, i] = ev[i] if ok else np.nan
+
+
+class PlanarPoleSolver:
+    """Method (a) for one robot, prepared once: ``solver(q)`` -> the 2 dof poles (complex, 1/s)."""
+
+    def __init__(self, model: PlanarModel | PlanarDescription):
+        self.model = model if isinstance(model, PlanarModel) else PlanarModel(model)
+        m = self.model
+        d = m.desc
+        self.kp = np.array(d.kp, float)
+        self.kd = np.array(d.kd, float)
+        self.Dq = m.T.T @ np.diag(np.array(d.friction_viscous, float)) @ m.T
+
+    def reduced(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(poles, Mr, Z) at q."""
+        q = np.asarray(q, dtype=np.float64)
+        ev, Mr, Z, ok = _poles_one(self.model.mdl, q, self.kp, self.kd, self.Dq)
+        if not ok:
+            raise ModalError(f"q = {np.round(q, 6).tolist()}: [B; T_a] is singular (a type-2 singularity), "
+                             "no reduction to the actuated joints")
+        return ev, Mr, Z
+
+    def __call__(self, q) -> np.ndarray:
+        return self.reduced(q)[0]
+
+
+def reduced_matrices(model: PlanarModel, q) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(Mr, Dr, Kp, Z) of the reduced closed loop at q (actuated joint values)."""
+    s = PlanarPoleSolver(model)
+    _, Mr, Z = s.reduced(q)
+    return Mr, Z.T @ s.Dq @ Z + np.diag(s.kd), np.diag(s.kp), Z
+
+
+def poles_reduced(model: PlanarModel, q) -> np.ndarray:
+    """The 2 dof closed-loop poles (complex, 1/s) by method (a)."""
+    return PlanarPoleSolver(model)(q)
+
+
+def poles_descriptor(model: PlanarModel, q) -> np.ndarray:
+    """The 2 dof closed-loop poles (complex, 1/s) by method (b), the descriptor pencil.
+
+    E = diag(I, M, 0), A = [[0, I, 0], [-K, -D, -B^T], [B, 0, 0]]; of its 2 n + m generalised
+    eigenvalues the 2 dof smallest in chordal measure (the others are the constraint's infinite
+    ones)."""
+    q = np.asarray(q, float)
+    M = model.mass_matrix(q)
+    _, B = model.constraint(q)
+    d = model.desc
+    Ta = model.T[model.act]
+    K = Ta.T @ np.diag(d.kp) @ Ta
+    D = Ta.T @ np.diag(d.kd) @ Ta + model.T.T @ np.diag(np.array(d.friction_viscous, float)) @ model.T
+    n, m = model.n, B.shape[0]
+    Z = np.zeros
+    A = np.block([[Z((n, n)), np.eye(n), Z((n, m))], [-K, -D, -B.T], [B, Z((m, n)), Z((m, m))]])
+    E = np.block([[np.eye(n), Z((n, n)), Z((n, m))], [Z((n, n)), M, Z((n, m))], [Z((m, 2 * n + m))]])
+    import scipy.linalg
+
+    alpha, beta = scipy.linalg.eig(A, E, right=False, homogeneous_eigvals=True)
+    finite = np.argsort(-np.abs(beta) / (np.abs(alpha) + np.abs(beta)), kind="stable")[:2 * model.dof]
+    ev = alpha[finite] / beta[finite]
+    return ev[np.argsort(np.abs(ev))]
+
+
+def _to_modes(ev: np.ndarray, model: PlanarModel, q, Mr=None, Dr=None) -> list[Mode]:
+    nd = model.dof
+    upper = sorted([s for s in ev if s.imag > 1e-9], key=abs)
+    if len(upper) != nd:
+        raise ModalError(f"q = {np.round(np.asarray(q), 6).tolist()}: expected {nd} oscillatory modes, got "
+                         f"poles {np.round(ev, 6).tolist()} (overdamped or singular configuration)")
+    labels = mode_labels(nd)
+    out = []
+    for i, s in enumerate(upper):
+        wn = abs(s)
+        shape: tuple = tuple([0j] * nd)
+        if Mr is not None:
+            Q = Mr * s**2 + Dr * s + np.diag(model.desc.kp)
+            _, _, vh = np.linalg.svd(Q)
+            v = vh[-1].conj()
+            k = int(np.argmax(np.abs(v)))
+            v = v * abs(v[k]) / v[k]
+            shape = tuple(complex(c) for c in v)
+        out.append(Mode(labels[i], complex(s), float(wn), float(-s.real / wn), float(s.imag),
+                        float(wn / (2 * math.pi)), shape))
+    return out
+
+
+def planar_modes(model: PlanarModel, q, method: str = "reduced", shapes: bool = True) -> list[Mode]:
+    """The dof modes at configuration q, sorted by frequency; method ``reduced`` or ``descriptor``."""
+    if method == "reduced":
+        Mr, Dr, _, _ = reduced_matrices(model, q)
+        ev = poles_reduced(model, q)
+        return _to_modes(ev, model, q, Mr if shapes else None, Dr)
+    if method == "descriptor":
+        return _to_modes(poles_descriptor(model, q), model, q)
+    raise ModalError(f"method = {method!r}: expected 'reduced' or 'descriptor'")
+
+
+def modes_at_pose(model: PlanarModel, pose, near=None,
+                  method: str = "reduced") -> tuple[np.ndarray, list[Mode]]:
+    """(q, modes) with the platform at ``pose`` in the robot's working mode."""
+    q = model.ik(pose, near=near)
+    return q, planar_modes(model, q, method)
+
+
+def modes_grid(model: PlanarModel, poses: np.ndarray) -> dict[str, np.ndarray]:
+    """Modal map over an (..., dof) array of poses (e.g. a slice at a fixed platform angle).
+
+    Returns ``f_<label>``, ``zeta_<label>`` (...,) per mode (NaN where unreachable, singular or
+    not dof oscillatory modes) and ``q`` (..., n)."""
+    p = np.asarray(poses, float)
+    shape = p.shape[:-1]
+    q, ok = model.ik_many(p.reshape(-1, model.dof))
+    s = PlanarPoleSolver(model)
+    ev = np.empty((q.shape[0], 2 * model.dof), dtype=np.complex128)
+    _grid_kernel(model.mdl, np.ascontiguousarray(q), s.kp, s.kd, s.Dq, ev)
+    ev = np.where(ev.imag > 1e-9, ev, np.nan + 0j)
+    wn = np.abs(ev)
+    order = np.argsort(np.where(np.isnan(wn), np.inf, wn), axis=1)
+    wn = np.take_along_axis(wn, order, 1)[:, :model.dof]
+    evs = np.take_along_axis(ev, order, 1)[:, :model.dof]
+    good = np.isfinite(wn).all(axis=1) & ok
+    out: dict[str, np.ndarray] = {}
+    for i, lab in enumerate(mode_labels(model.dof)):
+        out[f"f_{lab}"] = np.where(good, wn[:, i] / (2 * np.pi), np.nan).reshape(shape)
+        out[f"zeta_{lab}"] = np.where(good, -evs[:, i].real / wn[:, i], np.nan).reshape(shape)
+    out["q"] = q.reshape(shape + (model.n,))
+    return out
