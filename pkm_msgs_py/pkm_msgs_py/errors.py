@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-__all__ = ["MessageError", "ParameterError"]
+__all__ = ["MessageError", "ParameterError", "RobotDescriptionError"]
 
 
 class MessageError(ValueError):
@@ -16,3 +16,8 @@ class MessageError(ValueError):
 
 class ParameterError(ValueError):
     """A bad node parameter; the message starts with the parameter's name."""
+
+
+class RobotDescriptionError(ValueError):
+    """A robot description value is missing, unknown or out of range; the message names it
+    (pkm_msgs_py.robot and pkm_msgs_py.planar; re-exported by pkm_msgs_py.robot)."""

@@ -19,8 +19,8 @@ body's x axis, the mass centre at ``com[k]``.
 Joint values are relative (a revolute's angle against the body before it, a prismatic joint's
 travel); friction coefficients and sensor settings come one per joint, chain by chain, in the
 order of ``chains`` and ``joints``. Every check names the key and the value
-(:class:`pkm_msgs_py.robot.RobotDescriptionError`). The five-bar's own description
-(``pkm_msgs_py.robot.RobotDescription``) converts with :func:`five_bar_as_planar`.
+(:class:`pkm_msgs_py.errors.RobotDescriptionError`, also ``pkm_msgs_py.robot``'s). The five-bar's
+own description (``pkm_msgs_py.robot.RobotDescription``) converts with :func:`five_bar_as_planar`.
 """
 
 from __future__ import annotations
@@ -30,8 +30,11 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
+from pkm_msgs_py.errors import RobotDescriptionError
+
 __all__ = ["ChainSpec", "PlanarDescription", "planar_from_flat", "five_bar_as_planar", "chain_reach",
-           "CHAIN_KEYS"]
+           "CHAIN_KEYS",
+           "unreachable_reason"]
 
 CHAIN_KEYS = ("joints", "actuated", "base", "base_angle", "lengths", "com", "masses", "inertias", "attach",
               "working_mode", "travel")
@@ -42,8 +45,6 @@ _LIMIT_KEYS = ("min_type2_ratio", "min_type1")
 
 
 def _error(msg: str) -> Exception:
-    from pkm_msgs_py.robot import RobotDescriptionError       # robot.py imports this module
-
     return RobotDescriptionError(msg)
 
 
@@ -307,13 +308,13 @@ def _validate(d: PlanarDescription) -> None:
     for c in d.chains:
         cx = x + cph * c.attach[0] - sph * c.attach[1]
         cy = y + sph * c.attach[0] + cph * c.attach[1]
-        why = _unreachable(c, d.dof, cx, cy)
+        why = unreachable_reason(c, d.dof, cx, cy)
         if why:
             raise bad("robot.home", list(d.home), f"chain {c.name} cannot reach its platform joint "
                       f"({cx:.6g}, {cy:.6g}): {why}")
 
 
-def _unreachable(c: ChainSpec, dof: int, cx: float, cy: float) -> str:
+def unreachable_reason(c: ChainSpec, dof: int, cx: float, cy: float) -> str:
     """Why chain c cannot put its platform joint at (cx, cy) in its working mode ('' if it can)."""
     kinds, a, b = chain_reach(c, dof)
     dx, dy = cx - c.base[0], cy - c.base[1]

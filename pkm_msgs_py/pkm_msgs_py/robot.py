@@ -19,6 +19,8 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
+from pkm_msgs_py.errors import RobotDescriptionError     # defined there for pkm_msgs_py.planar too
+
 __all__ = [
     "RobotDescription",
     "RobotDescriptionError",
@@ -33,8 +35,6 @@ __all__ = [
 ]
 
 
-class RobotDescriptionError(ValueError):
-    """A robot description value is missing, unknown or out of range; the message names it."""
 
 
 def _pair(v: Any) -> tuple[float, float]:

@@ -25,12 +25,13 @@ A homogenised by the platform radius.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from pkm_msgs_py.jit import njit
-from pkm_msgs_py.planar import PlanarDescription
+from pkm_msgs_py.planar import PlanarDescription, unreachable_reason
 
 from pkm_plant import planar_dynamics as pdyn
 
@@ -136,6 +137,7 @@ class PlanarModel:
 
         tips: list[list[tuple]] = []
         chain_coords: list[list[int]] = []
+        self.chain_points: list[list[int]] = []     # per chain: each joint and body origin, then the tip
         self.phi_index = -1
         platform_point = -1
         last_body_of_chain0 = -1
@@ -143,7 +145,9 @@ class PlanarModel:
             cur: list[tuple] = []
             ang: tuple[int, float] = (-1, c.base_angle)
             cc: list[int] = []
+            drawn: list[int] = []
             for k, j in enumerate(c.joints):
+                drawn.append(point(c.base, cur))
                 if desc.dof == 3 and k == len(c.joints) - 1:           # the platform joint
                     if ci == 0:
                         self.phi_index = len(coords)
@@ -166,13 +170,18 @@ class PlanarModel:
                 else:
                     t_rows.append(({idx: 1.0}, 0.0))
                     origin = cur + [_fixed(ang, 0.0, 1.0, idx)]
+                if j == "P":
+                    drawn.append(point(c.base, origin))
                 com_pt = point(c.base, origin + [_fixed(ang, c.com[k])])
                 bodies.append([com_pt, ang[0], c.masses[k], c.inertias[k]])
                 if ci == 0:
                     last_body_of_chain0 = len(bodies) - 1
                 cur = origin + [_fixed(ang, c.lengths[k])]
+            if desc.dof == 2:
+                drawn.append(point(c.base, cur))
             tips.append(cur)
             chain_coords.append(cc)
+            self.chain_points.append(drawn)
         c0 = desc.chains[0]
         cons: list[int] = []
         if desc.dof == 2:
@@ -332,16 +341,12 @@ class PlanarModel:
         return self.wrap_like(q, near) if near is not None else q
 
     def _chain_ok(self, p, ci, working_mode):
-        from pkm_msgs_py.planar import _unreachable
-
         c = self.desc.chains[ci]
         phi = p[2] if self.dof == 3 else 0.0
         cx = p[0] + math.cos(phi) * c.attach[0] - math.sin(phi) * c.attach[1]
         cy = p[1] + math.sin(phi) * c.attach[0] + math.cos(phi) * c.attach[1]
         s = working_mode[ci] if working_mode is not None else c.working_mode
-        import dataclasses
-
-        return None, not _unreachable(dataclasses.replace(c, working_mode=int(s)), self.dof, cx, cy)
+        return None, not unreachable_reason(dataclasses.replace(c, working_mode=int(s)), self.dof, cx, cy)
 
     def rest_state(self, pose, near=None) -> np.ndarray:
         """[q, 0] (2n,) at rest with the platform at ``pose``."""
@@ -373,6 +378,14 @@ class PlanarModel:
             raise PlanarKinematicsError(f"qa = {np.round(qa, 6).tolist()}: Newton left the assembly mode "
                                         "of the guess (det A changed sign)")
         return q
+
+    def drawing(self, q) -> tuple[list[np.ndarray], np.ndarray]:
+        """(chains, platform): per chain the (k, 2) polyline base -> joints -> platform joint (m),
+        and the platform joints in order (dof 3; the platform point for dof 2)."""
+        q = np.asarray(q, float)
+        chains = [np.array([_point_eval(self.mdl, k, q)[:2] for k in pts]) for pts in self.chain_points]
+        plat = np.array([_point_eval(self.mdl, k, q)[:2] for k in self.target_points])
+        return chains, plat
 
     # ------------------------------------------------------------------ singularities
     def chain_jacobians(self, q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

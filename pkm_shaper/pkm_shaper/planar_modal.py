@@ -89,9 +89,20 @@ def _reduced_kernel(mdl, q, kp, kd, wk, S, R, Dq, Ac):
             for k in range(i + 1, n):
                 v -= S[i, k] * Z[k, j]
             Z[i, j] = v / S[i, i]
-    Mr = Z.T @ M @ Z
-    Dr = Z.T @ Dq @ Z
-    for a in range(nd):
+    Mr = np.zeros((nd, nd))
+    Dr = np.zeros((nd, nd))
+    for a in range(nd):            # Mr = Z^T M Z, Dr = Z^T Dq Z + diag(kd), by loops (tiny: no BLAS calls)
+        for b in range(a, nd):
+            sm, sd = 0.0, 0.0
+            for i in range(n):
+                zi = Z[i, a]
+                if zi == 0.0:
+                    continue
+                for j in range(n):
+                    sm += zi * M[i, j] * Z[j, b]
+                    sd += zi * Dq[i, j] * Z[j, b]
+            Mr[a, b], Mr[b, a] = sm, sm
+            Dr[a, b], Dr[b, a] = sd, sd
         Dr[a, a] += kd[a]
     Mi = np.linalg.inv(Mr)
     for i in range(2 * nd):
