@@ -72,6 +72,19 @@ class PlanarPlant:
     def qd(self) -> np.ndarray:
         return self.x[self.model.n:]
 
+    def accelerations(self, tau) -> tuple[np.ndarray, np.ndarray]:
+        """(qdd (n,), lambda (2 (chains - 1),)) at the current state under actuator efforts tau:
+        the constrained accelerations and the loop-closure multipliers (N; the force of constraint
+        i on chain 1's platform side is -B^T lambda)."""
+        m = self.model
+        wk = pdyn.make_work(m.n, m.mdl[pdyn.MDL_TERMS].shape[0], m.mdl[pdyn.MDL_CONS].shape[0])
+        qdd = np.empty(m.n)
+        if not pdyn.accel(m.mdl, self.q.copy(), self.qd.copy(), np.asarray(tau, float), self.settings.alpha,
+                          self.settings.beta, wk, qdd):
+            raise PlantFault(f"plant at t = {self.t:.6f} s: the mass matrix or the constraint's W is "
+                             "singular")
+        return qdd, wk[pdyn.Work.LAM].copy()
+
     def advance(self, t_end: float, control: np.ndarray, record_times=None, sample_times=None):
         """Integrate to ``t_end``; returns (t (N,), x (N, 2n), aux (N, N_AUX)) at ``record_times``
         (increasing, in (t, t_end]); ``sample_times``: the sampled PD's instants in (t, t_end).

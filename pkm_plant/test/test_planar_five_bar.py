@@ -123,6 +123,16 @@ def test_parallel_singularity_has_no_poles(robots):
         planar_modes(m, q)
 
 
+def test_multipliers_equal_the_five_bars(robots):
+    r, m = robots
+    x0 = np.concatenate([m.ik((0.5, 0.5)), [0.2, -0.1, 0.3, 0.05]])
+    x0[4:] = np.linalg.solve(np.vstack([m.constraint(x0[:4])[1], m.T[m.act]]), [0, 0, 0.2, 0.3])
+    qdd, lam = PlanarPlant(m, x0=x0).accelerations([0.7, -0.2])
+    want = Plant(r, x0=x0).constraint_forces([0.7, -0.2])
+    np.testing.assert_allclose(lam, want, rtol=1e-12, atol=1e-12)
+    assert qdd.shape == (4,) and np.all(np.isfinite(qdd))
+
+
 def test_plant_advance_records_and_faults(robots):
     _, m = robots
     plant = PlanarPlant(m, IntegratorSettings(method="rk4", dt=1e-3))
