@@ -30,7 +30,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pkm_msgs_py.jit import njit
 from pkm_msgs_py.planar import PlanarDescription, unreachable_reason
 
 from pkm_plant import planar_dynamics as pdyn
@@ -67,31 +66,39 @@ def _fixed(a_angle: tuple[int, float], length: float, c1: float = 0.0, s: int = 
     return (a, beta if a < 0 else 0.0, length, c1, s)
 
 
-@njit
-def _constraint_eval(mdl, q):
-    n = q.shape[0]
-    wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
-    pdyn._constraint_rows(mdl, q, wk)
-    return wk[9].copy(), wk[7].copy()
+def _terms_np(mdl, q: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Every term at q with numpy (the kinematics' path, no compiler): directions (ex, ey),
+    lengths, angle columns, travel columns and c1; the same arithmetic as
+    pkm_plant.planar_dynamics._eval_terms."""
+    terms = mdl[pdyn.MDL_TERMS]
+    a = terms[:, 0].astype(np.int64)
+    s = terms[:, 5].astype(np.int64)
+    cd, sd, c0, c1 = terms[:, 1], terms[:, 2], terms[:, 3], terms[:, 4]
+    rot = a >= 0
+    th = np.where(rot, q[np.maximum(a, 0)], 0.0)
+    c, sn = np.cos(th), np.sin(th)
+    ex = np.where(rot, c * cd - sn * sd, cd)
+    ey = np.where(rot, sn * cd + c * sd, sd)
+    ln = np.where(c1 != 0.0, c0 + c1 * q[s], c0)
+    return ex, ey, ln, a, s, c1
 
 
-@njit
-def _point_eval(mdl, k, q):
-    n = q.shape[0]
-    wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
-    pdyn.eval_terms(mdl, q, wk)
+def _point_np(mdl, k: int, ev: tuple[np.ndarray, ...], n: int) -> tuple[float, float, np.ndarray]:
+    """(x, y, J (2, n)) of point k from :func:`_terms_np`'s evaluation."""
+    ex, ey, ln, a, s, c1 = ev
+    t0, t1 = mdl[pdyn.MDL_POINTS][k]
+    x, y = mdl[pdyn.MDL_PBASE][k]
     J = np.zeros((2, n))
-    pdyn.point_jacobian(mdl, k, wk, J, 0)
-    x, y = pdyn.point_position(mdl, k, wk)
-    return x, y, J
-
-
-@njit
-def _pose_eval(mdl, q):
-    n = q.shape[0]
-    wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
-    pdyn.eval_terms(mdl, q, wk)
-    return pdyn.pose(mdl, q, wk)
+    for t in range(t0, t1):
+        x += ln[t] * ex[t]
+        y += ln[t] * ey[t]
+        if a[t] >= 0:
+            J[0, a[t]] += -ln[t] * ey[t]
+            J[1, a[t]] += ln[t] * ex[t]
+        if c1[t] != 0.0:
+            J[0, s[t]] += c1[t] * ex[t]
+            J[1, s[t]] += c1[t] * ey[t]
+    return float(x), float(y), J
 
 
 class PlanarModel:
@@ -242,11 +249,20 @@ class PlanarModel:
 
     def pose(self, q) -> np.ndarray:
         """Platform pose (x, y, phi) (3,) (phi = 0 for a point platform; not wrapped)."""
-        return np.array(_pose_eval(self.mdl, np.asarray(q, float)))
+        q = np.asarray(q, float)
+        x, y, _ = _point_np(self.mdl, self.platform_point, _terms_np(self.mdl, q), self.n)
+        return np.array([x, y, q[self.phi_index] if self.phi_index >= 0 else 0.0])
 
     def constraint(self, q) -> tuple[np.ndarray, np.ndarray]:
         """(C (m,), B (m, n)) at q: the loop closures (m) and their Jacobian."""
-        return _constraint_eval(self.mdl, np.asarray(q, float))
+        q = np.asarray(q, float)
+        ev = _terms_np(self.mdl, q)
+        cons = self.mdl[pdyn.MDL_CONS]
+        C = np.empty(2 * len(cons))
+        B = np.empty((2 * len(cons), self.n))
+        for i, k in enumerate(cons):
+            C[2 * i], C[2 * i + 1], B[2 * i:2 * i + 2] = _point_np(self.mdl, int(k), ev, self.n)
+        return C, B
 
     def mass_matrix(self, q) -> np.ndarray:
         return pdyn.mass_matrix(self.mdl, np.asarray(q, float))
@@ -383,8 +399,10 @@ class PlanarModel:
         """(chains, platform): per chain the (k, 2) polyline base -> joints -> platform joint (m),
         and the platform joints in order (dof 3; the platform point for dof 2)."""
         q = np.asarray(q, float)
-        chains = [np.array([_point_eval(self.mdl, k, q)[:2] for k in pts]) for pts in self.chain_points]
-        plat = np.array([_point_eval(self.mdl, k, q)[:2] for k in self.target_points])
+        ev = _terms_np(self.mdl, q)
+        chains = [np.array([_point_np(self.mdl, k, ev, self.n)[:2] for k in pts])
+                  for pts in self.chain_points]
+        plat = np.array([_point_np(self.mdl, k, ev, self.n)[:2] for k in self.target_points])
         return chains, plat
 
     # ------------------------------------------------------------------ singularities
@@ -394,8 +412,9 @@ class PlanarModel:
         the actuated joint's coordinate (the other coordinate held: the normalising length)."""
         q = np.asarray(q, float)
         Ja, Jp, Jc = (np.zeros((self.dof, 2)) for _ in range(3))
+        ev = _terms_np(self.mdl, q)
         for ci, c in enumerate(self.desc.chains):
-            _, _, J = _point_eval(self.mdl, self.target_points[ci], q)
+            _, _, J = _point_np(self.mdl, self.target_points[ci], ev, self.n)
             idx = self.chain_coords[ci][:2]
             j0 = sum(len(cc.joints) for cc in self.desc.chains[:ci])
             Tc = self.T[j0:j0 + 2][:, idx]                  # joint values of the chain's first two joints
