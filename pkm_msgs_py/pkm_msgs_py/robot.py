@@ -87,6 +87,9 @@ class RobotDescription:
     friction_velocity_eps: float = 1e-3
     name: str = field(default="custom", compare=False)
 
+    #: ``robot.kind`` (a class attribute, not a field): PlanarDescription's is ``planar``.
+    kind = "five_bar"
+
     def __post_init__(self) -> None:
         for key in _QUADS:              # lists and arrays (replace(friction_viscous=...)) as tuples
             v = getattr(self, key)

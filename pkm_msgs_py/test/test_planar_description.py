@@ -52,7 +52,8 @@ def test_preset_values_are_the_design_ones():
 
 def test_five_bar_files_unchanged():
     r = load_preset("paper")
-    assert isinstance(r, RobotDescription)
+    assert isinstance(r, RobotDescription) and r.kind == "five_bar" and load_preset("3rrr").kind == "planar"
+    assert "robot.kind" not in r.to_flat()
     assert from_flat({**r.to_flat(), "robot.kind": "five_bar"}) == r
 
 
