@@ -263,7 +263,7 @@ class GraphProbe(Probe):
         from pkm_msgs_py import topics as tp
         self.states = self.record(tp.JOINT_STATES, JointState, tp.STREAM_QOS)
         self.refs = self.record(tp.REFERENCE, JointState, tp.STREAM_QOS)
-        self.status = self.record(tp.GOAL_STATUS, DiagnosticStatus, tp.EVENTS_QOS)
+        self.status = self.record(tp.GOAL_STATUS, DiagnosticStatus, tp.GOAL_STATUS_QOS)
         self.goal_pub = self.publisher(tp.GOAL, PointStamped, tp.GOAL_QOS)
 
     def wait_running(self, timeout: float = START_TIMEOUT, steps: int = 20):

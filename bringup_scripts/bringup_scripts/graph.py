@@ -70,6 +70,8 @@ def _overrides(args) -> dict:
         o["plant.initial_position"] = list(args.initial_position)
     if args.realtime_priority:
         o["plant.realtime_priority"] = args.realtime_priority
+    if getattr(args, "rviz", False):
+        o["shaper.rviz_topics"] = True
     return o
 
 
@@ -160,7 +162,7 @@ class _Monitor:
         import rclpy
         self.node = rclpy.create_node(f"pkm_up_{os.getpid()}", namespace=namespace, context=context)
         self.node.create_subscription(DiagnosticArray, tp.DIAGNOSTICS, self.on_diag, tp.EVENTS_QOS)
-        self.node.create_subscription(DiagnosticStatus, tp.GOAL_STATUS, self.on_goal, tp.EVENTS_QOS)
+        self.node.create_subscription(DiagnosticStatus, tp.GOAL_STATUS, self.on_goal, tp.GOAL_STATUS_QOS)
         self.node.create_timer(period, self.show, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def on_diag(self, msg):
@@ -331,36 +333,58 @@ class _GoalClient:
         self.answers, self.states, self.shaper = [], [], None
         on_answer = lambda m: self.answers.append(cv.status_values(m))  # noqa: E731
         self.status_sub = self.node.create_subscription(DiagnosticStatus, tp.GOAL_STATUS, on_answer,
-                                                        tp.EVENTS_QOS)
+                                                        tp.GOAL_STATUS_QOS)
         self.node.create_subscription(DiagnosticStatus, tp.SHAPER_STATUS,
                                       lambda m: setattr(self, "shaper", cv.status_values(m)), tp.LATCHED_QOS)
         if record_states:
             deep = QoSProfile(depth=10000, reliability=tp.STREAM_QOS.reliability)
             self.node.create_subscription(JointState, tp.JOINT_STATES, self.states.append, deep)
         self.pub = self.node.create_publisher(PointStamped, tp.GOAL, tp.GOAL_QOS)
+        self._since = None
 
     SHAPER = "shaper"           # the shaper node's name (pkm_shaper.shaper_node)
+    GRACE_S = 3.0               # after the shaper is matched: at most this long for other goal readers
+
+    def _endpoints(self):
+        ns = self.node.get_namespace()
+        subs = self.node.get_subscriptions_info_by_topic(self.pub.topic_name)
+        pubs = self.node.get_publishers_info_by_topic(self.status_sub.topic_name)
+        mine = lambda infos: any(i.node_name == self.SHAPER and i.node_namespace == ns for i in infos)  # noqa: E731
+        return subs, pubs, mine(subs), mine(pubs)
 
     def shaper_matched(self) -> bool:
-        """The shaper node itself (by name, not any subscriber: a recorder or a bridge may be
-        first) subscribes to goal and publishes goal/status, and both our endpoints have
-        matched every endpoint discovery shows, so neither the goal nor its answer can be
-        published before the other side listens."""
-        ns = self.node.get_namespace()
-        goal, status = self.pub.topic_name, self.status_sub.topic_name
+        """The shaper node itself (by name: a recorder or a bridge may subscribe first) subscribes
+        to goal and publishes goal/status, our goal writer and goal/status reader have matched at
+        least one endpoint each, and every other endpoint discovery shows (a recorder) or
+        GRACE_S has passed since: a goal published now reaches the shaper's reliable reader, and
+        its answer reaches us. Stale or incompatible endpoints cannot make it wait for ever."""
+        subs, pubs, in_subs, in_pubs = self._endpoints()
+        n_sub, n_pub = self.pub.get_subscription_count(), self.status_sub.get_publisher_count()
+        if not (in_subs and in_pubs and n_sub >= 1 and n_pub >= 1):
+            self._since = None
+            return False
+        self._since = getattr(self, "_since", None) or time.monotonic()
+        return (n_sub >= len(subs) and n_pub >= len(pubs)) or time.monotonic() - self._since > self.GRACE_S
 
-        def shaper_in(infos):
-            return any(i.node_name == self.SHAPER and i.node_namespace == ns for i in infos)
-        subs = self.node.get_subscriptions_info_by_topic(goal)
-        pubs = self.node.get_publishers_info_by_topic(status)
-        return (shaper_in(subs) and shaper_in(pubs) and self.pub.get_subscription_count() >= len(subs)
-                and self.status_sub.get_publisher_count() >= len(pubs))
+    def waiting_for(self) -> str:
+        """What :meth:`shaper_matched` still waits for, in words (the give-up message)."""
+        subs, pubs, in_subs, in_pubs = self._endpoints()
+        ns = self.node.get_namespace().rstrip("/")
+        names = lambda infos: ", ".join(sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}"  # noqa: E731
+                                                 for i in infos})) or "none"
+        seen = lambda b: "seen" if b else "not seen"  # noqa: E731
+        return (f"the shaper node {ns}/{self.SHAPER} subscribed to {self.pub.topic_name} ({seen(in_subs)};"
+                f" goal subscribers discovered: {names(subs)}, matched by our writer: "
+                f"{self.pub.get_subscription_count()}) and publishing {self.status_sub.topic_name} "
+                f"({seen(in_pubs)}; matched: {self.status_sub.get_publisher_count()}); "
+                "is `pkm up` running, same namespace and domain?")
 
-    def spin_until(self, cond, deadline: float, what: str):
+    def spin_until(self, cond, deadline: float, what):
         while not cond():
             if time.monotonic() > deadline or self.tp._stop_requested:
-                raise TimeoutError(f"no {what} before the timeout" if not self.tp._stop_requested
-                                   else "interrupted")
+                if self.tp._stop_requested:
+                    raise TimeoutError("interrupted")
+                raise TimeoutError(f"no {what() if callable(what) else what} before the timeout")
             self.ex.spin_once(timeout_sec=0.05)
 
     def send(self, p, frame: str, stamp: int | None = None) -> int:
@@ -369,27 +393,27 @@ class _GoalClient:
         self.pub.publish(self.cv.point_msg(self.cv.ns_stamp(stamp), p, frame))
         return stamp
 
-    def answer(self, stamp: int, state: str):
-        return next((a for a in self.answers if a.get("goal_stamp_ns") == stamp and a.get("state") == state),
-                    None)
+    def answer(self, stamp: int, state: str, gid: int | None = None):
+        """The first answer in ``state`` to our goal (header stamp ``stamp``; goal id ``gid`` once known)."""
+        return next((a for a in self.answers if a.get("stamp") == stamp and a.get("state") == state
+                     and (gid is None or a.get("goal_id") == gid)), None)
+
+    def ended(self, stamp: int, gid: int):
+        """The answer that ends goal ``gid``: done, failed, cancelled or superseded (None yet). A
+        goal superseded by our own resend (the same stamp) is followed to that one."""
+        for a in self.answers:
+            if a.get("goal_id") == gid and a.get("state") in ("done", "failed", "cancelled", "superseded"):
+                if a["state"] == "superseded" and self.answer(stamp, "accepted", a.get("by")) is not None:
+                    return self.ended(stamp, a["by"])
+                return a
+        return None
 
     def close(self):
         """Before leaving, let every goal subscriber discovery shows (a recorder, a bridge) get the
-        goal: our transient-local history goes with the node. Bounded: at most 5.5 s (a loaded
-        machine can take seconds to discover a late subscriber)."""
+        goal (bounded: at most 3 s)."""
         if getattr(self, "sent", False):
             from rclpy.duration import Duration
-            now = time.monotonic()
-            # discovery shows the graph's other subscribers within a few seconds of joining it:
-            # stay at least 3 s from our start (and 0.5 s after sending) so a recorder gets the goal
-            end, settle = now + 5.0, max(self.t_created + 3.0, now + 0.5)
-            topic = self.pub.topic_name
-            while ((time.monotonic() < settle
-                    or self.pub.get_subscription_count()
-                    < len(self.node.get_subscriptions_info_by_topic(topic)))
-                   and time.monotonic() < end and not self.tp._stop_requested):
-                self.ex.spin_once(timeout_sec=0.05)
-            self.pub.wait_for_all_acked(Duration(seconds=max(end - time.monotonic(), 0.0) + 0.5))
+            self.pub.wait_for_all_acked(Duration(seconds=3.0))
         self.node.destroy_node()
         self.ctx.try_shutdown()
 
@@ -463,23 +487,26 @@ def move_report(robot, ks, x, eff, started: dict, goal, h: float, shaper: dict |
     return doc
 
 
+RESEND_S = 5.0      # no answer at all this long after a goal was sent: it is sent again (same stamp)
+
+
 def cmd_goal(args) -> int:
     from pkm_msgs_py import topics as tp
     robot = load_robot(args) if args.wait else None
     tp.stop_on_signals()
     gc = _GoalClient(args.namespace, args.domain_id, args.wait)
     deadline = time.monotonic() + args.timeout
+    where = f"goal ({args.x:g}, {args.y:g})"
     try:
-        gc.spin_until(gc.shaper_matched, deadline,
-                      f"shaper node subscribed to {args.namespace}/goal (is `pkm up` running, same namespace "
-                      "and domain?)")
+        gc.spin_until(gc.shaper_matched, deadline, gc.waiting_for)
         if args.wait:
             gc.spin_until(lambda: gc.states, deadline, f"joint_states on {args.namespace}")
         stamp = gc.send((args.x, args.y), args.frame)
         answered = lambda: gc.answer(stamp, "accepted") or gc.answer(stamp, "rejected")  # noqa: E731
-        while True:          # confirmed receipt: the same goal (same stamp) again every 2 s until answered
+        while True:          # no answer at all: the goal did not arrive; sent again (same stamp)
             try:
-                gc.spin_until(answered, min(deadline, time.monotonic() + 2.0), "answer on goal/status")
+                gc.spin_until(answered, min(deadline, time.monotonic() + RESEND_S),
+                              f"answer on {args.namespace}/goal/status to the goal sent (stamp {stamp})")
                 break
             except TimeoutError:
                 if time.monotonic() >= deadline or tp._stop_requested:
@@ -488,23 +515,28 @@ def cmd_goal(args) -> int:
         a = gc.answer(stamp, "accepted")
         if a is None:
             r = gc.answer(stamp, "rejected")
-            emit(args, r, f"goal ({args.x:g}, {args.y:g}) rejected: {r['reason']}: {r.get('why', '')}")
+            emit(args, r, f"{where} rejected: {r['reason']}: {r.get('why', '')}")
             return 1
+        gid = a.get("goal_id", a.get("id"))
         if not args.wait:
-            emit(args, a, f"goal ({args.x:g}, {args.y:g}) accepted (id {a['id']})")
+            emit(args, a, f"{where} accepted (id {gid})")
             return 0
-        print(f"goal ({args.x:g}, {args.y:g}) accepted (id {a['id']}); waiting for it to settle ...",
+        print(f"{where} accepted (id {gid}); waiting for it to settle ...",
               file=sys.stderr if args.json else sys.stdout, flush=True)
-        gc.spin_until(lambda: gc.answer(stamp, "started"), deadline, "start of the move")
-        started = gc.answer(stamp, "started")
-        gc.spin_until(lambda: gc.answer(stamp, "done") or gc.answer(stamp, "failed"), deadline,
-                      "end of the move (done or failed)")
-        failed = gc.answer(stamp, "failed")
-        if failed is not None:            # E never held the goal band, or the robot changed modes
-            emit(args, {**failed, "state": "failed",
-                        "error": f"failed: {failed.get('reason')}: {failed.get('why', '')}"},
-                 f"goal ({args.x:g}, {args.y:g}) failed: {failed.get('reason')}: {failed.get('why', '')}")
+        gc.spin_until(lambda: gc.ended(stamp, gid) or gc.answer(stamp, "started"), deadline,
+                      "start of the move")
+        end = gc.ended(stamp, gid)
+        if end is not None and end.get("reason") == "already_there":
+            emit(args, {**end, "ok": True}, f"{where} done: already there: {end.get('why', '')}")
+            return 0
+        gc.spin_until(lambda: gc.ended(stamp, gid), deadline,
+                      "end of the move (done, failed, cancelled or superseded)")
+        end = gc.ended(stamp, gid)
+        if end["state"] != "done":        # failed (off its goal, another mode), cancelled (stop), superseded
+            why = f"{end['state']}: {end.get('reason')}: {end.get('why', '')}"
+            emit(args, {**end, "error": why}, f"{where} {why}")
             return 1
+        started = [x for x in gc.answers if x.get("stamp") == stamp and x.get("state") == "started"][-1]
         h = 1.0 / float((gc.shaper or {}).get("control_rate", 1000.0))
         settle = _settled(robot, gc.states, (args.x, args.y), started, h, args.settle)
         gc.spin_until(settle, deadline, f"settling (2 % band held {args.settle:g} s)")
@@ -513,13 +545,18 @@ def cmd_goal(args) -> int:
                                                                                "profile")},
                                           "options": (gc.shaper or {}).get("options", {})}
         doc = move_report(robot, ks, x, eff, started, (args.x, args.y), h, shaper)
-        designed = gc.answer(stamp, "designed")
+        doc["goal_id"] = end.get("goal_id")
+        designed = gc.answer(stamp, "designed", end.get("goal_id"))
         if designed is not None:          # the model-based design: goal receipt -> final sequence
             doc["design_ms"] = designed.get("design_ms")
             doc["design"] = {k: designed["design"].get(k) for k in
                              ("status", "reason", "evaluations", "pre_pct", "pre_seed_pct", "solve_ms")}
+        doc["task_space"] = task_space_check(robot, ks, x, int(started["step"]), (args.x, args.y))
+        ok = doc["task_space"]["ok"]
+        if not ok:
+            doc["error"] = f"failed: {doc['task_space']['why']}"
         emit(args, doc, _report_text(doc))
-        return 0
+        return 0 if ok else 1
     except TimeoutError as exc:
         why = f"{exc}" + ("" if tp._stop_requested else f" ({args.timeout:g} s)")
         if args.json:
@@ -529,6 +566,24 @@ def cmd_goal(args) -> int:
         return 1
     finally:
         gc.close()
+
+
+def task_space_check(robot, ks, x, k_start: int, goal, tolerance: float = 5e-4) -> dict:
+    """Where the platform ended: E's final distance to the goal against the goal band (2 % of
+    the move, at least ``tolerance``) and its modes against those at the move's start."""
+    from pkm_plant.health import modes_of
+    from pkm_plant.kinematics import end_effector
+    sel = ks >= k_start
+    q0, q1 = x[sel][0, :4], x[sel][-1, :4]
+    e0, e1 = end_effector(robot, q0), end_effector(robot, q1)
+    g = np.asarray(goal, float)
+    err, band = float(np.linalg.norm(e1 - g)), max(tolerance, 0.02 * float(np.linalg.norm(g - e0)))
+    mode_ok = modes_of(q0) == modes_of(q1)
+    why = None if err <= band and mode_ok else (
+        f"E ended {err * 1e3:.2f} mm from the goal (band {band * 1e3:.2f} mm)" if err > band else
+        f"the robot ended in modes {modes_of(q1)}, it started in {modes_of(q0)}")
+    return {"final": e1.tolist(), "final_error_m": err, "band_m": band, "mode_ok": mode_ok,
+            "ok": why is None, "why": why}
 
 
 def _settled(robot, states, goal, started, h, hold):
@@ -568,6 +623,11 @@ def _report_text(doc) -> str:
              f"  settling time (2%) {fmt(m['settling_time_s'])} s",
              f"  peak torque        {fmt(m['peak_torque'])} N m",
              f"  final error        {m['final_error_m']:.2e} m"]
+    ts = doc.get("task_space")
+    if ts is not None:
+        lines.append(f"  task space         E at ({ts['final'][0]:.4f}, {ts['final'][1]:.4f}) m, "
+                     f"{ts['final_error_m']:.2e} m from the goal (band {ts['band_m']:.1e} m), "
+                     + ("on its goal" if ts["ok"] else f"FAILED: {ts['why']}"))
     if "pre_pct" in m:
         lines.append(f"  PRE {fmt(m['pre_pct'])} %   PRV {fmt(m['prv_pct'], 2)} %   shaper "
                      f"{fmt(m['shaper_duration_s'])} s  (against the unshaped move, offline)")
@@ -625,7 +685,7 @@ def run_scenario(robot, start, goal, family: str = "zv", design: str = "mean", d
     states, answers, recorder = [], [], None
     drv.create_subscription(JointState, tp.JOINT_STATES, states.append, tp.STREAM_QOS)
     drv.create_subscription(DiagnosticStatus, tp.GOAL_STATUS, lambda m: answers.append(cv.status_values(m)),
-                            tp.EVENTS_QOS)
+                            tp.GOAL_STATUS_QOS)
     pub = drv.create_publisher(PointStamped, tp.GOAL, tp.GOAL_QOS)
     ex.add_node(drv)
     deadline = time.monotonic() + timeout
@@ -639,7 +699,7 @@ def run_scenario(robot, start, goal, family: str = "zv", design: str = "mean", d
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"run_scenario: no {what} within {timeout:g} s")
                 ex.spin_once(timeout_sec=0.1)
-        spin_until(lambda: states and pub.get_subscription_count(), "running graph")
+        spin_until(lambda: states and _shaper_listens(drv, pub), "running graph")
         pub.publish(cv.point_msg(cv.ns_stamp(1), goal))
         spin_until(lambda: any(a["state"] in ("started", "rejected") for a in answers), "answer to the goal")
         started = next(a for a in answers if a["state"] in ("started", "rejected"))
@@ -667,6 +727,14 @@ def run_scenario(robot, start, goal, family: str = "zv", design: str = "mean", d
     run = graph_run_result(robot, ks[sel], x[sel], eff[sel], int(started["step"]), h, goal)
     run.shaper = started.get("plan")
     return run, doc["metrics"]
+
+
+def _shaper_listens(node, pub) -> bool:
+    """The shaper node subscribes to the goal topic and ``pub`` has matched every goal reader
+    discovery shows (a recorder too): a goal published now reaches the shaper."""
+    infos = node.get_subscriptions_info_by_topic(pub.topic_name)
+    return (any(i.node_name == _GoalClient.SHAPER for i in infos)
+            and pub.get_subscription_count() >= len(infos))
 
 
 def _private_domain() -> int:

@@ -172,9 +172,19 @@ def vector_msg(stamp: Time, v, frame: str = WORLD_FRAME) -> Vector3Stamped:
     return msg
 
 
-def goal_from_msg(msg: PointStamped, frame: str = WORLD_FRAME) -> np.ndarray:
-    """(x, y) of a goal; MessageError with reason ``frame`` or ``nan``."""
-    p = (msg.point.x, msg.point.y, msg.point.z)
+#: The note a PoseStamped goal's answers carry: the five-bar sets the position of E only.
+POSE_NOTE = "orientation ignored: the robot sets the position of E, it has no orientation"
+
+
+def goal_position(msg) -> tuple[float, float, float]:
+    """(x, y, z) of a goal message: a PointStamped's point or a PoseStamped's position."""
+    p = msg.pose.position if hasattr(msg, "pose") else msg.point
+    return float(p.x), float(p.y), float(p.z)
+
+
+def goal_from_msg(msg, frame: str = WORLD_FRAME) -> np.ndarray:
+    """(x, y) of a goal (PointStamped or PoseStamped); MessageError with reason ``frame`` or ``nan``."""
+    p = goal_position(msg)
     if msg.header.frame_id != frame:
         raise MessageError(f"goal frame_id {msg.header.frame_id!r}, expected {frame!r}", "frame")
     if not all(math.isfinite(v) for v in p):

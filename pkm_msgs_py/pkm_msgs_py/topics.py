@@ -8,6 +8,7 @@ default of ``pkm up`` and the launch file) finds its peers there; ``/clock`` and
 topic                  type                               from -> to             QoS
 =====================  =================================  =====================  ============
 ``goal``               geometry_msgs/PointStamped         user -> shaper         GOAL
+``goal_pose``          geometry_msgs/PoseStamped          user -> shaper         GOAL
 ``joint_states``       sensor_msgs/JointState             plant -> all           STREAM
 ``end_effector``       geometry_msgs/PointStamped         plant                  STREAM
 ``constraint_forces``  geometry_msgs/Vector3Stamped       plant                  STREAM
@@ -16,11 +17,15 @@ topic                  type                               from -> to            
 ``singularity``        diagnostic_msgs/DiagnosticStatus   plant                  EVENTS
 ``plant/status``       diagnostic_msgs/DiagnosticStatus   plant                  LATCHED
 ``shaper/status``      diagnostic_msgs/DiagnosticStatus   shaper                 LATCHED
-``goal/status``        diagnostic_msgs/DiagnosticStatus   shaper                 EVENTS
+``goal/status``        diagnostic_msgs/DiagnosticStatus   shaper                 GOAL_STATUS
 ``/clock``             rosgraph_msgs/Clock                plant                  CLOCK
 ``/diagnostics``       diagnostic_msgs/DiagnosticArray    every node             EVENTS
 ``recorder/ack``       diagnostic_msgs/KeyValue           recorder -> plant      ACK
 =====================  =================================  =====================  ============
+
+Services of the shaper (std_srvs/srv/Trigger): ``stop`` (end the move in progress at rest,
+cancel queued goals) and ``recover`` (take the measured modes as the expected ones, at rest).
+With ``shaper.rviz_topics`` the shaper also reads RViz's ``/clicked_point`` and ``/goal_pose``.
 
 ``recorder/ack`` is not in :data:`TOPICS` (recorders do not record it): a recorder's
 acknowledgement of the last step it holds, the lockstep plant's back-pressure (docs/graph.md).
@@ -35,7 +40,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 __all__ = ["JOINT_NAMES", "ACTUATED_JOINTS", "WORLD_FRAME", "DEFAULT_NAMESPACE", "GOAL",
            "JOINT_STATES", "END_EFFECTOR", "CONSTRAINT_FORCES", "REFERENCE", "EFFORT_COMMAND",
            "SINGULARITY", "PLANT_STATUS", "SHAPER_STATUS", "GOAL_STATUS", "CLOCK", "DIAGNOSTICS",
-           "RECORDER_ACK", "STREAM_QOS", "EVENTS_QOS", "GOAL_QOS", "GOAL_READER_QOS", "LATCHED_QOS",
+           "RECORDER_ACK", "GOAL_POSE", "RVIZ_GOALS", "STOP_SERVICE", "RECOVER_SERVICE", "STREAM_QOS",
+           "EVENTS_QOS", "GOAL_QOS", "GOAL_STATUS_QOS", "LATCHED_QOS",
            "CLOCK_QOS", "ACK_QOS",
            "TOPICS", "EXECUTORS", "ack_value", "parse_ack", "set_realtime_priority",
            "make_executor", "executor_from_args", "stop_on_signals", "spin", "run_node", "flush_publishers"]
@@ -47,6 +53,11 @@ WORLD_FRAME = "world"
 DEFAULT_NAMESPACE = "/pkm"
 
 GOAL = "goal"
+GOAL_POSE = "goal_pose"
+# RViz's Publish Point (PointStamped) and 2D Goal Pose (PoseStamped) tools
+RVIZ_GOALS = ("/clicked_point", "/goal_pose")
+STOP_SERVICE = "stop"
+RECOVER_SERVICE = "recover"
 JOINT_STATES = "joint_states"
 END_EFFECTOR = "end_effector"
 CONSTRAINT_FORCES = "constraint_forces"
@@ -71,23 +82,19 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
-# Goals: reliable and transient local, so that a goal published once reaches a shaper whose
-# side of discovery completes after the publish (a publisher that sends once when its first
-# subscriber matches -- often a recorder or a bridge -- and stays a few seconds, as
-# `ros2 topic pub --once --keep-alive 5 --qos-durability transient_local` does). Subscribers
-# must ask for transient local too to get such a goal; a volatile subscriber still matches.
-GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# The shaper's two goal readers: transient local (GOAL_QOS writers) and volatile (RViz,
-# Foxglove, rclpy's default QoS), keep all. On one host a writer delivers into the reader's
-# history at publish time, so a flood is lost there when the history is shorter than the burst
-# (2000 goals from a default-QoS publisher: ~900 lost with keep last 1000, none with keep all).
-# Fast DDS bounds a reader's history at 5000 samples: beyond that a burst is lost in DDS,
-# unseen by the shaper (docs/faults.md, goal flood).
-GOAL_READER_QOS = tuple(QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
-                                   durability=d) for d in (DurabilityPolicy.TRANSIENT_LOCAL,
-                                                           DurabilityPolicy.VOLATILE))
+# Goals: one reader per goal topic, reliable, volatile, keep all. Volatile, because a
+# transient-local reader is incompatible with every volatile writer (rclpy's default QoS, RViz,
+# Foxglove, `ros2 topic pub` without flags) and both sides would warn on each publish; reliable,
+# keep all, so that a burst is neither lost on the way nor overwritten in the reader's history.
+# Every writer that is reliable matches it (a transient-local one too: its history is not
+# replayed to a volatile reader, so a writer publishes once it has matched the shaper, as
+# `pkm goal` and `ros2 topic pub --once` do). One reader: a sample is delivered once, no
+# de-duplication. Fast DDS bounds a reader's history at 5000 samples (docs/faults.md).
+GOAL_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+# Goal answers: one per goal event, none may be lost (a recorder keeps every one).
+GOAL_STATUS_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
 # Status a late joiner (``pkm goal``, a dashboard) must see at once: the last one is kept.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -104,6 +111,7 @@ ACK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 # name -> (message type "pkg/msg/Type", QoS); the table above, for tools and tests.
 TOPICS = {
     GOAL: ("geometry_msgs/msg/PointStamped", GOAL_QOS),
+    GOAL_POSE: ("geometry_msgs/msg/PoseStamped", GOAL_QOS),
     JOINT_STATES: ("sensor_msgs/msg/JointState", STREAM_QOS),
     END_EFFECTOR: ("geometry_msgs/msg/PointStamped", STREAM_QOS),
     CONSTRAINT_FORCES: ("geometry_msgs/msg/Vector3Stamped", STREAM_QOS),
@@ -112,7 +120,7 @@ TOPICS = {
     SINGULARITY: ("diagnostic_msgs/msg/DiagnosticStatus", EVENTS_QOS),
     PLANT_STATUS: ("diagnostic_msgs/msg/DiagnosticStatus", LATCHED_QOS),
     SHAPER_STATUS: ("diagnostic_msgs/msg/DiagnosticStatus", LATCHED_QOS),
-    GOAL_STATUS: ("diagnostic_msgs/msg/DiagnosticStatus", EVENTS_QOS),
+    GOAL_STATUS: ("diagnostic_msgs/msg/DiagnosticStatus", GOAL_STATUS_QOS),
     CLOCK: ("rosgraph_msgs/msg/Clock", CLOCK_QOS),
     DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", EVENTS_QOS),
 }

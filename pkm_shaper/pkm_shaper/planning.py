@@ -146,9 +146,10 @@ class _Move:
 class _Pending:
     """A refined move whose impulses are being designed: applied at ``t_resolve`` at the latest."""
 
-    def __init__(self, t0: float, increment: PiecewiseLinear, t_resolve: float, duration: float, future):
+    def __init__(self, t0: float, increment: PiecewiseLinear, t_resolve: float, duration: float, future,
+                 seed: ImpulseSequence | None = None):
         self.t0, self.increment, self.t_resolve, self.duration = t0, increment, t_resolve, duration
-        self.future = future
+        self.future, self.seed = future, seed
         self.plan: dict | None = None
 
 
@@ -197,6 +198,7 @@ class ShapedReference:
         self._moves: list[_Move] = []  # moves with impulses still to place
         self.history: list[dict] = []  # every move planned: times, amplitudes, poles
         self._queued: list[tuple[float, np.ndarray]] = []  # goals accepted, applied at a sample
+        self.working_mode: tuple[int, int] | None = None  # IK branch of the goals (None: the robot's)
 
     # ------------------------------------------------------------------ goals
     def validate_goal(self, point) -> np.ndarray:
@@ -205,7 +207,7 @@ class ShapedReference:
         if p.shape != (2,) or not np.all(np.isfinite(p)):
             raise GoalRejected("nan", f"goal {np.asarray(point).tolist()} is not two finite numbers")
         try:
-            q = inverse_kinematics(self.robot, p, near=self.q_goal)
+            q = inverse_kinematics(self.robot, p, self.working_mode, near=self.q_goal)
         except KinematicsError as exc:
             raise GoalRejected("unreachable", str(exc)) from None
         try:
@@ -295,7 +297,7 @@ class ShapedReference:
             qs = []
             qprev = q_from
             for pt in pts:
-                qn = inverse_kinematics(self.robot, pt, near=qprev)
+                qn = inverse_kinematics(self.robot, pt, self.working_mode, near=qprev)
                 check_configuration(self.robot, qn, "sub-step point")
                 qs.append(qn)
                 qprev = qn
@@ -352,7 +354,7 @@ class ShapedReference:
         """The model-based design: seeded with the family's mean design, solved (now or on the
         submitted worker) from the measured state; its impulses start ``lead_s`` after t."""
         where = (np.asarray(p_a) + np.asarray(p_b)) / 2
-        factors, poles = self._factors(inverse_kinematics(self.robot, where, near=q_a))
+        factors, poles = self._factors(inverse_kinematics(self.robot, where, self.working_mode, near=q_a))
         seed = factors[0]
         for f in factors[1:]:
             seed = seed.convolve(f)
@@ -364,7 +366,8 @@ class ShapedReference:
         mv = _Move(t, inc, None, design_q=q_a, poles=[poles])
         lead = self.refine_settings.lead_s
         mv.pending = _Pending(t, inc, t + lead, seed.duration + lead + ramp_s,
-                              self._submit(refine, problem, self.refine_settings))
+                              self._submit(refine, problem, self.refine_settings),
+                              seed.shifted(lead - float(seed.times[0])))
         return mv
 
     def _resolve(self, pend: _Pending) -> None:
@@ -395,6 +398,68 @@ class ShapedReference:
         self._resolve_all()
         return self._static
 
+    def drop_queued(self) -> int:
+        """Forget the goals queued and not applied yet (a stop); how many there were."""
+        n, self._queued = len(self._queued), []
+        return n
+
+    def keep_last_queued(self) -> int:
+        """Of the goals queued and not applied yet keep the last one only (the others would be
+        overtaken at the sample that applies them); how many were dropped."""
+        n, self._queued = max(len(self._queued) - 1, 0), self._queued[-1:]
+        return n
+
+    def rebase(self, q_measured) -> None:
+        """Continue from the measured branch: the next goals are solved in the measured working
+        mode and continuous with the measured passive angles, from the measured E (a recovery:
+        the actuated targets, hence the reference, are kept)."""
+        q = np.asarray(q_measured, float)
+        self.working_mode = (1 if math.sin(q[0] - q[1]) >= 0 else -1, 1 if math.sin(q[2] - q[3]) >= 0 else -1)
+        self.q_goal = np.array([self.q_goal[0], q[1], self.q_goal[2], q[3]])
+        self.point_goal = end_effector(self.robot, q)
+
+    def in_force(self) -> PiecewiseLinear:
+        """The command as far as it is known now, without waiting: pending model-based designs
+        by their result if it has come, else by their seed, scheduled moves by their nominal
+        impulses."""
+        cmd = self._static
+        for pend in self._pending:
+            seq = pend.future.result().sequence if pend.future.done() else pend.seed
+            if seq is not None:
+                cmd = cmd + shape(pend.increment, seq)
+        for mv in self._moves:
+            for i in range(len(mv.placed_t), len(mv.seq)):
+                cmd = cmd + mv.u.shifted(float(mv.seq.times[i])).scaled(float(mv.seq.amplitudes[i]))
+        return cmd
+
+    def predict_goal(self, t: float, point, x_measured, settle_s: float = 1.5,
+                     window_s: float = 0.5) -> np.ndarray:
+        """The model's states over the last ``window_s`` of ``settle_s`` after the command ends
+        (11 rows, the last at its end) if the goal ``point`` were applied
+        at t from the measured state: the closed loop (sampled PD
+        at the control rate) predicted as the model-based design does. A linear design stands
+        for the refined and scheduled ones (their seed: the same family at the move's mid-point).
+        ArithmeticError when the prediction diverges; GoalRejected for a bad goal."""
+        from dataclasses import replace
+
+        from pkm_shaper.model_based import _Predictor
+        linear = self.config.design if self.config.design not in ("refined", "scheduled") else "mean"
+        probe = ShapedReference(self.robot, replace(self.config, design=linear), self.q_goal,
+                                control_rate=self.control_rate)
+        probe.working_mode, probe.point_goal = self.working_mode, self.point_goal
+        probe._static = self.in_force()
+        probe.add_goal(t, point)          # goals queued before it are left out: it overtakes them
+        cmd = probe._static
+        bp = cmd.breakpoints()
+        t_end = max(float(np.max(bp)) if len(bp) else t, t) + settle_s
+        problem = DesignProblem(self.robot, np.asarray(x_measured, float).copy(), float(t), cmd, np.zeros(2),
+                                probe.q_goal[[0, 2]], ImpulseSequence(np.ones(1), np.zeros(1)),
+                                self.control_rate)
+        rec = np.linspace(t_end - window_s, t_end, 11)
+        _, out = _Predictor(problem, self.refine_settings).run(np.zeros(1), np.zeros(1), t_end, smooth=False,
+                                                               rec_t=rec)
+        return out
+
     def _substep_points(self, p_a, p_b, n: int) -> list[np.ndarray]:
         """N sub-step points on the Cartesian line, equally spaced in actuated-joint distance.
 
@@ -404,7 +469,8 @@ class ShapedReference:
         """
         p_a, p_b = np.asarray(p_a, float), np.asarray(p_b, float)
         s = np.linspace(0.0, 1.0, 201)
-        q, ok = inverse_kinematics_many(self.robot, p_a[None] + s[:, None] * (p_b - p_a)[None])
+        q, ok = inverse_kinematics_many(self.robot, p_a[None] + s[:, None] * (p_b - p_a)[None],
+                                        self.working_mode)
         if not ok.all():
             raise GoalRejected("unreachable", "the line to the goal leaves the workspace")
         th = np.unwrap(q[:, [0, 2]], axis=0)
@@ -433,7 +499,7 @@ class ShapedReference:
             qd, where = q_b, p_b
         else:
             where = (np.asarray(p_a) + np.asarray(p_b)) / 2
-            qd = inverse_kinematics(self.robot, where, near=q_a)
+            qd = inverse_kinematics(self.robot, where, self.working_mode, near=q_a)
         seq, poles = self._design(qd)
         return _Move(t, inc, seq, design_q=qd, poles=[poles])
 

@@ -32,6 +32,7 @@ parameter name in every error.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -42,7 +43,7 @@ from pkm_msgs_py.errors import ParameterError
 from pkm_msgs_py.protocol import TokenBucket
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.health import modes_of
-from pkm_plant.kinematics import end_effector, inverse_kinematics
+from pkm_plant.kinematics import KinematicsError, end_effector, forward_kinematics, inverse_kinematics
 from pkm_shaper.model_based import RefineSettings
 from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS, GoalRejected, PlanningError, ShapedReference, \
     ShaperConfig, parse_profile, run_now
@@ -54,24 +55,54 @@ REST_SPEED = 0.05    # rad/s: below this on every joint the robot is at rest (mo
 NOT_READY_S = 5.0    # s a goal that came before the first joint_states waits for it
 # Parameters that can change while the graph runs (from the next goal on).
 SETTINGS = ("shaper.family", "shaper.modes", "shaper.design", "shaper.profile", "shaper.v_tol",
-            "shaper.design_max_evaluations", "shaper.design_budget_ms")
+            "shaper.design_max_evaluations", "shaper.design_budget_ms", "shaper.check_modes")
+WORLD_FRAME = "world"   # pkm_msgs_py.topics.WORLD_FRAME (the core imports no ROS)
+STOP_ID = 0          # the id of a stop's own move (goal ids count from 1); its events are not answers
 
 
 @dataclass
 class GoalEvent:
-    """One goal/status answer: level (0 OK, 1 WARN), state, goal id, point, stamp, values."""
+    """One goal/status answer: level (0 OK, 1 WARN, 2 ERROR), state, goal id, point, the goal
+    message's header stamp and frame, values (``reason`` and ``why`` where there is one)."""
 
     level: int
     state: str
-    gid: int | None
+    gid: int
     point: list
     stamp_ns: int
     values: dict = field(default_factory=dict)
+    frame_id: str = WORLD_FRAME
 
     @property
     def text(self) -> str:
-        t = f"goal {self.gid or ''} ({self.point[0]:.4g}, {self.point[1]:.4g}) {self.state}"
+        t = f"goal {self.gid} ({self.point[0]:.4g}, {self.point[1]:.4g}) {self.state}"
         return t + (f": {self.values['reason']}: {self.values['why']}" if "why" in self.values else "")
+
+    @property
+    def log_text(self) -> str:
+        """The node's log line (a WARN ``designed`` says why the design fell back)."""
+        why = self.values.get("reason_design") if self.level else None
+        return self.text + (f" ({why})" if why else "")
+
+    def answer(self) -> dict:
+        """The key/values of its goal/status message: the interface (goal_id, state, x, y,
+        frame_id, stamp, reason), the same under the names older readers use (id, goal,
+        goal_stamp_ns), then the state's own values."""
+        x, y = (float(v) for v in self.point[:2])
+        return dict(goal_id=self.gid, state=self.state, x=x, y=y, frame_id=self.frame_id, stamp=self.stamp_ns,
+                    id=self.gid, goal=[x, y], goal_stamp_ns=self.stamp_ns, **self.values)
+
+
+@dataclass
+class _Goal:
+    """A goal message as the core keeps it: its id, point, header stamp and frame, arrival."""
+
+    gid: int
+    point: list
+    stamp: int
+    frame: str = WORLD_FRAME
+    t_recv: float = 0.0
+    note: str | None = None
 
 
 def config_of(v) -> ShaperConfig:
@@ -121,10 +152,12 @@ class ShaperCore:
         rate = float(values["shaper.max_goal_rate"])
         self.bucket = TokenBucket(rate, rate)
         self._submit_fn = submit
-        self.queued: deque = deque()     # accepted, not applied: (gid, point, stamp, t_recv)
-        self.active: list = []           # applied, not done: (gid, point, stamp, t0)
+        self.queued: deque[_Goal] = deque()   # accepted, not applied yet
+        self.active: list[_Goal] = []         # applied, not ended: the latest goal (or a stop's move)
+        self.awaiting: deque[_Goal] = deque()  # goals whose model-based design is not announced yet
         self.designs: deque = deque()    # futures of designs not yet announced
-        self.ref, self.k, self.pending, self.n_goals, self.n_designs = None, -1, None, 0, 0
+        self.ref, self.k, self.x, self.r = None, -1, None, None
+        self.pending, self.next_id, self.n_designs = None, 1, 0
         self.stats: dict[str, int] = {}
         self.last_design: dict | None = None
         self.tolerance = float(values.get("shaper.goal_tolerance", 5e-4))
@@ -135,8 +168,9 @@ class ShaperCore:
         self.settle: dict = {}           # gid -> time E entered (and stayed in) its band
         self.lengths: dict = {}          # gid -> distance of E to the goal when the move started
         self.fault_reason = "assembly_mode"
-        self._seen: deque = deque(maxlen=4096)      # keys of the goals taken (both subscriptions)
-        self.early: list = []                       # goals before the first state: (point, stamp, t_recv)
+        self.early: list[_Goal] = []     # goals before the first state
+        self.safe_stop: str | None = None      # the realtime plant's safe stop, as plant/status says
+        self.rest_on_return = False            # a stop came during it: hold where the robot is after
 
     # ------------------------------------------------------------------ settings
     def check(self, changes: dict) -> tuple:
@@ -156,7 +190,7 @@ class ShaperCore:
 
     def _submit(self, fn, *args):
         """Run a design on the node's worker (or here); remember when its goal arrived."""
-        t_recv = self.queued[0][3] if self.queued else self.clock()
+        t_recv = self.queued[0].t_recv if self.queued else self.clock()
         if self._submit_fn is None:
             fut = run_now(fn, *args)
         else:
@@ -166,116 +200,260 @@ class ShaperCore:
         return fut
 
     def warm_up(self) -> None:
-        """Plan and sample one small move (and its design) now, so that the first goal does
-        not wait for the compiled kernels to load."""
+        """Plan and sample one small move (and its design, and a prediction) now, so that the
+        first goal does not wait for the compiled kernels to load."""
         x = np.concatenate([inverse_kinematics(self.robot, self.robot.home), np.zeros(4)])
         ref = self.new_reference(x[:4])
         try:
-            ref.queue_goal(0.0, np.asarray(self.robot.home) + (0.01, 0.0))
+            goal = np.asarray(self.robot.home) + (0.01, 0.0)
+            ref.predict_goal(0.0, goal, x)
+            ref.queue_goal(0.0, goal)
             for k in range(0, 2000, 5):
                 ref.sample(k * 1e-3, x)
-        except ValueError:
+        except (ValueError, ArithmeticError):
             pass
         self.designs.clear()
 
     # ------------------------------------------------------------------ goals
-    def duplicate(self, key) -> bool:
-        """True when a goal with this key (stamp, frame, point) came already: a goal published
-        to both goal subscriptions (transient-local and volatile) counts once."""
-        if key in self._seen:
-            return True
-        self._seen.append(key)
-        return False
-
-    def goal(self, point, stamp_ns: int) -> GoalEvent | None:
-        """Check a goal (point: two floats); accepted goals are applied at the next state. A
-        goal that arrives before the first joint_states (a realtime plant's states reach the
-        shaper a moment after its goal subscription is up) is held and decided at the first
-        state, or rejected ``not_ready`` by :meth:`expire`: None then, the answer comes later."""
-        now = self.clock()
-        pt = [float(v) for v in point]
+    def receive(self, point, stamp_ns: int, frame_id: str = WORLD_FRAME, note: str | None = None,
+                error: tuple[str, str] | None = None) -> list[GoalEvent]:
+        """One goal message: a new goal id and its answers now (``accepted`` or ``rejected``;
+        ``accepted`` then ``done`` with reason ``already_there`` for a goal where the robot
+        rests). ``error`` = (reason, why) of a message that is not a goal (frame, nan). Before
+        the first joint_states a goal is held and decided at that state (or rejected
+        ``not_ready`` by :meth:`expire`): [] then, the answer comes later."""
+        g = _Goal(self.next_id, [float(v) for v in point][:2], int(stamp_ns), frame_id, self.clock(), note)
+        self.next_id += 1
         try:
-            if not self.bucket.take(now):
+            if error is not None:
+                raise GoalRejected(*error)
+            if not self.bucket.take(g.t_recv):
                 raise GoalRejected("flood", f"more than {self.bucket.rate:g} goals per second")
             x0, y0, x1, y1 = self.bounds
-            p = np.asarray(pt, float)
+            p = np.asarray(g.point, float)
             if np.all(np.isfinite(p)) and not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
                 raise GoalRejected("out_of_range", f"goal ({p[0]:.4g}, {p[1]:.4g}) is outside the "
                                    f"bounds [{x0:g}, {y0:g}, {x1:g}, {y1:g}] m")
         except GoalRejected as exc:
-            return self.rejected(pt, stamp_ns, exc.reason, str(exc))
+            return [self._rejected(g, exc.reason, str(exc))]
         if self.ref is None:
-            self.early.append((pt, stamp_ns, now))
-            return None
-        return self._decide(pt, stamp_ns, now)
+            self.early.append(g)
+            return []
+        return self._decide(g)
 
-    def _decide(self, pt: list, stamp_ns: int, t_recv: float) -> GoalEvent:
-        """Accept or reject a goal against the measured state (modes, reach, singularities)."""
-        p = np.asarray(pt, float)
+    def goal(self, point, stamp_ns: int) -> GoalEvent | None:
+        """:meth:`receive`'s first answer (None: held for the first joint_states)."""
+        events = self.receive(point, stamp_ns)
+        return events[0] if events else None
+
+    def _decide(self, g: _Goal) -> list[GoalEvent]:
+        """Accept or reject a goal against the measured state (modes, reach, singularities, the
+        model's prediction of the move); a goal where the robot rests is done at once."""
+        p = np.asarray(g.point, float)
         try:
             if self.fault is not None:
                 raise GoalRejected(self.fault_reason, f"{self.fault}; goals are refused until the robot "
-                                   "is back in its expected modes (docs/faults.md)")
-            asm = modes_of(self.ref.validate_goal(p))[0]
-            if self.modes_expected is not None and asm != self.modes_expected[0]:
+                                   "is back in its expected modes (pkm recover, docs/faults.md)")
+            q = self.ref.validate_goal(p)
+            if self.modes_expected is not None and modes_of(q)[0] != self.modes_expected[0]:
                 raise GoalRejected("assembly_mode", f"goal ({p[0]:.4g}, {p[1]:.4g}) is in the other assembly "
                                    "mode: the move would cross a parallel singularity")
+            there = self._already_there(p)
+            if there is not None:
+                return [self._event(0, "accepted", g, q_goal=q),
+                        self._event(0, "done", g, t_done=self.k * self.h, error_m=round(there, 9),
+                                    reason="already_there",
+                                    why=f"E rests {there * 1e3:.2f} mm from the goal, "
+                                    f"inside the goal band ({self.tolerance * 1e3:.2f} mm): no move")]
+            if self.values.get("shaper.check_modes", True):
+                self._predict_modes(p)
             q = self.ref.queue_goal((self.k + 1) * self.h, p)
         except GoalRejected as exc:
-            return self.rejected(pt, stamp_ns, exc.reason, str(exc))
-        self.n_goals += 1
-        self.queued.append((self.n_goals, pt, stamp_ns, t_recv))
-        return self._event(0, "accepted", self.n_goals, pt, stamp_ns, q_goal=q)
+            return [self._rejected(g, exc.reason, str(exc))]
+        self.queued.append(g)
+        return [self._event(0, "accepted", g, q_goal=q)]
+
+    def _speed(self) -> float:
+        return float(np.abs(self.x[4:]).max()) if self.x is not None else math.inf
+
+    def _already_there(self, p) -> float | None:
+        """E's distance to p if the robot rests (no move, every joint slower than REST_SPEED)
+        within shaper.goal_tolerance of it, else None."""
+        if self.x is None or self.queued or self.active or self.ref.moving or self._speed() > REST_SPEED:
+            return None
+        err = float(np.linalg.norm(end_effector(self.robot, self.x[:4]) - p))
+        return err if err <= self.tolerance else None
+
+    def _predict_modes(self, p) -> None:
+        """GoalRejected ``mode_change`` when the model predicts that the move ends (1.5 s after
+        its command, over the last 0.5 s) in other modes than the expected ones."""
+        if self.x is None or self.modes_expected is None:
+            return
+        try:
+            states = self.ref.predict_goal((self.k + 1) * self.h, p, self.x)
+        except ArithmeticError:
+            return                        # the model cannot tell: the measured modes will
+        want, ends = self.modes_expected, [modes_of(s[:4]) for s in states]
+        if all(m != want for m in ends):
+            e, m = end_effector(self.robot, states[-1][:4]), ends[-1]
+            raise GoalRejected("mode_change", f"the model predicts that the move to ({p[0]:.4g}, {p[1]:.4g}) "
+                               f"ends at E = ({e[0]:.3f}, {e[1]:.3f}) m in assembly mode {m[0]:+d}, "
+                               "working mode "
+                               f"({m[1]:+d}, {m[2]:+d}); the robot is in {want[0]:+d}, ({want[1]:+d}, "
+                               f"{want[2]:+d}): the move would cross a singularity and not come back")
 
     def expire(self) -> list[GoalEvent]:
         """Held goals still without a first joint_states after NOT_READY_S: rejected ``not_ready``."""
         now, held = self.clock(), self.early
-        self.early = [g for g in held if now - g[2] <= NOT_READY_S]
-        return [self.rejected(pt, stamp, "not_ready", f"no joint_states received within {NOT_READY_S:g} s "
-                              "of the goal") for pt, stamp, t in held if now - t > NOT_READY_S]
+        self.early = [g for g in held if now - g.t_recv <= NOT_READY_S]
+        why = f"no joint_states received within {NOT_READY_S:g} s of the goal"
+        return [self._rejected(g, "not_ready", why)
+                for g in held if now - g.t_recv > NOT_READY_S]
 
-    def rejected(self, point, stamp_ns: int, reason: str, why: str) -> GoalEvent:
-        return self._event(1, "rejected", None, list(point), stamp_ns, reason=reason, why=why)
+    def rejected(self, point, stamp_ns: int, reason: str, why: str, frame_id: str = WORLD_FRAME) -> GoalEvent:
+        """A goal message refused before it is a goal (a bad frame, NaN): its id and answer."""
+        return self.receive(point, stamp_ns, frame_id, error=(reason, why))[0]
 
-    def _event(self, level, state, gid, point, stamp, **values) -> GoalEvent:
+    def _rejected(self, g: _Goal, reason: str, why: str) -> GoalEvent:
+        return self._event(1, "rejected", g, reason=reason, why=why)
+
+    def _event(self, level, state, g: _Goal, **values) -> GoalEvent:
         self.stats[state] = self.stats.get(state, 0) + 1
-        return GoalEvent(level, state, gid, point, stamp, values)
+        if g.note and state in ("accepted", "rejected"):
+            values["note"] = g.note
+        return GoalEvent(level, state, g.gid, list(g.point), g.stamp, values, g.frame)
+
+    # ------------------------------------------------------------------ stop and recover
+    def stop(self) -> tuple[bool, str, list[GoalEvent]]:
+        """Stop (the ``stop`` service): queued goals and the move in progress are answered
+        ``cancelled``; the move ends at rest in a shaped stop, a move to where the reference
+        stands now (E of its actuated angles, in the measured assembly mode) designed from the
+        measured state like a goal. While the realtime plant applies its safe stop the plant
+        brings the robot to rest: nothing is planned against it, and the reference is set to
+        where the robot is once the plant takes commands again. (success, message, events)."""
+        if self.ref is None or self.x is None:
+            return True, "nothing to stop: no joint_states yet", []
+        goals = [g for g in list(self.queued) + self.active if g.gid != STOP_ID]
+        e = end_effector(self.robot, self.x[:4])
+        if not goals and not self.ref.moving:
+            return True, f"nothing to stop: no move in progress; E at ({e[0]:.4f}, {e[1]:.4f}) m", []
+        events = [self._event(0, "cancelled", g, reason="stopped", why="stop requested") for g in goals]
+        self.ref.drop_queued()
+        self.queued, self.active, self.awaiting, self.settle = deque(), [], deque(), {}
+        ids = ", ".join(str(g.gid) for g in goals) or "none"
+        if self.safe_stop is not None:
+            self.rest_on_return = True
+            return True, (f"the plant is applying its safe stop ({self.safe_stop}) and brings the robot to "
+                          f"rest itself (E now at ({e[0]:.4f}, {e[1]:.4f}) m); nothing planned against it; "
+                          f"goals cancelled: {ids}; the reference holds where the robot is once the plant "
+                          "takes commands again"), events
+        p = self._stop_point()
+        t = (self.k + 1) * self.h
+        try:
+            self.ref.queue_goal(t, p)
+        except GoalRejected:
+            p = e
+            self.ref.queue_goal(t, p)
+        self.queued.append(_Goal(STOP_ID, [float(p[0]), float(p[1])], 0, WORLD_FRAME, self.clock()))
+        return True, (f"stopping: goals cancelled: {ids}; a shaped stop designed from the state measured now "
+                      f"brings the robot to rest at ({p[0]:.4f}, {p[1]:.4f}) m (E now at ({e[0]:.4f}, "
+                      f"{e[1]:.4f}) m)"), events
+
+    def _stop_point(self) -> np.ndarray:
+        """E where the reference's actuated angles put it, in the measured assembly mode."""
+        try:
+            q = forward_kinematics(self.robot, float(self.r[0]), float(self.r[1]), modes_of(self.x[:4])[0])
+            return end_effector(self.robot, q)
+        except (KinematicsError, TypeError, IndexError):
+            return end_effector(self.robot, self.x[:4])
+
+    def recover(self) -> tuple[bool, str]:
+        """Take the measured modes as the expected ones (the ``recover`` service), at rest only;
+        the next goals are solved in the measured branch. (success, message)."""
+        if self.ref is None or self.x is None:
+            return False, "no joint_states yet: nothing measured to recover from"
+        speed = self._speed()
+        if self.queued or self.active or self.ref.moving or speed > REST_SPEED:
+            return False, (f"the robot is not at rest (max |joint speed| {speed:.3f} rad/s"
+                           f"{', a move in progress' if self.active or self.ref.moving else ''}): "
+                           "recover takes "
+                           "the measured modes at rest only; stop (pkm stop) or wait, then recover")
+        m, want = modes_of(self.x[:4]), self.modes_expected
+        e = end_effector(self.robot, self.x[:4])
+        if m == want and self.fault is None:
+            return True, ("nothing to recover: the measured modes are the expected ones "
+                          f"(assembly {m[0]:+d}, "
+                          f"working ({m[1]:+d}, {m[2]:+d})); E at ({e[0]:.4f}, {e[1]:.4f}) m")
+        self.modes_expected, self.fault = m, None
+        self.ref.rebase(self.x[:4])
+        return True, (f"took the measured modes as the expected ones: assembly {m[0]:+d}, "
+                      f"working ({m[1]:+d}, "
+                      f"{m[2]:+d}) (were {want[0]:+d}, ({want[1]:+d}, {want[2]:+d})), at rest with E at "
+                      f"({e[0]:.4f}, {e[1]:.4f}) m; goals reachable from there are accepted")
 
     # ------------------------------------------------------------------ the reference
     def step(self, k: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[GoalEvent], bool]:
         """The reference (r, r_dot) for state k, the goal events it caused, and whether the
-        status changed (a new plan, new poles, a design, a move done). Raises GoalRejected
+        status changed (a new plan, new poles, a design, a move ended). Raises GoalRejected
         (scheduled design at a measured singular state: the caller holds the reference)."""
         events: list[GoalEvent] = []
-        if self.ref is None or k < self.k:
+        restart = self.ref is not None and k < self.k
+        if restart:                           # the plant restarted: what was asked for is gone
+            events += [self._event(0, "cancelled", g, reason="plant_restarted", why="joint_states went "
+                                   f"back from step {self.k} to {k}") for g in list(self.queued) + self.active
+                       if g.gid != STOP_ID]
+        back = self.rest_on_return and self.safe_stop is None
+        if self.ref is None or restart or back:
             self.ref, self.queued, self.active = self.new_reference(x[:4]), deque(), []
-            self.designs, self.n_designs = deque(), 0
-            self.modes_expected = modes_of(x[:4])
+            self.awaiting = deque()
+            self.designs, self.n_designs, self.rest_on_return = deque(), 0, False
+            if not back:
+                self.modes_expected = modes_of(x[:4])
             early, self.early = self.early, []
-            events += [self._decide(pt, stamp, t) for pt, stamp, t in early]     # held for this state
+            self.x = np.asarray(x, float)
+            for g in early:                   # held for this state
+                events += self._decide(g)
         if self.pending is not None and not self.ref.moving and not self.queued:
             self.config, self.refine_settings = self.pending
             self.ref.config, self.ref.refine_settings = self.pending
             self.pending = None
+        if len(self.queued) > 1:              # goals that came together: the last one overtakes the others
+            last = self.queued[-1]
+            why = f"goal {last.gid} ({last.point[0]:.4g}, {last.point[1]:.4g}) replaced it"
+            events += [self._event(0, "superseded", g, reason="superseded", by=last.gid, why=why)
+                       for g in list(self.queued)[:-1] if g.gid != STOP_ID and last.gid != STOP_ID]
+            self.ref.keep_last_queued()
+            self.queued = deque([last])
         n, shown = len(self.ref.history), self._shown()
         r, rd = self.ref.sample(k * self.h, x)
-        self.k = k
+        self.k, self.x, self.r = k, np.asarray(x, float), r
         for plan in self.ref.history[n:]:
-            gid, pt, stamp, t_recv = self.queued.popleft()
-            self.active.append((gid, pt, stamp, plan["t0"]))
-            self.lengths[gid] = float(np.linalg.norm(np.asarray(pt) - end_effector(self.robot, x[:4])))
-            events.append(self._event(0, "started", gid, pt, stamp, t_start=plan["t0"], step=k,
-                                      wait_s=self.clock() - t_recv, plan=plan))
+            g = self.queued.popleft()
+            events += [self._event(0, "superseded", old, reason="superseded", by=g.gid,
+                                   why=f"goal {g.gid} ({g.point[0]:.4g}, {g.point[1]:.4g}) replaced it")
+                       for old in self.active if old.gid != STOP_ID and g.gid != STOP_ID]
+            if g.gid == STOP_ID:
+                events += [self._event(0, "cancelled", old, reason="stopped", why="stop requested")
+                           for old in self.active if old.gid != STOP_ID]
+            self.active = [g]
+            m0 = plan["moves"][0] if plan["moves"] else {}
+            if "pending" in m0 or "design" in m0:
+                self.awaiting.append(g)
+            e0 = end_effector(self.robot, x[:4])
+            self.lengths = {g.gid: float(np.linalg.norm(np.asarray(g.point) - e0))}
+            if g.gid != STOP_ID:
+                events.append(self._event(0, "started", g, t_start=plan["t0"], step=k,
+                                          wait_s=self.clock() - g.t_recv, plan=plan))
         while self.n_designs < len(self.ref.designs):
-            events.append(self._designed(self.ref.designs[self.n_designs]))
+            events += self._designed(self.ref.designs[self.n_designs])
             self.n_designs += 1
         changed = bool(events) or self._shown() != shown
         fault = self._check_modes(x)
         if fault != self.fault:
             self.fault, changed = fault, True
             if fault is not None:
-                events += [self._event(2, "failed", gid, pt, stamp, t_failed=k * self.h, reason="mode",
-                                       why=fault) for gid, pt, stamp, _ in self.active]
+                events += [self._event(2, "failed", g, t_failed=k * self.h, reason="mode", why=fault)
+                           for g in self.active if g.gid != STOP_ID]
                 self.active, self.settle = [], {}
         if self.active and not self.ref.moving and k * self.h >= self.ref.last_impulse_time():
             events += self._settling(k, x)
@@ -297,46 +475,47 @@ class ShaperCore:
         return f"working mode changed: ({m[1]:+d}, {m[2]:+d}), expected {want[1:]}"
 
     def _settling(self, k: int, x) -> list[GoalEvent]:
-        """All active goals end with the last one (superposed moves end together): done once E
-        has stayed in the last goal's band for settle_time, failed after move_timeout."""
+        """The latest goal ends: done once E has stayed in its band for settle_time, failed
+        after move_timeout (a stop's own move ends silently)."""
         t = k * self.h
-        gid_last, pt_last = self.active[-1][0], self.active[-1][1]
-        band = max(self.tolerance, 0.02 * self.lengths.get(gid_last, 0.0))
-        err = float(np.linalg.norm(end_effector(self.robot, x[:4]) - np.asarray(pt_last, float)))
+        g = self.active[-1]
+        band = max(self.tolerance, 0.02 * self.lengths.get(g.gid, 0.0))
+        err = float(np.linalg.norm(end_effector(self.robot, x[:4]) - np.asarray(g.point, float)))
         if err <= band:
-            self.settle.setdefault(gid_last, t)
-            if t - self.settle[gid_last] < self.settle_s - 1e-12:
+            self.settle.setdefault(g.gid, t)
+            if t - self.settle[g.gid] < self.settle_s - 1e-12:
                 return []
-            out = [self._event(0, "done", gid, pt, stamp, t_done=t, error_m=round(err, 9))
-                   for gid, pt, stamp, _ in self.active]
+            out = [self._event(0, "done", g, t_done=t, error_m=round(err, 9))]
             self.modes_expected = modes_of(x[:4])          # the robot at rest on its goal
         else:
-            self.settle.pop(gid_last, None)
+            self.settle.pop(g.gid, None)
             if t - self.ref.last_impulse_time() <= self.timeout_s:
                 return []
             why = (f"E is {err * 1e3:.2f} mm from the goal {self.timeout_s:g} s after the command ended "
                    f"(band {band * 1e3:.2f} mm)")
-            out = [self._event(2, "failed", gid, pt, stamp, t_failed=t, reason="not_settled", why=why)
-                   for gid, pt, stamp, _ in self.active]
+            out = [self._event(2, "failed", g, t_failed=t, reason="not_settled", why=why)]
         self.active, self.settle = [], {}
-        return out
+        return [] if g.gid == STOP_ID else out
 
     def _shown(self):
         h = self.ref.history if self.ref is not None else []
         return len(h), len(h[-1]["moves"][-1]["poles"]) if h else 0
 
-    def _designed(self, report: dict) -> GoalEvent:
+    def _designed(self, report: dict) -> list[GoalEvent]:
+        """The ``designed`` answer of the goal whose design this is (none for a goal already
+        ended, superseded or cancelled, nor for a stop's move)."""
         fut = self.designs.popleft() if self.designs else None
         t_done = getattr(fut, "t_done", None)
         design_ms = (t_done - fut.t_recv) * 1e3 if t_done is not None else report.get("design_ms")
         self.last_design = dict(report, design_ms=round(float(design_ms), 3),
                                 solve_ms=report.get("design_ms"))
-        gid, pt, stamp = next(((g, p, st) for g, p, st, t0 in self.active if t0 == report["t0"]),
-                              (None, [float("nan")] * 2, 0))
+        g = self.awaiting.popleft() if self.awaiting else None
+        if g is None or g.gid == STOP_ID or g not in self.active:
+            return []
         fell_back = report["status"] == "fallback"
-        return self._event(1 if fell_back else 0, "designed", gid, pt, stamp, design=self.last_design,
-                           design_ms=self.last_design["design_ms"], pre_predicted_pct=report["pre_pct"],
-                           fallback=fell_back, reason_design=report["reason"])
+        return [self._event(1 if fell_back else 0, "designed", g, design=self.last_design,
+                            design_ms=self.last_design["design_ms"], pre_predicted_pct=report["pre_pct"],
+                            fallback=fell_back, reason_design=report["reason"])]
 
     # ------------------------------------------------------------------ status
     def level(self) -> tuple[int, str]:
@@ -348,7 +527,7 @@ class ShaperCore:
         mv = last["moves"][-1] if last else {}
         c, rs = self.config, self.refine_settings
         values = {"family": c.family, "modes": c.modes, "design": c.design, "profile": c.profile,
-                  "fault": self.fault,
+                  "fault": self.fault, "modes_expected": self.modes_expected,
                   "options": c.options, "control_rate": 1.0 / self.h,
                   "moving": bool(self.ref and self.ref.moving), "step": self.k,
                   "poles": (mv.get("poles") or [[]])[-1],

@@ -1,22 +1,19 @@
-"""The shaper node: goals in, the shaped reference out, one answer per joint state.
-
-A thin rclpy shell around :class:`pkm_shaper.shaper_core.ShaperCore` (ROS-free, unit
-tested): goal messages become core goals and every answer goes out on goal/status
-(``accepted``/``rejected``, ``started``, ``designed``, ``done``); each joint_states message
-k is answered with the reference for t_k = k h, stamped like it. The model-based design
-(``refined``, the default) runs on a worker thread of this node while it answers on.
-"""
+"""The shaper node: a thin rclpy shell around :class:`pkm_shaper.shaper_core.ShaperCore`
+(ROS-free, unit tested). Every goal message gets an id and its answers on goal/status; each
+joint_states message k is answered with the reference for t_k = k h; the Trigger services
+``stop`` and ``recover`` call the core's; the refined design runs on a worker thread."""
 
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PointStamped
+from geometry_msgs.msg import PointStamped, PoseStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import topics as tp
@@ -28,10 +25,9 @@ STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
 
 class ShaperNode(Node):
-    """Subscribes goal and joint_states; publishes reference, goal/status, shaper/status and
-    /diagnostics. Parameters: graph.control_rate, plant.mode and the shaper.* of
-    :func:`parameters` (family, modes, design, profile, v_tol and the design budget can be
-    set at run time and apply from the next goal)."""
+    """Reads goal, goal_pose (and RViz's topics with shaper.rviz_topics), joint_states and
+    plant/status; publishes reference, goal/status, shaper/status, /diagnostics; serves stop
+    and recover. Parameters: graph.control_rate, plant.mode, the shaper.* of :func:`parameters`."""
 
     def __init__(self, **kwargs):
         super().__init__("shaper", **kwargs)
@@ -42,18 +38,25 @@ class ShaperNode(Node):
         self.cache, self.k, self.candidate = None, -1, None
         self.reject_log, self.drop_log = cv.DropLog(self.get_logger()), cv.DropLog(self.get_logger())
         self.pub_ref = self.create_publisher(JointState, tp.REFERENCE, tp.STREAM_QOS)
-        self.pub_goal = self.create_publisher(DiagnosticStatus, tp.GOAL_STATUS, tp.EVENTS_QOS)
+        self.pub_goal = self.create_publisher(DiagnosticStatus, tp.GOAL_STATUS, tp.GOAL_STATUS_QOS)
         self.pub_status = self.create_publisher(DiagnosticStatus, tp.SHAPER_STATUS, tp.LATCHED_QOS)
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, tp.EVENTS_QOS)
         self.create_subscription(JointState, tp.JOINT_STATES, self.on_state, tp.STREAM_QOS)
-        # goals: transient-local (a goal published once reaches a shaper that matched late) and
-        # volatile (RViz, Foxglove, default QoS), keep all; a goal both deliver counts once
-        for qos in tp.GOAL_READER_QOS:
-            self.create_subscription(PointStamped, tp.GOAL, self.on_goal, qos)
+        self.create_subscription(DiagnosticStatus, tp.PLANT_STATUS, self.on_plant, tp.LATCHED_QOS)
+        # one volatile keep-all reader per goal topic (topics.GOAL_QOS): a sample arrives once
+        inputs = [(PointStamped, tp.GOAL), (PoseStamped, tp.GOAL_POSE)]
+        if self.core.values["shaper.rviz_topics"]:
+            inputs += list(zip((PointStamped, PoseStamped), tp.RVIZ_GOALS))
+        self.goal_topics = {self.resolve_topic_name(t): ty for ty, t in inputs}   # one reader per name
+        for name, ty in self.goal_topics.items():
+            self.create_subscription(ty, name, self.on_goal, tp.GOAL_QOS)
+        for name, call in ((tp.STOP_SERVICE, self.core.stop), (tp.RECOVER_SERVICE, self.core.recover)):
+            self.create_service(Trigger, name, lambda rq, rs, call=call: self.serve(rs, *call()))
         self.add_on_set_parameters_callback(self.check_settings)
         self.add_post_set_parameters_callback(self.apply_settings)
         self.create_timer(1.0, self.publish_diagnostics, clock=STEADY)
-        self.get_logger().info(f"{describe(self.core.config)} at {1 / self.core.h:g} Hz")
+        self.get_logger().info(f"{describe(self.core.config)} at {1 / self.core.h:g} Hz, goals on "
+                               + ", ".join(self.goal_topics))
 
     def submit(self, fn, *args):
         fut = self.pool.submit(fn, *args)
@@ -74,14 +77,23 @@ class ShaperNode(Node):
             self.get_logger().info(f"new settings ({describe(self.core.pending[0])}): from the next goal")
 
     def on_goal(self, msg):
-        stamp = cv.stamp_ns(msg.header.stamp)
-        if self.core.duplicate((stamp, msg.header.frame_id, msg.point.x, msg.point.y, msg.point.z)):
-            return
+        stamp, frame = cv.stamp_ns(msg.header.stamp), msg.header.frame_id
+        note = cv.POSE_NOTE if isinstance(msg, PoseStamped) else None
         try:
-            ev = self.core.goal(cv.goal_from_msg(msg), stamp)
+            events = self.core.receive(cv.goal_from_msg(msg), stamp, frame, note)
         except cv.MessageError as exc:
-            ev = self.core.rejected([msg.point.x, msg.point.y], stamp, exc.reason, str(exc))
-        self.publish_event(ev)
+            events = self.core.receive(cv.goal_position(msg), stamp, frame, note, (exc.reason, str(exc)))
+        list(map(self.publish_event, events))
+
+    def on_plant(self, msg):                 # a stop during the realtime plant's safe stop is not fought
+        self.core.safe_stop = cv.status_values(msg).get("safe_stop") or None
+
+    def serve(self, response, success, message, events=()):
+        list(map(self.publish_event, events))
+        response.success, response.message = success, message
+        self.get_logger().info(message)
+        self.pub_status.publish(self.status())
+        return response
 
     def on_state(self, msg):
         try:
@@ -101,35 +113,24 @@ class ShaperNode(Node):
             return
         self.k, self.cache = k, cv.reference_msg(msg.header.stamp, r, rd, self.cache)
         self.pub_ref.publish(self.cache)
-        for ev in events:
-            self.publish_event(ev)
+        list(map(self.publish_event, events))
         if changed:
             if self.core.fault:
-                self.get_logger().error(f"{self.core.fault}: goals are refused (docs/faults.md)",
+                self.get_logger().error(f"{self.core.fault}: goals are refused (pkm recover, docs/faults.md)",
                                         throttle_duration_sec=1.0)
             self.pub_status.publish(self.status())
 
     def publish_event(self, ev):
-        if ev is None:                   # a goal held for the first joint_states: answered then
-            return
-        if ev.state == "rejected":
-            self.reject_log(ev.text)
-        elif ev.level >= 2:              # ERROR: a move failed
-            self.get_logger().error(ev.text)
-        elif ev.level:
-            self.get_logger().warn(ev.text + f" ({ev.values.get('reason_design', '')})")
-        else:
-            self.get_logger().info(ev.text)
-        self.pub_goal.publish(cv.status_msg("goal", ev.level, ev.text, dict(
-            state=ev.state, id=ev.gid, goal=ev.point, goal_stamp_ns=ev.stamp_ns, **ev.values)))
+        lg = self.get_logger()
+        (self.reject_log if ev.state == "rejected" else (lg.info, lg.warn, lg.error)[ev.level])(ev.log_text)
+        self.pub_goal.publish(cv.status_msg("goal", ev.level, ev.text, ev.answer()))
 
     def status(self):
         name = self.get_fully_qualified_name()
         return cv.status_msg(name, *self.core.level(), self.core.status(), "pkm_shaper")
 
     def publish_diagnostics(self):
-        for ev in self.core.expire():        # goals that waited in vain for a first joint_states
-            self.publish_event(ev)
+        list(map(self.publish_event, self.core.expire()))   # goals that waited in vain for joint_states
         self.reject_log.flush("goals rejected")
         self.drop_log.flush()
         st = self.status()

@@ -30,4 +30,8 @@ def parameters(robot):
             P("shaper.settle_time", 0.2, "done: E in the goal band for this long (s)", (0.0, 60.0)),
             P("shaper.move_timeout", 10.0, "failed: E not settled this long after the command ended (s)",
               (0.1, 3600.0)),
-            P("shaper.goal_bounds", box, "goals outside [xmin, ymin, xmax, ymax] are out of range (m)"))
+            P("shaper.goal_bounds", box, "goals outside [xmin, ymin, xmax, ymax] are out of range (m)"),
+            P("shaper.check_modes", True, "refuse a goal (mode_change) whose move the model predicts to end "
+              "in another assembly or working mode", read_only=False),
+            P("shaper.rviz_topics", False, "also take goals from RViz's /clicked_point (Publish Point) and "
+              "/goal_pose (2D Goal Pose)"))

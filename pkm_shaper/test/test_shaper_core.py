@@ -182,11 +182,17 @@ def test_a_goal_in_the_other_assembly_mode_is_rejected():
     assert ev.state == "rejected" and ev.values["reason"] == "assembly_mode", ev.values
 
 
-def test_a_goal_both_subscriptions_deliver_counts_once_and_the_level_says_the_fault():
+def test_every_goal_message_is_a_goal_of_its_own_and_the_level_says_the_fault():
     core, _ = _core()
-    key = (1, "world", 0.7, 1.15, 0.0)
-    assert not core.duplicate(key) and core.duplicate(key)
-    assert not core.duplicate((2, "world", 0.7, 1.15, 0.0))            # another stamp: another goal
+    core.step(0, _rest((0.6, 1.15)))
+    a = core.receive((0.7, 1.15), 0)
+    b = core.receive((0.7, 1.15), 0)                  # the same content, stamp 0 (ros2 topic pub): a new goal
+    assert [e.state for e in a + b] == ["accepted", "accepted"] and a[0].gid == 1 and b[0].gid == 2
+    ans = b[0].answer()
+    assert {k: ans[k] for k in ("goal_id", "state", "x", "y", "frame_id", "stamp")} == {
+        "goal_id": 2, "state": "accepted", "x": 0.7, "y": 1.15, "frame_id": "world", "stamp": 0}
+    bad = core.rejected((0.7, 1.15), 5, "frame", "goal frame_id 'map', expected 'world'", "map")
+    assert (bad.gid, bad.answer()["reason"], bad.frame_id) == (3, "frame", "map")
     assert core.level() == (0, "shaper zv, modes all, design refined, profile step")
     core.fault = "assembly mode changed"
     assert core.level() == (2, "fault: assembly mode changed")
@@ -208,3 +214,97 @@ def test_a_goal_before_the_first_state_is_decided_at_it_or_rejected_not_ready_af
     [ev] = lonely.expire()
     assert (ev.state, ev.values["reason"], ev.stamp_ns) == ("rejected", "not_ready", 9)
     assert lonely.expire() == [] and lonely.step(0, _rest((0.6, 1.15)))[2] == []    # answered once
+
+
+def test_a_goal_overtaken_by_a_later_one_is_superseded_never_done():
+    core, _ = _core()
+    from pkm_controller.pd import PDController, PDGains
+    from pkm_plant import integrators as itg
+    from pkm_plant.plant import Plant
+    plant = Plant(ROBOT, itg.IntegratorSettings(method="rk4", dt=1e-3), x0=_rest((0.6, 1.15)))
+    pd, events = PDController(PDGains.from_robot(ROBOT)), []
+    for k in range(2500):
+        if k in (5, 6, 200):                           # two goals between two samples, one mid-move
+            events += core.receive((0.7, 1.15) if k != 6 else (0.65, 1.15), k)
+        r, rd, ev, _ = core.step(k, plant.x.copy())
+        events += ev
+        plant.step_hold(pd.compute(r, rd, plant.x[[0, 2]], plant.x[[4, 6]]), 1e-3)
+    by_id = {}
+    for e in events:
+        by_id.setdefault(e.gid, []).append(e.state)
+    assert by_id[1] == ["accepted", "started", "superseded"], by_id
+    assert by_id[2][0] == "accepted" and by_id[2][-1] == "superseded" and "done" not in by_id[2]
+    assert by_id[3][0] == "accepted" and by_id[3][-1] == "done", by_id
+    sup = next(e for e in events if e.gid == 2 and e.state == "superseded")
+    assert sup.values["by"] == 3 and sup.values["reason"] == "superseded"
+
+
+def test_a_goal_where_the_robot_rests_is_done_at_once_already_there():
+    core, _ = _core()
+    core.step(0, _rest((0.6, 1.15)))
+    events = core.receive((0.6002, 1.15), 1)                     # 0.2 mm: inside the 0.5 mm band
+    assert [e.state for e in events] == ["accepted", "done"]
+    assert events[1].values["reason"] == "already_there" and events[1].values["error_m"] < 5e-4
+    assert not core.ref.history and not core.queued             # no move
+    assert "pre_predicted_pct" not in events[1].values
+    assert [e.state for e in core.receive((0.61, 1.15), 2)] == ["accepted"]     # 10 mm: a move
+
+
+def test_stop_mid_move_cancels_the_goals_and_ends_at_rest_where_it_says():
+    core, _ = _core()
+    from pkm_controller.pd import PDController, PDGains
+    from pkm_plant import integrators as itg
+    from pkm_plant.kinematics import end_effector
+    from pkm_plant.plant import Plant
+    ok, msg, ev = core.stop()
+    assert ok and ev == [] and "nothing to stop" in msg
+    plant = Plant(ROBOT, itg.IntegratorSettings(method="rk4", dt=1e-3), x0=_rest((0.6, 1.15)))
+    pd, events, answer = PDController(PDGains.from_robot(ROBOT)), [], None
+    for k in range(3000):
+        if k == 2:
+            events += core.receive((0.7, 1.15), 1)
+        r, rd, ev, _ = core.step(k, plant.x.copy())
+        events += ev
+        if k == 150:                                   # mid-move, a goal queued behind it
+            events += core.receive((0.65, 1.15), 2)
+            answer = core.stop()
+            events += answer[2]
+        plant.step_hold(pd.compute(r, rd, plant.x[[0, 2]], plant.x[[4, 6]]), 1e-3)
+    ok, msg, _ = answer
+    assert ok and "stopping" in msg, msg
+    states = {(e.gid, e.state) for e in events}
+    assert {(1, "cancelled"), (2, "cancelled")} <= states and not {(1, "done"), (2, "done")} & states
+    import re
+    rest = np.array([float(v) for v in re.search(r"rest at \(([-\d.]+), ([-\d.]+)\)", msg).groups()])
+    e_end = end_effector(ROBOT, plant.x[:4])
+    assert np.abs(plant.x[4:]).max() < 1e-3 and np.linalg.norm(e_end - rest) < 2e-3, (e_end, rest)
+    assert 0.6 < e_end[0] < 0.7                        # it stopped short of the goal
+    ok, msg, ev = core.stop()                          # at rest: nothing changes
+    assert ok and ev == [] and "nothing to stop" in msg
+
+
+def test_a_move_predicted_to_leave_the_assembly_mode_is_refused_and_recover_takes_the_measured_modes():
+    core, _ = _core(**{"shaper.goal_bounds": [-1.0, -1.0, 2.0, 2.0]})
+    core.step(0, _rest((1.5, 0.2)))
+    [ev] = core.receive((0.5, 0.0), 1)
+    assert ev.state == "rejected" and ev.values["reason"] == "mode_change", ev.values
+    assert "ends at E = (" in ev.values["why"]
+    # a robot at rest in the other assembly mode (it came back in another branch): a fault ...
+    from pkm_plant.kinematics import forward_kinematics
+    x = _rest((0.6, 1.15))
+    core.step(1, x)
+    other = np.concatenate([forward_kinematics(ROBOT, x[0], x[2], -int(np.sign(np.sin(x[1] - x[3])))),
+                            np.zeros(4)])
+    core.step(2, other)
+    assert core.fault is not None and core.goal((0.61, 1.15), 2).values["reason"] == "assembly_mode"
+    moving = other.copy()
+    moving[4] = 0.3
+    core.step(3, moving)
+    assert core.recover()[0] is False                 # not at rest
+    core.step(4, other)
+    ok, msg = core.recover()
+    assert ok and "took the measured modes" in msg and core.fault is None
+    from pkm_plant.kinematics import end_effector
+    e = end_effector(ROBOT, other[:4])
+    ev = core.goal((e[0] + 0.01, e[1]), 3)           # reachable from there, in its branch
+    assert ev.state == "accepted", ev.values

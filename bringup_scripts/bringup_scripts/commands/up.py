@@ -46,6 +46,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="start of E (default home)")
     p.add_argument("--realtime-priority", type=int, choices=range(0, 100), default=0, metavar="0..99",
                    help="realtime mode: run the plant with SCHED_FIFO at this priority (default 0: normal)")
+    p.add_argument("--rviz", action="store_true",
+                   help="the shaper also takes goals from RViz's /clicked_point (Publish Point) and "
+                        "/goal_pose "
+                        "(2D Goal Pose); frame world (shaper.rviz_topics)")
     p.add_argument("--record", metavar="DIR", default=None,
                    help="also record the graph to a rosbag2/MCAP DIR")
     p.add_argument("--status-period", type=positive, default=5.0, metavar="S",
