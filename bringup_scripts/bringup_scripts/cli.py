@@ -19,14 +19,14 @@ from collections.abc import Sequence
 from types import ModuleType
 
 from bringup_scripts.commands import (calibrate, campaign, compare, demo, goal, identify, info, poles, record,
-                                      recover, replay, report, simulate, study, up)
+                                      recover, replay, report, salvage, simulate, stop, study, up)
 from bringup_scripts.commands.common import error_line
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
 #: The subcommands, in the order ``pkm --help`` lists them.
-COMMANDS: tuple[ModuleType, ...] = (simulate, poles, study, campaign, up, goal, record, replay, report,
-                                    compare, info, recover, identify, calibrate, demo)
+COMMANDS: tuple[ModuleType, ...] = (simulate, poles, study, campaign, up, goal, stop, recover, record, replay,
+                                    report, compare, info, salvage, identify, calibrate, demo)
 
 EPILOG = """examples:
   pkm simulate --start 0.6,1.15 --goal 0.7,1.15 --plot b.png

@@ -36,7 +36,7 @@ from bringup_scripts.processes import die_with_parent
 from bringup_scripts.commands.common import emit, load_robot
 from bringup_scripts.formatting import fmt
 
-__all__ = ["cmd_up", "cmd_goal", "compose", "ros_arguments", "run_scenario", "NODE_MODULES"]
+__all__ = ["cmd_up", "cmd_goal", "call_trigger", "compose", "ros_arguments", "run_scenario", "NODE_MODULES"]
 
 NODE_MODULES = {"plant": "pkm_plant.plant_node", "controller": "pkm_controller.controller_node",
                 "shaper": "pkm_shaper.shaper_node"}
@@ -735,6 +735,42 @@ def _shaper_listens(node, pub) -> bool:
     infos = node.get_subscriptions_info_by_topic(pub.topic_name)
     return (any(i.node_name == _GoalClient.SHAPER for i in infos)
             and pub.get_subscription_count() >= len(infos))
+
+
+def call_trigger(namespace: str, domain_id: int | None, service: str, timeout: float) -> tuple[bool, str]:
+    """Call the shaper's std_srvs/Trigger ``service`` (stop, recover): (success, message);
+    TimeoutError naming what it waited for (the service, its answer)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+    from std_srvs.srv import Trigger
+
+    from pkm_msgs_py import topics as tp
+    tp.stop_on_signals()
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node(f"pkm_{service}_{os.getpid()}", namespace=namespace, context=ctx)
+    ex = tp.make_executor("single", context=ctx)
+    ex.add_node(node)
+    name = f"{namespace.rstrip('/')}/{service}"
+    try:
+        cli = node.create_client(Trigger, service)
+        deadline = time.monotonic() + timeout
+        while not cli.service_is_ready():
+            if time.monotonic() > deadline or tp._stop_requested:
+                raise TimeoutError(f"no service {name} (std_srvs/srv/Trigger) before the timeout: is "
+                                   "`pkm up` running, same namespace and domain?")
+            ex.spin_once(timeout_sec=0.05)
+        fut = cli.call_async(Trigger.Request())
+        while not fut.done():
+            if time.monotonic() > deadline or tp._stop_requested:
+                raise TimeoutError(f"no answer from {name} before the timeout")
+            ex.spin_once(timeout_sec=0.05)
+        res = fut.result()
+        return bool(res.success), res.message
+    finally:
+        node.destroy_node()
+        ctx.try_shutdown()
 
 
 def _private_domain() -> int:

@@ -3,10 +3,10 @@ contract is what a user sees: exit status, one line on stderr, nothing left behi
 
 Recordings: one real offline recording (``pkm simulate ... --record``) is damaged in seeded
 ways — bits flipped inside a chunk's data, the file cut inside a chunk, the footer cut, a
-bit flipped in the summary. ``pkm info`` must exit 1 naming the chunk, ``pkm recover`` must
+bit flipped in the summary. ``pkm info`` must exit 1 naming the chunk, ``pkm salvage`` must
 give back exactly the messages of the intact chunks (computed here with the ``mcap``
 library's own stream reader, read back with ``rosbags``) without touching the input, and
-``pkm report`` must refuse in one line that points to ``pkm recover``.
+``pkm report`` must refuse in one line that points to ``pkm salvage``.
 
 Also: the step budget and the worker cap, temporary files after failed writes, ``pkm poles``
 at a singularity and at 1e300, negative coordinates, ``pkm goal --json`` without a graph.
@@ -140,7 +140,7 @@ def test_flipped_bits_in_a_chunk(good, tmp_path, capsys, case):
     assert doc["damaged"] and [c["index"] for c in doc["integrity"]["files"][0]["damaged_chunks"]] == [k]
 
     out = tmp_path / "rec"
-    rec = pkm("recover", str(bag), "--out", str(out), "--json")
+    rec = pkm("salvage", str(bag), "--out", str(out), "--json")
     assert rec.returncode == 0, rec.stderr
     res = json.loads(rec.stdout)
     expected = message_set(chunks, lambda i: i != k)
@@ -158,7 +158,7 @@ def test_flipped_bits_in_a_chunk(good, tmp_path, capsys, case):
     rep = pkm("report", str(bag), "--no-plots", "--out", str(tmp_path / "r"))
     assert rep.returncode == 2
     line = one_error_line(rep, "report")
-    assert f"chunk {k}" in line and f"pkm recover {bag}" in line
+    assert f"chunk {k}" in line and f"pkm salvage {bag}" in line
     assert cli.main(["report", str(out), "--no-plots", "--out", str(tmp_path / "r2")]) == 0
 
 
@@ -169,7 +169,7 @@ def test_file_cut_inside_a_chunk(good, tmp_path):
     info = pkm("info", str(bag))
     assert info.returncode == 1 and "truncated" in info.stdout and "chunk 1" in info.stdout
     out = tmp_path / "rec"
-    rec = pkm("recover", str(bag), "--out", str(out), "--json")
+    rec = pkm("salvage", str(bag), "--out", str(out), "--json")
     assert rec.returncode == 0, rec.stderr
     got = read_rosbags(out)
     first = message_set(chunks, lambda i: i == 0)
@@ -178,14 +178,14 @@ def test_file_cut_inside_a_chunk(good, tmp_path):
     assert 0.3 * len(chunks[1][2]) < len(prefix) < len(chunks[1][2])
     assert not json.loads(rec.stdout)["lost_exact"]
     rep = pkm("compare", str(good), str(bag))
-    assert rep.returncode == 2 and "pkm recover" in one_error_line(rep, "compare")
+    assert rep.returncode == 2 and "pkm salvage" in one_error_line(rep, "compare")
 
 
 def test_footer_cut_recovers_everything(good, tmp_path):
     bag = damaged_copy(good, tmp_path, "nofooter", lambda data: data[:-200])
     assert pkm("info", str(bag)).returncode == 1
     out = tmp_path / "rec"
-    assert pkm("recover", str(bag), "--out", str(out)).returncode == 0
+    assert pkm("salvage", str(bag), "--out", str(out)).returncode == 0
     assert read_rosbags(out) == message_set(chunks_of(good), lambda i: True)
 
 
@@ -198,21 +198,21 @@ def test_flipped_bit_in_the_summary(good, tmp_path):
     info = pkm("info", str(bag))
     assert info.returncode == 1 and "summary" in info.stdout and "CRC" in info.stdout, info.stdout
     out = tmp_path / "rec"
-    assert pkm("recover", str(bag), "--out", str(out)).returncode == 0
+    assert pkm("salvage", str(bag), "--out", str(out)).returncode == 0
     assert read_rosbags(out) == message_set(chunks_of(good), lambda i: True)
 
 
 def test_intact_recording_and_refused_targets(good, tmp_path):
     assert pkm("info", str(good)).returncode == 0
-    p = pkm("recover", str(good), "--out", str(tmp_path / "never"))
+    p = pkm("salvage", str(good), "--out", str(tmp_path / "never"))
     assert p.returncode == 0 and "nothing to recover" in p.stdout and not (tmp_path / "never").exists()
     bag = damaged_copy(good, tmp_path, "cut", lambda data: data[:-200])
     (tmp_path / "taken").mkdir()
-    p = pkm("recover", str(bag), "--out", str(tmp_path / "taken"))
-    assert p.returncode == 2 and "already exists" in one_error_line(p, "recover")
+    p = pkm("salvage", str(bag), "--out", str(tmp_path / "taken"))
+    assert p.returncode == 2 and "already exists" in one_error_line(p, "salvage")
     # a write that fails midway (a 100 kB file-size limit: a full disk) leaves nothing behind
-    p = pkm("recover", str(bag), "--out", str(tmp_path / "full"), preexec=_file_limit(100_000))
-    assert p.returncode == 2 and "cannot write" in one_error_line(p, "recover")
+    p = pkm("salvage", str(bag), "--out", str(tmp_path / "full"), preexec=_file_limit(100_000))
+    assert p.returncode == 2 and "cannot write" in one_error_line(p, "salvage")
     assert sorted(x.name for x in tmp_path.iterdir()) == ["cut", "taken"]
 
 

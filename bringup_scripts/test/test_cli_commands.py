@@ -40,8 +40,8 @@ def test_pkm_help_lists_every_subcommand_in_order():
     assert p.returncode == 0, p.stderr
     names = [m.NAME for m in cli.COMMANDS]
     assert _help_commands(p.stdout) == names
-    assert names == ["simulate", "poles", "study", "campaign", "up", "goal", "record", "replay", "report",
-                     "compare", "info", "recover", "identify", "calibrate", "demo"]
+    assert names == ["simulate", "poles", "study", "campaign", "up", "goal", "stop", "recover", "record",
+                     "replay", "report", "compare", "info", "salvage", "identify", "calibrate", "demo"]
     for m in cli.COMMANDS:
         assert m.HELP in " ".join(p.stdout.split()), m.NAME
 

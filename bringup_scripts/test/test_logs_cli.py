@@ -75,7 +75,7 @@ def test_damaged_recording_is_one_line_and_exit_2(good, tmp_path, capsys, comman
     assert cli.main(_argv(command, bag, good, tmp_path)) == 2
     line = _one_error_line(capsys.readouterr().err, command, bag)
     if how == "truncated":
-        assert "truncated" in line and "pkm recover" in line
+        assert "truncated" in line and "pkm salvage" in line
 
 
 @pytest.mark.parametrize("command", ["report", "compare", "replay"])
@@ -91,7 +91,7 @@ def test_recover_then_report(good, tmp_path, capsys):
     bag = _damage(good, tmp_path, "truncated", keep=0.97)  # the summary and footer cut off
     before = bag.joinpath(next(bag.glob("*.mcap")).name).read_bytes()
     out = tmp_path / "recovered"
-    assert cli.main(["recover", str(bag), "--out", str(out)]) == 0
+    assert cli.main(["salvage", str(bag), "--out", str(out)]) == 0
     assert f"into {out}" in capsys.readouterr().out
     assert next(bag.glob("*.mcap")).read_bytes() == before  # the input is never rewritten
     assert cli.main(["info", str(out), "--json"]) == 0

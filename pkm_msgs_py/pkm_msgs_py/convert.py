@@ -197,6 +197,17 @@ def header(stamp: Time, frame: str = WORLD_FRAME) -> Header:
 
 
 # ---------------------------------------------------------------------------- status
+def log_at(logger, level: int, text: str) -> None:
+    """Log ``text`` at a DiagnosticStatus level (0 info, 1 warn, 2 error): one call site per
+    severity, as rclpy's logger requires."""
+    if level >= 2:
+        logger.error(text)
+    elif level == 1:
+        logger.warn(text)
+    else:
+        logger.info(text)
+
+
 def status_msg(name: str, level: int, message: str, values: Mapping[str, Any] | None = None,
                hardware_id: str = "") -> DiagnosticStatus:
     """DiagnosticStatus; strings are sent as they are, every other value as strict JSON

@@ -57,6 +57,9 @@ __all__ = [
 ]
 
 
+PREDICT_DT = 2e-3    # s: the step of the prediction that checks a goal's modes (predict_goal)
+
+
 class PlanningError(ValueError):
     """A bad planning setting (family, modes, design, profile); the message names it."""
 
@@ -436,8 +439,8 @@ class ShapedReference:
                      window_s: float = 0.5) -> np.ndarray:
         """The model's states over the last ``window_s`` of ``settle_s`` after the command ends
         (11 rows, the last at its end) if the goal ``point`` were applied
-        at t from the measured state: the closed loop (sampled PD
-        at the control rate) predicted as the model-based design does. A linear design stands
+        at t from the measured state: the closed loop (continuous
+        PD, PREDICT_DT steps) predicted with the model-based design's kernel. A linear design stands
         for the refined and scheduled ones (their seed: the same family at the move's mid-point).
         ArithmeticError when the prediction diverges; GoalRejected for a bad goal."""
         from dataclasses import replace
@@ -452,12 +455,12 @@ class ShapedReference:
         cmd = probe._static
         bp = cmd.breakpoints()
         t_end = max(float(np.max(bp)) if len(bp) else t, t) + settle_s
+        # continuous PD at 2 ms steps: a few ms a goal, close enough to the sampled loop to tell a mode
         problem = DesignProblem(self.robot, np.asarray(x_measured, float).copy(), float(t), cmd, np.zeros(2),
-                                probe.q_goal[[0, 2]], ImpulseSequence(np.ones(1), np.zeros(1)),
-                                self.control_rate)
+                                probe.q_goal[[0, 2]], ImpulseSequence(np.ones(1), np.zeros(1)), None)
         rec = np.linspace(t_end - window_s, t_end, 11)
-        _, out = _Predictor(problem, self.refine_settings).run(np.zeros(1), np.zeros(1), t_end, smooth=False,
-                                                               rec_t=rec)
+        settings = RefineSettings(dt=PREDICT_DT, method=self.refine_settings.method)
+        _, out = _Predictor(problem, settings).run(np.zeros(1), np.zeros(1), t_end, smooth=False, rec_t=rec)
         return out
 
     def _substep_points(self, p_a, p_b, n: int) -> list[np.ndarray]:

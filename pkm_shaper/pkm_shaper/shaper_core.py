@@ -194,7 +194,8 @@ class ShaperCore:
         if self._submit_fn is None:
             fut = run_now(fn, *args)
         else:
-            fut = self._submit_fn(fn, *args)
+            fut = self._submit_fn(fn, *args)          # a concurrent.futures.Future: when it is done
+            fut.add_done_callback(lambda f: setattr(f, "t_done", self.clock()))
         fut.t_recv = t_recv
         self.designs.append(fut)
         return fut

@@ -4,8 +4,8 @@ joint_states message k is answered with the reference for t_k = k h; the Trigger
 ``stop`` and ``recover`` call the core's; the refined design runs on a worker thread."""
 
 import sys
-import time
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped, PoseStamped
@@ -33,7 +33,7 @@ class ShaperNode(Node):
         super().__init__("shaper", **kwargs)
         robot = cv.robot_from_parameters(cv.declare_parameters(self, cv.ROBOT_PARAMS))
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="design")
-        self.core = ShaperCore(robot, cv.declare_parameters(self, parameters(robot)), submit=self.submit)
+        self.core = ShaperCore(robot, cv.declare_parameters(self, parameters(robot)), submit=self.pool.submit)
         self.core.warm_up()
         self.cache, self.k, self.candidate = None, -1, None
         self.reject_log, self.drop_log = cv.DropLog(self.get_logger()), cv.DropLog(self.get_logger())
@@ -57,11 +57,6 @@ class ShaperNode(Node):
         self.create_timer(1.0, self.publish_diagnostics, clock=STEADY)
         self.get_logger().info(f"{describe(self.core.config)} at {1 / self.core.h:g} Hz, goals on "
                                + ", ".join(self.goal_topics))
-
-    def submit(self, fn, *args):
-        fut = self.pool.submit(fn, *args)
-        fut.add_done_callback(lambda f: setattr(f, "t_done", time.monotonic()))
-        return fut
 
     def check_settings(self, params):
         try:
@@ -121,8 +116,8 @@ class ShaperNode(Node):
             self.pub_status.publish(self.status())
 
     def publish_event(self, ev):
-        lg = self.get_logger()
-        (self.reject_log if ev.state == "rejected" else (lg.info, lg.warn, lg.error)[ev.level])(ev.log_text)
+        log = self.reject_log if ev.state == "rejected" else partial(cv.log_at, self.get_logger(), ev.level)
+        log(ev.log_text)
         self.pub_goal.publish(cv.status_msg("goal", ev.level, ev.text, ev.answer()))
 
     def status(self):

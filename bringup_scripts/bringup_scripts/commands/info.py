@@ -16,7 +16,7 @@ NAME = "info"
 HELP = "topics, counts and duration of a recording; checks every CRC"
 PARSER = {"description": "What a recording holds and whether it is intact: every chunk's CRC is "
           "checked; a damaged or truncated recording is listed as far as it reads, its damaged chunks "
-          "named, and the exit status is 1 (`pkm recover DIR` salvages the intact part)."}
+          "named, and the exit status is 1 (`pkm salvage DIR` salvages the intact part)."}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(doc))
         return status
     state = "" if result.ok else (" (DAMAGED" if result.damaged else " (TRUNCATED") + \
-        f": counts are the intact messages; `pkm recover {args.directory}` salvages them)"
+        f": counts are the intact messages; `pkm salvage {args.directory}` salvages them)"
     lines = [f"{args.directory}: {messages} messages, {doc['duration_s']:.3f} s{state}"]
     if read_error:
         lines.append(f"  warning: {read_error}")

@@ -670,7 +670,7 @@ class BagWriter:
     def fail(self, exc: OSError) -> None:
         """End the recording after a failed write, at once: the file is cut back to the last
         checkpoint (whose metadata.yaml holds its exact counts) and closed with a data end and
-        a footer (no summary: readers scan it; ``pkm recover`` indexes it); nothing more is
+        a footer (no summary: readers scan it; ``pkm salvage`` indexes it); nothing more is
         written. Raises :class:`BagWriteError` with one line saying what is kept."""
         self._finished = True
         offset, counts = self._good
@@ -686,7 +686,7 @@ class BagWriter:
         why = exc.strerror or str(exc)
         self.failure = (f"{self.mcap_path}: write failed ({why}); recording stopped, the file keeps the "
                         f"{kept} messages of its last checkpoint"
-                        + ("" if closed else " (not closed: run pkm recover)"))
+                        + ("" if closed else " (not closed: run pkm salvage)"))
         raise BagWriteError(self.failure) from None
 
     def set_custom_data(self, key: str, value: str) -> None:

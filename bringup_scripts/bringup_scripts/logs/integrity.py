@@ -200,7 +200,7 @@ def damage_line(result: RecordingCheck, path: os.PathLike[str] | str) -> str:
     first = result.problems()[0] if result.problems() else "damaged"
     what = f"{n} of {total} chunks damaged" if n else "bytes outside chunks damaged"
     return (f"{path}: the recording is damaged ({what}; {first}); "
-            f"`pkm recover {path}` salvages the intact part into a new recording")
+            f"`pkm salvage {path}` salvages the intact part into a new recording")
 
 
 def _metadata_topics(metadata: dict[str, Any] | None) -> list[tuple[str, str]]:

@@ -1,5 +1,5 @@
-"""``pkm recover DIR``: salvage every intact message of a damaged or truncated recording into a
-NEW recording (the input is only read)."""
+"""``pkm salvage DIR`` (formerly ``pkm recover DIR``): salvage every intact message of a damaged
+or truncated recording into a NEW recording (the input is only read)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import json
 
 from bringup_scripts.commands.common import add_recording_arg
 
-NAME = "recover"
+NAME = "salvage"
 HELP = "salvage the intact part of a damaged or truncated recording into a new one"
 PARSER = {
     "description": "Check every chunk's CRC; copy every intact message (intact chunks, the complete "
