@@ -308,3 +308,18 @@ def test_a_move_predicted_to_leave_the_assembly_mode_is_refused_and_recover_take
     e = end_effector(ROBOT, other[:4])
     ev = core.goal((e[0] + 0.01, e[1]), 3)           # reachable from there, in its branch
     assert ev.state == "accepted", ev.values
+
+
+def test_a_stop_during_the_plants_safe_stop_is_reported_not_fought():
+    core, x = _moving()                                 # a move applied at step 1
+    core.safe_stop = "brake"                            # plant/status: no effort_command, braking
+    ok, msg, events = core.stop()
+    assert ok and "safe stop (brake)" in msg and [e.state for e in events] == ["cancelled"]
+    assert not core.queued and not core.ref._queued    # no shaped stop planned against the brake
+    x_braked = _rest((0.63, 1.15))
+    r, _, _, _ = core.step(2, x_braked)                 # still braking: the reference is left alone
+    assert not np.allclose(r, x_braked[[0, 2]])
+    core.safe_stop = None                               # commands reach the plant again
+    r, _, events, _ = core.step(3, x_braked)
+    np.testing.assert_allclose(r, x_braked[[0, 2]], atol=1e-12)     # held where the robot is
+    assert events == [] and not core.ref.moving
