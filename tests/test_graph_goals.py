@@ -251,8 +251,10 @@ def test_after_a_forced_mode_change_recover_makes_the_next_reachable_goal_succee
         doc = json.loads(rec.stdout)
         assert rec.returncode == 0 and doc["ok"] and "took the measured modes" in doc["message"], rec
         _set_param(pr, f"{g.ns}/shaper", "shaper.check_modes", True)
+        # what is left of the swing (0.05 rad/s is ~1 cm of E) must die out before a goal band holds
+        wait_for(lambda: _at_rest(pr, speed=0.003), 400, what="the swing to die out")
         e = _e_now(pr)
-        for dx, dy in ((0.03, 0.0), (-0.03, 0.0), (0.0, 0.03), (0.0, -0.03)):   # reachable from there
+        for dx, dy in ((0.1, 0.0), (-0.1, 0.0), (0.0, 0.1), (0.0, -0.1)):   # reachable from there
             stamp = pr.send_goal(e[0] + dx, e[1] + dy)
             if pr.reply(stamp)["state"] == "accepted":
                 break
