@@ -104,9 +104,10 @@ def test_goal_flood_is_rate_limited_with_reason_flood(tmp_path):
 
 
 def _moving(pr):
-    started = {a["id"] for a in answers(pr.status, "started")}
-    done = {a["id"] for a in answers(pr.status, "done")}
-    return bool(started - done)
+    started = {a["goal_id"] for a in answers(pr.status, "started")}
+    ended = {a["goal_id"] for a in answers(pr.status)
+             if a["state"] in ("done", "failed", "cancelled", "superseded")}
+    return bool(started - ended)
 
 
 def test_malformed_messages_are_dropped_with_a_log_line(tmp_path):
