@@ -228,5 +228,7 @@ def test_realtime_controller_outage_mid_move_safe_stop_then_the_next_goal_ends_o
             else:
                 assert end["reason"] in ("mode", "not_settled")
         else:
-            assert a["reason"] in ("assembly_mode", "working_mode"), a
+            # the robot coasted into other modes (a fault), or the model predicts the move from the
+            # state it is in (still swinging there) would end in them
+            assert a["reason"] in ("assembly_mode", "working_mode", "mode_change"), a
         assert all(p.alive() for p in procs.values())
