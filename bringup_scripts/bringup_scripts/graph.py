@@ -568,22 +568,16 @@ def cmd_goal(args) -> int:
         gc.close()
 
 
-def task_space_check(robot, ks, x, k_start: int, goal, tolerance: float = 5e-4) -> dict:
-    """Where the platform ended: E's final distance to the goal against the goal band (2 % of
-    the move, at least ``tolerance``) and its modes against those at the move's start."""
+def task_space_check(robot, ks, x, k_start: int, goal) -> dict:
+    """Where the platform ended (pkm_plant.outcome.task_space_outcome): E's final distance to
+    the goal against the goal band, its modes against those it started the move in."""
     from pkm_plant.health import modes_of
     from pkm_plant.kinematics import end_effector
+    from pkm_plant.outcome import task_space_outcome
     sel = ks >= k_start
     q0, q1 = x[sel][0, :4], x[sel][-1, :4]
-    e0, e1 = end_effector(robot, q0), end_effector(robot, q1)
-    g = np.asarray(goal, float)
-    err, band = float(np.linalg.norm(e1 - g)), max(tolerance, 0.02 * float(np.linalg.norm(g - e0)))
-    mode_ok = modes_of(q0) == modes_of(q1)
-    why = None if err <= band and mode_ok else (
-        f"E ended {err * 1e3:.2f} mm from the goal (band {band * 1e3:.2f} mm)" if err > band else
-        f"the robot ended in modes {modes_of(q1)}, it started in {modes_of(q0)}")
-    return {"final": e1.tolist(), "final_error_m": err, "band_m": band, "mode_ok": mode_ok,
-            "ok": why is None, "why": why}
+    out = task_space_outcome(robot, q1, goal, end_effector(robot, q0), modes_of(q0))
+    return {**out, "final": end_effector(robot, q1).tolist()}
 
 
 def _settled(robot, states, goal, started, h, hold):
