@@ -171,6 +171,7 @@ def test_stop_mid_move_ends_at_rest_and_cancels_the_goals(graph):
     assert res.returncode == 0 and doc["ok"] and "nothing to stop" in doc["message"], res
     cli = pr.node.create_client(Trigger, f"{g.ns}/{tp.STOP_SERVICE}")
     wait_for(cli.service_is_ready, 20, what="the stop service")
+    _set_param(pr, f"{g.ns}/shaper", "shaper.profile", "ramp:2")    # a move of 2 s: the stop lands in it
     e0 = _e_now(pr)
     before = _last_id(pr)
     goal = e0 + [-0.15, 0.0]
@@ -196,6 +197,7 @@ def test_stop_mid_move_ends_at_rest_and_cancels_the_goals(graph):
     ends = {gid: [a["state"] for a in t if a["state"] in TERMINAL] for gid, t in trails.items()}
     assert all(len(v) == 1 and v[0] in ("cancelled", "superseded") for v in ends.values()), ends
     assert sum(v == ["cancelled"] for v in ends.values()) >= 1
+    _set_param(pr, f"{g.ns}/shaper", "shaper.profile", "step")
 
 
 def _at_rest(pr, n: int = 500, speed: float = 0.05) -> bool:
@@ -204,13 +206,14 @@ def _at_rest(pr, n: int = 500, speed: float = 0.05) -> bool:
     return len(last) == n and max(np.abs(np.array(m.velocity)).max() for m in last) < speed
 
 
-def _set_param(pr, node: str, name: str, value: bool):
+def _set_param(pr, node: str, name: str, value: bool | str):
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
     cli = pr.node.create_client(SetParameters, f"{node}/set_parameters")
     wait_for(cli.service_is_ready, 20, what="set_parameters")
-    fut = cli.call_async(SetParameters.Request(parameters=[Parameter(name=name, value=ParameterValue(
-        type=ParameterType.PARAMETER_BOOL, bool_value=value))]))
+    pv = (ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value) if isinstance(value, bool)
+          else ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))
+    fut = cli.call_async(SetParameters.Request(parameters=[Parameter(name=name, value=pv)]))
     wait_for(fut.done, 20, what="set_parameters answer")
     assert fut.result().results[0].successful, fut.result().results[0].reason
 
