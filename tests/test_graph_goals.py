@@ -218,6 +218,40 @@ def _set_param(pr, node: str, name: str, value: bool | str):
     assert fut.result().results[0].successful, fut.result().results[0].reason
 
 
+def _pose(x, y, frame="world", stamp_ns=1):
+    from geometry_msgs.msg import PoseStamped
+
+    from pkm_msgs_py.convert import ns_stamp
+    m = PoseStamped()
+    m.header.stamp, m.header.frame_id = ns_stamp(stamp_ns), frame
+    m.pose.position.x, m.pose.position.y = float(x), float(y)
+    m.pose.orientation.z, m.pose.orientation.w = 0.7071, 0.7071       # a yaw RViz's arrow gives
+    return m
+
+
+def test_goal_pose_and_rviz_topics_when_asked_for(tmp_path):
+    from geometry_msgs.msg import PoseStamped
+    with Graph(tmp_path) as g, GraphProbe(g) as pr:
+        start_graph(g, shaper=("-p", "shaper.rviz_topics:=true"))
+        pr.wait_running()
+        pose = pr.publisher(tp.GOAL_POSE, PoseStamped, DEFAULT_QOS)
+        clicked = pr.publisher("/clicked_point", PointStamped, DEFAULT_QOS)
+        rviz_pose = pr.publisher("/goal_pose", PoseStamped, DEFAULT_QOS)
+        for pub in (pose, clicked, rviz_pose):
+            pr.wait_matched(pub)
+        pose.publish(_pose(0.65, 1.15, stamp_ns=1))
+        assert pr.answer(1, "done", timeout=60)["x"] == 0.65
+        accepted = pr.answer(1, "accepted")
+        assert "orientation ignored" in accepted["note"], accepted
+        clicked.publish(goal_msg(0.7, 1.15, stamp_ns=2))              # RViz's Publish Point
+        assert pr.answer(2, "done", timeout=60)["x"] == 0.7
+        rviz_pose.publish(_pose(0.65, 1.15, frame="map", stamp_ns=3))    # RViz's fixed frame is not world
+        r = pr.reply(3)
+        assert (r["state"], r["reason"]) == ("rejected", "frame") and r["frame_id"] == "map", r
+        assert len({a["goal_id"] for a in answers(pr.status)}) == 3       # one goal per message
+        assert "/clicked_point" in g.procs[2].log() and "incompatible QoS" not in g.logs()
+
+
 def _mode_change_graph(g, pr):
     # mean ZV: the move ends 1.38 m from its goal, the platform in the other assembly mode
     start_graph(g, plant=("-p", "plant.initial_position:=[1.5,0.2]"), shaper=("-p", "shaper.design:=mean"))
