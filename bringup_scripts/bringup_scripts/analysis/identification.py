@@ -784,7 +784,7 @@ def _read_recording(path, namespace: str | None):
     if result.damaged:
         raise BagError(damage_line(result, path))
     if result.truncated:
-        raise BagError(f"{path}: the recording is truncated; `pkm recover {path}` salvages the complete part "
+        raise BagError(f"{path}: the recording is truncated; `pkm salvage {path}` salvages the complete part "
                        "into a new recording")
     custom = {}
     for key, value in ((result.metadata or {}).get("custom_data") or {}).items():

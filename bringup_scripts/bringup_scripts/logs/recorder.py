@@ -17,7 +17,7 @@ the bag is the table's, or the publishers' own.
 Stopping: SIGINT or SIGTERM at any moment end the spin loop (the handler only sets a flag,
 it never raises inside a write), and ``finally`` finishes the writer: the MCAP gets its
 summary and footer, metadata.yaml its exact counts. In the meantime the writer's
-checkpoints (every second) bound what a SIGKILL can lose; ``pkm recover`` repairs that.
+checkpoints (every second) bound what a SIGKILL can lose; ``pkm salvage`` repairs that.
 A write that fails (a full disk) stops the recorder at once: the writer cuts the file back
 to its last checkpoint and closes it (:class:`~bringup_scripts.logs.bag.BagWriteError`),
 the node's ``failure`` is that one line, ``pkm record`` prints it and exits 1.
