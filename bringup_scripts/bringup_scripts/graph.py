@@ -373,7 +373,7 @@ class _GoalClient:
         names = lambda infos: ", ".join(sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}"  # noqa: E731
                                                  for i in infos})) or "none"
         seen = lambda b: "seen" if b else "not seen"  # noqa: E731
-        return (f"the shaper node {ns}/{self.SHAPER} subscribed to {self.pub.topic_name} ({seen(in_subs)};"
+        return (f"shaper node {ns}/{self.SHAPER} subscribed to {self.pub.topic_name} ({seen(in_subs)};"
                 f" goal subscribers discovered: {names(subs)}, matched by our writer: "
                 f"{self.pub.get_subscription_count()}) and publishing {self.status_sub.topic_name} "
                 f"({seen(in_pubs)}; matched: {self.status_sub.get_publisher_count()}); "
