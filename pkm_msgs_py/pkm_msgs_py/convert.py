@@ -172,9 +172,19 @@ def vector_msg(stamp: Time, v, frame: str = WORLD_FRAME) -> Vector3Stamped:
     return msg
 
 
-def goal_from_msg(msg: PointStamped, frame: str = WORLD_FRAME) -> np.ndarray:
-    """(x, y) of a goal; MessageError with reason ``frame`` or ``nan``."""
-    p = (msg.point.x, msg.point.y, msg.point.z)
+#: The note a PoseStamped goal's answers carry: the five-bar sets the position of E only.
+POSE_NOTE = "orientation ignored: the robot sets the position of E, it has no orientation"
+
+
+def goal_position(msg) -> tuple[float, float, float]:
+    """(x, y, z) of a goal message: a PointStamped's point or a PoseStamped's position."""
+    p = msg.pose.position if hasattr(msg, "pose") else msg.point
+    return float(p.x), float(p.y), float(p.z)
+
+
+def goal_from_msg(msg, frame: str = WORLD_FRAME) -> np.ndarray:
+    """(x, y) of a goal (PointStamped or PoseStamped); MessageError with reason ``frame`` or ``nan``."""
+    p = goal_position(msg)
     if msg.header.frame_id != frame:
         raise MessageError(f"goal frame_id {msg.header.frame_id!r}, expected {frame!r}", "frame")
     if not all(math.isfinite(v) for v in p):
@@ -187,6 +197,17 @@ def header(stamp: Time, frame: str = WORLD_FRAME) -> Header:
 
 
 # ---------------------------------------------------------------------------- status
+def log_at(logger, level: int, text: str) -> None:
+    """Log ``text`` at a DiagnosticStatus level (0 info, 1 warn, 2 error): one call site per
+    severity, as rclpy's logger requires."""
+    if level >= 2:
+        logger.error(text)
+    elif level == 1:
+        logger.warn(text)
+    else:
+        logger.info(text)
+
+
 def status_msg(name: str, level: int, message: str, values: Mapping[str, Any] | None = None,
                hardware_id: str = "") -> DiagnosticStatus:
     """DiagnosticStatus; strings are sent as they are, every other value as strict JSON
