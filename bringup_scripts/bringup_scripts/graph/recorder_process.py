@@ -2,8 +2,14 @@
 ``pkm record`` (:func:`record`, values only; the options live in commands/record.py).
 
 The child is ``python -m bringup_scripts.graph.recorder_process SETTINGS`` with the settings of
-:func:`record` as one JSON object (:func:`main`); it prints the ready line once subscribed, and
-SIGINT or SIGTERM finish its file.
+:func:`record` as one JSON object (:func:`main`); it prints the ready line once subscribed.
+
+Stopping: SIGINT or SIGTERM at any moment end the spin loop (the handler only sets a flag, it
+never raises inside a write), and ``finally`` finishes the writer: the MCAP gets its summary and
+footer, metadata.yaml its exact counts. In the meantime the writer's checkpoints (every second)
+bound what a SIGKILL can lose; ``pkm salvage`` repairs that. A write that fails (a full disk)
+stops the recorder at once: the writer cuts the file back to its last checkpoint and closes it
+(recording.bag.BagWriteError); ``record`` prints that one line and returns 1.
 """
 
 from __future__ import annotations
