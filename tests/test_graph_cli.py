@@ -29,7 +29,7 @@ def _pkm(g, *args, timeout=120):
 
 def _pkm_started(g, started, *args):
     """`pkm goal` as a child process, not waited for (appended to ``started``, to be killed if a
-    test fails first): each one stays >= 3 s (its goal's keep-alive, graph/bringup.py _GoalClient.close),
+    test fails first): each one stays >= 3 s (its goal's keep-alive, graph/bringup.py GoalClient.close),
     so the independent ones run side by side."""
     p = subprocess.Popen([PKM, *args], env=g.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          cwd=ROOT)

@@ -117,11 +117,11 @@ def test_plant_params_file_sets_the_robot_apart_from_the_model(tmp_path):
     """The plant node runs a robot with a heavier platform and arms (its own params file);
     controller and shaper design on the nominal preset. The graph is the offline runner with
     --plant-params, and the model-based design still ends near rest (PRE <= 2 %)."""
-    from bringup_scripts.graph.bringup import _params_file_of
+    from bringup_scripts.graph.scenario import params_file_of
     nominal = load_preset("paper")
     true = nominal.replace(mp=nominal.mp * 1.1, m1=nominal.m1 * 0.92, J2=nominal.J2 * 1.08)
     (tmp_path / "true").mkdir()
-    plant_file = _params_file_of(true, tmp_path / "true")
+    plant_file = params_file_of(true, tmp_path / "true")
     start, goal = (0.6, 1.15), (0.7, 1.15)
     move = one_move_with_plant_file(tmp_path, plant_file, start, goal, 1500)
     started, designed, k_end = move["started"], move["designed"], move["k_end"]

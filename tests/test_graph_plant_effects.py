@@ -28,13 +28,13 @@ TOL_RAD = 1e-9
 
 
 def test_plant_with_friction_and_sensors_is_the_offline_runner(tmp_path):
-    from bringup_scripts.graph.bringup import _params_file_of
+    from bringup_scripts.graph.scenario import params_file_of
     nominal = load_preset("paper")
     true = nominal.replace(friction_viscous=(0.02, 0.01, 0.03, 0.01),
                            friction_coulomb=(0.01, 0.005, 0.01, 0.005))
     sensor = SensorSettings(position_noise_std=2e-5, encoder_resolution=2 * np.pi / 2**18, seed=11)
     (tmp_path / "true").mkdir()
-    plant_file = _params_file_of(true, tmp_path / "true")
+    plant_file = params_file_of(true, tmp_path / "true")
     doc = yaml.safe_load(plant_file.read_text())
     doc["/**"]["ros__parameters"]["sensor"] = {k.split(".", 1)[1]: v for k, v in sensor.to_flat().items()}
     plant_file.write_text(yaml.safe_dump(doc))

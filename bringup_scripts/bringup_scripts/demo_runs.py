@@ -81,7 +81,7 @@ def run_demo(
     graph = None
     if not offline:
         try:
-            from bringup_scripts.graph.bringup import run_scenario as graph_run  # noqa: F401
+            from bringup_scripts.graph.scenario import run_scenario as graph_run  # noqa: F401
 
             graph = graph_run
         except ImportError as exc:

@@ -159,11 +159,11 @@ def test_help_on_every_subcommand():
 def test_simulate_refined_with_plant_params(tmp_path, capsys):
     """--design refined at --control-rate 1000 reports its design; --plant-params runs another
     robot than the model (the design is the same, the outcome is not)."""
-    from bringup_scripts.graph.bringup import _params_file_of
+    from bringup_scripts.graph.scenario import params_file_of
     from pkm_msgs_py.robot import load_preset
 
     robot = load_preset("paper")
-    plant = _params_file_of(robot.replace(mp=0.6), tmp_path)
+    plant = params_file_of(robot.replace(mp=0.6), tmp_path)
     base = ["simulate", "--start", "0.2,0.6", "--goal", "0.5,1.15", "--duration", "2", "--shaper", "zv",
             "--design", "refined", "--control-rate", "1000", "--integrator", "rk4", "--dt", "1e-3", "--json"]
     docs = []

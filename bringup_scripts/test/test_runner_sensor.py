@@ -85,9 +85,9 @@ def test_simulate_reads_the_plants_friction_and_sensors_and_names_bad_ones(tmp_p
     import yaml
 
     from bringup_scripts.cli import main
-    from bringup_scripts.graph.bringup import _params_file_of
+    from bringup_scripts.graph.scenario import params_file_of
     true = ROBOT.replace(friction_viscous=(0.02, 0.01, 0.02, 0.01))
-    f = _params_file_of(true, tmp_path)
+    f = params_file_of(true, tmp_path)
     doc = yaml.safe_load(f.read_text())
     doc["/**"]["ros__parameters"]["sensor"] = {"position_noise_std": 2e-5, "encoder_resolution": 2.4e-5}
     f.write_text(yaml.safe_dump(doc))

@@ -1,4 +1,4 @@
-"""``pkm goal X Y``: send a goal to a running graph; the run is graph.cmd_goal."""
+"""``pkm goal X Y``: send a goal to a running graph; the run is graph.goal_client.send_goal."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import io
 import json
 import sys
 
-from bringup_scripts.commands.common import (add_point_args, add_robot_args, domain_id, error_line, positive,
-                                             ros_namespace)
+from bringup_scripts.commands.common import (add_point_args, add_robot_args, domain_id, emit, error_line,
+                                             load_robot, positive, ros_namespace)
 
 NAME = "goal"
 HELP = "send a goal to a running graph"
@@ -70,16 +70,22 @@ class _Captured(io.StringIO):
         return self.target.fileno()
 
 
-def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.graph.bringup import cmd_goal
+def _send(args: argparse.Namespace) -> int:
+    from bringup_scripts.graph.goal_client import send_goal
 
+    return send_goal(args.x, args.y, frame=args.frame, namespace=args.namespace, domain_id=args.domain_id,
+                     robot=load_robot(args) if args.wait else None, timeout=args.timeout, settle=args.settle,
+                     emit=lambda doc, text: emit(args, doc, text), json_out=args.json)
+
+
+def run(args: argparse.Namespace) -> int:
     if not args.json:
-        return cmd_goal(args)
+        return _send(args)
     # --json: whatever happens, stdout is one JSON object; a failure has an "error" field
     out, err = _Captured(sys.stdout), _ErrorFilter(sys.stderr)
     try:
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            rc = cmd_goal(args)
+            rc = _send(args)
     except (ValueError, OSError, RuntimeError) as exc:
         rc, err.kept = 2, [*err.kept, error_line(exc)]
     text = out.getvalue().strip()

@@ -40,7 +40,7 @@ def add_trigger_arguments(p: argparse.ArgumentParser) -> None:
 def run_trigger(args: argparse.Namespace, service: str) -> int:
     """Call the shaper's Trigger ``service``; exit 0 when it says success, 1 when it refuses or
     does not answer in time."""
-    from bringup_scripts.graph.bringup import call_trigger
+    from bringup_scripts.graph.goal_client import call_trigger
 
     name = f"{args.namespace.rstrip('/')}/{service}"
     try:

@@ -1,10 +1,12 @@
-"""``pkm up``: start the node graph (plant, controller, shaper); the run is graph.cmd_up."""
+"""``pkm up``: start the node graph (plant, controller, shaper); the run is graph.bringup.bring_up."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
-from bringup_scripts.commands.common import add_robot_args, domain_id, point, positive, ros_namespace
+from bringup_scripts.commands.common import (add_robot_args, domain_id, load_robot, point, positive,
+                                             ros_namespace)
 
 NAME = "up"
 HELP = "start the ROS 2 node graph (plant, controller, shaper)"
@@ -58,7 +60,41 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="print only start and stop")
 
 
-def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.graph.bringup import cmd_up
+def _overrides(args: argparse.Namespace) -> dict:
+    """The ``-p name:=value`` overrides of pkm up's options."""
+    o = {"plant.mode": args.mode} if args.mode else {}
+    for opt, name in (("shaper", "shaper.family"), ("modes", "shaper.modes"), ("design", "shaper.design"),
+                      ("profile", "shaper.profile"), ("control_rate", "graph.control_rate")):
+        if getattr(args, opt, None) is not None:
+            o[name] = getattr(args, opt)
+    if args.initial_position is not None:
+        o["plant.initial_position"] = list(args.initial_position)
+    if args.realtime_priority:
+        o["plant.realtime_priority"] = args.realtime_priority
+    if getattr(args, "rviz", False):
+        o["shaper.rviz_topics"] = True
+    return o
 
-    return cmd_up(args)
+
+def _params_file(args: argparse.Namespace) -> Path:
+    """The params file of --params or --preset, checked as the nodes will (robot, sensors, names)."""
+    from pkm_msgs_py.robot import preset_path
+    from pkm_plant.sensor import load_sensor_settings
+    load_robot(args)                          # a bad file fails here, naming the key
+    path = Path(args.params) if args.params else preset_path(args.preset)
+    load_sensor_settings(path)                # and its plant's sensor section
+    from bringup_scripts.graph.bringup import unknown_parameters
+
+    unknown = unknown_parameters(path)
+    if unknown:
+        raise ValueError(f"{path}: {unknown[0]}: not a parameter of any node (unknown: {', '.join(unknown)})")
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    from bringup_scripts.graph.bringup import bring_up
+
+    return bring_up(_params_file(args), _overrides(args), namespace=args.namespace,
+                    domain_id=args.domain_id, executor=args.executor, single_process=args.single_process,
+                    plant_params=args.plant_params, record=args.record, duration=args.duration,
+                    status_period=args.status_period, quiet=args.quiet, mode=args.mode)

@@ -30,12 +30,12 @@ def run_live(robot: RobotDescription, record_dir, plan_options: dict | None = No
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import GetParameters, SetParameters
 
-    from bringup_scripts.graph.bringup import _GoalClient
+    from bringup_scripts.graph.goal_client import GoalClient
     from bringup_scripts.graph.recorder_process import start_recorder
     from pkm_msgs_py import convert as cv
     from pkm_plant.kinematics import end_effector
 
-    gc = _GoalClient(namespace, domain_id, record_states=True)
+    gc = GoalClient(namespace, domain_id, record_states=True)
     deadline = time.monotonic() + timeout_s
     recorder = None
     restore = None
