@@ -215,12 +215,13 @@ def send_goal(x: float, y: float, *, frame: str = "world", namespace: str = "/pk
     tp.stop_on_signals()
     gc = GoalClient(namespace, domain_id, wait)
     deadline = time.monotonic() + timeout
+    goal = (float(x), float(y))        # x is the states' array further down
     where = f"goal ({x:g}, {y:g})"
     try:
         gc.spin_until(gc.shaper_matched, deadline, gc.waiting_for)
         if wait:
             gc.spin_until(lambda: gc.states, deadline, f"joint_states on {namespace}")
-        stamp = gc.send((x, y), frame)
+        stamp = gc.send(goal, frame)
         answered = lambda: gc.answer(stamp, "accepted") or gc.answer(stamp, "rejected")  # noqa: E731
         while True:          # no answer at all: the goal did not arrive; sent again (same stamp)
             try:
@@ -230,7 +231,7 @@ def send_goal(x: float, y: float, *, frame: str = "world", namespace: str = "/pk
             except TimeoutError:
                 if time.monotonic() >= deadline or tp.stop_requested():
                     raise
-                gc.send((x, y), frame, stamp)
+                gc.send(goal, frame, stamp)
         a = gc.answer(stamp, "accepted")
         if a is None:
             r = gc.answer(stamp, "rejected")
@@ -257,20 +258,20 @@ def send_goal(x: float, y: float, *, frame: str = "world", namespace: str = "/pk
             return 1
         started = [x for x in gc.answers if x.get("stamp") == stamp and x.get("state") == "started"][-1]
         h = 1.0 / float((gc.shaper or {}).get("control_rate", 1000.0))
-        settle = _settled(robot, gc.states, (x, y), started, h, settle)
-        gc.spin_until(settle, deadline, f"settling (2 % band held {settle:g} s)")
+        settled = _settled(robot, gc.states, goal, started, h, settle)
+        gc.spin_until(settled, deadline, f"settling (2 % band held {settle:g} s)")
         ks, x, eff = states_arrays(list(gc.states), h)
         shaper = started.get("plan") and {**{k: started["plan"][k] for k in ("family", "modes", "design",
                                                                                "profile")},
                                           "options": (gc.shaper or {}).get("options", {})}
-        doc = move_report(robot, ks, x, eff, started, (x, y), h, shaper)
+        doc = move_report(robot, ks, x, eff, started, goal, h, shaper)
         doc["goal_id"] = end.get("goal_id")
         designed = gc.answer(stamp, "designed", end.get("goal_id"))
         if designed is not None:          # the model-based design: goal receipt -> final sequence
             doc["design_ms"] = designed.get("design_ms")
             doc["design"] = {k: designed["design"].get(k) for k in
                              ("status", "reason", "evaluations", "pre_pct", "pre_seed_pct", "solve_ms")}
-        doc["task_space"] = task_space_check(robot, ks, x, int(started["step"]), (x, y))
+        doc["task_space"] = task_space_check(robot, ks, x, int(started["step"]), goal)
         ok = doc["task_space"]["ok"]
         if not ok:
             doc["error"] = f"failed: {doc['task_space']['why']}"
