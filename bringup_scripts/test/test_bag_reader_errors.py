@@ -253,11 +253,36 @@ def test_undecodable_message_raises_bag_error(tmp_path):
     assert len(list(reader.messages(raw=True))) == 1  # the bytes themselves are readable
 
 
-def test_unreadable_metadata_falls_back_to_the_mcap_files(bag):
-    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")
+@pytest.mark.parametrize(("content", "why"), [
+    ("", "is empty"),
+    ("rosbag2_bagfile_information: [unclosed\n", "is not YAML at line 2"),
+    ("- a list\n", "has no rosbag2_bagfile_information mapping"),
+])
+def test_damaged_metadata_is_read_from_the_mcap_files_own_rosbag2_record(bag, content, why):
+    kept = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    (bag / "metadata.yaml").write_text(content)
     reader = BagReader(bag)
-    assert "metadata.yaml" in reader.warning and reader.metadata is None
-    assert reader.message_count == 2 * N
+    assert reader.metadata == kept and "rosbag2 metadata record" in reader.metadata_source
+    assert f"metadata.yaml: {why}" in reader.warning
+    assert reader.warning.endswith("; read the rosbag2 metadata record of run_0.mcap instead")
+    assert reader.message_count == 2 * N and "NoneType" not in reader.warning
+
+
+def test_a_bare_mcap_path_reads_the_files_rosbag2_record(bag):
+    reader = BagReader(bag / "run_0.mcap")
+    assert reader.metadata["custom_data"] == BagReader(bag).metadata["custom_data"]
+    assert reader.metadata_source.endswith("run_0.mcap (rosbag2 metadata record)") and reader.warning is None
+
+
+def test_damaged_metadata_without_a_rosbag2_record_is_refused_in_one_line(bag):
+    data = (bag / "run_0.mcap").read_bytes()
+    (bag / "run_0.mcap").write_bytes(data[: len(data) // 2])     # cut: no summary, no record
+    (bag / "metadata.yaml").write_text("")
+    with pytest.raises(BagError) as info:
+        BagReader(bag)
+    line = _one_line(info.value)
+    assert "metadata.yaml: is empty, and run_0.mcap carries no rosbag2 metadata record" in line
+    assert "NoneType" not in line
 
 
 def test_metadata_counts_that_differ_from_the_file_are_reported(bag):

@@ -123,3 +123,46 @@ def test_report_and_compare_commands(good, tmp_path, capsys):
     assert "| PRE [%] |" in out and "0.000e+00" in out
     assert cli.main(["report", str(good), "--move", "3", "--no-plots", "--out", str(tmp_path / "r2")]) == 2
     assert "move 3" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("how", ["empty metadata.yaml", "bare .mcap path"])
+def test_a_report_without_metadata_yaml_keeps_its_baseline_from_the_mcap_record(good, tmp_path, capsys, how):
+    d = shutil.copytree(good, tmp_path / "copy")
+    if how == "empty metadata.yaml":
+        (d / "metadata.yaml").write_text("")
+        path = d
+    else:
+        path = next(d.glob("*.mcap"))
+    assert cli.main(["report", str(path), "--out", str(tmp_path / "r"), "--no-plots", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["source"] == "offline" and "pre_pct" in doc["metrics"]
+    assert doc["baseline_missing"] is None
+    assert cli.main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "NoneType" not in out and "pkm.source" in out
+
+
+def test_a_report_without_a_baseline_says_why(good, tmp_path, capsys):
+    """An offline recording whose custom_data was stripped (written by another tool): the report
+    says that nothing gives it the unshaped run, and how to give one."""
+    import yaml
+    d = shutil.copytree(good, tmp_path / "bare")
+    meta = yaml.safe_load((d / "metadata.yaml").read_text())
+    meta["rosbag2_bagfile_information"]["custom_data"] = {}
+    (d / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    assert cli.main(["report", str(d), "--out", str(tmp_path / "r"), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "PRE/PRV: no unshaped baseline: its metadata" in out and "has no pkm custom_data" in out
+    assert "pass --baseline DIR" in out
+    assert "move 1 of 1, (0.6, 1.15) → (0.7, 1.15) m" in out
+    assert "No unshaped baseline: its metadata" in (tmp_path / "r" / "report.md").read_text()
+
+
+def test_moves_are_numbered_from_1(good, tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["report", str(good), "--move", "0", "--no-plots", "--out", str(tmp_path / "r")])
+    assert "moves are numbered from 1" in capsys.readouterr().err
+    assert cli.main(["report", str(good), "--move", "1", "--no-plots", "--out", str(tmp_path / "r"),
+                     "--json"]) == 0
+    mv = json.loads(capsys.readouterr().out)["move"]
+    assert mv["number"] == 1 and mv["count"] == 1

@@ -38,6 +38,7 @@ from bringup_scripts.analysis.metrics import comparison_metrics, move_metrics
 from bringup_scripts.files import write_text_atomic
 from bringup_scripts.formatting import fmt
 from bringup_scripts.logs import BagError, BagReader
+from bringup_scripts.logs.goals import answer_of
 from pkm_msgs_py.convert import stamp_ns, status_values
 from pkm_msgs_py.json_values import json_default
 
@@ -48,6 +49,7 @@ __all__ = [
     "recorded_run",
     "recording_metrics",
     "baseline_digest",
+    "baseline_missing",
     "digest_run",
     "robot_of",
     "write_report",
@@ -127,6 +129,8 @@ class Recording:
     namespace: str
     custom: dict[str, Any]
     topics: dict[str, str]
+    metadata_source: str | None
+    """Where custom_data came from: metadata.yaml, the MCAP's rosbag2 metadata record, or None."""
     joint_states: Series
     reference: Series | None
     effort_command: Series | None
@@ -262,6 +266,7 @@ def load_recording(path, namespace: str | None = None) -> Recording:
         namespace=ns,
         custom=custom,
         topics=topics,
+        metadata_source=reader.metadata_source,
         joint_states=js,
         reference=series("reference"),
         effort_command=series("effort_command"),
@@ -289,29 +294,34 @@ def robot_of(rec: Recording, override=None):
 
 # ----------------------------------------------------------------------------- moves
 def moves(rec: Recording) -> list[dict]:
-    """The moves of a recording: [{"t0" (s, sim time), "goal" (x, y), "id"}], in order."""
-    started = [
-        s
-        for s in rec.goal_status
-        if s["values"].get("state") == "started" and "t_start" in s["values"] and "goal" in s["values"]
-    ]
+    """The moves of a recording: [{"t0" (s, sim time), "goal" (x, y), "id"}], in order.
+
+    Where the shaper applied a goal (goal/status ``started``, its ``t_start``); else at the
+    first state after each goal the shaper accepted (goal/status ``accepted``: the answer
+    carries the goal, so a goal message the recorder missed is not a missed move); else
+    after each goal message (older recordings, no shaper); else the offline scenario's goal.
+    """
+    started, accepted = [], []
+    for s in rec.goal_status:
+        a = answer_of(s["values"])
+        if a is None or a.point is None:
+            continue
+        t_start = s["values"].get("t_start")
+        if a.state == "started" and isinstance(t_start, (int, float)) and not isinstance(t_start, bool):
+            started.append({"t0": float(t_start), "goal": a.point, "id": a.goal_id})
+        elif a.state == "accepted":
+            accepted.append({"log_ns": s["log_ns"], "point": a.point, "id": a.goal_id})
     if started:
-        return [
-            {
-                "t0": float(s["values"]["t_start"]),
-                "goal": tuple(float(v) for v in s["values"]["goal"]),
-                "id": s["values"].get("id"),
-            }
-            for s in started
-        ]
-    if rec.goals:
+        return started
+    goals = accepted or [dict(g, id=None) for g in rec.goals]
+    if goals:
         # the shaper applies a goal at the first state after it arrived
-        t_goal = rec.sim_time([g["log_ns"] for g in rec.goals])
+        t_goal = rec.sim_time([g["log_ns"] for g in goals])
         t = rec.joint_states.t
         out = []
-        for g, tg in zip(rec.goals, t_goal):
+        for g, tg in zip(goals, t_goal):
             k = min(int(np.searchsorted(t, tg - 1e-12)), len(t) - 1)
-            out.append({"t0": float(t[k]), "goal": g["point"], "id": None})
+            out.append({"t0": float(t[k]), "goal": tuple(g["point"]), "id": g["id"]})
         return out
     sc = rec.custom.get("scenario")
     if isinstance(sc, dict):
@@ -323,12 +333,14 @@ def moves(rec: Recording) -> list[dict]:
 
 
 def _pick(moves_: list[dict], move: int | None, path) -> tuple[int, dict, float]:
+    """(index, move, end time) of move ``move`` (0-based; None or -1: the last)."""
     if not moves_:
         raise ReportError(f"{path}: the recording has no move")
     idx = len(moves_) - 1 if move is None or move == -1 else move
     if not 0 <= idx < len(moves_):
         raise ReportError(
-            f"{path}: move {move} requested, the recording has {len(moves_)} (0..{len(moves_) - 1})"
+            f"{path}: move {move + 1} requested, the recording has "
+            + (f"{len(moves_)} (1..{len(moves_)})" if len(moves_) > 1 else "one (1)")
         )
     end = moves_[idx + 1]["t0"] if idx + 1 < len(moves_) else math.inf
     return idx, moves_[idx], end
@@ -621,6 +633,21 @@ def recording_metrics(
     return m, run, base_run
 
 
+def baseline_missing(rec: Recording, t_s: float | None) -> str:
+    """Why a report of ``rec`` (without ``--baseline``) has no PRE and PRV, in one phrase."""
+    hint = "pass --baseline DIR, a recording of the same move unshaped"
+    if rec.metadata_source is None:
+        return (f"the recording has no metadata (no metadata.yaml, and its MCAP file no rosbag2 metadata "
+                f"record), so nothing says it is an offline run with its unshaped digest; {hint}")
+    if not rec.custom:
+        return f"its metadata ({rec.metadata_source}) has no pkm custom_data, so no unshaped digest; {hint}"
+    if rec.offline and t_s is None:
+        return "the run is unshaped: PRE and PRV compare a shaped run with the unshaped one"
+    if rec.offline:
+        return f"the offline recording carries no unshaped digest (custom_data pkm.baseline); {hint}"
+    return f"a {rec.custom.get('source', 'live')} recording holds no unshaped run of its moves; {hint}"
+
+
 # ----------------------------------------------------------------------------- text
 def _cell(v, nd: int = 3) -> str:
     """A metrics-table cell: formatting.fmt, except that an empty list is '—', a float far
@@ -682,7 +709,7 @@ def _markdown(doc: dict) -> str:
     lines = [
         f"# Report of `{doc['recording']}`",
         "",
-        f"{doc['source']} recording, robot `{doc['robot']}`, move {mv['index']} of {mv['count']}: "
+        f"{doc['source']} recording, robot `{doc['robot']}`, move {mv['number']} of {mv['count']}: "
         f"E from ({mv['start'][0]:.4g}, {mv['start'][1]:.4g}) "
         f"to ({mv['goal'][0]:.4g}, {mv['goal'][1]:.4g}) m, "
         f"started at t = {mv['t0']:.4f} s (times below from there), {mv['samples']} joint states over "
@@ -702,7 +729,7 @@ def _markdown(doc: dict) -> str:
         "",
         "PRE = 100 E_shaped(t_s)/E_unshaped(t_s), PRV = 100 max_{t>=t_s}|p_E - p_goal| shaped / unshaped, "
         "E = ½ q̇ᵀMq̇ + ½ eᵀKp e about the goal (design §7)."
-        + (f" Baseline: {base}." if base else " No unshaped baseline: PRE and PRV need `--baseline DIR`."),
+        + (f" Baseline: {base}." if base else f" No unshaped baseline: {doc['baseline_missing']}."),
         "",
     ]
     if doc.get("plots"):
@@ -937,6 +964,7 @@ def write_report(
         "namespace": rec.namespace,
         "move": {
             "index": idx,
+            "number": idx + 1,
             "count": len(ms),
             "t0": ms[idx]["t0"],
             "start": run.start.tolist(),
@@ -952,11 +980,13 @@ def write_report(
             if "unshaped" in m
             else None
         ),
+        "baseline_missing": None if "unshaped" in m else baseline_missing(rec, shaper_end(rec, run, move)),
         "metrics": m,
         "plots": [],
     }
     if plots:
-        title = f"{src.name}: move {idx} to ({run.goal[0]:.3g}, {run.goal[1]:.3g}) m, robot {rob.name}"
+        title = (f"{src.name}: move {idx + 1} of {len(ms)}, ({run.start[0]:.3g}, {run.start[1]:.3g}) → "
+                 f"({run.goal[0]:.3g}, {run.goal[1]:.3g}) m, robot {rob.name}")
         doc["plots"] = [str(p) for p in _plots(rec, run, base_run, t_s, rob, out, title)]
     write_text_atomic(out / "report.json", json.dumps(doc, indent=1, default=json_default) + "\n")
     write_text_atomic(out / "report.md", _markdown(doc))

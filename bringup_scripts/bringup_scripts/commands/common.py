@@ -253,16 +253,17 @@ def emit(args: argparse.Namespace, doc: dict[str, Any], text: str) -> None:
 
 # ----------------------------------------------------------------------------- recordings
 def move_index(text: str) -> int | None:
-    """A move of a recording: an index 0, 1, ... or 'last' (None)."""
+    """A move of a recording, numbered from 1 as the reports number them, or 'last' (None);
+    the index (from 0) the report functions take."""
     if text == "last":
         return None
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a move index (0, 1, ...) or 'last'") from None
-    if v < -1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a move index >= 0 or 'last'")
-    return v
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a move number (1, 2, ...) or 'last'") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: moves are numbered from 1 (or 'last')")
+    return v - 1
 
 
 def add_recording_robot_args(p: argparse.ArgumentParser) -> None:

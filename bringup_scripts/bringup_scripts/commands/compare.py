@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("a", metavar="A", help="first recording")
     p.add_argument("b", metavar="B", help="second recording")
     p.add_argument("--move", type=move_index, default=0, metavar="N|last",
-                   help="which move of each (default 0)")
+                   help="which move of each (numbered from 1; default 1)")
     p.add_argument("--namespace", default=None, metavar="NS", help="the graph's namespace in the recordings")
     add_recording_robot_args(p)
     p.add_argument("--json", action="store_true", help="print JSON instead of Markdown")

@@ -24,7 +24,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--baseline", metavar="DIR2", help="recording of the unshaped run of the same move "
                    "(PRE, PRV, torque ratios); offline recordings carry it")
     p.add_argument(
-        "--move", type=move_index, default=0, metavar="N|last", help="which move (default 0, the first)"
+        "--move", type=move_index, default=0, metavar="N|last",
+        help="which move (numbered from 1; default 1, the first)"
     )
     p.add_argument("--namespace", default=None, metavar="NS", help="the graph's namespace in the recording")
     add_recording_robot_args(p)
@@ -56,8 +57,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     mv = doc["move"]
     lines = [
-        f"{doc['recording']}: {doc['source']} recording, move {mv['index']} of {mv['count']} to "
-        f"({mv['goal'][0]:.4g}, {mv['goal'][1]:.4g}) m, {mv['samples']} samples",
+        f"{doc['recording']}: {doc['source']} recording, move {mv['number']} of {mv['count']}, "
+        f"({mv['start'][0]:.4g}, {mv['start'][1]:.4g}) → ({mv['goal'][0]:.4g}, {mv['goal'][1]:.4g}) m, "
+        f"{mv['samples']} samples",
         f"  overshoot θ1, θ2   {fmt(m['overshoot_pct'], 2)} %",
         f"  settling time (2%) {fmt(m['settling_time_s'])} s",
         f"  peak torque        {fmt(m['peak_torque'])} N m",
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
             f"t_s {fmt(m['t_s'], 4)} s   torque ratio {fmt(m['peak_torque_ratio'])}"
         )
     else:
-        lines.append("  PRE/PRV: no unshaped baseline (pass --baseline DIR)")
+        lines.append(f"  PRE/PRV: no unshaped baseline: {doc['baseline_missing']}")
     lines += loss_lines(doc["losses"])
     lines.append(
         f"  wrote {doc['out']}/report.md, report.json"

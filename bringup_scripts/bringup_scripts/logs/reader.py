@@ -191,6 +191,51 @@ class _Scan:
         return []  # indexes, statistics, metadata, attachments: not needed to read messages
 
 
+class _BadMetadata(Exception):
+    """What is wrong with a metadata.yaml (the text of the one line)."""
+
+
+def _metadata_yaml(path: Path) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` mapping of a metadata.yaml; _BadMetadata says why not."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise _BadMetadata(f"unreadable ({getattr(exc, 'strerror', None) or _describe(exc)})") from None
+    if not text.strip():
+        raise _BadMetadata("is empty")
+    return _information(text)
+
+
+def _information(text: str) -> dict[str, Any]:
+    """``rosbag2_bagfile_information`` of a YAML text (metadata.yaml, or a metadata record's
+    ``serialized_metadata``, which rosbag2 writes with or without that top-level key)."""
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise _BadMetadata(f"is not YAML{where} ({getattr(exc, 'problem', None) or 'unparsable'})") from None
+    if isinstance(doc, dict) and isinstance(doc.get("rosbag2_bagfile_information"), dict):
+        return doc["rosbag2_bagfile_information"]
+    if isinstance(doc, dict) and "topics_with_message_count" in doc:
+        return doc
+    raise _BadMetadata("has no rosbag2_bagfile_information mapping "
+                       f"(found {type(doc).__name__ if not isinstance(doc, dict) else sorted(doc)[:5]})")
+
+
+def _metadata_record(path: Path) -> dict[str, Any] | None:
+    """The rosbag2 metadata record of an indexed MCAP file (``rosbag2`` /
+    ``serialized_metadata``), None when it has none or it does not read."""
+    try:
+        with open(path, "rb") as handle:
+            for record in SeekingReader(handle, validate_crcs=True).iter_metadata():
+                if record.name == "rosbag2" and "serialized_metadata" in record.metadata:
+                    return _information(record.metadata["serialized_metadata"])
+    except (_BadMetadata, Exception):  # noqa: BLE001  (a record that does not read: as if absent)
+        return None
+    return None
+
+
 class _File:
     """What the reader knows about one MCAP file."""
 
@@ -220,7 +265,11 @@ class BagReader:
     files : list of pathlib.Path
         The MCAP files, in reading order.
     metadata : dict or None
-        The ``rosbag2_bagfile_information`` of ``metadata.yaml``, if there is one.
+        The ``rosbag2_bagfile_information`` of ``metadata.yaml``; without one (a bare ``.mcap``
+        path, a missing metadata.yaml), that of the ``rosbag2`` metadata record the writer
+        stores in a finished MCAP file; None if neither exists.
+    metadata_source : str or None
+        Where ``metadata`` was read from.
     truncated : bool
         True if a file has no footer (writer killed); its complete records were read.
     warning : str or None
@@ -232,15 +281,20 @@ class BagReader:
     BagError
         Missing path, no MCAP file, not an MCAP file, corrupt index or records, a
         channel whose schema is missing, not ``ros2msg`` or unparsable, or whose
-        message encoding is not ``cdr``.
+        message encoding is not ``cdr``; a damaged or empty metadata.yaml in a directory
+        whose MCAP files carry no rosbag2 metadata record.
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         self.metadata: dict[str, Any] | None = None
+        self.metadata_source: str | None = None
+        self.metadata_problem: str | None = None
         warnings: list[str] = []
         self.files = self._find_files(warnings)
         self._files = [self._open(file) for file in self.files]
+        if self.metadata is None:
+            self._metadata_from_files(warnings)
         for file in self._files:
             if file.truncated_reason is not None:
                 warnings.append(
@@ -264,14 +318,11 @@ class BagReader:
         metadata_path = path / "metadata.yaml"
         if metadata_path.exists():
             try:
-                with open(metadata_path, encoding="utf-8") as handle:
-                    information = yaml.safe_load(handle)["rosbag2_bagfile_information"]
+                information = _metadata_yaml(metadata_path)
                 storage = information.get("storage_identifier", "mcap")
-                names = [PurePath(str(name)).name for name in information["relative_file_paths"]]
-            except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError) as exc:
-                warnings.append(
-                    f"{metadata_path}: unreadable ({_describe(exc)}); using the .mcap files present"
-                )
+                names = [PurePath(str(name)).name for name in information.get("relative_file_paths") or []]
+            except _BadMetadata as exc:
+                self.metadata_problem = f"{metadata_path}: {exc}"
             else:
                 if storage != "mcap":
                     raise BagError(f"{metadata_path}: storage {storage!r} is not supported, only 'mcap'")
@@ -284,12 +335,30 @@ class BagReader:
                 if missing:
                     raise BagError(f"{metadata_path}: lists {missing} but they are not in {path}")
                 self.metadata = information
+                self.metadata_source = str(metadata_path)
                 if names:
                     return [path / name for name in names]
         files = sorted(path.glob("*.mcap"))
         if not files:
             raise BagError(f"{path}: no .mcap file in the bag directory")
         return files
+
+    def _metadata_from_files(self, warnings: list[str]) -> None:
+        """Without a readable metadata.yaml: the ``rosbag2`` metadata record the writer (rosbag2,
+        BagWriter) stores in each finished MCAP file. A bag directory whose metadata.yaml is
+        damaged and whose files carry no such record is refused (BagError, one line)."""
+        for file in self._files:
+            information = _metadata_record(file.path) if file.indexed else None
+            if information is not None:
+                self.metadata, self.metadata_source = information, f"{file.path} (rosbag2 metadata record)"
+                if self.metadata_problem:
+                    warnings.append(f"{self.metadata_problem}; read the rosbag2 metadata record of "
+                                    f"{file.path.name} instead")
+                return
+        if self.metadata_problem:
+            raise BagError(f"{self.metadata_problem}, and {', '.join(f.path.name for f in self._files)} "
+                           "carries no rosbag2 metadata record to read instead (a writer that was killed "
+                           "never wrote one); `pkm salvage` rebuilds the recording from its messages")
 
     def _open(self, path: Path) -> _File:
         file = _File(path)
