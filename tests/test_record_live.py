@@ -165,7 +165,9 @@ def test_recorder_holds_exactly_what_was_published(tmp_path):
     procs = []
     try:
         procs.append(
-            _spawn("rec_default", RECORDER + [str(tmp_path / "default"), "--namespace", ns], env, tmp_path)
+            # /clock is global: recorded when asked (--clock), or with --all
+            _spawn("rec_default", RECORDER + [str(tmp_path / "default"), "--namespace", ns, "--clock"], env,
+                   tmp_path)
         )
         procs.append(
             _spawn(

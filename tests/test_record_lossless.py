@@ -36,9 +36,9 @@ PKM = str(Path(sys.executable).parent / "pkm")
 STREAMS = ("joint_states", "reference", "effort_command", "end_effector", "constraint_forces")
 
 
-def _recorder(g: Graph, bag: Path):
+def _recorder(g: Graph, bag: Path, *extra: str):
     rec = g.spawn("recorder", [sys.executable, "-m", "bringup_scripts.commands.record", str(bag),
-                               "--namespace", g.ns])
+                               "--namespace", g.ns, *extra])
     wait_for(lambda: "recording to" in rec.log(), 60, what="the recorder to start")
     return rec
 
@@ -68,7 +68,7 @@ def _pkm_info(g: Graph, bag: Path) -> dict:
 def test_lockstep_recording_under_load_holds_every_step(tmp_path, steps):
     bag = tmp_path / "bag"
     with Graph(tmp_path) as g:
-        rec = _recorder(g, bag)
+        rec = _recorder(g, bag, "--clock")
         for i in range(2):
             g.spawn(f"burn{i}", [sys.executable, "-c", "while True: pass"])
         with GraphProbe(g) as pr:
@@ -231,74 +231,166 @@ def _shaper_goal_durability(pr) -> str:
 POINTS = ((0.7, 1.15), (0.6, 1.15))
 
 
-@pytest.mark.parametrize("mode, n", [
-    # realtime runs are slow-marked: on 2 cores in the full suite a starved realtime controller
-    # now and then misses its timeout mid-move, the robot coasts into the other assembly mode and
-    # the next goal is (truthfully) rejected `assembly_mode` (a clean CI run hit it once)
-    pytest.param("lockstep", 3, id="lockstep-3+3"),
-    pytest.param("realtime", 3, id="realtime-3+3", marks=pytest.mark.slow),
-    pytest.param("lockstep", 10, id="lockstep-10+10", marks=pytest.mark.slow),
-    pytest.param("realtime", 10, id="realtime-10+10", marks=pytest.mark.slow),
-])
-def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscribed(tmp_path, mode, n):
-    bag = tmp_path / "bag"
-    with Graph(tmp_path) as g:
-        rec = _recorder(g, bag)
+def _stamp(answer: dict) -> int | None:
+    """The goal stamp an answer (or ``pkm goal --json``) names, whichever key its shaper used."""
+    v = answer.get("stamp", answer.get("goal_stamp_ns"))
+    return int(v) if isinstance(v, int) else None
+
+
+def _recorder_matched(acks, topic: str, pid: int) -> bool:
+    """Whether the recorder of process ``pid`` says (recorder/ack ``matched``) that its ``topic``
+    reader has a publisher."""
+    return any(m.key.endswith(f"pkm_recorder_{pid}") and topic in json.loads(m.value).get("matched", [])
+               for _, m in list(acks) if m.value != "bye")
+
+
+@pytest.fixture(scope="module", params=["lockstep", "realtime"])
+def goal_graph(request, tmp_path_factory):
+    """A running graph in ``mode`` (lockstep, realtime) for the goal tests of that mode, its probe
+    (recording recorder/ack too); started once per mode, each test records it anew."""
+    from diagnostic_msgs.msg import KeyValue
+
+    from pkm_msgs_py import topics as tp
+    mode = request.param
+    with Graph(tmp_path_factory.mktemp(f"goals_{mode}")) as g:
         mode_args = ["-p", f"plant.mode:={mode}"]
         start_graph(g, plant=mode_args, controller=mode_args, shaper=mode_args)
         with GraphProbe(g) as pr:
+            acks = pr.record(tp.RECORDER_ACK, KeyValue, tp.ACK_QOS)
             pr.wait_running()
-            # 1. pkm goal, a process each (a few at a time)
-            sent_cli = []
-            for batch in range(0, n, 5):
-                ps = [subprocess.Popen([PKM, "goal", *map(str, POINTS[i % 2]), "--namespace", g.ns, "--json",
-                                        "--timeout", "60"], env=g.env, stdout=subprocess.PIPE,
-                                       stderr=subprocess.PIPE, text=True, cwd=ROOT)
-                      for i in range(batch, min(n, batch + 5))]
-                for p in ps:
-                    out, err = p.communicate(timeout=120)
-                    assert p.returncode == 0, err
-                    sent_cli.append(json.loads(out.strip().splitlines()[-1])["goal_stamp_ns"])
-            # 2. publish-once publishers, separate contexts and nodes, a few at a time
-            durable = _shaper_goal_durability(pr) == "TRANSIENT_LOCAL"
-            stamps = [10_000 + i for i in range(n)]
-            matched: dict[int, int] = {}
-            for batch in range(0, n, 5):
-                ts = [threading.Thread(target=_publish_once, args=(g.domain, f"{g.ns}/goal", *POINTS[i % 2],
-                                                                   stamps[i], 5.0, matched))
-                      for i in range(batch, min(n, batch + 5))]
-                for t in ts:
-                    t.start()
-                for t in ts:
-                    t.join(timeout=90)
-            reached = set(a["goal_stamp_ns"] for a in answers(pr.status)
-                          if a.get("state") in ("accepted", "rejected"))
-            if durable:
-                wait_for(lambda: set(stamps) <= set(a["goal_stamp_ns"] for a in answers(pr.status)), 30,
-                         what="an answer to every published-once goal")
-                reached = set(a["goal_stamp_ns"] for a in answers(pr.status))
-            accepted = {a["goal_stamp_ns"] for a in answers(pr.status, "accepted")}
-            print(f"\n{mode}: pkm goal {len(set(sent_cli) & accepted)} of {n} accepted; published "
-                  f"once {len(set(stamps) & reached)} of {n} reached the shaper; subscribers at publish "
-                  f"{sorted(matched.values())}")
+            yield mode, g, pr, acks
+
+
+def _publish_once_in_batches(domain: int, topic: str, stamps: list[int], matched: dict) -> None:
+    """A publish-once node per stamp (points alternating), five at a time: the next five start once
+    the last ones have published (each then stays its keep-alive, 5 s), so that no burst exceeds
+    the shaper's goal rate; joined at the end."""
+    threads = []
+    for batch in range(0, len(stamps), 5):
+        ts = [threading.Thread(target=_publish_once, args=(domain, topic, *POINTS[i % 2], stamps[i], 5.0,
+                                                           matched))
+              for i in range(batch, min(len(stamps), batch + 5))]
+        for t in ts:
+            t.start()
+        threads += ts
+        wait_for(lambda: all(st in matched for st in stamps[batch:batch + 5]), 90,
+                 what="a batch of publish-once goals to go out")
+        time.sleep(0.6)                              # the shaper's rate: at most 10 goals a second
+    for t in threads:
+        t.join(timeout=90)
+
+
+@pytest.mark.parametrize("n", [pytest.param(3, id="3+3"), pytest.param(10, id="10+10")])
+def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscribed(goal_graph, tmp_path, n):
+    """Every goal the shaper answers is in the recording: the recorder keeps every answer on
+    goal/status (reliable, keep all), and the accepted ones carry the goal, so a goal whose
+    publisher (a ``pkm goal`` process, a publish-once node) came and went before the recorder
+    matched it is still there -- where the report and ``pkm replay --goals-only`` read it."""
+    from bringup_scripts.logs import BagReader
+    from bringup_scripts.logs.goals import answer_of, recorded_goals
+    from pkm_msgs_py import topics as tp
+    from pkm_msgs_py.convert import status_values
+    mode, g, pr, acks = goal_graph
+    bag = tmp_path / "bag"
+    rec = _recorder(g, bag)
+    try:
+        # the recorder's side of discovery of the shaper's answers, before the first goal
+        wait_for(lambda: _recorder_matched(acks, f"{g.ns}/{tp.GOAL_STATUS}", rec.pid), 60,
+                 what="the recorder to match the shaper's goal/status")
+        # 1. pkm goal, a process each (a few at a time)
+        sent_cli, cli_states = [], {}
+        for batch in range(0, n, 5):
+            ps = [subprocess.Popen([PKM, "goal", *map(str, POINTS[i % 2]), "--namespace", g.ns, "--json",
+                                    "--timeout", "60"], env=g.env, stdout=subprocess.PIPE,
+                                   stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                  for i in range(batch, min(n, batch + 5))]
+            for p in ps:
+                out, err = p.communicate(timeout=120)
+                doc = json.loads(out.strip().splitlines()[-1])
+                assert p.returncode in (0, 1) and _stamp(doc) is not None, (p.returncode, out, err)
+                sent_cli.append(_stamp(doc))
+                cli_states[_stamp(doc)] = doc.get("state")
+        # 2. publish-once publishers, separate contexts and nodes (stamps of this test alone)
+        durable = _shaper_goal_durability(pr) == "TRANSIENT_LOCAL"
+        stamps = [10_000 * n + i for i in range(n)]
+        matched: dict[int, int] = {}
+        _publish_once_in_batches(g.domain, f"{g.ns}/goal", stamps, matched)
+        if durable:
+            wait_for(lambda: set(stamps) <= {_stamp(a) for a in answers(pr.status)}, 30,
+                     what="an answer to every published-once goal")
+        time.sleep(0.5)                       # the last answers in flight to the recorder
+        seen = [a for a in answers(pr.status) if _stamp(a) in set(sent_cli) | set(stamps)]
+        accepted = {_stamp(a) for a in seen if a.get("state") == "accepted"}
+        others = [(a.get("state"), a.get("reason")) for a in seen if _stamp(a) in set(sent_cli) - accepted]
+        print(f"\n{mode}: pkm goal {len(set(sent_cli) & accepted)} of {n} accepted ({others} otherwise); "
+              f"published once {len(set(stamps) & {_stamp(a) for a in seen})} of {n} reached "
+              f"the shaper; subscribers at publish {sorted(matched.values())}")
+    finally:
         assert rec.stop() == 0, rec.log()
-    others = [(a.get("state"), a.get("reason")) for a in answers(pr.status)
-              if a["goal_stamp_ns"] in set(sent_cli) - accepted]
-    assert set(sent_cli) <= accepted, f"pkm goal: every goal answered accepted (not: {others})"
-    recorded = {stamp_ns(m.header.stamp) for m in _goal_msgs(bag, f"{g.ns}/goal")}
-    assert set(sent_cli) <= recorded, "pkm goal: every goal in the recording"
-    assert set(stamps) <= recorded, "published once: every goal in the recording"
+    answered_cli = {_stamp(a) for a in seen if a.get("state") in ("accepted", "rejected")}
+    assert set(sent_cli) <= answered_cli, "pkm goal: every goal answered"
+    if mode == "lockstep":          # realtime on 2 loaded cores may truthfully reject a goal (its mode)
+        assert set(sent_cli) <= accepted, f"pkm goal: every goal answered accepted (not: {others})"
+    # every answer the shaper gave is in the recording, and every accepted goal among its goals
+    reader = BagReader(bag)
+    in_bag = [status_values(m) for _, _, _, m in reader.messages([f"{g.ns}/{tp.GOAL_STATUS}"])]
+    key = lambda a: (_stamp(a), a.get("state"), answer_of(a).goal_id)  # noqa: E731
+    missing = sorted({key(a) for a in seen} - {key(a) for a in in_bag}, key=str)
+    assert not missing, f"answers the shaper gave and the recording lacks: {missing}"
+    goals = recorded_goals(reader, g.ns)
+    assert {gl.source for gl in goals} == {"goal/status"}
+    assert accepted <= {gl.stamp_ns for gl in goals}, "every accepted goal among the recording's goals"
+    by_stamp = {gl.stamp_ns: gl.point for gl in goals}
+    for i, st in enumerate(stamps):
+        if st in accepted:
+            assert by_stamp[st] == pytest.approx(POINTS[i % 2])
     if not durable:
         pytest.skip(f"the shaper subscribes to goal with durability {_shaper_goal_durability_text(durable)}: "
-                    f"published-once goals reached it {len(set(stamps) & reached)} of {n} times; "
-                    "needs tp.GOAL_QOS in pkm_shaper/shaper_node.py")
-    assert set(stamps) <= reached, f"published once: {len(set(stamps) & reached)} of {n} reached the shaper"
+                    f"published-once goals reached it {len(set(stamps) & {_stamp(a) for a in seen})} of {n} "
+                    "times; needs tp.GOAL_QOS in pkm_shaper/shaper_node.py")
+    assert set(stamps) <= {_stamp(a) for a in seen}, "published once: every goal reached the shaper"
 
 
 def _shaper_goal_durability_text(durable: bool) -> str:
     return "transient_local" if durable else "volatile"
 
 
-def _goal_msgs(bag: Path, topic: str):
+# ---------------------------------------------------------------------------- two graphs, one domain
+def test_one_of_two_graphs_in_a_domain_is_recorded_alone_with_no_losses(tmp_path):
+    """Two lockstep graphs in one domain (namespaces of their own), one of them recorded with
+    /clock: the recording holds that namespace's topics and its nodes' /diagnostics only, and no
+    losses -- the two plants' interleaved /clock is listed as not counted, not as gaps."""
     from bringup_scripts.logs import BagReader
-    return [m for _, _, _, m in BagReader(bag).messages([topic])]
+    bag = tmp_path / "bag"
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    with Graph(tmp_path / "a") as a, Graph(tmp_path / "b", domain=a.domain) as b:
+        rec = a.spawn("recorder", [sys.executable, "-m", "bringup_scripts.commands.record", str(bag),
+                                   "--namespace", a.ns, "--clock"])
+        wait_for(lambda: "recording to" in rec.log(), 60, what="the recorder to start")
+        with GraphProbe(a) as pa, GraphProbe(b) as pb:
+            procs = start_graph(a)
+            start_graph(b)
+            pa.wait_running()
+            pb.wait_running()
+            k_a, k_b = last_step(pa.states), last_step(pb.states)
+            wait_for(lambda: last_step(pa.states) > k_a + 500 and last_step(pb.states) > k_b + 500, 120,
+                     what="both graphs to run 500 steps more")
+            procs["plant"].stop()                   # /a's streams end at its plant's last step
+            time.sleep(0.5)
+        assert rec.stop() == 0, rec.log()
+    info = _pkm_info(a, bag)
+    topics = set(info["topics"])
+    assert topics and all(t.startswith(a.ns + "/") for t in topics - {"/diagnostics", "/clock"}), topics
+    assert not any(t.startswith(b.ns) for t in topics), topics
+    statuses = {st.name for _, _, _, m in BagReader(bag).messages(["/diagnostics"]) for st in m.status}
+    assert statuses and all(s.startswith(a.ns + "/") for s in statuses), statuses
+    assert json.loads(info["custom_data"]["pkm.left_out"])["/diagnostics"] > 0   # /b's came and were left out
+    losses = info["losses"]
+    assert losses["lost_total"] == 0, losses
+    assert set(losses["not_counted"]) == {"/clock"}, losses
+    assert losses["not_counted"]["/clock"]["nodes"] == sorted([f"{a.ns}/plant", f"{b.ns}/plant"]), losses
+    assert all(losses["missing"][f"{a.ns}/{t}"] == 0 for t in STREAMS), losses
+    text = subprocess.run([PKM, "info", str(bag)], env=a.env, capture_output=True, text=True, timeout=120,
+                          cwd=ROOT).stdout
+    assert "losses: none" in text and "/clock: not counted (2 publishers at once" in text, text

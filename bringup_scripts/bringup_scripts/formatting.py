@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["fmt"]
+__all__ = ["fmt", "plural"]
 
 
 def fmt(v: Any, nd: int = 3, scale: float = 1.0) -> str:
@@ -18,3 +18,8 @@ def fmt(v: Any, nd: int = 3, scale: float = 1.0) -> str:
     if isinstance(v, float) and not math.isfinite(v):
         return "—"
     return f"{v * scale:.{nd}f}"
+
+
+def plural(n: int, word: str) -> str:
+    """``n`` and ``word``, with an s unless n is 1: "1 topic", "2 topics", "0 messages"."""
+    return f"{n} {word}{'' if n == 1 else 's'}"

@@ -25,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bringup_scripts.formatting import plural
     from bringup_scripts.logs import BagError, BagReader
     from bringup_scripts.logs.integrity import check
 
@@ -71,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
         return status
     state = "" if result.ok else (" (DAMAGED" if result.damaged else " (TRUNCATED") + \
         f": counts are the intact messages; `pkm recover {args.directory}` salvages them)"
-    lines = [f"{args.directory}: {messages} messages, {doc['duration_s']:.3f} s{state}"]
+    lines = [f"{args.directory}: {plural(messages, 'message')} on {plural(len(topics), 'topic')}, "
+             f"{doc['duration_s']:.3f} s{state}"]
     if read_error:
         lines.append(f"  warning: {read_error}")
     elif reader.warning:
@@ -80,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     width = max((len(n) for n in topics), default=10)
     for name, t in topics.items():
         lines.append(f"  {name:<{width}}  {t['count']:8d}  {t['type'] or '?'}")
-    for key in ("pkm.source", "pkm.scenario", "pkm.shaper", "pkm.recovered_from"):
+    for key in ("pkm.source", "pkm.namespace", "pkm.scenario", "pkm.shaper", "pkm.recovered_from",
+                "pkm.left_out"):
         if key in custom:
             text = str(custom[key])
             lines.append(f"  {key}: {text if len(text) < 200 else text[:197] + '...'}")

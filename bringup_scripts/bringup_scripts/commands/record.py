@@ -14,7 +14,8 @@ from bringup_scripts.commands.common import add_recording_arg, add_topics_arg, p
 NAME = "record"
 HELP = "record the graph's topics to a rosbag2/MCAP directory"
 EPILOG = """examples:
-  pkm record runs/b1                       # the graph's topics in /pkm, /clock, /diagnostics
+  pkm record runs/b1                       # the graph's topics in /pkm and its nodes' /diagnostics
+  pkm record runs/b1 --clock               # and the global /clock
   pkm record runs/all --all                # and every other topic that appears
   pkm record runs/js --topics joint_states effort_command --duration 10
 """
@@ -36,9 +37,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--all",
         action="store_true",
         dest="all_topics",
-        help="also record every other topic that appears (types from the graph)",
+        help="also record every other topic that appears (types from the graph), and every node's "
+        "/diagnostics, not only the namespace's",
     )
     p.add_argument("--namespace", default="/pkm", metavar="NS", help="namespace of the graph (default /pkm)")
+    p.add_argument(
+        "--clock",
+        action="store_true",
+        help="also record the global /clock (every graph of the domain publishes it: with two, both "
+        "clocks interleave, and its losses are not counted)",
+    )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--compression", choices=("zstd", "lz4"), default=None, help="MCAP chunk compression")
     p.add_argument(

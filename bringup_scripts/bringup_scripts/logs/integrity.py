@@ -42,6 +42,8 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, ChunkIndex, Footer, Message, MessageIndex, Schema, Statistics
 from mcap.writer import CompressionType, Writer
 
+from bringup_scripts.formatting import plural
+
 from .msgdefs import BagError
 
 __all__ = ["ChunkCheck", "FileCheck", "RecordingCheck", "check", "salvage", "SalvageResult", "damage_line"]
@@ -176,10 +178,11 @@ class RecordingCheck:
         lines = []
         for f in self.files:
             for c in f.damaged_chunks:
-                lost = "unknown number of" if c.messages is None else str(c.messages)
+                lost = "an unknown number of messages" if c.messages is None else \
+                    plural(c.messages, "message")
                 lines.append(f"{f.path.name}: chunk {c.index} at byte {c.offset} "
                              f"(log time {c.start_ns / 1e9:.6f}-{c.end_ns / 1e9:.6f} s): {c.problem}; "
-                             f"{lost} messages lost")
+                             f"{lost} lost")
             lines += [f"{f.path.name}: {p}" for p in f.problems]
             if f.truncated:
                 lines.append(f"{f.path.name}: truncated: {f.truncated}")

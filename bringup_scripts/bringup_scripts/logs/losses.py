@@ -16,6 +16,8 @@ import json
 
 import numpy as np
 
+from bringup_scripts.formatting import plural
+
 __all__ = ["recording_losses", "loss_lines"]
 
 _LOOP = ("joint_states", "reference", "effort_command")
@@ -68,7 +70,8 @@ def recording_losses(reader) -> dict | None:
         lost[topic] = max(g["missing"] - (skipped or 0), 0) if loop else g["missing"]
     return {"missing": {t: g["missing"] for t, g in gaps.items()}, "plant_skipped": skipped,
             "plant_skipped_uncertainty": None if uncertain is None else int(round(uncertain)), "lost": lost,
-            "lost_total": sum(lost.values()), "longest": {t: g["longest"] for t, g in gaps.items()}}
+            "lost_total": sum(lost.values()), "longest": {t: g["longest"] for t, g in gaps.items()},
+            "not_counted": doc.get("not_counted", {})}
 
 
 def _skipped_between(skips: list[tuple[int, int]], k_a: float, k_b: float) -> tuple[float, float]:
@@ -88,17 +91,21 @@ def _skipped_between(skips: list[tuple[int, int]], k_a: float, k_b: float) -> tu
 
 
 def loss_lines(doc: dict | None) -> list[str]:
-    """Lines for ``pkm info`` / ``pkm report``: one summary, then one per topic with losses."""
+    """Lines for ``pkm info`` / ``pkm report``: one summary, then one per topic with losses,
+    and one per topic whose losses could not be counted (several publishers)."""
     if doc is None:
         return []
+    shared = [f"    {topic}: not counted ({v['publishers']} publishers at once: {', '.join(v['nodes'])})"
+              for topic, v in (doc.get("not_counted") or {}).items()]
     if not doc["lost_total"]:
         extra = (f" (the plant skipped {doc['plant_skipped']} states in realtime)"
                  if doc.get("plant_skipped") else "")
-        return [f"  losses: none (every step of every stream topic is in the recording{extra})"]
-    lines = [f"  losses: {doc['lost_total']} messages lost by the recorder"
+        what = "every step of every stream topic" + (" of one publisher" if shared else "")
+        return [f"  losses: none ({what} is in the recording{extra})"] + shared
+    lines = [f"  losses: {plural(doc['lost_total'], 'message')} lost by the recorder"
              + (f" (besides {doc['plant_skipped']} ± {doc['plant_skipped_uncertainty']} states the plant "
                 "skipped in realtime)" if doc.get("plant_skipped") else "")]
     for topic, n in doc["lost"].items():
         if n:
-            lines.append(f"    {topic}: {n} lost (longest gap {doc['longest'][topic]} steps)")
-    return lines
+            lines.append(f"    {topic}: {n} lost (longest gap {plural(doc['longest'][topic], 'step')})")
+    return lines + shared

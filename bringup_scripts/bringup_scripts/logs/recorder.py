@@ -6,9 +6,11 @@ clock in integer ns (with ``--executor single`` the middleware's receive and sou
 timestamps of each message, which the EventsExecutor of Jazzy cannot deliver).
 
 Topics: by default every topic of the interface table (pkm_msgs_py.topics.TOPICS) in the
-namespace, ``markers``, ``/clock`` and ``/diagnostics``; ``--topics`` names others (relative
-names resolve in the namespace); ``--all`` adds every topic the graph shows, as it
-appears. Topics of the table are subscribed at once with the table's QoS (so nothing
+namespace, ``markers`` and ``/diagnostics`` -- the namespace's own: the global ``/diagnostics``
+keeps only the statuses of nodes in the namespace, and the global ``/clock`` is recorded only
+when asked (``--clock``), since two graphs in one domain both publish it. ``--topics`` names
+others (relative names resolve in the namespace); ``--all`` adds every topic the graph shows,
+as it appears. Topics of the table are subscribed at once with the table's QoS (so nothing
 published after discovery is missed, even before a publisher exists), others when
 discovered, with a QoS that matches every publisher (reliable if all of them are,
 transient-local if all of them are), like ``ros2 bag record``. The offered QoS written to
@@ -36,6 +38,8 @@ import sys
 import threading
 import time
 from pathlib import Path
+
+from bringup_scripts.formatting import plural
 
 from .bag import BagWriter, BagWriteError
 from .msgdefs import BagError
@@ -75,15 +79,29 @@ def extra_topics() -> dict[str, tuple[str, object]]:
     return {mk.MARKERS: (mk.MARKERS_TYPE, mk.MARKERS_QOS), ENERGY: ("std_msgs/msg/Float64", tp.STREAM_QOS)}
 
 
-def default_topics(namespace: str = "/pkm") -> dict[str, tuple[str, object]]:
+def default_topics(namespace: str = "/pkm", clock: bool = False) -> dict[str, tuple[str, object]]:
     """Absolute name -> (type, QoS) of the live graph's topics in ``namespace``: the interface
-    table and markers. Not ``energy``: no node publishes it (offline recordings carry it), and a
-    live recording should not list a topic that nothing sends."""
+    table and markers, ``/diagnostics`` (filtered to the namespace's nodes by the recorder) and,
+    with ``clock``, ``/clock``. Not ``energy``: no node publishes it (offline recordings carry
+    it), and a live recording should not list a topic that nothing sends."""
     from pkm_msgs_py import topics as tp
 
     table = dict(tp.TOPICS, **extra_topics())
     table.pop(ENERGY)
+    if not clock:
+        table.pop(tp.CLOCK)
     return {_resolve(rel, namespace): (type_name, qos) for rel, (type_name, qos) in table.items()}
+
+
+def in_namespace(name: str, namespace: str) -> bool:
+    """Whether a node or status name (``/pkm/plant``, ``/pkm/plant: motors``) is in ``namespace``."""
+    ns = _resolve("", namespace).rstrip("/")
+    return not ns or name == ns or name.startswith(ns + "/")
+
+
+#: Topics whose every message the recorder must keep, however many arrive before it writes:
+#: the goals and the shaper's answer to each (KEEP_ALL, reliable).
+KEEP_ALL_TOPICS = ("goal", "goal/status")
 
 
 def open_writer(
@@ -103,7 +121,7 @@ def open_writer(
     return BagWriter(directory, compression=compression, custom_data=data, open_file=open_file)
 
 
-def _subscription_qos(offered: list, hint):
+def _subscription_qos(offered: list, hint, keep_all: bool = False):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     if offered:
@@ -113,7 +131,7 @@ def _subscription_qos(offered: list, hint):
         reliable = hint is None or hint.reliability != ReliabilityPolicy.BEST_EFFORT
         latched = hint is not None and hint.durability == DurabilityPolicy.TRANSIENT_LOCAL
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST,
+        history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST,
         depth=DEPTH,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
@@ -133,6 +151,7 @@ def recorder_node(
     namespace: str = "/pkm",
     topics=None,
     all_topics: bool = False,
+    clock: bool = False,
     message_info: bool = False,
     context=None,
     name: str | None = None,
@@ -152,7 +171,9 @@ def recorder_node(
     topics : list of str, optional
         Record these instead of the graph's topics.
     all_topics : bool
-        Also record every other (non-hidden) topic that appears.
+        Also record every other (non-hidden) topic that appears, and ``/diagnostics`` whole.
+    clock : bool
+        Also record ``/clock`` (global: every graph of the domain publishes it).
     message_info : bool
         Take log and publish times from the middleware's receive and source timestamps
         (needs a SingleThreadedExecutor: the Jazzy EventsExecutor fails on such callbacks).
@@ -165,10 +186,11 @@ def recorder_node(
     import queue
     import struct
 
-    from diagnostic_msgs.msg import KeyValue
+    from diagnostic_msgs.msg import DiagnosticArray, KeyValue
     from rclpy.clock import Clock, ClockType
     from rclpy.event_handler import SubscriptionEventCallbacks
     from rclpy.node import Node
+    from rclpy.serialization import deserialize_message, serialize_message
 
     from pkm_msgs_py import protocol as pr
     from pkm_msgs_py import topics as tp
@@ -182,10 +204,12 @@ def recorder_node(
         Lockstep back-pressure: every 10 joint_states and every 0.1 s the recorder publishes on
         ``recorder/ack`` the last stamp it holds on every stream topic of the control loop
         (joint_states, reference, effort_command, among those with a matched publisher), and
-        whether all three have matched; the lockstep plant runs at most
-        ``protocol.RECORDER_WINDOW`` steps ahead of it. Losses: the gaps in each stream's stamp
-        sequence, in custom_data ``pkm.losses`` (every second and at
-        the end).
+        whether all three have matched (and, for tests and tools, which of the goal topics have
+        a matched publisher); the lockstep plant runs at most ``protocol.RECORDER_WINDOW`` steps
+        ahead of it. Losses: the gaps in each stream's stamp sequence, in custom_data
+        ``pkm.losses`` (every second and at the end), counted only for a stream of one
+        publisher: a topic that had several at once (two plants, a replay into the graph) is
+        listed as not counted, since their stamps interleave.
         """
 
         def __init__(self):
@@ -196,7 +220,7 @@ def recorder_node(
             self.namespace = namespace
             self.all_topics = all_topics
             self.message_info = message_info
-            known = default_topics(namespace)
+            known = default_topics(namespace, clock=clock)
             if topics:
                 self.wanted = {_resolve(t, namespace): known.get(_resolve(t, namespace)) for t in topics}
             else:
@@ -210,9 +234,16 @@ def recorder_node(
             stream = [tp.JOINT_STATES, tp.REFERENCE, tp.EFFORT_COMMAND, tp.END_EFFECTOR,
                       tp.CONSTRAINT_FORCES, tp.CLOCK]
             self.gaps = {_resolve(t, namespace): pr.StreamGaps() for t in stream}
+            self.shared: dict[str, dict] = {}    # stream topic -> {publishers, nodes}: several at once
+            self.keep_all = {_resolve(t, namespace) for t in KEEP_ALL_TOPICS}
+            self.goal_topics = [_resolve(t, namespace) for t in KEEP_ALL_TOPICS]
+            # the global /diagnostics: only the statuses of the namespace's nodes (unless --all)
+            self.diagnostics = None if all_topics else tp.DIAGNOSTICS
+            self.left_out: dict[str, int] = {}
             self.loop_topics = [_resolve(t, namespace) for t in stream[:3]]
             self.last: dict[str, int] = {}
             self.matched: list[str] = []
+            self.goals_matched: list[str] = []
             self.js_topic, self.js_count = self.loop_topics[0], 0
             self.writer_thread = threading.Thread(target=self._drain, name="bag-writer", daemon=True)
             self.writer_thread.start()
@@ -268,23 +299,45 @@ def recorder_node(
             # ready once every control-loop topic it records has a matched publisher: a topic
             # matched late (a shaper started last) would otherwise lose its first steps
             ready = all(t in self.matched for t in self.loop_topics if t in self.wanted)
-            value = tp.ack_value(step_ns, ready)
-            self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value=value))
+            doc = json.loads(tp.ack_value(step_ns, ready))
+            doc["matched"] = self.goals_matched
+            self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value=json.dumps(doc)))
 
         def _heartbeat(self) -> None:
             subs = self.subs
             self.matched = [t for t in self.loop_topics if t in subs and subs[t].get_publisher_count()]
+            self.goals_matched = [t for t in self.goal_topics if t in subs and subs[t].get_publisher_count()]
             self._ack()
 
         def losses(self) -> dict:
-            """``gaps`` per stream topic ({missing, gaps, longest} steps, from the stamps) and
-            ``missing_steps_total``. In realtime a state the plant never published (a missed
-            period) is missing too; ``logs.losses`` tells the two apart with plant/status."""
-            gaps = {t: g.summary() for t, g in self.gaps.items() if g.last is not None}
-            return {"gaps": gaps, "missing_steps_total": sum(g["missing"] for g in gaps.values())}
+            """``gaps`` per stream topic of one publisher ({missing, gaps, longest} steps, from the
+            stamps), ``missing_steps_total``, and ``not_counted``: the stream topics that had
+            several publishers at once (their names). In realtime a state the plant never
+            published (a missed period) is missing too; ``logs.losses`` tells the two apart with
+            plant/status."""
+            gaps = {t: g.summary() for t, g in self.gaps.items()
+                    if g.last is not None and t not in self.shared}
+            doc = {"gaps": gaps, "missing_steps_total": sum(g["missing"] for g in gaps.values())}
+            if self.shared:
+                doc["not_counted"] = {t: dict(v) for t, v in self.shared.items()}
+            return doc
 
         def _store_losses(self) -> None:
             self.writer.set_custom_data("pkm.losses", json.dumps(self.losses()))
+            if self.left_out:
+                self.writer.set_custom_data("pkm.left_out", json.dumps(self.left_out))
+
+        def _count_publishers(self) -> None:
+            """Note every stream topic that has several publishers at once: how many, and their nodes."""
+            for topic in self.gaps:
+                if topic not in self.subs:
+                    continue
+                infos = self.get_publishers_info_by_topic(topic)
+                if len(infos) > 1:
+                    seen = self.shared.setdefault(topic, {"publishers": 0, "nodes": []})
+                    seen["publishers"] = max(seen["publishers"], len(infos))
+                    seen["nodes"] = sorted(set(seen["nodes"]) | {_resolve(i.node_name, i.node_namespace)
+                                                                 for i in infos})
 
         # -------------------------------------------------------------- subscriptions
         def _subscribe(self, topic: str, type_name: str, hint, offered) -> None:
@@ -296,7 +349,7 @@ def recorder_node(
                     self.warned.add(topic)
                     self.get_logger().warn(f"not recording {topic} ({type_name}): {exc}")
                 return
-            qos = _subscription_qos(offered or [], hint)
+            qos = _subscription_qos(offered or [], hint, keep_all=topic in self.keep_all)
             # No message_lost callback: with the EventsExecutor it deadlocks rmw_fastrtps in Jazzy
             # (take_event vs on_sample_lost lock-order inversion, ros2/rmw_fastrtps#890).
             events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self._incompatible(t))
@@ -343,7 +396,32 @@ def recorder_node(
                 if gaps is not None:
                     account(data)
 
+            if topic == self.diagnostics:
+                keep = self._namespace_diagnostics
+
+                def on_diagnostics(data, *info) -> None:
+                    data = keep(data)
+                    if data is not None:
+                        (on_message_info if info else on_message)(data, *info)
+
+                return on_diagnostics
             return on_message_info if self.message_info else on_message
+
+        def _namespace_diagnostics(self, data: bytes) -> bytes | None:
+            """A /diagnostics message with only the statuses of the namespace's nodes: the bytes as
+            they came when all are, re-serialized when some are, None (left out) when none is."""
+            try:
+                msg = deserialize_message(data, DiagnosticArray)
+            except Exception:  # noqa: BLE001  (not ours to judge: the writer checks the CDR)
+                return data
+            mine = [st for st in msg.status if in_namespace(st.name, self.namespace)]
+            if len(mine) == len(msg.status) and mine:
+                return data
+            if not mine:
+                self.left_out[self.diagnostics] = self.left_out.get(self.diagnostics, 0) + 1
+                return None
+            msg.status = mine
+            return serialize_message(msg)
 
         def _reject(self, topic: str, exc: BagError) -> None:
             if self.writer.finished:
@@ -352,9 +430,11 @@ def recorder_node(
             self.get_logger().warn(f"dropped a message on {topic}: {exc}", throttle_duration_sec=1.0)
 
         def discover(self) -> None:
-            """Subscribe to wanted topics that appeared; re-subscribe after a QoS mismatch."""
+            """Subscribe to wanted topics that appeared; re-subscribe after a QoS mismatch; note
+            stream topics with several publishers."""
             if self.writer.finished:
                 return
+            self._count_publishers()
             for topic, types in self.get_topic_names_and_types():
                 if topic in self.subs and topic not in self.resubscribe:
                     continue
@@ -448,6 +528,7 @@ def start_recorder(
     namespace: str = "/pkm",
     topics=None,
     all_topics: bool = False,
+    clock: bool = False,
     executor=None,
     context=None,
     process: bool = False,
@@ -461,7 +542,7 @@ def start_recorder(
     ----------
     directory : str or Path
         New (or empty) bag directory; BagError if it holds anything.
-    namespace, topics, all_topics
+    namespace, topics, all_topics, clock
         What to record (see ``pkm record --help``).
     executor : rclpy executor, optional
         In process (``process=False``): the recorder node is added to this executor, which
@@ -490,7 +571,8 @@ def start_recorder(
         writer = open_writer(directory, namespace, compression)
         try:
             node = recorder_node(
-                writer, namespace=namespace, topics=topics, all_topics=all_topics, context=context
+                writer, namespace=namespace, topics=topics, all_topics=all_topics, clock=clock,
+                context=context,
             )
         except BaseException:
             writer.finish()
@@ -504,6 +586,8 @@ def start_recorder(
         argv += ["--topics", *topics]
     if all_topics:
         argv.append("--all")
+    if clock:
+        argv.append("--clock")
     if compression:
         argv += ["--compression", compression]
     from bringup_scripts.processes import die_with_parent
@@ -550,6 +634,7 @@ def run(args) -> int:
             namespace=args.namespace,
             topics=args.topics,
             all_topics=args.all_topics,
+            clock=getattr(args, "clock", False),
             message_info=args.executor == "single",
             context=context,
             log_failure=False,
@@ -564,7 +649,7 @@ def run(args) -> int:
             executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         print(
-            f"{READY} {writer.directory}: {len(node.subs)} topics now (namespace {args.namespace}"
+            f"{READY} {writer.directory}: {plural(len(node.subs), 'topic')} now (namespace {args.namespace}"
             f"{', and every topic that appears' if args.all_topics else ''}); Ctrl-C to stop",
             flush=True,
         )
@@ -600,7 +685,8 @@ def run(args) -> int:
                 print(f"  {n:8d}  {topic}")
         why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
         print(
-            f"recorded {total} messages on {sum(1 for n in counts.values() if n)} topics in "
+            f"recorded {plural(total, 'message')} on "
+            f"{plural(sum(1 for n in counts.values() if n), 'topic')} in "
             f"{time.monotonic() - t0:.1f} s to {writer.directory} ({why})",
             flush=True,
         )

@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bringup_scripts.formatting import plural
+
 from .msgdefs import BagError
 
 __all__ = [
@@ -547,7 +549,8 @@ def run(args) -> int:
             else ""
         )
         print(
-            f"replayed {stats.total} messages on {sum(1 for n in stats.published.values() if n)} topics in "
+            f"replayed {plural(stats.total, 'message')} on "
+            f"{plural(sum(1 for n in stats.published.values() if n), 'topic')} in "
             f"{stats.wall_s:.2f} s ({doc['messages_per_s'] or 0:.0f} msg/s){lat}"
         )
     return 0
