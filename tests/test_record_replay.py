@@ -206,3 +206,53 @@ def test_clock_from_log_times_and_namespace(tmp_path, bag):
     values = [cv.stamp_ns(m.clock) for _, m in clock]
     expected = [logs[0] + k * 20_000_000 for k in range(ticks)]  # ticks, not the recorded /clock
     assert values == sorted(values) and set(values) <= set(expected) and len(values) >= 0.8 * ticks
+
+
+def test_a_replay_into_a_running_graph_is_refused_and_the_robot_does_not_move(tmp_path):
+    """An offline recording replayed into the namespace of a running lockstep graph: refused in one
+    line naming the robot's topics and the graph's nodes, before anything is published (the
+    robot stays where it rests, no state goes back); its goals alone (--goals-only, taken from
+    the shaper's accepted answers) are sent and answered."""
+    from bringup_scripts.analysis.simulation import simulate_move
+    from bringup_scripts.logs.offline import record_run
+    from bringup_scripts.runner import Scenario
+    from pkm_msgs_py.robot import load_preset
+    from pkm_plant.integrators import IntegratorSettings
+    from rosutil import Graph, GraphProbe, answers, last_step, start_graph
+
+    bag_dir = tmp_path / "offline"
+    sc = Scenario((0.6, 1.15), (0.7, 1.15), duration=0.5, integrator=IntegratorSettings("rk4", 1e-3),
+                  goal_time=0.2)
+    record_run(simulate_move(load_preset(), sc, None), bag_dir, markers_rate=None)
+    with Graph(tmp_path) as g:
+        procs = start_graph(g)
+        with GraphProbe(g) as pr:
+            pr.wait_running()
+            k0 = last_step(pr.states)
+            proc = _replay(tmp_path, g.domain, bag_dir, "--namespace", g.ns, "--rate", "max")
+            assert proc.wait(60) == 2, proc.log()
+            lines = [ln for ln in proc.log().splitlines() if ln.strip()]
+            assert len(lines) == 1 and lines[0].startswith(
+                f"replay: error: refusing to publish {g.ns}/joint_states, {g.ns}/reference, "
+                f"{g.ns}/effort_command, "), lines
+            # the graph's nodes it names (discovery may not have told all three yet)
+            named = lines[0].split(f"into {g.ns}, where ", 1)[1].split(" run", 1)[0].split(", ")
+            assert named and set(named) <= {f"{g.ns}/{n}" for n in ("plant", "controller", "shaper")}, lines
+            wait_for(lambda: last_step(pr.states) > k0 + 300, 60, what="300 steps more")
+            states = list(pr.states)
+            steps = [cv.step_index(m.header.stamp, 1e-3) for _, m in states]
+            q = np.array([m.position for _, m in states])
+            assert steps == sorted(steps), "a state went back: something published joint_states"
+            np.testing.assert_allclose(q, q[:1].repeat(len(q), axis=0), atol=1e-9)   # at rest, unmoved
+            # the goals alone are allowed: the recorded one comes from the accepted answer
+            proc = _replay(tmp_path, g.domain, bag_dir, "--namespace", g.ns, "--goals-only", "--json")
+            assert proc.wait(60) == 0, proc.log()
+            doc = json.loads(proc.log().strip().splitlines()[-1])
+            assert doc["published"] == {f"{g.ns}/goal": 1}
+            wait_for(lambda: any(a.get("state") == "accepted" for a in answers(pr.status)), 30,
+                     what="the shaper to accept the replayed goal")
+        shaper_log = procs["shaper"].log()
+    assert "went back" not in shaper_log, shaper_log
+    got = [a for a in answers(pr.status) if a.get("state") == "accepted"]
+    point = got[0].get("goal") or [got[0].get("x"), got[0].get("y")]
+    assert point == pytest.approx([0.7, 1.15])

@@ -139,3 +139,85 @@ def test_play_keeps_the_recorded_timing(bag):
     span = (stamps[-1] - stamps[0]) / 1e9
     assert span == pytest.approx(0.1 / 10.0, abs=3e-3)
     assert np.median(stats.late_ns) < 1e6
+
+
+# ----------------------------------------------------------------------------- goals, live graphs
+def _status_bag(tmp_path, answers, goals=()):
+    """A recording with goal/status answers (key/values) and goal messages, at the given log times."""
+    from bringup_scripts.logs import BagWriter
+    from pkm_msgs_py import convert as cv
+    from pkm_msgs_py import topics as tp
+
+    d = tmp_path / "answers"
+    with BagWriter(d, custom_data={"pkm.namespace": '"/pkm"'}) as w:
+        w.add_topic("/pkm/joint_states", "sensor_msgs/msg/JointState", tp.STREAM_QOS)
+        w.add_topic("/pkm/goal/status", "diagnostic_msgs/msg/DiagnosticStatus", tp.EVENTS_QOS)
+        w.add_topic("/pkm/goal", "geometry_msgs/msg/PointStamped", tp.GOAL_QOS)
+        w.write("/pkm/joint_states", cv.joint_state_msg(cv.ns_stamp(0), [0] * 8, [0] * 4), 10)
+        for t, values in answers:
+            w.write("/pkm/goal/status", cv.status_msg("goal", cv.OK, values["state"], values), t)
+        for t, (x, y) in goals:
+            w.write("/pkm/goal", cv.point_msg(cv.ns_stamp(t), (x, y)), t)
+    return d
+
+
+def test_goals_only_sends_the_goals_the_shaper_accepted_even_without_their_messages(tmp_path):
+    from geometry_msgs.msg import PointStamped
+    from rclpy.serialization import deserialize_message
+
+    answers = [
+        (1_000, {"state": "accepted", "goal_id": 1, "x": 0.7, "y": 1.15, "frame_id": "world", "stamp": 5}),
+        (1_500, {"state": "rejected", "goal_id": 2, "x": 9.0, "y": 9.0, "frame_id": "world", "stamp": 6,
+                 "reason": "unreachable"}),
+        (2_000, {"state": "started", "goal_id": 1, "x": 0.7, "y": 1.15, "t_start": 0.1}),
+        (3_000, {"state": "accepted", "id": 3, "goal": [0.6, 1.15], "goal_stamp_ns": 7}),   # older keys
+    ]
+    # the goal topic holds one message only (the recorder missed the others): the answers win
+    p = Player(_status_bag(tmp_path, answers, goals=[(1_000, (0.7, 1.15))]), goals_only=True)
+    assert p.topics == ["/pkm/goal"] and p.first_ns == 1_000
+    sent = [(m.log_time_ns, deserialize_message(m.message, PointStamped)) for m in p._stream()]
+    assert [(t, g.point.x, g.point.y, g.header.stamp.nanosec, g.header.frame_id) for t, g in sent] == [
+        (1_000, 0.7, 1.15, 5, "world"), (3_000, 0.6, 1.15, 7, "world")]
+
+
+def test_goals_only_falls_back_to_the_goal_messages_of_older_recordings(tmp_path):
+    bag = _status_bag(tmp_path, [], goals=[(2_000, (0.65, 1.15)), (4_000, (0.6, 1.15))])
+    p = Player(bag, goals_only=True)
+    assert p.first_ns == 2_000 and [m.log_time_ns for m in p._stream()] == [2_000, 4_000]
+    with pytest.raises(BagError, match="no goal to replay"):
+        Player(_status_bag(tmp_path / "x", []), goals_only=True)
+
+
+GRAPH = [("plant", "/pkm"), ("controller", "/pkm"), ("shaper", "/pkm"), ("probe", "/")]
+ALL = ["/pkm/markers", "/pkm/shaper/status", "/pkm/effort_command", "/pkm/joint_states", "/pkm/reference",
+       "/pkm/goal", "/clock", "/diagnostics"]
+
+
+def test_a_replay_of_the_robots_topics_into_a_live_graph_is_refused_naming_them():
+    from bringup_scripts.logs.replay import live_graph_refusal
+    why = live_graph_refusal(ALL, "/pkm", GRAPH, {"/pkm/joint_states": ["/pkm/plant"]})
+    assert "\n" not in why
+    assert why.startswith("refusing to publish /pkm/joint_states, /pkm/reference, /pkm/effort_command, "
+                          "/clock and 2 more into /pkm, where /pkm/plant, /pkm/controller, /pkm/shaper run")
+    assert "--goals-only" in why and "--into-live-graph" in why
+    # a robot driver of another name publishing the robot's inputs is a live graph too
+    assert "/pkm/driver" in live_graph_refusal(["/pkm/joint_states"], "/pkm", [("driver", "/pkm")],
+                                               {"/pkm/joint_states": ["/pkm/driver"]})
+
+
+@pytest.mark.parametrize("out, ns, nodes", [
+    (["/pkm/goal"], "/pkm", GRAPH),                                          # goals: what a user sends
+    (["/pkm/goal", "/pkm/extra", "/diagnostics"], "/pkm", GRAPH),            # nothing a node acts on
+    (ALL, "/pkm", [("probe", "/"), ("recorder", "/pkm")]),                   # no graph there
+    ([t.replace("/pkm/", "/sim2/") for t in ALL if t != "/clock"], "/sim2", GRAPH),   # another namespace
+])
+def test_a_replay_where_no_graph_takes_it_for_the_robot_is_allowed(out, ns, nodes):
+    from bringup_scripts.logs.replay import live_graph_refusal
+    assert live_graph_refusal(out, ns, nodes, {}) is None
+
+
+def test_a_replayed_clock_is_refused_where_any_graph_of_the_domain_runs():
+    from bringup_scripts.logs.replay import live_graph_refusal
+    why = live_graph_refusal(["/sim2/joint_states", "/clock"], "/sim2", GRAPH, {})
+    assert why.startswith("refusing to publish /clock into the domain, where /pkm/plant, /pkm/controller, "
+                          "/pkm/shaper run on /clock")

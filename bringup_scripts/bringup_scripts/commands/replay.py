@@ -18,6 +18,7 @@ EPILOG = """examples:
   pkm replay runs/b1 --rate 5 --clock      # five times faster, with /clock from the log times
   pkm replay runs/b1 --goals-only          # re-send the goals into a running graph (re-run it)
   pkm replay runs/b1 --namespace /sim2 --topics joint_states
+  (into a namespace where a graph runs, only --goals-only: the robot's topics are refused there)
 """
 PARSER = {
     "description": "Republish a recording's raw messages at their recorded times (rate "
@@ -61,7 +62,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--goals-only",
         action="store_true",
-        help="re-send only the recorded goals (same relative timing) into a running graph",
+        help="re-send only the recorded goals (those the shaper accepted, else the goal messages; same "
+        "relative timing) into a running graph",
+    )
+    p.add_argument(
+        "--into-live-graph",
+        action="store_true",
+        help="publish the robot's topics (joint_states, reference, effort_command, ...) even into a "
+        "namespace where a plant, controller or shaper runs: they take the replay for the robot and "
+        "move it (refused without this option)",
     )
     p.add_argument(
         "--namespace",

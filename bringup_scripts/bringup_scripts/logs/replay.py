@@ -14,6 +14,14 @@ once a shaper listens, again every 0.5 s until the shaper answers it on goal/sta
 the subscriber's side of discovery may finish after the publisher's) and ``namespace``
 (republish the recording's namespace under another one). ``--start-paused`` waits for
 SIGUSR1 before the first message (for tools that must see the publishers first).
+
+The goals of ``goals_only`` are those the shaper accepted (goal/status answers carry the goal),
+else the recorded goal messages (logs.goals). A replay never moves a live robot by surprise:
+it refuses, in one line naming them, to publish the graph's own topics (joint_states,
+reference, effort_command, the statuses, /clock, ...) into a namespace where a plant,
+controller or shaper runs or another node publishes the robot's topics
+(:func:`live_graph_refusal`); ``goals_only`` is allowed, and ``into_live_graph`` is for those
+who mean it.
 """
 
 from __future__ import annotations
@@ -42,6 +50,8 @@ __all__ = [
     "merge_clock",
     "Player",
     "ReplayStats",
+    "live_graph_refusal",
+    "GRAPH_NODES",
     "run",
 ]
 
@@ -49,6 +59,10 @@ __all__ = [
 #: Seconds to wait after the subscribers appeared, before the first message (see
 #: :meth:`Player.wait_for_subscribers`).
 SETTLE_S = 0.5
+#: Seconds a replay of the graph's own topics watches the graph before it publishes (and it
+#: checks again every CHECK_EVERY_S while it plays): a running graph is discovered within that.
+DISCOVERY_S = 3.0
+CHECK_EVERY_S = 0.25
 
 
 # ----------------------------------------------------------------------------- pure scheduling
@@ -123,6 +137,76 @@ def merge_clock(messages: Iterable, first_ns: int, period_ns: int | None) -> Ite
         yield m
 
 
+# ----------------------------------------------------------------------------- a live graph
+#: Node names of a running graph (the plant, controller and shaper nodes' own names).
+GRAPH_NODES = ("plant", "controller", "shaper")
+#: rmw's node namespace of an endpoint whose node discovery has not told yet.
+_UNKNOWN = "_NODE_NAMESPACE_UNKNOWN_"
+#: What the graph's nodes take for the robot: a replayed message on one of these moves it.
+_ROBOT_INPUTS = ("joint_states", "reference", "effort_command")
+
+
+def _fqn(name: str, namespace: str) -> str:
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+def robot_topics(out_topics: Sequence[str], namespace: str) -> list[str]:
+    """The replayed topics a live graph in ``namespace`` would take for its own: every topic of the
+    interface table there (the goal excepted: sending goals is what a user does) and markers,
+    and the global /clock (every graph's nodes run on it); joint_states, reference and
+    effort_command first."""
+    from pkm_msgs_py import markers as mk
+    from pkm_msgs_py import topics as tp
+
+    ns = namespace.rstrip("/")
+    own = {rel if rel.startswith("/") else f"{ns}/{rel}" for rel in (*tp.TOPICS, mk.MARKERS)
+           if rel != tp.GOAL}
+    own.discard(tp.DIAGNOSTICS)          # every node's diagnostics: nobody acts on them
+    first = {f"{ns}/{t}": i for i, t in enumerate(_ROBOT_INPUTS)}
+    return sorted((t for t in out_topics if t in own), key=lambda t: (first.get(t, len(first)), t))
+
+
+def live_graph_refusal(
+    out_topics: Sequence[str],
+    namespace: str,
+    nodes: Sequence[tuple[str, str]],
+    publishers: dict[str, Sequence[str]],
+) -> str | None:
+    """Why a replay must not publish ``out_topics`` (absolute names) into ``namespace``, or None.
+
+    Parameters
+    ----------
+    out_topics : the topics the replay would publish.
+    namespace : the namespace it publishes into.
+    nodes : (name, namespace) of every node in the graph, but the replayer itself.
+    publishers : for each robot input topic (joint_states, reference, effort_command in the
+        namespace), the nodes (fully qualified) other than the replayer that publish it.
+
+    A plant, controller or shaper running in the namespace, or anyone else publishing the robot's
+    inputs there, makes a replay of the namespace's robot topics a motion nobody commanded; a
+    replayed /clock reaches the graphs of every namespace.
+    """
+    ns = namespace.rstrip("/")
+    robot = robot_topics(out_topics, namespace)
+    if not robot:
+        return None
+    here = [_fqn(n, s) for n, s in nodes if n in GRAPH_NODES and s.rstrip("/") == ns]
+    here += sorted({p for t, ps in publishers.items() if t.startswith(ns + "/") for p in ps} - set(here))
+    anywhere = [_fqn(n, s) for n, s in nodes if n in GRAPH_NODES and s.rstrip("/") != ns]
+    if not here and not ("/clock" in robot and anywhere):
+        return None
+    if not here:                         # only the global /clock reaches a graph elsewhere
+        who = ", ".join(anywhere) + (" runs" if len(anywhere) == 1 else " run")
+        return (f"refusing to publish /clock into the domain, where {who}"
+                " on /clock: it would take the replay's clock for its own; leave /clock out (name the topics "
+                "with --topics, no --clock), or pass --into-live-graph if that is what you mean")
+    shown = ", ".join(robot[:4]) + (f" and {len(robot) - 4} more" if len(robot) > 4 else "")
+    return (f"refusing to publish {shown} into {ns or '/'}, where {', '.join(here)} "
+            f"{'runs' if len(here) == 1 else 'run'}: the graph would take them for the robot's and move it; "
+            "replay into another namespace (--namespace NS), only the goals (--goals-only), or pass "
+            "--into-live-graph if that is what you mean")
+
+
 # ----------------------------------------------------------------------------- the player
 @dataclass
 class ReplayStats:
@@ -191,6 +275,8 @@ class Player:
         Only the goal topic(s); time 0 = the first goal.
     namespace : str, optional
         Republish topics of the recording's namespace in this one.
+    into_live_graph : bool
+        Publish the graph's topics even where a graph runs (see :func:`live_graph_refusal`).
     context : rclpy Context
         An initialised context to publish in.
     """
@@ -206,6 +292,7 @@ class Player:
         clock: float | None = None,
         goals_only: bool = False,
         namespace: str | None = None,
+        into_live_graph: bool = False,
         context=None,
     ):
         from bringup_scripts.analysis.report import open_bag
@@ -223,14 +310,9 @@ class Player:
             raise BagError(f"{path}: the recording has no messages")
         types = {name: info.type_name for name, info in self.reader.topics.items()}
         self.source_ns = self._recorded_namespace(types)
+        self.goal_items: list = []
         if goals_only:
-            chosen = [
-                t for t, ty in types.items() if t.endswith("/goal") and ty == "geometry_msgs/msg/PointStamped"
-            ]
-            if not chosen:
-                raise BagError(
-                    f"{path}: no goal topic (geometry_msgs/msg/PointStamped named .../goal) to replay"
-                )
+            chosen = [self._goals(path, types, start)]
         elif topics:
             chosen = []
             for t in topics:
@@ -248,22 +330,39 @@ class Player:
         self.out_name = {t: self._remap(t, target) for t in chosen}
         self.first_ns = self.reader.start_ns + int(round(start * 1e9))
         if goals_only:
-            goal_times = [
-                m.log_time_ns
-                for m in self.reader.messages(chosen, raw=True)
-                if m.log_time_ns >= self.first_ns
-            ]
-            if not goal_times:
-                raise BagError(f"{path}: no goal after {start:g} s")
-            self.first_ns = min(goal_times)
+            self.first_ns = self.goal_items[0].log_time_ns
+        self.into_live_graph = into_live_graph
+        self.target_ns = self.source_ns if target is None else target
         self.goals_only = goals_only
         self.publishers: dict[str, object] = {}
         self.clock_pub = None
         self.node = None
+        self.node_for_checks = None      # the node whose graph view check_live_graph reads
         self.status_topics: dict[str, str] = {}
         self.answered: set[int] = set()  # goal stamps the shaper answered on goal/status
         self.first_goal_tries = 0
         self._stop = False
+
+    def _goals(self, path, types: dict[str, str], start: float) -> str:
+        """The goals to re-send (logs.goals: the shaper's accepted answers, else the goal messages),
+        from ``start`` s on, as PointStamped bytes on the namespace's goal topic; its name."""
+        from rclpy.serialization import serialize_message
+
+        from .goals import goal_message, recorded_goals
+        from .reader import BagMessage
+
+        topic, type_name = f"{self.source_ns}/goal", "geometry_msgs/msg/PointStamped"
+        if types.get(topic, type_name) != type_name:
+            raise BagError(f"{path}: {topic} is a {types[topic]}, not {type_name}")
+        from_ns = self.reader.start_ns + int(round(start * 1e9))
+        goals = [g for g in recorded_goals(self.reader, self.source_ns) if g.log_ns >= from_ns]
+        if not goals:
+            raise BagError(f"{path}: no goal to replay after {start:g} s (no accepted answer on "
+                           f"{topic}/status, no message on {topic})")
+        self.goal_items = [BagMessage(topic, type_name, g.log_ns, serialize_message(goal_message(g)))
+                           for g in goals]
+        types[topic] = type_name
+        return topic
 
     def _recorded_namespace(self, types: dict[str, str]) -> str:
         custom = (self.reader.metadata or {}).get("custom_data") or {}
@@ -302,12 +401,13 @@ class Player:
         self._stop = True
 
     def _on_goal_status(self, msg) -> None:
-        for kv in msg.values:
-            if kv.key == "goal_stamp_ns":
-                try:
-                    self.answered.add(int(kv.value))
-                except ValueError:
-                    pass
+        from pkm_msgs_py.convert import status_values
+
+        from .goals import answer_of
+
+        a = answer_of(status_values(msg))
+        if a is not None and a.stamp_ns is not None:
+            self.answered.add(a.stamp_ns)
 
     def _send_first_goal(self, topic: str, data: bytes, tries: int = 10, wait: float = 0.5) -> int:
         """Publish the first goal until the shaper answers it on goal/status (if a shaper publishes there).
@@ -369,6 +469,7 @@ class Player:
         from pkm_msgs_py import topics as tp
         from .recorder import _message_class
 
+        self.node_for_checks = node
         profiles = {}
         for item in (self.reader.metadata or {}).get("topics_with_message_count", []):
             meta = item.get("topic_metadata", {})
@@ -407,28 +508,92 @@ class Player:
         Once they have, wait ``settle`` s more: a publisher sees a subscription before the
         subscriber has matched the publisher, and a volatile reader loses (or, reliable,
         gets late) what is sent in between -- the first goal of ``--goals-only``, say.
+        A replay of the graph's own topics also watches the graph for :data:`DISCOVERY_S` s at
+        least (discovery of a running graph takes seconds on a loaded machine) and ends with
+        BagError if a plant, controller or shaper runs where it would publish
+        (:meth:`check_live_graph`).
         """
-        deadline = time.monotonic() + timeout
+        start = time.monotonic()
+        deadline = start + timeout
+        node = self.node_for_checks
+        watch = node is not None and self.publishes_robot_topics()
+        observe_until = start + (DISCOVERY_S if watch else 0.0)
+        result: bool | None = None
         while not self._stop:
-            missing = [t for t, p in self.publishers.items() if p.get_subscription_count() == 0]
-            if not missing:
-                end = time.monotonic() + settle
-                while not self._stop and time.monotonic() < end:
-                    time.sleep(0.01)
-                return True
-            if time.monotonic() >= deadline:
-                if required:
-                    raise BagError(
-                        f"nobody subscribes to {', '.join(self.out_name[t] for t in missing)} "
-                        f"after {timeout:g} s; is the graph running (same namespace/domain)?"
-                    )
-                return False
+            if watch:
+                self.check_live_graph(node)
+            if result is None:
+                missing = [t for t, p in self.publishers.items() if p.get_subscription_count() == 0]
+                if not missing:
+                    end = time.monotonic() + settle
+                    while not self._stop and time.monotonic() < end:
+                        time.sleep(0.01)
+                    result = True
+                elif time.monotonic() >= deadline:
+                    if required:
+                        raise BagError(
+                            f"nobody subscribes to {', '.join(self.out_name[t] for t in missing)} "
+                            f"after {timeout:g} s; is the graph running (same namespace/domain)?"
+                        )
+                    result = False
+            if result is not None and time.monotonic() >= observe_until:
+                if watch:
+                    self.check_live_graph(node)
+                return result
             time.sleep(0.02)
         return False
 
+    def publishes_robot_topics(self) -> bool:
+        """Whether this replay publishes topics a live graph would take for its own (and is not
+        told to: ``goals_only``, ``into_live_graph``)."""
+        if self.goals_only or self.into_live_graph:
+            return False
+        out = [self.out_name[t] for t in self.topics] + (["/clock"] if self.clock_pub is not None else [])
+        return bool(robot_topics(out, self.target_ns or ""))
+
     def _stream(self):
-        messages = (m for m in self.reader.messages(self.topics, raw=True) if m.log_time_ns >= self.first_ns)
+        if self.goals_only:
+            messages = iter(self.goal_items)
+        else:
+            messages = (m for m in self.reader.messages(self.topics, raw=True)
+                        if m.log_time_ns >= self.first_ns)
         return merge_clock(messages, self.first_ns, self.clock_period)
+
+    def check_live_graph(self, node, names_within: float = 3.0) -> None:
+        """BagError (one line) if this replay would publish the graph's topics where a graph runs
+        (:func:`live_graph_refusal`); nothing with ``goals_only`` or ``into_live_graph``.
+
+        Discovery tells a publisher before its node's name, and one node of a graph before the
+        others: a refusal waits up to ``names_within`` s for the names (until they stop
+        changing for 0.5 s), to say who runs there."""
+        if self.goals_only or self.into_live_graph:
+            return
+        why = self._live_graph(node)
+        if why is None:
+            return
+        deadline, stable_since = time.monotonic() + names_within, time.monotonic()
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+            again = self._live_graph(node) or why
+            if again != why:
+                why, stable_since = again, time.monotonic()
+            elif _UNKNOWN not in why and time.monotonic() - stable_since >= 0.5:
+                break
+        raise BagError(why.replace(f"{_UNKNOWN}/{_UNKNOWN.replace('NAMESPACE', 'NAME')}",
+                                   "a node (its name not discovered yet)"))
+
+    def _live_graph(self, node) -> str | None:
+        me = (node.get_name(), node.get_namespace())
+        nodes = [n for n in node.get_node_names_and_namespaces() if n != me]
+        ns = (self.target_ns or "").rstrip("/")
+        publishers = {}
+        for t in (f"{ns}/{rel}" for rel in _ROBOT_INPUTS):
+            others = [_fqn(i.node_name, i.node_namespace) for i in node.get_publishers_info_by_topic(t)
+                      if (i.node_name, i.node_namespace) != me]
+            if others:
+                publishers[t] = others
+        out = [self.out_name[t] for t in self.topics] + (["/clock"] if self.clock_pub is not None else [])
+        return live_graph_refusal(out, ns, nodes, publishers)
 
     def play(self) -> ReplayStats:
         """Publish until the end (or forever with ``loop``) or :meth:`stop`; the stats."""
@@ -441,6 +606,8 @@ class Player:
         rate, first = self.rate, self.first_ns
         unpaced = math.isinf(rate)
         wall0 = time.monotonic()
+        node = self.node_for_checks if self.publishes_robot_topics() else None
+        checked = wall0
         while not self._stop:
             t0 = None
             first_goal = self.goals_only and stats.loops == 0
@@ -463,6 +630,9 @@ class Player:
                             break
                         time.sleep(min(wait, 100_000_000) / 1e9)
                     stats.late_ns.append(time.monotonic_ns() - due)
+                if node is not None and time.monotonic() - checked >= CHECK_EVERY_S:
+                    self.check_live_graph(node)         # a graph that started (or was found) meanwhile
+                    checked = time.monotonic()
                 if isinstance(item, ClockTick):
                     self.clock_pub.publish(Clock(clock=ns_stamp(item.log_time_ns)))
                     stats.published["/clock"] += 1
@@ -502,6 +672,7 @@ def run(args) -> int:
             clock=args.clock,
             goals_only=args.goals_only,
             namespace=args.namespace,
+            into_live_graph=getattr(args, "into_live_graph", False),
         )
         if stop:
             player.stop()
@@ -517,6 +688,7 @@ def run(args) -> int:
             print(f"paused: kill -USR1 {os.getpid()} to start", flush=True)
             while not resume.is_set() and not stop:
                 resume.wait(0.1)
+        player.check_live_graph(node)           # a graph may have started while it waited
         stats = player.play()
         player.flush()
     finally:
