@@ -144,6 +144,22 @@ def test_a_robot_at_rest_is_not_exciting_enough_and_a_short_series_too_short():
         idn.identify([short], PAPER)
 
 
+def test_too_little_motion_is_told_apart_from_too_little_time():
+    """8 s of a robot at rest: long enough, but no joint turns (issue: it said 'too short');
+    0.2 s of a moving one: the guards at the ends take every sample."""
+    n = 8000
+    t = np.arange(n) * 1e-3
+    q = np.tile(inverse_kinematics(PAPER, PAPER.home), (n, 1))
+    with pytest.raises(idn.IdentificationError) as info:
+        idn.identify([idn.JointSeries(t=t, q=q, effort=np.zeros((n, 2)))], PAPER)
+    text = str(info.value)
+    assert text.startswith("too little motion: 0 usable samples of 8000 in 8 s of joint states (need 24)")
+    assert "0 have every joint turning faster than min_joint_speed 0.03 rad/s" in text and "\n" not in text
+    with pytest.raises(idn.IdentificationError, match=r"^too short: 0 usable samples of 40 in 0.039 s .* "
+                       "the guards at the ends and around each move start leave 0"):
+        idn.identify([idn.JointSeries(t=t[:40], q=q[:40], effort=np.zeros((40, 2)))], PAPER)
+
+
 def test_collinear_columns_are_named():
     rng = np.random.default_rng(0)
     W = rng.normal(size=(1000, 12))

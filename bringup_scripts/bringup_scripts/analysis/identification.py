@@ -339,8 +339,13 @@ class Estimate:
         }
 
 
-def _equations(robot: RobotDescription, s: JointSeries, settings: IdentificationSettings, cutoff):
-    """(W (2m, N_BASE), y (2m,), derivative series) of one series: the reduced equations."""
+def _equations(robot: RobotDescription, s: JointSeries, settings: IdentificationSettings, cutoff,
+               counts: dict | None = None):
+    """(W (2m, N_BASE), y (2m,), derivative series) of one series: the reduced equations.
+
+    ``counts`` (optional) adds up the samples each filter leaves: ``samples``, ``timed`` (away
+    from the ends and the move starts), ``regular`` (and away from parallel singularities),
+    ``moving`` (and every joint faster than ``min_joint_speed``), for :func:`_unusable`."""
     n = len(s.t)
     dt = float(np.median(np.diff(s.t)))
     tau = np.asarray(s.effort, float)
@@ -356,10 +361,15 @@ def _equations(robot: RobotDescription, s: JointSeries, settings: Identification
     for t0 in s.move_starts:
         k = int(np.searchsorted(s.t, t0 - 1e-9))
         use[max(k - g - 1, 0):k + g + 1] = False
+    timed = int(use.sum())
     par = np.abs(np.sin(q[:, 1] - q[:, 3]))
     use &= par > settings.min_parallel_sin
+    regular = int(use.sum())
     if settings.min_joint_speed > 0:
         use &= (np.abs(qd @ JOINT_MAP.T) >= settings.min_joint_speed).all(axis=1)
+    if counts is not None:
+        for key, v in (("samples", n), ("timed", timed), ("regular", regular), ("moving", int(use.sum()))):
+            counts[key] = counts.get(key, 0) + v
     R, Nu, _ = base_regressor(robot, q[use], qd[use], qdd[use])
     tau_full = np.zeros((int(use.sum()), 4))
     tau_full[:, 0], tau_full[:, 2] = tau_f[use, 0], tau_f[use, 1]
@@ -645,23 +655,46 @@ def identify(series: list[JointSeries], nominal: RobotDescription,
     if cutoff is None and noise > 1e-9:
         cutoff = DEFAULT_CUTOFF_HZ
     Ws, ys, derived = [], [], []
+    counts: dict[str, int] = {}
     for s in series:
         if len(s.t) < 64:
             continue
-        W, y, d = _equations(nominal, s, settings, cutoff)
+        W, y, d = _equations(nominal, s, settings, cutoff, counts)
         Ws.append(W)
         ys.append(y)
         derived.append((s, d))
     total = sum(s.duration for s in series)
-    if not Ws or sum(len(y) for y in ys) == 0:
-        raise IdentificationError(f"too short: {total:.3g} s of joint states leave no usable sample "
-                                  "(record at least a few seconds of moves)")
+    usable = sum(len(y) for y in ys) // 2
+    if usable < 2 * N_BASE:
+        counts["samples"] = sum(len(s.t) for s in series)       # the short series skipped too
+        raise IdentificationError(_unusable(counts, total, usable, settings))
     est = estimate(np.vstack(Ws), np.concatenate(ys), settings)
     tuned, how = tuned_robot(nominal, est.values, name=name)
     decays = _decays(derived, tuned, nominal, settings)
     return Identification(nominal=nominal, tuned=tuned, estimate=est, how=how, decays=decays,
                           cutoff_hz=cutoff, noise_rad=noise, duration_s=total,
                           sources=sorted({s.source for s in series if s.source}))
+
+
+def _unusable(counts: dict[str, int], total_s: float, usable: int, settings: IdentificationSettings) -> str:
+    """Why the series leave fewer usable samples than the fit needs (2 per parameter), in one line:
+    too little time (the guards at the ends and around the move starts take it all), too little
+    motion (the joints stand still or turn slower than ``min_joint_speed``), or too near a
+    parallel singularity."""
+    need = 2 * N_BASE
+    timed, regular, moving = (counts.get(k, 0) for k in ("timed", "regular", "moving"))
+    head = (f"{usable} usable samples of {counts.get('samples', 0)} in {total_s:.3g} s of joint states "
+            f"(need {need})")
+    if timed < need:
+        return (f"too short: {head}: the guards at the ends and around each move start leave {timed} "
+                "(record at least a few seconds of moves)")
+    if regular < need:
+        return (f"too near a parallel singularity: {head}: {timed - regular} of the {timed} samples away "
+                f"from the ends have |sin(φ1 − φ2)| <= min_parallel_sin {settings.min_parallel_sin:g} "
+                "(record moves away from it)")
+    return (f"too little motion: {head}: of the {regular} samples away from the ends, {moving} have every "
+            f"joint turning faster than min_joint_speed {settings.min_joint_speed:g} rad/s (the robot "
+            "barely moves or stands still; record moves of several sizes)")
 
 
 def _decays(derived, tuned, nominal, settings) -> list[DecayModes]:
@@ -832,10 +865,13 @@ def _read_recording(path, namespace: str | None):
     stamps, pos, vel, eff = stamps[order], pos[order], vel[order], eff[order]
     keep = np.r_[np.diff(stamps) != 0, True] if len(stamps) else np.zeros(0, bool)
     moves = []
+    from bringup_scripts.logs.goals import answer_of
+
     for msg in decoded(f"{ns}/goal/status"):
         v = status_values(msg)
-        if v.get("state") == "started" and "t_start" in v and "goal" in v:
-            moves.append({"t0": float(v["t_start"]), "goal": tuple(float(x) for x in v["goal"])})
+        a = answer_of(v)
+        if a is not None and a.state == "started" and "t_start" in v and a.point is not None:
+            moves.append({"t0": float(v["t_start"]), "goal": a.point})
     if not moves:
         for g in decoded(f"{ns}/goal"):
             moves.append({"t0": stamp_ns(g.header.stamp) / 1e9, "goal": (g.point.x, g.point.y)})
