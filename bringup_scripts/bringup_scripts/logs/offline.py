@@ -169,12 +169,16 @@ def _status_events(outcome, run, h: float, t_end: float) -> tuple[list, list]:
                 mv["poles"] = mv["poles"][:1]
     text = f"({goal[0]:.4g}, {goal[1]:.4g})"
     goal_stamp = _ns(t_goal)
+    # the goal protocol's keys (goal_id, x, y, frame_id, stamp), and the older ones (id, goal,
+    # goal_stamp_ns) that earlier readers take
+    same = {"goal_id": 1, "x": goal[0], "y": goal[1], "frame_id": "world", "stamp": goal_stamp}
     gstat = [
         (
             t_goal,
             f"goal 1 {text} accepted",
             {
                 "state": "accepted",
+                **same,
                 "id": 1,
                 "goal": goal,
                 "goal_stamp_ns": goal_stamp,
@@ -186,6 +190,7 @@ def _status_events(outcome, run, h: float, t_end: float) -> tuple[list, list]:
             f"goal 1 {text} started",
             {
                 "state": "started",
+                **same,
                 "id": 1,
                 "goal": goal,
                 "goal_stamp_ns": goal_stamp,
@@ -203,6 +208,7 @@ def _status_events(outcome, run, h: float, t_end: float) -> tuple[list, list]:
                 f"goal 1 {text} done",
                 {
                     "state": "done",
+                    **same,
                     "id": 1,
                     "goal": goal,
                     "goal_stamp_ns": goal_stamp,
