@@ -100,7 +100,7 @@ def in_namespace(name: str, namespace: str) -> bool:
 
 
 #: Topics whose every message the recorder must keep, however many arrive before it writes:
-#: the goals and the shaper's answer to each (KEEP_ALL, reliable).
+#: the goals and the shaper's answer to each (history KEEP_ALL).
 KEEP_ALL_TOPICS = ("goal", "goal/status")
 
 
@@ -220,11 +220,11 @@ def recorder_node(
             self.namespace = namespace
             self.all_topics = all_topics
             self.message_info = message_info
-            known = default_topics(namespace, clock=clock)
+            known = default_topics(namespace, clock=True)   # a /clock named in --topics: the table's QoS
             if topics:
                 self.wanted = {_resolve(t, namespace): known.get(_resolve(t, namespace)) for t in topics}
             else:
-                self.wanted = dict(known)
+                self.wanted = default_topics(namespace, clock=clock)
             self.subs: dict[str, object] = {}
             self.resubscribe: set[str] = set()
             self.rejected: dict[str, int] = {}
