@@ -206,7 +206,7 @@ def test_a_replay_of_the_robots_topics_into_a_live_graph_is_refused_naming_them(
 
 
 @pytest.mark.parametrize("out, ns, nodes", [
-    (["/pkm/goal"], "/pkm", GRAPH),                                          # goals: what a user sends
+    (["/pkm/goal", "/pkm/goal_pose"], "/pkm", GRAPH),                        # goals: what a user sends
     (["/pkm/goal", "/pkm/extra", "/diagnostics"], "/pkm", GRAPH),            # nothing a node acts on
     (ALL, "/pkm", [("probe", "/"), ("recorder", "/pkm")]),                   # no graph there
     ([t.replace("/pkm/", "/sim2/") for t in ALL if t != "/clock"], "/sim2", GRAPH),   # another namespace

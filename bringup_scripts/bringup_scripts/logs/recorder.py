@@ -101,7 +101,7 @@ def in_namespace(name: str, namespace: str) -> bool:
 
 #: Topics whose every message the recorder must keep, however many arrive before it writes:
 #: the goals and the shaper's answer to each (history KEEP_ALL).
-KEEP_ALL_TOPICS = ("goal", "goal/status")
+KEEP_ALL_TOPICS = ("goal", "goal_pose", "goal/status")
 
 
 def open_writer(

@@ -152,15 +152,16 @@ def _fqn(name: str, namespace: str) -> str:
 
 def robot_topics(out_topics: Sequence[str], namespace: str) -> list[str]:
     """The replayed topics a live graph in ``namespace`` would take for its own: every topic of the
-    interface table there (the goal excepted: sending goals is what a user does) and markers,
+    interface table there (the goal topics excepted: sending goals is what a user does) and markers,
     and the global /clock (every graph's nodes run on it); joint_states, reference and
     effort_command first."""
     from pkm_msgs_py import markers as mk
     from pkm_msgs_py import topics as tp
 
     ns = namespace.rstrip("/")
+    goals = (tp.GOAL, getattr(tp, "GOAL_POSE", "goal_pose"))     # what users send (PointStamped, PoseStamped)
     own = {rel if rel.startswith("/") else f"{ns}/{rel}" for rel in (*tp.TOPICS, mk.MARKERS)
-           if rel != tp.GOAL}
+           if rel not in goals}
     own.discard(tp.DIAGNOSTICS)          # every node's diagnostics: nobody acts on them
     first = {f"{ns}/{t}": i for i, t in enumerate(_ROBOT_INPUTS)}
     return sorted((t for t in out_topics if t in own), key=lambda t: (first.get(t, len(first)), t))
