@@ -75,7 +75,7 @@ def test_damaged_recording_is_one_line_and_exit_2(good, tmp_path, capsys, comman
     assert cli.main(_argv(command, bag, good, tmp_path)) == 2
     line = _one_error_line(capsys.readouterr().err, command, bag)
     if how == "truncated":
-        assert "truncated" in line and "pkm recover" in line
+        assert "truncated" in line and "pkm salvage" in line
 
 
 @pytest.mark.parametrize("command", ["report", "compare", "replay"])

@@ -86,7 +86,7 @@ def open_bag(path) -> BagReader:
     if reader.truncated or result.truncated:
         why = (reader.warning or "no footer").splitlines()[0]
         raise BagError(
-            f"{path}: the recording is truncated ({why}); `pkm recover {path}` salvages the complete "
+            f"{path}: the recording is truncated ({why}); `pkm salvage {path}` salvages the complete "
             "part into a new recording"
         )
     return reader
