@@ -7,11 +7,12 @@
 * realtime with a stalled recorder: SIGSTOP for 1 s, then SIGCONT; the recording's
   custom_data and ``pkm info`` say how many messages it lost per topic, and that equals what
   the test's own subscriber (which loses nothing) received but the recording lacks;
-* goals with a recorder subscribed, in lockstep and realtime: goals published once by a
-  publisher with the README's ``ros2 topic pub`` QoS (reliable, transient local) that
-  publishes when its *first* subscriber matches and exits after the keep-alive -- each one
-  its own rclpy context and node, in threads -- and goals sent with ``pkm goal``: every
-  one reaches the shaper (it answers it) and the recording.
+* goals with a recorder subscribed, in lockstep and realtime: goals published once as
+  ``ros2 topic pub --once -w 2 --keep-alive 5`` does (reliable, transient local; ``-w 2``:
+  with a recorder running the first subscriber to match may be the recorder, docs/graph.md)
+  and exits after the keep-alive -- each one its own rclpy context and node, in threads --
+  and goals sent with ``pkm goal``: every one reaches the shaper (it answers it), and every
+  answer the recording.
 """
 
 from __future__ import annotations
@@ -190,7 +191,7 @@ def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp
 
 
 # ---------------------------------------------------------------------------- goals
-#: The README's line: ros2 topic pub --once --keep-alive 5 --qos-reliability reliable
+#: ros2 topic pub --once -w 2 --keep-alive 5 --qos-reliability reliable
 #: --qos-durability transient_local (depth: the minimum, 1).
 def _readme_qos():
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -199,9 +200,9 @@ def _readme_qos():
 
 
 def _publish_once(domain: int, topic: str, x: float, y: float, stamp: int, keep_alive: float,
-                  out: dict) -> None:
-    """What `ros2 topic pub --once -w 1 --keep-alive N` does: its own node (and context here),
-    wait for the first matching subscriber, publish once, stay N s, exit."""
+                  out: dict, wait_for: int = 2) -> None:
+    """What `ros2 topic pub --once -w 2 --keep-alive N` does: its own node (and context here),
+    wait for two matching subscribers (the shaper and the recorder), publish once, stay N s, exit."""
     import rclpy
     from geometry_msgs.msg import PointStamped
     from rclpy.context import Context
@@ -212,7 +213,7 @@ def _publish_once(domain: int, topic: str, x: float, y: float, stamp: int, keep_
         node = rclpy.create_node(f"pub_once_{stamp}", context=ctx)
         pub = node.create_publisher(PointStamped, topic, _readme_qos())
         deadline = time.monotonic() + 60
-        while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        while pub.get_subscription_count() < wait_for and time.monotonic() < deadline:
             time.sleep(0.1)
         out[stamp] = pub.get_subscription_count()         # subscribers matched when it published
         pub.publish(goal_msg(x, y, stamp_ns=stamp))
@@ -220,12 +221,6 @@ def _publish_once(domain: int, topic: str, x: float, y: float, stamp: int, keep_
         node.destroy_node()
     finally:
         ctx.try_shutdown()
-
-
-def _shaper_goal_durability(pr) -> str:
-    infos = [i for i in pr.node.get_subscriptions_info_by_topic(f"{pr.ns}/goal") if i.node_name == "shaper"]
-    names = {i.qos_profile.durability.name for i in infos}     # transient-local and volatile ones
-    return "TRANSIENT_LOCAL" if "TRANSIENT_LOCAL" in names else (names.pop() if names else "none")
 
 
 POINTS = ((0.7, 1.15), (0.6, 1.15))
@@ -311,13 +306,11 @@ def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscrib
                 sent_cli.append(_stamp(doc))
                 cli_states[_stamp(doc)] = doc.get("state")
         # 2. publish-once publishers, separate contexts and nodes (stamps of this test alone)
-        durable = _shaper_goal_durability(pr) == "TRANSIENT_LOCAL"
         stamps = [10_000 * n + i for i in range(n)]
         matched: dict[int, int] = {}
         _publish_once_in_batches(g.domain, f"{g.ns}/goal", stamps, matched)
-        if durable:
-            wait_for(lambda: set(stamps) <= {_stamp(a) for a in answers(pr.status)}, 30,
-                     what="an answer to every published-once goal")
+        wait_for(lambda: set(stamps) <= {_stamp(a) for a in answers(pr.status)}, 30,
+                 what="an answer to every published-once goal")
         time.sleep(0.5)                       # the last answers in flight to the recorder
         seen = [a for a in answers(pr.status) if _stamp(a) in set(sent_cli) | set(stamps)]
         accepted = {_stamp(a) for a in seen if a.get("state") == "accepted"}
@@ -344,15 +337,7 @@ def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscrib
     for i, st in enumerate(stamps):
         if st in accepted:
             assert by_stamp[st] == pytest.approx(POINTS[i % 2])
-    if not durable:
-        pytest.skip(f"the shaper subscribes to goal with durability {_shaper_goal_durability_text(durable)}: "
-                    f"published-once goals reached it {len(set(stamps) & {_stamp(a) for a in seen})} of {n} "
-                    "times; needs tp.GOAL_QOS in pkm_shaper/shaper_node.py")
     assert set(stamps) <= {_stamp(a) for a in seen}, "published once: every goal reached the shaper"
-
-
-def _shaper_goal_durability_text(durable: bool) -> str:
-    return "transient_local" if durable else "volatile"
 
 
 # ---------------------------------------------------------------------------- two graphs, one domain
