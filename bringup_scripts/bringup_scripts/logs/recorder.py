@@ -235,6 +235,7 @@ def recorder_node(
                       tp.CONSTRAINT_FORCES, tp.CLOCK]
             self.gaps = {_resolve(t, namespace): pr.StreamGaps() for t in stream}
             self.shared: dict[str, dict] = {}    # stream topic -> {publishers, nodes}: several at once
+            self.discoveries = 0
             self.keep_all = {_resolve(t, namespace) for t in KEEP_ALL_TOPICS}
             self.goal_topics = [_resolve(t, namespace) for t in KEEP_ALL_TOPICS]
             # the global /diagnostics: only the statuses of the namespace's nodes (unless --all)
@@ -434,7 +435,9 @@ def recorder_node(
             stream topics with several publishers."""
             if self.writer.finished:
                 return
-            self._count_publishers()
+            self.discoveries += 1
+            if self.discoveries % 5 == 1:         # once a second: graph queries on the executor's thread
+                self._count_publishers()
             for topic, types in self.get_topic_names_and_types():
                 if topic in self.subs and topic not in self.resubscribe:
                     continue
