@@ -310,10 +310,12 @@ def test_only_the_command_layer_parses_arguments():
 
 
 def test_the_bag_layer_imports_only_pkm_msgs_py_mcap_and_yaml():
+    """(and the package's helpers beside the subpackages: files, formatting)"""
     for m in BRINGUP:
         if _group(m) != "recording":
             continue
-        ours = sorted(t for t in GRAPH[m] if t.startswith("bringup_scripts") and _group(t) != "recording")
+        ours = sorted(t for t in GRAPH[m] if t.startswith("bringup_scripts")
+                      and _group(t) not in ("recording", "helpers"))
         assert not ours, f"{m} imports {ours}"
         other = _external_roots(m, TREES[m]) - RECORDING_IMPORTS - set(sys.stdlib_module_names) - set(LEVEL)
         assert not other, f"{m} imports {sorted(other)} (the bag layer: pkm_msgs_py, mcap, yaml only)"

@@ -13,38 +13,25 @@ from diagnostic_msgs.msg import KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from bringup_scripts.graph.recorder_ros import diagnostics_callback, subscription_qos
 from bringup_scripts.recording.msgdefs import BagError, message_class
-from bringup_scripts.recording.recorder_core import DEPTH, RecorderCore, resolve_name
+from bringup_scripts.recording.recorder_core import RecorderCore, resolve_name
 from pkm_msgs_py import topics as tp
 
-__all__ = ["RecorderNode", "subscription_qos"]
-
-
-def subscription_qos(offered: list, hint) -> QoSProfile:
-    """A QoS that matches every offered one (or the table's ``hint`` before any publisher)."""
-    if offered:
-        reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offered)
-        latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered)
-    else:
-        reliable = hint is None or hint.reliability != ReliabilityPolicy.BEST_EFFORT
-        latched = hint is not None and hint.durability == DurabilityPolicy.TRANSIENT_LOCAL
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DEPTH,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+__all__ = ["RecorderNode"]
 
 
 class RecorderNode(Node):
     """Raw subscriptions to what the core wants; each message goes to the core's queue with its
     receive time; ack, losses and discovery on steady timers. ``close()`` finishes the bag."""
 
-    def __init__(self, writer, *, namespace="/pkm", topics=None, all_topics=False, message_info=False,
-                 context=None, name=None, log_failure=True):
+    def __init__(self, writer, *, namespace="/pkm", topics=None, all_topics=False, clock=False,
+                 message_info=False, context=None, name=None, log_failure=True):
         super().__init__(name or f"pkm_recorder_{os.getpid()}", context=context,
                          start_parameter_services=False)
-        self.core = RecorderCore(writer, namespace, topics, all_topics, self._log, log_failure)
-        self.writer, self.message_info = writer, message_info
+        self.core = RecorderCore(writer, namespace, topics, all_topics, self._log, log_failure, clock)
+        self.writer, self.message_info, self.namespace, self.discoveries = writer, message_info, namespace, 0
         self.subs: dict[str, object] = {}
         self.resubscribe: set[str] = set()
         for topic, spec in self.core.wanted.items():
@@ -77,8 +64,10 @@ class RecorderNode(Node):
             self.pub_ack.publish(KeyValue(key=self.get_fully_qualified_name(), value=value))
 
     def _heartbeat(self) -> None:
-        self.core.matched = [t for t in self.core.loop_topics
-                             if t in self.subs and self.subs[t].get_publisher_count()]
+        def matched(topics):
+            return [t for t in topics if t in self.subs and self.subs[t].get_publisher_count()]
+        self.core.matched = matched(self.core.loop_topics)
+        self.core.goals_matched = matched(self.core.goal_topics)
         self._ack()
 
     def _subscribe(self, topic: str, type_name: str, hint, offered) -> None:
@@ -91,8 +80,8 @@ class RecorderNode(Node):
         # No message_lost callback: with the EventsExecutor it deadlocks rmw_fastrtps in Jazzy
         # (take_event vs on_sample_lost lock-order inversion, ros2/rmw_fastrtps#890).
         events = SubscriptionEventCallbacks(incompatible_qos=lambda ev, t=topic: self._incompatible(t))
-        self.subs[topic] = self.create_subscription(cls, topic, self._callback(topic),
-                                                    subscription_qos(offered or [], hint), raw=True,
+        qos = subscription_qos(offered or [], hint, topic in self.core.keep_all)
+        self.subs[topic] = self.create_subscription(cls, topic, self._callback(topic), qos, raw=True,
                                                     event_callbacks=events)
 
     def _incompatible(self, topic: str) -> None:
@@ -103,6 +92,8 @@ class RecorderNode(Node):
 
     def _callback(self, topic: str):
         put, now_ns, ack = self.core.put, time.time_ns, self._ack
+        if topic == self.core.diagnostics:         # the global /diagnostics: this namespace's statuses
+            return diagnostics_callback(self.core, topic, self.namespace)
         if self.message_info:
             def on_message_info(data, info) -> None:
                 received = info.get("received_timestamp") or now_ns()
@@ -116,9 +107,15 @@ class RecorderNode(Node):
         return on_message
 
     def discover(self) -> None:
-        """Subscribe to wanted topics that appeared; re-subscribe after a QoS mismatch."""
+        """Subscribe to wanted topics that appeared; re-subscribe after a QoS mismatch; note stream
+        topics with several publishers."""
         if self.writer.finished:
             return
+        self.discoveries += 1
+        if self.discoveries % 5 == 1:         # once a second: graph queries on the executor's thread
+            for topic in self.core.gaps.keys() & self.subs.keys():
+                self.core.note_publishers(topic, [resolve_name(i.node_name, i.node_namespace)
+                                                  for i in self.get_publishers_info_by_topic(topic)])
         for topic, types in self.get_topic_names_and_types():
             if (topic in self.subs and topic not in self.resubscribe) or not self.core.records(topic):
                 continue

@@ -22,6 +22,7 @@ import threading
 import time
 from pathlib import Path
 
+from bringup_scripts.formatting import plural
 from bringup_scripts.recording.msgdefs import BagError
 from bringup_scripts.recording.recorder_core import READY, open_writer
 
@@ -80,6 +81,7 @@ def start_recorder(
     namespace: str = "/pkm",
     topics=None,
     all_topics: bool = False,
+    clock: bool = False,
     executor=None,
     context=None,
     process: bool = False,
@@ -93,7 +95,7 @@ def start_recorder(
     ----------
     directory : str or Path
         New (or empty) bag directory; BagError if it holds anything.
-    namespace, topics, all_topics
+    namespace, topics, all_topics, clock
         What to record (see ``pkm record --help``).
     executor : rclpy executor, optional
         In process (``process=False``): the recorder node is added to this executor, which
@@ -124,7 +126,7 @@ def start_recorder(
         writer = open_writer(directory, namespace, compression)
         try:
             node = RecorderNode(writer, namespace=namespace, topics=topics, all_topics=all_topics,
-                                context=context)
+                                clock=clock, context=context)
         except BaseException:
             writer.finish()
             raise
@@ -133,7 +135,7 @@ def start_recorder(
     if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
         raise BagError(f"{directory}: bag directory exists and is not empty; refusing to overwrite it")
     settings = dict(directory=str(directory), namespace=namespace, topics=list(topics or []) or None,
-                    all_topics=all_topics, compression=compression)
+                    all_topics=all_topics, clock=clock, compression=compression)
     argv = [sys.executable, "-m", "bringup_scripts.graph.recorder_process", json.dumps(settings)]
     from bringup_scripts.processes import die_with_parent
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
@@ -152,7 +154,7 @@ def start_recorder(
     return RecorderHandle(directory, process=proc)
 
 
-def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool = False,
+def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool = False, clock: bool = False,
            duration: float | None = None, compression: str | None = None, executor: str = "events",
            quiet: bool = False) -> int:
     """``pkm record``: record until SIGINT/SIGTERM (or ``duration`` s); the writer is finished in
@@ -182,7 +184,7 @@ def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool 
         rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
         from bringup_scripts.graph.recorder_node import RecorderNode
 
-        node = RecorderNode(writer, namespace=namespace, topics=topics, all_topics=all_topics,
+        node = RecorderNode(writer, namespace=namespace, topics=topics, all_topics=all_topics, clock=clock,
                             message_info=kind == "single", context=context, log_failure=False)
         if kind == "events":
             from rclpy.experimental import EventsExecutor
@@ -194,7 +196,7 @@ def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool 
             executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         print(
-            f"{READY} {writer.directory}: {len(node.subs)} topics now (namespace {namespace}"
+            f"{READY} {writer.directory}: {plural(len(node.subs), 'topic')} now (namespace {namespace}"
             f"{', and every topic that appears' if all_topics else ''}); Ctrl-C to stop",
             flush=True,
         )
@@ -230,7 +232,8 @@ def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool 
                 print(f"  {n:8d}  {topic}")
         why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
         print(
-            f"recorded {total} messages on {sum(1 for n in counts.values() if n)} topics in "
+            f"recorded {plural(total, 'message')} on "
+            f"{plural(sum(1 for n in counts.values() if n), 'topic')} in "
             f"{time.monotonic() - t0:.1f} s to {writer.directory} ({why})",
             flush=True,
         )

@@ -53,8 +53,13 @@ class Estimate:
         }
 
 
-def equations(robot: RobotDescription, s: JointSeries, settings: IdentificationSettings, cutoff):
-    """(W (2m, N_BASE), y (2m,), derivative series) of one series: the reduced equations."""
+def equations(robot: RobotDescription, s: JointSeries, settings: IdentificationSettings, cutoff,
+               counts: dict | None = None):
+    """(W (2m, N_BASE), y (2m,), derivative series) of one series: the reduced equations.
+
+    ``counts`` (optional) adds up the samples each filter leaves: ``samples``, ``timed`` (away
+    from the ends and the move starts), ``regular`` (and away from parallel singularities),
+    ``moving`` (and every joint faster than ``min_joint_speed``), for :func:`_unusable`."""
     n = len(s.t)
     dt = float(np.median(np.diff(s.t)))
     tau = np.asarray(s.effort, float)
@@ -70,10 +75,15 @@ def equations(robot: RobotDescription, s: JointSeries, settings: IdentificationS
     for t0 in s.move_starts:
         k = int(np.searchsorted(s.t, t0 - 1e-9))
         use[max(k - g - 1, 0):k + g + 1] = False
+    timed = int(use.sum())
     par = np.abs(np.sin(q[:, 1] - q[:, 3]))
     use &= par > settings.min_parallel_sin
+    regular = int(use.sum())
     if settings.min_joint_speed > 0:
         use &= (np.abs(qd @ JOINT_MAP.T) >= settings.min_joint_speed).all(axis=1)
+    if counts is not None:
+        for key, v in (("samples", n), ("timed", timed), ("regular", regular), ("moving", int(use.sum()))):
+            counts[key] = counts.get(key, 0) + v
     R, Nu, _ = base_regressor(robot, q[use], qd[use], qdd[use])
     tau_full = np.zeros((int(use.sum()), 4))
     tau_full[:, 0], tau_full[:, 2] = tau_f[use, 0], tau_f[use, 1]

@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from pkm_msgs_py.robot import RobotDescription
-from bringup_scripts.identification.regressor import (DEFAULT_CUTOFF_HZ, IdentificationError,
+from bringup_scripts.identification.regressor import (N_BASE, DEFAULT_CUTOFF_HZ, IdentificationError,
                                                       IdentificationSettings, JointSeries, position_noise)
 from bringup_scripts.identification.estimate import equations, estimate, tuned_robot
 from bringup_scripts.identification.decays import DecayModes, model_modes, oscillatory, decay_modes
@@ -72,23 +72,46 @@ def identify(series: list[JointSeries], nominal: RobotDescription,
     if cutoff is None and noise > 1e-9:
         cutoff = DEFAULT_CUTOFF_HZ
     Ws, ys, derived = [], [], []
+    counts: dict[str, int] = {}
     for s in series:
         if len(s.t) < 64:
             continue
-        W, y, d = equations(nominal, s, settings, cutoff)
+        W, y, d = equations(nominal, s, settings, cutoff, counts)
         Ws.append(W)
         ys.append(y)
         derived.append((s, d))
     total = sum(s.duration for s in series)
-    if not Ws or sum(len(y) for y in ys) == 0:
-        raise IdentificationError(f"too short: {total:.3g} s of joint states leave no usable sample "
-                                  "(record at least a few seconds of moves)")
+    usable = sum(len(y) for y in ys) // 2
+    if usable < 2 * N_BASE:
+        counts["samples"] = sum(len(s.t) for s in series)       # the short series skipped too
+        raise IdentificationError(_unusable(counts, total, usable, settings))
     est = estimate(np.vstack(Ws), np.concatenate(ys), settings)
     tuned, how = tuned_robot(nominal, est.values, name=name)
     decays = _decays(derived, tuned, nominal, settings)
     return Identification(nominal=nominal, tuned=tuned, estimate=est, how=how, decays=decays,
                           cutoff_hz=cutoff, noise_rad=noise, duration_s=total,
                           sources=sorted({s.source for s in series if s.source}))
+
+
+def _unusable(counts: dict[str, int], total_s: float, usable: int, settings: IdentificationSettings) -> str:
+    """Why the series leave fewer usable samples than the fit needs (2 per parameter), in one line:
+    too little time (the guards at the ends and around the move starts take it all), too little
+    motion (the joints stand still or turn slower than ``min_joint_speed``), or too near a
+    parallel singularity."""
+    need = 2 * N_BASE
+    timed, regular, moving = (counts.get(k, 0) for k in ("timed", "regular", "moving"))
+    head = (f"{usable} usable samples of {counts.get('samples', 0)} in {total_s:.3g} s of joint states "
+            f"(need {need})")
+    if timed < need:
+        return (f"too short: {head}: the guards at the ends and around each move start leave {timed} "
+                "(record at least a few seconds of moves)")
+    if regular < need:
+        return (f"too near a parallel singularity: {head}: {timed - regular} of the {timed} samples away "
+                f"from the ends have |sin(φ1 − φ2)| <= min_parallel_sin {settings.min_parallel_sin:g} "
+                "(record moves away from it)")
+    return (f"too little motion: {head}: of the {regular} samples away from the ends, {moving} have every "
+            f"joint turning faster than min_joint_speed {settings.min_joint_speed:g} rad/s (the robot "
+            "barely moves or stands still; record moves of several sizes)")
 
 
 def _decays(derived, tuned, nominal, settings) -> list[DecayModes]:

@@ -145,10 +145,13 @@ def _read_recording(path, namespace: str | None):
     stamps, pos, vel, eff = stamps[order], pos[order], vel[order], eff[order]
     keep = np.r_[np.diff(stamps) != 0, True] if len(stamps) else np.zeros(0, bool)
     moves = []
+    from bringup_scripts.recording.goals import answer_of
+
     for msg in decoded(f"{ns}/goal/status"):
         v = status_values(msg)
-        if v.get("state") == "started" and "t_start" in v and "goal" in v:
-            moves.append({"t0": float(v["t_start"]), "goal": tuple(float(x) for x in v["goal"])})
+        a = answer_of(v)
+        if a is not None and a.state == "started" and "t_start" in v and a.point is not None:
+            moves.append({"t0": float(v["t_start"]), "goal": a.point})
     if not moves:
         for g in decoded(f"{ns}/goal"):
             moves.append({"t0": stamp_ns(g.header.stamp) / 1e9, "goal": (g.point.x, g.point.y)})

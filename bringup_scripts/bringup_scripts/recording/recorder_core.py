@@ -13,8 +13,8 @@ from bringup_scripts.recording.bag import BagWriter, BagWriteError
 from bringup_scripts.recording.msgdefs import BagError
 
 
-__all__ = ["DEPTH", "READY", "ENERGY", "resolve_name", "extra_topics", "default_topics", "open_writer",
-           "RecorderCore"]
+__all__ = ["DEPTH", "READY", "ENERGY", "KEEP_ALL_TOPICS", "resolve_name", "in_namespace", "extra_topics",
+           "default_topics", "open_writer", "RecorderCore"]
 
 #: History depth of every recorder subscription: the recorder must never be the reader
 #: whose queue overflows while it writes a chunk or the machine is busy (10000 = 1.4 s of a
@@ -41,15 +41,29 @@ def extra_topics() -> dict[str, tuple[str, object]]:
     return {mk.MARKERS: (mk.MARKERS_TYPE, mk.MARKERS_QOS), ENERGY: ("std_msgs/msg/Float64", tp.STREAM_QOS)}
 
 
-def default_topics(namespace: str = "/pkm") -> dict[str, tuple[str, object]]:
+def default_topics(namespace: str = "/pkm", clock: bool = False) -> dict[str, tuple[str, object]]:
     """Absolute name -> (type, QoS) of the live graph's topics in ``namespace``: the interface
-    table and markers. Not ``energy``: no node publishes it (offline recordings carry it), and a
-    live recording should not list a topic that nothing sends."""
+    table and markers, ``/diagnostics`` (filtered to the namespace's nodes by the recorder) and,
+    with ``clock``, ``/clock``. Not ``energy``: no node publishes it (offline recordings carry
+    it), and a live recording should not list a topic that nothing sends."""
     from pkm_msgs_py import topics as tp
 
     table = dict(tp.TOPICS, **extra_topics())
     table.pop(ENERGY)
+    if not clock:
+        table.pop(tp.CLOCK)
     return {resolve_name(rel, namespace): (type_name, qos) for rel, (type_name, qos) in table.items()}
+
+
+def in_namespace(name: str, namespace: str) -> bool:
+    """Whether a node or status name (``/pkm/plant``, ``/pkm/plant: motors``) is in ``namespace``."""
+    ns = resolve_name("", namespace).rstrip("/")
+    return not ns or name == ns or name.startswith(ns + "/")
+
+
+#: Topics whose every message the recorder must keep, however many arrive before it writes:
+#: the goals and the shaper's answer to each (history KEEP_ALL).
+KEEP_ALL_TOPICS = ("goal", "goal_pose", "goal/status")
 
 
 def open_writer(
@@ -81,7 +95,7 @@ class RecorderCore:
     """
 
     def __init__(self, writer: BagWriter, namespace: str = "/pkm", topics=None, all_topics: bool = False,
-                 log=None, log_failure: bool = True):
+                 log=None, log_failure: bool = True, clock: bool = False):
         import queue
 
         from pkm_msgs_py import protocol as pr
@@ -90,12 +104,19 @@ class RecorderCore:
         self.writer, self.namespace, self.all_topics = writer, namespace, all_topics
         self.log = log or (lambda level, text: None)
         self.log_failure = log_failure
-        known = default_topics(namespace)
         if topics:
+            known = default_topics(namespace, clock=True)   # a /clock named in topics: the table's QoS
             resolved = [resolve_name(t, namespace) for t in topics]
             self.wanted = {t: known.get(t) for t in resolved}
         else:
-            self.wanted = dict(known)
+            self.wanted = default_topics(namespace, clock=clock)
+        self.shared: dict[str, dict] = {}    # stream topic -> {publishers, nodes}: several at once
+        self.keep_all = {resolve_name(t, namespace) for t in KEEP_ALL_TOPICS}
+        self.goal_topics = [resolve_name(t, namespace) for t in KEEP_ALL_TOPICS]
+        # the global /diagnostics: only the statuses of the namespace's nodes (unless all_topics)
+        self.diagnostics = None if all_topics else tp.DIAGNOSTICS
+        self.left_out: dict[str, int] = {}
+        self.goals_matched: list[str] = []
         self.rejected: dict[str, int] = {}
         self.warned: set[str] = set()
         self.failure: str | None = None        # the write error that stopped the recording
@@ -187,17 +208,38 @@ class RecorderCore:
         held = [self.last.get(t) for t in self.matched]
         step_ns = None if not held or None in held else min(held)
         ready = all(t in self.matched for t in self.loop_topics if t in self.wanted)
-        return tp.ack_value(step_ns, ready)
+        doc = json.loads(tp.ack_value(step_ns, ready))
+        doc["matched"] = self.goals_matched           # for tests and tools: the goal topics matched
+        return json.dumps(doc)
 
     def losses(self) -> dict:
-        """``gaps`` per stream topic ({missing, gaps, longest} steps, from the stamps) and
-        ``missing_steps_total``. In realtime a state the plant never published (a missed
-        period) is missing too; ``recording.losses`` tells the two apart with plant/status."""
-        gaps = {t: g.summary() for t, g in self.gaps.items() if g.last is not None}
-        return {"gaps": gaps, "missing_steps_total": sum(g["missing"] for g in gaps.values())}
+        """``gaps`` per stream topic of one publisher ({missing, gaps, longest} steps, from the
+        stamps), ``missing_steps_total``, and ``not_counted``: the stream topics that had
+        several publishers at once (their names). In realtime a state the plant never
+        published (a missed period) is missing too; ``recording.losses`` tells the two apart
+        with plant/status."""
+        gaps = {t: g.summary() for t, g in self.gaps.items() if g.last is not None and t not in self.shared}
+        doc = {"gaps": gaps, "missing_steps_total": sum(g["missing"] for g in gaps.values())}
+        if self.shared:
+            doc["not_counted"] = {t: dict(v) for t, v in self.shared.items()}
+        return doc
+
+    def note_publishers(self, topic: str, nodes: list[str]) -> None:
+        """A stream topic's publishers now (their nodes): several at once are noted (their stamps
+        interleave, so its losses are not counted)."""
+        if topic in self.gaps and len(nodes) > 1:
+            seen = self.shared.setdefault(topic, {"publishers": 0, "nodes": []})
+            seen["publishers"] = max(seen["publishers"], len(nodes))
+            seen["nodes"] = sorted(set(seen["nodes"]) | set(nodes))
+
+    def leave_out(self, topic: str) -> None:
+        """A message not recorded on purpose (a /diagnostics message of other namespaces' nodes)."""
+        self.left_out[topic] = self.left_out.get(topic, 0) + 1
 
     def store_losses(self) -> None:
         self.writer.set_custom_data("pkm.losses", json.dumps(self.losses()))
+        if self.left_out:
+            self.writer.set_custom_data("pkm.left_out", json.dumps(self.left_out))
 
     def close(self) -> dict[str, int]:
         """Write what is queued, store the losses, finish the bag (idempotent); the messages
