@@ -67,7 +67,7 @@ def main(argv=None) -> int:
 
     from bringup_scripts.identification import calibration as cal
     from bringup_scripts.identification import identify as idn, recordings as idrec
-    from bringup_scripts.reports.recording_report import load_recording
+    from bringup_scripts.reports.recording import load_recording
     from bringup_scripts.cli import main as pkm
     from pkm_msgs_py.robot import load_preset
     from pkm_plant.sensor import SensorSettings

@@ -211,7 +211,7 @@ def test_recording_without_efforts_is_refused_in_one_line(tmp_path):
 def test_fast_joint_state_reader_matches_the_generic_reader(tmp_path):
     """The one-pass reader (numpy CDR decode) against reports.recording_report.load_recording (mcap-ros2)
     on a `pkm simulate --record` recording, and on messages of two layouts (other frame, names)."""
-    from bringup_scripts.reports.recording_report import load_recording
+    from bringup_scripts.reports.recording import load_recording
     from bringup_scripts.simulation.move import simulate_move
     from bringup_scripts.recording.bag import BagWriter
     from bringup_scripts.simulation.offline_recording import record_run

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import pytest
 
-from bringup_scripts.reports.recording_report import load_recording, moves
+from bringup_scripts.reports.moves import moves
+
+from bringup_scripts.reports.recording import load_recording
 from bringup_scripts.recording import BagReader, BagWriter
 from bringup_scripts.recording.goals import answer_of, recorded_goals
 from pkm_msgs_py import convert as cv

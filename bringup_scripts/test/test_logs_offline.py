@@ -22,8 +22,9 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from bringup_scripts.simulation.metrics import comparison_metrics
-from bringup_scripts.reports.recording_report import (compare_recordings, load_recording, recording_metrics,
-                                                      robot_of, write_report)
+from bringup_scripts.reports.recording_report import compare_recordings, write_report
+from bringup_scripts.reports.moves import recording_metrics
+from bringup_scripts.reports.recording import load_recording, robot_of
 from bringup_scripts.simulation.baseline import baseline_digest, digest_run
 from bringup_scripts.simulation.move import simulate_move
 from bringup_scripts.simulation.offline_recording import record_run

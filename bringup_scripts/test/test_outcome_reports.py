@@ -44,7 +44,7 @@ def test_the_table_neither_ranks_nor_picks_a_failed_move_and_its_markdown_flags_
     s = table._summarise(rows, ["B"], {"B": {"common_time_s": 2.67}})["B"]
     assert s["best_meeting_target"]["design"] == "refined" and s["lowest_pre"]["design"] == "refined"
     assert [r["design"] for r in s["best_by_common_energy"]] == ["refined", "mean"]
-    md = table._markdown({"preset": "paper", "integrator": {"method": "rk4", "dt": 1e-3}, "runs": 4,
+    md = table.report_markdown({"preset": "paper", "integrator": {"method": "rk4", "dt": 1e-3}, "runs": 4,
                           "moves": {"B": {}}, "wall_s": 1.0, "study_wall_s": 2.0, "execution": "here",
                           "summary": {"B": s}, "rows": rows})
     assert "4 runs (3 shaped, 1 unshaped baselines)" in md

@@ -295,7 +295,7 @@ class Player:
         into_live_graph: bool = False,
         context=None,
     ):
-        from bringup_scripts.reports.recording_report import open_bag
+        from bringup_scripts.reports.recording import open_bag
 
         if not rate > 0:
             raise ValueError(f"rate = {rate!r}: expected > 0")

@@ -88,7 +88,7 @@ def _read_recording(path, namespace: str | None):
     messages with mcap-ros2 (no ROS needed)."""
     from mcap_ros2.decoder import DecoderFactory
 
-    from bringup_scripts.reports.recording_report import CUSTOM_PREFIX, ReportError
+    from bringup_scripts.reports.recording import CUSTOM_PREFIX, ReportError
     from bringup_scripts.recording.integrity import check, damage_line
     from bringup_scripts.recording.msgdefs import BagError
     from pkm_msgs_py.convert import stamp_ns, status_values

@@ -4,7 +4,7 @@ The shaper answers every goal sample on ``goal/status`` (diagnostic_msgs/Diagnos
 reliable, deep history; the recorder keeps every answer). An ``accepted`` answer carries the
 goal itself, so a recording that missed a goal *message* (its publisher, a ``pkm goal``
 process, came and went before the recorder had matched it) still has the goal the robot was
-sent. Reports (``reports.recording_report.moves``) and ``pkm replay --goals-only`` read the goals from
+sent. Reports (``reports.moves.moves``) and ``pkm replay --goals-only`` read the goals from
 here: the accepted answers when the recording has any, else the ``goal`` topic (recordings
 made before the shaper answered with the goal's content, or without a shaper).
 

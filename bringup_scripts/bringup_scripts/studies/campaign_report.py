@@ -79,7 +79,7 @@ def pre_stats(values) -> dict:
             **{f"p{p}": float(np.percentile(x, p)) for p in PERCENTILES}, "max": float(x.max())}
 
 
-def _plots(rows_by_design: dict, out: Path, title: str) -> list[Path]:
+def report_plots(rows_by_design: dict, out: Path, title: str) -> list[Path]:
     import matplotlib.pyplot as plt
 
     from bringup_scripts.plots import save
@@ -210,7 +210,7 @@ def campaign_report(campaign_dir, out_dir=None, worst: int = 5, plots: bool = Tr
     _write_csv(rows, out / "rows.csv")
     doc["files"]["csv"] = str(out / "rows.csv")
     if plots and rows:
-        doc["files"]["png"] = [str(p) for p in _plots(by_design, out, f"campaign {spec['name']}")]
+        doc["files"]["png"] = [str(p) for p in report_plots(by_design, out, f"campaign {spec['name']}")]
     write_text_atomic(out / "report.md", markdown(doc))
     write_text_atomic(out / "report.json", json.dumps(doc, indent=1))
     doc["files"]["markdown"], doc["files"]["json"] = str(out / "report.md"), str(out / "report.json")

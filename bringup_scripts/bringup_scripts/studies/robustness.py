@@ -446,7 +446,7 @@ def _plot_monte_carlo(mc: dict, families, path: Path, title: str) -> Path:
     return save(fig, path, crop=False)
 
 
-def _markdown(doc: dict) -> str:
+def report_markdown(doc: dict) -> str:
     cfg, widths, bands, summ = (doc["config"], doc["sensitivity"]["widths"], doc["sensitivity"]["bands"],
                                 doc["summary"])
     mc, ic = doc["monte_carlo"], doc["integrator_check"]
@@ -646,7 +646,7 @@ def run_robustness(robot: RobotDescription, out_dir, n_runs: int = 1000, seed: i
         doc["integrator_check"] = {"fast": {"method": settings.method, "dt": settings.dt}, "reference": {
             "method": REFERENCE.method, "dt": REFERENCE.dt}, "cases": [], "max_angle_error_rad": float("nan"),
             "max_pre_difference_pp": float("nan"), "max_rv_relative_difference": float("nan")}
-    _write_text(files["markdown"], _markdown(doc))
+    _write_text(files["markdown"], report_markdown(doc))
     _write_text(files["json"], json.dumps(finite_or_none(doc), indent=1, default=json_default))
     doc["samples"] = mc["samples"]
     doc["factors"] = factors

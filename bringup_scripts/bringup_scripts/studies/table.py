@@ -298,7 +298,7 @@ def run_table(
 
     write_text_atomic(out_dir / "table.json", json.dumps(doc, indent=1))
     _write_csv(rows, out_dir / "table.csv")
-    write_text_atomic(out_dir / "table.md", _markdown(doc))
+    write_text_atomic(out_dir / "table.md", report_markdown(doc))
     if plot_paths is not None:
         doc["plots"] = [str(p) for p in plot_paths]
     return doc
@@ -388,7 +388,7 @@ HEADER = (
 )
 
 
-def _markdown(doc) -> str:
+def report_markdown(doc) -> str:
     lines = [
         f"# Shaper study (preset `{doc['preset']}`, {doc['integrator']['method']} dt = "
         f"{doc['integrator']['dt']:g} s, continuous PD)",

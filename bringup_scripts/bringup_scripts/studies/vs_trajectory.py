@@ -264,7 +264,7 @@ def _plot_move(res: dict, path: Path) -> Path:
     return save(fig, path)
 
 
-def _markdown(doc: dict) -> str:
+def report_markdown(doc: dict) -> str:
     st = doc["integrator"]
     lines = ["# Input shaping vs a jerk-limited trajectory of the same duration "
              f"(preset `{doc['preset']}`)", "",
@@ -335,7 +335,7 @@ def run_vs_trajectory(robot: RobotDescription, out_dir, moves=("A", "B", "C"), p
                      "json": str(out_dir / "vs_trajectory.json"), "png": pngs}}
     from bringup_scripts.files import write_text_atomic
 
-    for path, text in ((out_dir / "vs_trajectory.md", _markdown(doc)),
+    for path, text in ((out_dir / "vs_trajectory.md", report_markdown(doc)),
                        (out_dir / "vs_trajectory.json", json.dumps(finite_or_none(doc), indent=1))):
         write_text_atomic(path, text)
     doc["results"] = results
