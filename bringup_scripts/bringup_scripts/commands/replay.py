@@ -1,4 +1,4 @@
-"""``pkm replay DIR``: republish a recording with its original timing (graph.bag_replay.run).
+"""``pkm replay DIR``: republish a recording with its original timing (graph.replay_process.replay).
 
 Also a process of its own: ``python -m bringup_scripts.commands.replay DIR ...``.
 """
@@ -94,9 +94,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.graph.bag_replay import run as replay
+    from bringup_scripts.graph.replay_process import replay
 
-    return replay(args)
+    return replay(args.directory, rate=args.rate, topics=args.topics, start=args.start, loop=args.loop,
+                  clock=args.clock, goals_only=args.goals_only, namespace=args.namespace,
+                  into_live_graph=getattr(args, "into_live_graph", False), wait=args.wait,
+                  start_paused=getattr(args, "start_paused", False), json_out=args.json)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,17 +28,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
 import sys
-import threading
 import time
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from bringup_scripts.formatting import plural
 from bringup_scripts.recording.msgdefs import BagError
 
 __all__ = [
@@ -51,7 +47,6 @@ __all__ = [
     "ReplayStats",
     "live_graph_refusal",
     "GRAPH_NODES",
-    "run",
 ]
 
 
@@ -646,83 +641,3 @@ class Player:
         return stats
 
 
-def run(args) -> int:
-    """Replay until the end or SIGINT/SIGTERM; print a summary."""
-    stop: list[int] = []
-    player = None
-
-    def request(signum, frame):
-        stop.append(signum)
-        if player is not None:
-            player.stop()
-
-    previous = {s: signal.signal(s, request) for s in (signal.SIGINT, signal.SIGTERM)}
-    context = node = None
-    try:
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.signals import SignalHandlerOptions
-
-        player = Player(
-            args.directory,
-            rate=args.rate,
-            topics=args.topics,
-            start=args.start,
-            loop=args.loop,
-            clock=args.clock,
-            goals_only=args.goals_only,
-            namespace=args.namespace,
-            into_live_graph=getattr(args, "into_live_graph", False),
-        )
-        if stop:
-            player.stop()
-        context = Context()
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-        node = rclpy.create_node(f"pkm_replay_{os.getpid()}", context=context, start_parameter_services=False)
-        player.create_publishers(node)
-        wait = args.wait if args.wait is not None else (10.0 if args.goals_only else 2.0)
-        player.wait_for_subscribers(wait, required=args.goals_only)
-        if getattr(args, "start_paused", False):
-            resume = threading.Event()
-            signal.signal(signal.SIGUSR1, lambda signum, frame: resume.set())
-            print(f"paused: kill -USR1 {os.getpid()} to start", flush=True)
-            while not resume.is_set() and not stop:
-                resume.wait(0.1)
-        player.check_live_graph(node)           # a graph may have started while it waited
-        stats = player.play()
-        player.flush()
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if context is not None:
-            context.try_shutdown()
-        for s, old in previous.items():
-            signal.signal(s, old)
-        signal.signal(signal.SIGUSR1, signal.SIG_DFL)
-    late = stats.lateness_us()
-    doc = {
-        "recording": str(args.directory),
-        "published": stats.published,
-        "total": stats.total,
-        "first_goal_tries": player.first_goal_tries if args.goals_only else None,
-        "wall_s": stats.wall_s,
-        "loops": stats.loops,
-        "rate": args.rate if math.isfinite(args.rate) else "max",
-        "messages_per_s": stats.total / stats.wall_s if stats.wall_s > 0 else None,
-        "lateness_us": late,
-        "stopped_by": signal.Signals(stop[0]).name if stop else None,
-    }
-    if args.json:
-        print(json.dumps(doc))
-    else:
-        lat = (
-            f"; publish lateness median {late['median']:.0f} us, p95 {late['p95']:.0f} us"
-            if late["median"] is not None
-            else ""
-        )
-        print(
-            f"replayed {plural(stats.total, 'message')} on "
-            f"{plural(sum(1 for n in stats.published.values() if n), 'topic')} in "
-            f"{stats.wall_s:.2f} s ({doc['messages_per_s'] or 0:.0f} msg/s){lat}"
-        )
-    return 0
