@@ -51,16 +51,18 @@ def test_messages_are_written_and_the_gaps_of_their_stamps_are_the_losses(tmp_pa
 
 def test_the_ack_holds_the_last_stamp_on_every_matched_loop_topic(tmp_path):
     core, writer, _ = _core(tmp_path)
-    assert json.loads(core.ack()) == {"step_ns": None, "ready": False}
+    assert json.loads(core.ack()) == {"step_ns": None, "ready": False, "matched": []}
     ref = f"{NS}/reference"
     core.matched = [JS, ref]
     core.put(JS, _js(5), 1)
     assert json.loads(core.ack())["step_ns"] is None                    # nothing held on reference yet
     core.last[ref] = 3_000_000
-    assert json.loads(core.ack()) == {"step_ns": 3_000_000, "ready": False}   # effort_command unmatched
+    assert json.loads(core.ack())["step_ns"] == 3_000_000
+    assert not json.loads(core.ack())["ready"]                          # effort_command unmatched
     core.matched = list(core.loop_topics)
+    core.goals_matched = [f"{NS}/goal/status"]
     core.last[f"{NS}/effort_command"] = 4_000_000
-    assert json.loads(core.ack()) == {"step_ns": 3_000_000, "ready": True}
+    assert json.loads(core.ack()) == {"step_ns": 3_000_000, "ready": True, "matched": [f"{NS}/goal/status"]}
     core.close()
     assert core.ack() is None                                           # finished: no more acks
 
@@ -84,6 +86,8 @@ def test_a_write_error_stops_the_recording_with_one_line(tmp_path):
 def test_what_it_records(tmp_path):
     core, _, _ = _core(tmp_path)
     assert set(core.wanted) >= {f"{NS}/{t}" for t in (tp.JOINT_STATES, tp.REFERENCE, tp.EFFORT_COMMAND)}
+    assert "/clock" not in core.wanted and core.diagnostics == "/diagnostics"    # /clock only when asked
+    assert f"{NS}/goal/status" in core.keep_all
     assert core.records(JS) and not core.records("/other/joint_states")
     core.close()
     every, _, _ = _core(tmp_path / "all", all_topics=True)
@@ -92,3 +96,19 @@ def test_what_it_records(tmp_path):
     some, _, _ = _core(tmp_path / "some", topics=["joint_states", "/abs"])
     assert set(some.wanted) == {JS, "/abs"} and some.wanted["/abs"] is None
     some.close()
+
+
+def test_streams_with_several_publishers_are_not_counted_and_left_out_messages_are(tmp_path):
+    core, writer, _ = _core(tmp_path, clock=True)
+    assert "/clock" in core.wanted
+    core.note_publishers(JS, ["/core/plant"])                           # one: counted
+    for k in (1, 2, 4):
+        core.put(JS, _js(k), k)
+    assert core.losses()["missing_steps_total"] == 1 and "not_counted" not in core.losses()
+    core.note_publishers(JS, ["/core/plant", "/other/plant"])           # two at once: not counted
+    core.leave_out("/diagnostics")
+    core.close()
+    custom = BagReader(tmp_path / "bag").metadata["custom_data"]
+    losses = json.loads(custom["pkm.losses"])
+    assert JS not in losses["gaps"] and losses["not_counted"][JS]["publishers"] == 2
+    assert json.loads(custom["pkm.left_out"]) == {"/diagnostics": 1}
