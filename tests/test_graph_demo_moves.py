@@ -7,7 +7,7 @@ design brings it to rest on the goal (PRE <= 1 %), as `pkm demo` shows.
 
 import pytest
 
-from bringup_scripts.graph import bringup as graph
+from bringup_scripts.graph import scenario as graph
 from bringup_scripts.simulation.trajectories import TRAJECTORIES
 from pkm_msgs_py.robot import load_preset
 

@@ -1,6 +1,6 @@
 """A recording of the live lockstep graph, reported and compared with the offline runner.
 
-The graph (plant, controller and shaper composed in this process, bringup_scripts.graph.bringup.
+The graph (plant, controller and shaper composed in this process, bringup_scripts.graph.scenario.
 run_scenario) runs trajectory B shaped and unshaped while the recorder (start_recorder,
 in process) records it. The report of the shaped recording, with the unshaped one as
 baseline, must give the offline sampled-PD metrics of the same scenario, and ``pkm
@@ -19,7 +19,7 @@ from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py.robot import load_preset
 from pkm_shaper.planning import ShaperConfig
 
-graph = pytest.importorskip("bringup_scripts.graph.bringup")
+graph = pytest.importorskip("bringup_scripts.graph.scenario")
 pytestmark = pytest.mark.ros
 B = ((0.6, 1.15), (0.7, 1.15))
 
