@@ -101,6 +101,51 @@ def _point_np(mdl, k: int, ev: tuple[np.ndarray, ...], n: int) -> tuple[float, f
     return float(x), float(y), J
 
 
+def _dynamics_tables(terms: list[tuple], points: list[tuple], body_points: list[int],
+                     cons: list[int]) -> dict:
+    """The term table ordered for the compiled kernels, and each point's Jacobian columns.
+
+    The constraint points' terms come first (``nt_cons`` of them: all the projection evaluates),
+    then the bodies' (``nt_dyn`` in all: all the dynamics evaluates), then the drawing points'.
+    ``pcols`` (npt, n_max) lists each point's Jacobian columns in order of first appearance
+    (padded with -1), ``tcol`` (nt, 2) gives, per term, the index in its point's list of its
+    angle column and of its travel column (-1: none)."""
+    order: list[int] = []
+    for k in list(cons) + [b for b in body_points if b not in cons]:
+        if k not in order:
+            order.append(k)
+    n_dyn = len(order)
+    order += [k for k in range(len(points)) if k not in order]
+    new_terms: list[tuple] = []
+    ranges = [(0, 0)] * len(points)
+    counts = {"nt_cons": 0, "nt_dyn": 0}
+    for i, k in enumerate(order):
+        t0, t1 = points[k][:2]
+        ranges[k] = (len(new_terms), len(new_terms) + t1 - t0)
+        new_terms += terms[t0:t1]
+        if i < len(cons):
+            counts["nt_cons"] = len(new_terms)
+        if i < n_dyn:
+            counts["nt_dyn"] = len(new_terms)
+    width = max([1] + [2 * (t1 - t0) for (t0, t1) in ranges])
+    pcols = np.full((len(points), width), -1, dtype=np.int64)
+    tcol = np.full((len(new_terms), 2), -1, dtype=np.int64)
+    for k, (t0, t1) in enumerate(ranges):
+        cols: list[int] = []
+        for t in range(t0, t1):
+            a, c1, s = int(new_terms[t][0]), new_terms[t][4], int(new_terms[t][5])
+            for slot, col in ((0, a), (1, s if c1 != 0.0 else -1)):
+                if col < 0:
+                    continue
+                if col not in cols:
+                    cols.append(col)
+                tcol[t, slot] = cols.index(col)
+        pcols[k, :len(cols)] = cols
+    return {"terms": np.array(new_terms, dtype=float).reshape(-1, 6),
+            "points": np.array(ranges, dtype=np.int64).reshape(-1, 2), "pcols": pcols, "tcol": tcol,
+            **counts}
+
+
 class PlanarModel:
     """The compiled model's tables and the kinematics of one :class:`PlanarDescription`.
 
@@ -227,12 +272,21 @@ class PlanarModel:
         fric = np.column_stack([desc.friction_viscous, desc.friction_coulomb]).astype(float)
         scal = np.array([desc.friction_velocity_eps, float(platform_point), float(self.phi_index),
                          desc.platform_radius])
-        self.mdl = (np.array(terms, dtype=float).reshape(-1, 6),
-                    np.array([p[:2] for p in points], dtype=np.int64).reshape(-1, 2),
+        tables = _dynamics_tables(terms, points, [int(b[0]) for b in bodies], cons)
+        scal = np.concatenate([scal, [float(tables["nt_cons"]), float(tables["nt_dyn"]),
+                                      1.0 if np.any(fric != 0.0) else 0.0]])
+        ind = list(chain_coords[0]) + ([self.phi_index] if desc.dof == 3 else [])
+        dep = [chain_coords[ci] for ci in range(1, len(desc.chains))]
+        if sorted(ind + [i for d2 in dep for i in d2]) != list(range(len(coords))) or \
+                any(len(d2) != 2 for d2 in dep):          # the schema guarantees it: a check of the tables
+            raise ValueError(f"{len(coords)} coordinates do not split into chain 1's and two per closing "
+                             "chain")
+        self.mdl = (tables["terms"], tables["points"],
                     np.array([p[2:] for p in points], dtype=float).reshape(-1, 2),
                     np.array(bodies, dtype=float).reshape(-1, 4),
                     np.array(cons, dtype=np.int64),
-                    T, w0, self.act, fric, scal)
+                    T, w0, self.act, fric, scal, tables["pcols"], tables["tcol"],
+                    np.array(ind, dtype=np.int64), np.array(dep, dtype=np.int64).reshape(-1, 2))
         self.kp = np.array(desc.kp, float)
         self.kd = np.array(desc.kd, float)
         self.tau_max = np.array(desc.tau_max, float)
@@ -338,13 +392,69 @@ class PlanarModel:
         q[~ok] = np.nan
         return q, ok
 
+    def _ik_one(self, p: np.ndarray, working_mode=None) -> tuple[np.ndarray, bool]:
+        """:meth:`ik_many` of one pose in scalar arithmetic (the same formulas; ~20x faster
+        than the array code on one pose)."""
+        d = self.desc
+        modes = working_mode if working_mode is not None else [c.working_mode for c in d.chains]
+        x, y = float(p[0]), float(p[1])
+        phi = float(p[2]) if self.dof == 3 else 0.0
+        q = [math.nan] * self.n
+        if not all(math.isfinite(v) for v in p):
+            return np.array(q), False
+        cph, sph = math.cos(phi), math.sin(phi)
+        ok = True
+        two_pi = 2.0 * math.pi
+        for ci, c in enumerate(d.chains):
+            s = modes[ci]
+            cx = x + cph * c.attach[0] - sph * c.attach[1]
+            cy = y + sph * c.attach[0] + cph * c.attach[1]
+            dx, dy = cx - c.base[0], cy - c.base[1]
+            i0, i1 = self.chain_coords[ci][:2]
+            kinds = c.joints[0] + c.joints[1]
+            L0, L1 = c.lengths
+            if kinds == "RR":
+                r = math.hypot(dx, dy)
+                if not (r > 0.0 and L0 > 0.0):
+                    return np.full(self.n, math.nan), False
+                cosg = (L0 * L0 + r * r - L1 * L1) / (2 * L0 * r)
+                good = abs(cosg) <= 1.0
+                th0 = math.atan2(dy, dx) + s * math.acos(min(max(cosg, -1.0), 1.0))
+                ex, ey = c.base[0] + L0 * math.cos(th0), c.base[1] + L0 * math.sin(th0)
+                v0, v1 = th0, math.atan2(cy - ey, cx - ex)
+                w0, w1 = True, True
+            elif kinds == "PR":
+                ux, uy = math.cos(c.base_angle), math.sin(c.base_angle)
+                along = ux * dx + uy * dy
+                dist = -uy * dx + ux * dy
+                root = L1 * L1 - dist * dist
+                sl = along + s * math.sqrt(max(root, 0.0)) - L0
+                jx, jy = c.base[0] + (sl + L0) * ux, c.base[1] + (sl + L0) * uy
+                lo, hi = c.p_travel(0)
+                good = root >= 0 and lo <= sl <= hi
+                v0, v1 = sl, math.atan2(cy - jy, cx - jx)
+                w0, w1 = False, True
+            else:                                                     # RP
+                r = math.hypot(dx, dy)
+                v0 = math.atan2(dy, dx) + (0.0 if s > 0 else math.pi)
+                v1 = s * r - L0 - L1
+                lo, hi = c.p_travel(1)
+                good = lo <= v1 <= hi and r > 0
+                w0, w1 = True, False
+            ok = ok and good
+            q[i0] = (v0 + math.pi) % two_pi - math.pi if w0 else v0     # body angles in [-pi, pi)
+            q[i1] = (v1 + math.pi) % two_pi - math.pi if w1 else v1
+        if self.dof == 3:
+            q[self.phi_index] = phi                                    # the platform's as given
+        return (np.array(q), True) if ok else (np.full(self.n, math.nan), False)
+
     def ik(self, pose, working_mode=None, near=None) -> np.ndarray:
         """Coordinates q (n,) with the platform at ``pose`` in the working mode (default the
         description's); angles shifted by 2 pi multiples to within pi of ``near`` if given.
 
         Raises PlanarKinematicsError naming the chain that cannot reach."""
         p = self._pose_array(pose).reshape(self.dof)
-        q, ok = self.ik_many(p, working_mode)
+        q, ok = self._ik_one(p, working_mode)
         if not ok:
             for ci, c in enumerate(self.desc.chains):
                 _, okc = self._chain_ok(p, ci, working_mode)

@@ -103,3 +103,45 @@ def test_every_preset_steps_and_settles_towards_its_goal(preset):
     assert np.abs(res.pose[-1] - goal).max() < 2e-3          # lightly damped: close, not settled
     np.testing.assert_allclose(m.actuated(res.q_goal), res.qa_goal)
     assert res.residual.max() < 1e-12
+
+
+@pytest.mark.parametrize("name", list(ROBOTS))
+def test_null_space_accelerations_equal_the_saddle_point_solve(name):
+    """accel (the null space of B, chain 1's coordinates independent) gives the saddle-point
+    system's accelerations and multipliers, with friction and Baumgarte terms, at random states."""
+    d = ROBOTS[name]
+    m = PlanarModel(d.replace(friction_viscous=tuple(0.01 * (i + 1) for i in range(d.n_joints)),
+                              friction_coulomb=tuple(0.002 for _ in range(d.n_joints))))
+    rng = np.random.default_rng(3)
+    wk = pdyn.make_work(m.n, m.mdl[pdyn.MDL_TERMS].shape[0], m.mdl[pdyn.MDL_CONS].shape[0])
+    q0 = m.ik(d.home)
+    for _ in range(20):
+        q = q0 + rng.normal(0.0, 0.05, m.n)            # off the closure too: B, gamma, C as they come
+        qd = rng.normal(0.0, 1.0, m.n)
+        tau = rng.normal(0.0, 1.0, m.dof)
+        for ab in ((0.0, 0.0), (5.0, 20.0)):
+            got, want = np.empty(m.n), np.empty(m.n)
+            assert pdyn.accel(m.mdl, q, qd, tau, *ab, wk, got)
+            lam = wk[pdyn.Work.LAM].copy()
+            assert pdyn.accel_kkt(m.mdl, q, qd, tau, *ab, wk, want)
+            scale = np.abs(want).max()
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * scale)
+            np.testing.assert_allclose(lam, wk[pdyn.Work.LAM], rtol=0, atol=1e-11 * np.abs(lam).max())
+
+
+def test_a_closing_chain_at_its_singularity_falls_back_to_the_saddle_point_solve():
+    """Chain 2 of a 3-RRR stretched straight: its 2 x 2 block of B is singular, so the null-space
+    solve cannot use it; accel still returns the (unique) accelerations by the saddle-point system."""
+    m = PlanarModel(load_preset("3rrr"))
+    q = m.ik([0.0, 0.0, 0.0])
+    i0, i1 = m.mdl[pdyn.MDL_DEP][0]
+    q[i1] = q[i0]                                       # chain 2's distal link in line with the proximal
+    qd = np.linspace(-0.5, 0.5, m.n)
+    wk = pdyn.make_work(m.n, m.mdl[pdyn.MDL_TERMS].shape[0], m.mdl[pdyn.MDL_CONS].shape[0])
+    pdyn.dynamics_terms(m.mdl, q, qd, wk)
+    pdyn._forces(m.mdl, qd, np.ones(3), wk)
+    assert not pdyn._accel_nullspace(m.mdl, qd, 0.0, 0.0, wk, np.empty(m.n))
+    got, want = np.empty(m.n), np.empty(m.n)
+    assert pdyn.accel(m.mdl, q, qd, np.ones(3), 0.0, 0.0, wk, got)
+    assert pdyn.accel_kkt(m.mdl, q, qd, np.ones(3), 0.0, 0.0, wk, want)
+    np.testing.assert_array_equal(got, want)
