@@ -9,8 +9,12 @@ One invocation measures (best of N after a warm-up that loads or compiles the ke
   against the fast path), and their largest difference (round-off);
 * per planar preset (3rrr, 3prr, 3rpr), the unshaped 4 s steps of the independent reference
   (tests/data/reference/planar): a search for the fastest fixed-step setting whose largest
-  error against the reference trace (rad, m; every 10 ms) stays within 1e-6, with its time and
-  steps per second;
+  error against the reference trace (rad, m; every 10 ms) stays within 1e-6, with its time
+  (the whole ``simulate_step``: IK of start and goal, the integration, a 100 Hz trace) and
+  steps per second; and the same step in MuJoCo (tests/planar_mujoco.py, the independent model
+  generated from the description: RK4 at 1e-4 s, stiff connect equalities; the bare
+  ``mj_step`` loop to the final state, no trace), timed in the same run: the ratio
+  MuJoCo / planar (target >= 200);
 * poles at a configuration (the compiled reduction, from Python) against the 50 us target, and a
   100 x 100 map slice at a fixed platform angle (IK + poles) against the 1 s target.
 
@@ -20,8 +24,10 @@ One invocation measures (best of N after a warm-up that loads or compiles the ke
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import time
+
 import numpy as np
 
 from benchutil import ROOT, use_workspace, write_json
@@ -90,6 +96,40 @@ def five_bar_pair(repeat: int) -> list[dict]:
     return rows
 
 
+def _planar_mujoco():
+    """tests/planar_mujoco.py (imported by path; None if MuJoCo is not installed)."""
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        return None
+    spec = importlib.util.spec_from_file_location("planar_mujoco", ROOT / "tests" / "planar_mujoco.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def mujoco_step_time(pm, preset: str, mv: dict, repeat: int) -> float:
+    """Best time of MuJoCo RK4 1e-4 s over the 4 s step (the bare mj_step loop from rest at
+    IK(P0) with the PD about IK(P1)); the model is built once, outside the timing."""
+    import mujoco
+
+    desc = pm.load_description(DATA / f"{preset}.yaml")
+    model = pm.build_model(desc, timestep=1e-4, integrator="RK4")
+    q0 = pm.inverse_kinematics(desc, mv["P0"])
+    q1 = pm.inverse_kinematics(desc, mv["P1"], near=q0)
+    qpos0 = pm.qpos_from_joints(desc, q0)
+    ctrl = np.array([q1[i][c["actuated"]] for i, c in enumerate(desc["chains"])])
+    nstep = int(round(4.0 / 1e-4))
+
+    def bare():
+        d = mujoco.MjData(model)
+        d.qpos[:] = qpos0
+        d.ctrl[:] = ctrl
+        mujoco.mj_step(model, d, nstep=nstep)
+
+    return best_of(bare, max(1, min(repeat, 3)))
+
+
 def reference_q(m: PlanarModel, x: np.ndarray, pose: np.ndarray) -> np.ndarray:
     q = x[:, :m.n]
     last = [cc[1] if m.coords[cc[1]].kind == "R" else cc[0] for cc in m.chain_coords]
@@ -98,6 +138,7 @@ def reference_q(m: PlanarModel, x: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 def presets(repeat: int) -> list[dict]:
     cases = json.loads((DATA / "public_cases.json").read_text())["sets"]
+    pm = _planar_mujoco()
     rows = []
     for name, preset in SETS.items():
         m = PlanarModel(load_preset(preset))
@@ -107,7 +148,7 @@ def presets(repeat: int) -> list[dict]:
             for method, dt in CANDIDATES:
                 s = IntegratorSettings(method=method, dt=dt)
                 res = simulate_step(m, mv["P0"], mv["P1"], 4.0, s, trace_rate=100.0)
-                d = reference_q(m, res.x, res.pose) - tr["q"]
+                d = reference_q(m, res.x, res.pose) - tr["q"][::10]       # the 1 kHz trace every 10 ms
                 d[:, 3:6] = (d[:, 3:6] + np.pi) % (2 * np.pi) - np.pi
                 err = float(np.abs(d).max())
                 if err <= TOL:
@@ -115,6 +156,9 @@ def presets(repeat: int) -> list[dict]:
                                 repeat)
                     found = {"set": name, "move": mv["name"], "setting": f"{method} {dt:g} s", "max_err": err,
                              "time_s": t, "steps_per_s": 4.0 / dt / t}
+                    if pm is not None:
+                        tm = mujoco_step_time(pm, preset, mv, repeat)
+                        found.update(mujoco_rk4_s=tm, over_mujoco=tm / t)
                     break
             rows.append(found or {"set": name, "move": mv["name"], "setting": None})
         q = m.ik([0.02, -0.01, 0.05])
@@ -154,8 +198,10 @@ def main() -> None:
             continue
         extra = (f"; poles {r['poles_us']:.1f} us/config (target 50), 100x100 map slice "
                  f"{r['map_100x100_s'] * 1e3:.0f} ms (target 1000)") if "poles_us" in r else ""
+        mj = (f"; MuJoCo RK4 1e-4 s {r['mujoco_rk4_s'] * 1e3:.0f} ms: {r['over_mujoco']:.0f}x (target 200)"
+              if "over_mujoco" in r else "; MuJoCo not installed")
         print(f"  {r['set']} {r['move']:>5}: {r['setting']} err {r['max_err']:.1e}, "
-              f"{r['time_s'] * 1e3:.1f} ms ({r['steps_per_s']:.0f} steps/s){extra}")
+              f"{r['time_s'] * 1e3:.1f} ms ({r['steps_per_s']:.0f} steps/s){mj}{extra}")
     write_json(a.json, {"clock": a.clock, "five_bar": fb, "presets": pr})
 
 
