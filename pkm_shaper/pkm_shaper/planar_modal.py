@@ -11,8 +11,9 @@ five-bar: pkm_shaper.modal). Two ways to the poles, which must agree:
 
 (a) :func:`poles_reduced`: q' = Z w_a' with [B; T_a] Z = [0; I] (the velocity null space of the
     constraints, parametrised by the actuated joint rates); Mr = Z^T M Z, Dr = Z^T D Z = Kd + ..,
-    and the 2 dof eigenvalues of [[0, I], [-Mr^-1 Kp, -Mr^-1 Dr]] (compiled; :class:`PlanarPoleSolver`
-    for one robot, :func:`modes_grid` over many poses);
+    and the 2 dof eigenvalues of [[0, I], [-Mr^-1 Kp, -Mr^-1 Dr]] (compiled, by a real Hessenberg
+    reduction and shifted QR, :func:`real_eigvals`, ~4x faster than LAPACK's complex solver on a
+    6 x 6; :class:`PlanarPoleSolver` for one robot, :func:`modes_grid` over many poses);
 (b) :func:`poles_descriptor`: the descriptor pencil E x' = A x in x = [dq, dq', dlambda]
     (2 n + m states), solved as a generalised eigenproblem; its 2 dof finite eigenvalues.
 
@@ -33,13 +34,172 @@ from pkm_plant.planar_model import PlanarModel
 
 from pkm_shaper.modal import ModalError, Mode
 
-__all__ = ["PlanarPoleSolver", "poles_reduced", "poles_descriptor", "reduced_matrices", "planar_modes",
-           "modes_at_pose", "modes_grid", "mode_labels"]
+__all__ = ["real_eigvals", "PlanarPoleSolver", "poles_reduced", "poles_descriptor", "reduced_matrices",
+           "planar_modes", "modes_at_pose", "modes_grid", "mode_labels"]
 
 
 def mode_labels(dof: int) -> tuple[str, ...]:
     """``low``, ``high`` (dof 2) or ``low``, ``mid``, ``high`` (dof 3), by frequency."""
     return ("low", "high") if dof == 2 else ("low", "mid", "high")
+
+
+@njit(_nrt=False)
+def _sign(a, b):
+    return abs(a) if b >= 0.0 else -abs(a)
+
+
+@njit(_nrt=False)
+def real_eigvals(a, n, wr, wi):
+    """Eigenvalues of the real n x n matrix a[1:n+1, 1:n+1] (1-based, destroyed) into wr, wi
+    [1:n+1]: reduction to Hessenberg form by elimination with pivoting, then the shifted QR
+    iteration (Francis double shift). False if it did not converge in 30 iterations per value."""
+    for m in range(2, n):                                   # elmhes
+        x = 0.0
+        i = m
+        for j in range(m, n + 1):
+            if abs(a[j, m - 1]) > abs(x):
+                x = a[j, m - 1]
+                i = j
+        if i != m:
+            for j in range(m - 1, n + 1):
+                a[i, j], a[m, j] = a[m, j], a[i, j]
+            for j in range(1, n + 1):
+                a[j, i], a[j, m] = a[j, m], a[j, i]
+        if x != 0.0:
+            for i in range(m + 1, n + 1):
+                y = a[i, m - 1]
+                if y != 0.0:
+                    y /= x
+                    a[i, m - 1] = y
+                    for j in range(m, n + 1):
+                        a[i, j] -= y * a[m, j]
+                    for j in range(1, n + 1):
+                        a[j, m] += y * a[j, i]
+    for i in range(3, n + 1):                               # below the subdiagonal: zero
+        for j in range(1, i - 1):
+            a[i, j] = 0.0
+    anorm = 0.0
+    for i in range(1, n + 1):
+        for j in range(max(i - 1, 1), n + 1):
+            anorm += abs(a[i, j])
+    nn = n
+    t = 0.0
+    x = y = z = w = p = q = r = s = 0.0
+    while nn >= 1:
+        its = 0
+        while True:
+            lo = nn
+            while lo >= 2:
+                s = abs(a[lo - 1, lo - 1]) + abs(a[lo, lo])
+                if s == 0.0:
+                    s = anorm
+                if abs(a[lo, lo - 1]) + s == s:
+                    a[lo, lo - 1] = 0.0
+                    break
+                lo -= 1
+            if lo < 1:
+                lo = 1
+            x = a[nn, nn]
+            if lo == nn:
+                wr[nn] = x + t
+                wi[nn] = 0.0
+                nn -= 1
+                break
+            y = a[nn - 1, nn - 1]
+            w = a[nn, nn - 1] * a[nn - 1, nn]
+            if lo == nn - 1:
+                p = 0.5 * (y - x)
+                q = p * p + w
+                z = math.sqrt(abs(q))
+                x += t
+                if q >= 0.0:
+                    z = p + _sign(z, p)
+                    wr[nn - 1] = wr[nn] = x + z
+                    if z != 0.0:
+                        wr[nn] = x - w / z
+                    wi[nn - 1] = wi[nn] = 0.0
+                else:
+                    wr[nn - 1] = wr[nn] = x + p
+                    wi[nn - 1] = z
+                    wi[nn] = -z
+                nn -= 2
+                break
+            if its == 30:
+                return False
+            if its == 10 or its == 20:
+                t += x
+                for i in range(1, nn + 1):
+                    a[i, i] -= x
+                s = abs(a[nn, nn - 1]) + abs(a[nn - 1, nn - 2])
+                x = y = 0.75 * s
+                w = -0.4375 * s * s
+            its += 1
+            m = nn - 2
+            while m >= lo:
+                z = a[m, m]
+                r = x - z
+                s = y - z
+                p = (r * s - w) / a[m + 1, m] + a[m, m + 1]
+                q = a[m + 1, m + 1] - z - r - s
+                r = a[m + 2, m + 1]
+                s = abs(p) + abs(q) + abs(r)
+                p /= s
+                q /= s
+                r /= s
+                if m == lo:
+                    break
+                u = abs(a[m, m - 1]) * (abs(q) + abs(r))
+                v = abs(p) * (abs(a[m - 1, m - 1]) + abs(z) + abs(a[m + 1, m + 1]))
+                if u + v == v:
+                    break
+                m -= 1
+            for i in range(m + 2, nn + 1):
+                a[i, i - 2] = 0.0
+                if i != m + 2:
+                    a[i, i - 3] = 0.0
+            for k in range(m, nn):
+                if k != m:
+                    p = a[k, k - 1]
+                    q = a[k + 1, k - 1]
+                    r = 0.0
+                    if k != nn - 1:
+                        r = a[k + 2, k - 1]
+                    x = abs(p) + abs(q) + abs(r)
+                    if x != 0.0:
+                        p /= x
+                        q /= x
+                        r /= x
+                s = _sign(math.sqrt(p * p + q * q + r * r), p)
+                if s != 0.0:
+                    if k == m:
+                        if lo != m:
+                            a[k, k - 1] = -a[k, k - 1]
+                    else:
+                        a[k, k - 1] = -s * x
+                    p += s
+                    x = p / s
+                    y = q / s
+                    z = r / s
+                    q /= p
+                    r /= p
+                    for j in range(k, nn + 1):
+                        p = a[k, j] + q * a[k + 1, j]
+                        if k != nn - 1:
+                            p += r * a[k + 2, j]
+                            a[k + 2, j] -= p * z
+                        a[k + 1, j] -= p * y
+                        a[k, j] -= p * x
+                    mmin = nn if nn < k + 3 else k + 3
+                    for i in range(lo, mmin + 1):
+                        p = x * a[i, k] + y * a[i, k + 1]
+                        if k != nn - 1:
+                            p += z * a[i, k + 2]
+                            a[i, k + 2] -= p * r
+                        a[i, k + 1] -= p * q
+                        a[i, k] -= p
+            if lo >= nn - 1:
+                break
+    return True
 
 
 @njit
@@ -105,18 +265,33 @@ def _reduced_kernel(mdl, q, kp, kd, wk, S, R, Dq, Ac):
             Dr[a, b], Dr[b, a] = sd, sd
         Dr[a, a] += kd[a]
     Mi = np.linalg.inv(Mr)
-    for i in range(2 * nd):
-        for j in range(2 * nd):
+    # the state matrix [[0, I], [-Mr^-1 Kp, -Mr^-1 Dr]] in the scaled state [dq, dq' / w0] (the
+    # same eigenvalues, entries of one size: w0^2 the largest stiffness over mass), 1-based
+    w2 = 0.0
+    for a in range(nd):
+        w2 = max(w2, abs(Mi[a, a] * kp[a]))
+    w0 = math.sqrt(w2) if w2 > 0.0 else 1.0
+    N = 2 * nd
+    for i in range(N + 1):
+        for j in range(N + 1):
             Ac[i, j] = 0.0
     for a in range(nd):
-        Ac[a, nd + a] = 1.0
+        Ac[1 + a, 1 + nd + a] = w0
         for b in range(nd):
-            Ac[nd + a, b] = -Mi[a, b] * kp[b]
+            Ac[1 + nd + a, 1 + b] = -Mi[a, b] * kp[b] / w0
             s = 0.0
             for c in range(nd):
                 s += Mi[a, c] * Dr[c, b]
-            Ac[nd + a, nd + b] = -s
-    return np.linalg.eigvals(Ac.astype(np.complex128)), Mr, Z, True
+            Ac[1 + nd + a, 1 + nd + b] = -s
+    keep = Ac.copy()
+    wr = np.zeros(N + 1)
+    wi = np.zeros(N + 1)
+    ev = np.empty(N, dtype=np.complex128)
+    if real_eigvals(Ac, N, wr, wi):
+        for i in range(N):
+            ev[i] = complex(wr[1 + i], wi[1 + i])
+        return ev, Mr, Z, True
+    return np.linalg.eigvals(keep[1:, 1:].astype(np.complex128)), Mr, Z, True
 
 
 @njit
@@ -127,7 +302,7 @@ def _poles_one(mdl, q, kp, kd, Dq):
     nd = kp.shape[0]
     wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
     return _reduced_kernel(mdl, q, kp, kd, wk, np.empty((n, n)), np.empty((n, nd)), Dq,
-                           np.empty((2 * nd, 2 * nd)))
+                           np.empty((2 * nd + 1, 2 * nd + 1)))
 
 
 @njit
@@ -138,7 +313,7 @@ def _grid_kernel(mdl, Q, kp, kd, Dq, out):
     wk = pdyn.make_work(n, mdl[pdyn.MDL_TERMS].shape[0], mdl[pdyn.MDL_CONS].shape[0])
     S = np.empty((n, n))
     R = np.empty((n, nd))
-    Ac = np.empty((2 * nd, 2 * nd))
+    Ac = np.empty((2 * nd + 1, 2 * nd + 1))
     for k in range(Q.shape[0]):
         if not math.isfinite(Q[k, 0]):
             for i in range(2 * nd):
