@@ -8,7 +8,7 @@ One invocation measures, on the unshaped step C (0.2, 0.6) -> (0.5, 1.15), 6 s, 
 * a search for the fastest fixed-step setting whose max angle error is < 1e-6 rad
   (ode5 at 5e-3 ... 2e-3 s, RK4 at 5e-3 ... 1e-3 s, ode3 at 1e-3 ... 2.5e-4 s);
 * MuJoCo RK4 at 1e-4 s on the MJCF generated from the same preset
-  (bringup_scripts.analysis.mujoco_model), recording at 1 kHz like the runner, and its bare
+  (tests/mujoco_model.py), recording at 1 kHz like the runner, and its bare
   C stepping loop (no recording) as the fairest MuJoCo figure;
 
 each timed end to end (best of N repetitions after a warm-up that loads or compiles the
@@ -46,7 +46,7 @@ from benchutil import use_workspace, write_json  # noqa: E402
 
 use_workspace()
 
-from bringup_scripts.runner import Scenario, run, run_batch  # noqa: E402
+from bringup_scripts.simulation.runner import Scenario, run, run_batch  # noqa: E402
 from pkm_msgs_py.robot import load_preset  # noqa: E402
 from pkm_plant.integrators import IntegratorSettings  # noqa: E402
 from pkm_plant.plant import PlantFault  # noqa: E402
@@ -59,7 +59,7 @@ REF_RATE = 4000.0          # converged reference sampled at 4 kHz: holds every c
 CANDIDATES = [("ode5", 5e-3), ("ode5", 4e-3), ("ode5", 2.5e-3), ("ode5", 2e-3),
               ("rk4", 5e-3), ("rk4", 2.5e-3), ("rk4", 2e-3), ("rk4", 1.25e-3), ("rk4", 1e-3),
               ("ode3", 1e-3), ("ode3", 5e-4), ("ode3", 2.5e-4)]
-#: The studies' setting (analysis.robustness.FAST, analysis.studies.STUDY_SETTINGS).
+#: The studies' setting (studies.robustness.FAST, studies.workspace.STUDY_SETTINGS).
 STUDY = ("rk4", 1e-3)
 BASELINES = [("ode3", 1e-4), ("rk4", 1e-4)]
 
@@ -273,7 +273,8 @@ def main(argv=None) -> int:
     try:
         import mujoco
 
-        from bringup_scripts.analysis import mujoco_model as mm
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+        import mujoco_model as mm
         model = mm.build_model(robot, timestep=1e-4, integrator="RK4")
         mm.simulate(robot, *MOVE_C, DURATION, model=model)                       # warm-up
         wall, mres = best_of(lambda: mm.simulate(robot, *MOVE_C, DURATION, model=model), reps)

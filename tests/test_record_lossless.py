@@ -30,7 +30,8 @@ import pytest
 from pkm_msgs_py.convert import stamp_ns
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rosutil import H, ROOT, Graph, GraphProbe, answers, goal_msg, last_step, start_graph, wait_for  # noqa: E402
+from rosutil import (H, ROOT, Graph, GraphProbe, answers, goal_msg, last_step, start_graph,  # noqa: E402
+                     wait_for)
 
 pytestmark = pytest.mark.ros
 PKM = str(Path(sys.executable).parent / "pkm")
@@ -45,7 +46,7 @@ def _recorder(g: Graph, bag: Path, *extra: str):
 
 
 def _stamps(bag: Path, topics) -> dict[str, list[int]]:
-    from bringup_scripts.logs import BagReader
+    from bringup_scripts.recording import BagReader
     out: dict[str, list[int]] = {t: [] for t in topics}
     for topic, _, _, msg in BagReader(bag).messages(list(topics)):
         out[topic].append(stamp_ns(msg.clock if topic == "/clock" else msg.header.stamp))
@@ -281,8 +282,8 @@ def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscrib
     goal/status (reliable, keep all), and the accepted ones carry the goal, so a goal whose
     publisher (a ``pkm goal`` process, a publish-once node) came and went before the recorder
     matched it is still there -- where the report and ``pkm replay --goals-only`` read it."""
-    from bringup_scripts.logs import BagReader
-    from bringup_scripts.logs.goals import answer_of, recorded_goals
+    from bringup_scripts.recording import BagReader
+    from bringup_scripts.recording.goals import answer_of, recorded_goals
     from pkm_msgs_py import topics as tp
     from pkm_msgs_py.convert import status_values
     mode, g, pr, acks = goal_graph
@@ -345,7 +346,7 @@ def test_one_of_two_graphs_in_a_domain_is_recorded_alone_with_no_losses(tmp_path
     """Two lockstep graphs in one domain (namespaces of their own), one of them recorded with
     /clock: the recording holds that namespace's topics and its nodes' /diagnostics only, and no
     losses -- the two plants' interleaved /clock is listed as not counted, not as gaps."""
-    from bringup_scripts.logs import BagReader
+    from bringup_scripts.recording import BagReader
     bag = tmp_path / "bag"
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()

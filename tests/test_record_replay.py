@@ -29,7 +29,7 @@ from rosgraph_msgs.msg import Clock
 from rosutil import RUN_TOKEN, Probe, Proc, new_domain, ros_env, wait_for
 from sensor_msgs.msg import JointState
 
-from bringup_scripts.logs import BagWriter
+from bringup_scripts.recording import BagWriter
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import topics as tp
 
@@ -213,9 +213,9 @@ def test_a_replay_into_a_running_graph_is_refused_and_the_robot_does_not_move(tm
     line naming the robot's topics and the graph's nodes, before anything is published (the
     robot stays where it rests, no state goes back); its goals alone (--goals-only, taken from
     the shaper's accepted answers) are sent and answered."""
-    from bringup_scripts.analysis.simulation import simulate_move
-    from bringup_scripts.logs.offline import record_run
-    from bringup_scripts.runner import Scenario
+    from bringup_scripts.simulation.move import simulate_move
+    from bringup_scripts.simulation.offline_recording import record_run
+    from bringup_scripts.simulation.runner import Scenario
     from pkm_msgs_py.robot import load_preset
     from pkm_plant.integrators import IntegratorSettings
     from rosutil import Graph, GraphProbe, answers, last_step, start_graph

@@ -1,6 +1,6 @@
 """Write-then-read round trips of BagWriter, read back by independent readers.
 
-The bag is written with the five message types of the node graph (DESIGN.md section 4),
+The bag is written with the five message types of the node graph (docs/graph.md),
 with integer-nanosecond times, and read back with ``rosbags`` (its own rosbag2 parser and
 CDR deserializer for the Jazzy type store), with ``mcap``'s reader plus
 ``mcap-ros2-support``'s decoder, and with :class:`BagReader`.
@@ -30,14 +30,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from bringup_scripts.logs import (
-    BagError,
-    BagReader,
-    BagWriter,
-    full_definition,
-    type_description_hash,
-)
-from bringup_scripts.logs.msgdefs import exact_cdr
+from bringup_scripts.recording import BagError, BagReader, BagWriter, full_definition, type_description_hash
+from bringup_scripts.recording.msgdefs import exact_cdr
 
 T0 = 1_700_000_000_123_456_789  # ns; not representable as a float, so times must stay ints
 PERIOD = 1_000_000  # 1 ms

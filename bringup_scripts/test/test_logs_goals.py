@@ -1,13 +1,15 @@
-"""The goals of a recording (logs.goals): the shaper's accepted answers, whichever key names the
+"""The goals of a recording (recording.goals): the shaper's accepted answers, whichever key names the
 shaper used, else the goal messages; the report's moves from them."""
 
 from __future__ import annotations
 
 import pytest
 
-from bringup_scripts.analysis.report import load_recording, moves
-from bringup_scripts.logs import BagReader, BagWriter
-from bringup_scripts.logs.goals import answer_of, recorded_goals
+from bringup_scripts.reports.moves import moves
+
+from bringup_scripts.reports.recording import load_recording
+from bringup_scripts.recording import BagReader, BagWriter
+from bringup_scripts.recording.goals import answer_of, recorded_goals
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import topics as tp
 

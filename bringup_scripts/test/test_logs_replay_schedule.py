@@ -14,11 +14,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.logs import BagError
-from bringup_scripts.logs.offline import record_run
-from bringup_scripts.logs.replay import ClockTick, Player, due_offset_ns, due_times, merge_clock, schedule
-from bringup_scripts.runner import Scenario
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.recording import BagError
+from bringup_scripts.simulation.offline_recording import record_run
+from bringup_scripts.graph.bag_replay import (ClockTick, Player, due_offset_ns, due_times, merge_clock,
+                                              schedule)
+from bringup_scripts.simulation.runner import Scenario
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.integrators import IntegratorSettings
 
@@ -144,7 +145,7 @@ def test_play_keeps_the_recorded_timing(bag):
 # ----------------------------------------------------------------------------- goals, live graphs
 def _status_bag(tmp_path, answers, goals=()):
     """A recording with goal/status answers (key/values) and goal messages, at the given log times."""
-    from bringup_scripts.logs import BagWriter
+    from bringup_scripts.recording import BagWriter
     from pkm_msgs_py import convert as cv
     from pkm_msgs_py import topics as tp
 
@@ -194,7 +195,7 @@ ALL = ["/pkm/markers", "/pkm/shaper/status", "/pkm/effort_command", "/pkm/joint_
 
 
 def test_a_replay_of_the_robots_topics_into_a_live_graph_is_refused_naming_them():
-    from bringup_scripts.logs.replay import live_graph_refusal
+    from bringup_scripts.graph.bag_replay import live_graph_refusal
     why = live_graph_refusal(ALL, "/pkm", GRAPH, {"/pkm/joint_states": ["/pkm/plant"]})
     assert "\n" not in why
     assert why.startswith("refusing to publish /pkm/joint_states, /pkm/reference, /pkm/effort_command, "
@@ -212,12 +213,12 @@ def test_a_replay_of_the_robots_topics_into_a_live_graph_is_refused_naming_them(
     ([t.replace("/pkm/", "/sim2/") for t in ALL if t != "/clock"], "/sim2", GRAPH),   # another namespace
 ])
 def test_a_replay_where_no_graph_takes_it_for_the_robot_is_allowed(out, ns, nodes):
-    from bringup_scripts.logs.replay import live_graph_refusal
+    from bringup_scripts.graph.bag_replay import live_graph_refusal
     assert live_graph_refusal(out, ns, nodes, {}) is None
 
 
 def test_a_replayed_clock_is_refused_where_any_graph_of_the_domain_runs():
-    from bringup_scripts.logs.replay import live_graph_refusal
+    from bringup_scripts.graph.bag_replay import live_graph_refusal
     why = live_graph_refusal(["/sim2/joint_states", "/clock"], "/sim2", GRAPH, {})
     assert why.startswith("refusing to publish /clock into the domain, where /pkm/plant, /pkm/controller, "
                           "/pkm/shaper run on /clock")

@@ -6,16 +6,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bringup_scripts.analysis.metrics import move_metrics, overshoot_pct, settling_time
-from bringup_scripts.analysis.simulation import simulate_move
-from bringup_scripts.runner import RunnerError, Scenario, run
+from bringup_scripts.simulation.metrics import move_metrics, overshoot_pct, settling_time
+from bringup_scripts.simulation.move import simulate_move
+from bringup_scripts.simulation.runner import RunnerError, Scenario, run
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.integrators import IntegratorSettings
 from pkm_shaper.planning import ShaperConfig
 
 ROBOT = load_preset("paper")
 MOVES = {"A": ((0.5, 0.5), (0.5, 0.6)), "B": ((0.6, 1.15), (0.7, 1.15)), "C": ((0.2, 0.6), (0.5, 1.15))}
-# The independent reference figures (public, copied from shared/reference; tests/data/reference/README.md).
+# The independent reference figures (tests/data/reference/README.md).
 REF = Path(__file__).resolve().parents[2] / "tests" / "data" / "reference"
 
 

@@ -44,7 +44,8 @@ __all__ = ["JOINT_NAMES", "ACTUATED_JOINTS", "WORLD_FRAME", "DEFAULT_NAMESPACE",
            "EVENTS_QOS", "GOAL_QOS", "GOAL_STATUS_QOS", "LATCHED_QOS",
            "CLOCK_QOS", "ACK_QOS",
            "TOPICS", "EXECUTORS", "ack_value", "parse_ack", "set_realtime_priority",
-           "make_executor", "executor_from_args", "stop_on_signals", "spin", "run_node", "flush_publishers"]
+           "make_executor", "executor_from_args", "stop_on_signals", "stop_requested", "spin", "run_node",
+           "flush_publishers"]
 
 # q = [theta1, phi1, theta2, phi2]: actuated base angle and passive distal angle per chain.
 JOINT_NAMES = ("theta1", "phi1", "theta2", "phi2")
@@ -168,6 +169,11 @@ def make_executor(name: str = "events", context=None):
 
 
 _stop_requested: list[int] = []
+
+
+def stop_requested() -> int | None:
+    """The signal (SIGINT, SIGTERM) that asked this process to stop (:func:`stop_on_signals`), or None."""
+    return _stop_requested[0] if _stop_requested else None
 
 
 def stop_on_signals() -> None:

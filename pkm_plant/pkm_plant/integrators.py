@@ -170,21 +170,21 @@ def rhs(t, x, p, c, s):
 # by METHODS index: Bogacki-Shampine 3(2) used at a fixed step (ode3), classical RK4, and the
 # fifth-order solution of Dormand-Prince 5(4) (Simulink's fixed-step ode5; its seventh stage only
 # estimates the error and is not needed).
-_BS3_A = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.75, 0.0]])
-_BS3_B = np.array([2.0 / 9.0, 1.0 / 3.0, 4.0 / 9.0])
-_BS3_C = np.array([0.0, 0.5, 0.75])
-_RK4_A = np.array([[0.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0], [0.0, 0.5, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
-_RK4_B = np.array([1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0])
-_RK4_C = np.array([0.0, 0.5, 0.5, 1.0])
-_DP5_A = np.array([
+BS3_A = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.75, 0.0]])
+BS3_B = np.array([2.0 / 9.0, 1.0 / 3.0, 4.0 / 9.0])
+BS3_C = np.array([0.0, 0.5, 0.75])
+RK4_A = np.array([[0.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0], [0.0, 0.5, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+RK4_B = np.array([1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0])
+RK4_C = np.array([0.0, 0.5, 0.5, 1.0])
+DP5_A = np.array([
     [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     [1.0 / 5.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
     [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
     [19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0, 0.0, 0.0],
     [9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0, 0.0]])
-_DP5_B = np.array([35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0])
-_DP5_C = np.array([0.0, 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0, 1.0])
+DP5_B = np.array([35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0])
+DP5_C = np.array([0.0, 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0, 1.0])
 #: Most stages of a fixed-step method (rows of advance_steps' work array).
 MAX_STAGES = 6
 #: Fixed-step methods by METHODS index: (stages, order).
@@ -233,11 +233,11 @@ def integrate_stops(x, t0, stops, record, dt, method, p, c, s, out_x, out_aux, e
     that takes arrays costs reference counting, which would be paid per stage.
     """
     if method == 0:
-        A, b, cn = _BS3_A, _BS3_B, _BS3_C
+        A, b, cn = BS3_A, BS3_B, BS3_C
     elif method == 1:
-        A, b, cn = _RK4_A, _RK4_B, _RK4_C
+        A, b, cn = RK4_A, RK4_B, RK4_C
     else:
-        A, b, cn = _DP5_A, _DP5_B, _DP5_C
+        A, b, cn = DP5_A, DP5_B, DP5_C
     ns = b.shape[0]
     pt = fixed_tuple(p, N_PARAMS)
     ct = fixed_tuple(c, N_CTL)

@@ -41,7 +41,7 @@ import math
 import numpy as np
 from pkm_msgs_py.jit import njit
 
-from pkm_plant.integrators import _BS3_A, _BS3_B, _BS3_C, _DP5_A, _DP5_B, _DP5_C, _RK4_A, _RK4_B, _RK4_C
+from pkm_plant.integrators import BS3_A, BS3_B, BS3_C, DP5_A, DP5_B, DP5_C, RK4_A, RK4_B, RK4_C
 
 __all__ = ["MDL_TERMS", "MDL_POINTS", "MDL_PBASE", "MDL_BODIES", "MDL_CONS", "MDL_T", "MDL_W0", "MDL_ACT",
            "MDL_FRIC", "MDL_SCAL", "MDL_PCOLS", "MDL_TCOL", "MDL_IND", "MDL_DEP", "SC_NT_CONS", "SC_NT_DYN",
@@ -659,11 +659,11 @@ def integrate(x, t0, stops, record, sample, dt, method, mdl, c, alpha, beta, ite
     ``state`` (4,): [unused, max drift, n records, t_fail] in and out. Returns (status, t).
     """
     if method == 0:
-        A, b, cn = _BS3_A, _BS3_B, _BS3_C
+        A, b, cn = BS3_A, BS3_B, BS3_C
     elif method == 1:
-        A, b, cn = _RK4_A, _RK4_B, _RK4_C
+        A, b, cn = RK4_A, RK4_B, RK4_C
     else:
-        A, b, cn = _DP5_A, _DP5_B, _DP5_C
+        A, b, cn = DP5_A, DP5_B, DP5_C
     ns = b.shape[0]
     n2 = x.shape[0]
     n = n2 // 2

@@ -11,7 +11,7 @@ state. The residual is
 
     rho = [sqrt(Kp) (theta_goal - theta), L^T q_dot]  at T_end,   M(q) = L L^T,
 
-so that |rho|^2 / 2 is the residual energy E(T_end) of DESIGN.md section 7, scaled by the
+so that |rho|^2 / 2 is the residual energy E(T_end) of docs/design-notes.md (Metrics), scaled by the
 unshaped move's energy at the seed's end (|rho|^2 is then PRE as a fraction). Variables:
 the later impulses' times (>= ``lead_s`` after the move start, the time the design has
 before its first adjusted impulse) and all but the last amplitude (A > 0, sum = 1; the
@@ -141,7 +141,7 @@ class DesignResult:
         return d
 
 
-class _Predictor:
+class Predictor:
     """The compiled prediction with the problem's fixed arrays bound."""
 
     def __init__(self, problem: DesignProblem, settings: RefineSettings):
@@ -193,7 +193,7 @@ class _Predictor:
 def predict_states(problem: DesignProblem, seq: ImpulseSequence, times,
                    settings: RefineSettings | None = None) -> np.ndarray:
     """Predicted states (len(times), 8) at absolute ``times`` under ``seq`` (for plots and tests)."""
-    pr = _Predictor(problem, settings or RefineSettings())
+    pr = Predictor(problem, settings or RefineSettings())
     times = np.asarray(times, float)
     _, out = pr.run(seq.times, seq.amplitudes, float(times[-1]), smooth=False, rec_t=times)
     return out
@@ -312,7 +312,7 @@ def refine(problem: DesignProblem, settings: RefineSettings | None = None) -> De
     s = settings or RefineSettings()
     t_begin = time.perf_counter()
     seed, lead = problem.seed, s.lead_s
-    pr = _Predictor(problem, s)
+    pr = Predictor(problem, s)
     count = [0]
 
     def spent_ms() -> float:

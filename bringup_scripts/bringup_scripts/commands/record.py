@@ -1,7 +1,7 @@
-"""``pkm record DIR``: record the graph's topics to a rosbag2/MCAP directory (logs.recorder.run).
+"""``pkm record DIR``: record the graph's topics to a rosbag2/MCAP directory
+(graph.recorder_process.record).
 
-Also the recorder's own process: ``python -m bringup_scripts.commands.record DIR ...`` (what
-``logs.recorder.start_recorder(process=True)`` starts), with the same options.
+Also a process of its own with the same options: ``python -m bringup_scripts.commands.record DIR ...``.
 """
 
 from __future__ import annotations
@@ -60,9 +60,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bringup_scripts.logs.recorder import run as record
+    from bringup_scripts.graph.recorder_process import record
 
-    return record(args)
+    return record(args.directory, namespace=args.namespace, topics=args.topics, all_topics=args.all_topics,
+                  clock=args.clock,
+                  duration=args.duration, compression=args.compression, executor=args.executor,
+                  quiet=args.quiet)
 
 
 def main(argv: list[str] | None = None) -> int:
