@@ -156,6 +156,22 @@ def _metadata_counts(bag: Path) -> dict[str, int]:
     return {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
 
 
+def _wait_until_caught_up(topics: list, *bags: Path, quiet_s: float = 2.5, timeout: float = 60.0) -> None:
+    """Wait (bounded) until the recorders' checkpointed counts of ``topics`` stop growing for ``quiet_s``
+    (they checkpoint metadata.yaml at least once a second): a recorder behind on a loaded
+    machine is still taking the last messages in flight when the publisher is done."""
+    last, since = None, time.monotonic()
+
+    def quiet():
+        nonlocal last, since
+        now = [{t: c for t, c in _metadata_counts(b).items() if t in topics} for b in bags]
+        if now != last:
+            last, since = now, time.monotonic()
+        return time.monotonic() - since >= quiet_s
+
+    wait_for(quiet, timeout, 0.1, what="the recorders to take the last messages in flight")
+
+
 def test_recorder_holds_exactly_what_was_published(tmp_path):
     env, ns = ros_env(new_domain()), _unique_namespace()
     n = 600
@@ -194,7 +210,7 @@ def test_recorder_holds_exactly_what_was_published(tmp_path):
         go.touch()
         wait_for(counts_file.exists, 60, what="the publisher to finish")
         sent = json.loads(counts_file.read_text())
-        time.sleep(0.5)  # the last messages in flight
+        _wait_until_caught_up(list(sent), tmp_path / "default", tmp_path / "all")
         for p in procs[:2]:
             p.send(signal.SIGINT)
         assert [p.wait(15) for p in procs[:2]] == [0, 0], "\n".join(p.log() for p in procs)

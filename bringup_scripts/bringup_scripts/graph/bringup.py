@@ -32,7 +32,9 @@ __all__ = ["bring_up", "compose", "ros_arguments", "known_parameters", "unknown_
 
 NODE_MODULES = {"plant": "pkm_plant.plant_node", "controller": "pkm_controller.controller_node",
                 "shaper": "pkm_shaper.shaper_node"}
-STOP_GRACE_S = 1.5          # SIGINT -> SIGKILL of a child that does not stop
+# SIGINT -> SIGKILL of a child that does not stop: a node still loading its compiled kernels
+# (a shaper warming up its prediction on a loaded 2-core machine) takes a few seconds to see it.
+STOP_GRACE_S = 5.0
 
 
 # ----------------------------------------------------------------------------- arguments
