@@ -178,10 +178,12 @@ def test_recorder_holds_exactly_what_was_published(tmp_path):
     counts_file, go = tmp_path / "sent.json", tmp_path / "go"
     streams = [f"{ns}/{t}" for t in ("joint_states", "reference", "effort_command", "end_effector", "goal")]
     streams.append("/clock")
+    goal = f"{ns}/goal"
     procs = []
     try:
         procs.append(
-            # /clock is global: recorded when asked (--clock), or with --all
+            # /clock is global: recorded when asked (--clock), or with --all; the goal topic is
+            # not in the default set (the shaper's answers carry the goals), --all takes it
             _spawn("rec_default", RECORDER + [str(tmp_path / "default"), "--namespace", ns, "--clock"], env,
                    tmp_path)
         )
@@ -204,7 +206,8 @@ def test_recorder_holds_exactly_what_was_published(tmp_path):
 
         def warmed_up():
             a, b = _metadata_counts(tmp_path / "default"), _metadata_counts(tmp_path / "all")
-            return all(a.get(t, 0) > 0 and b.get(t, 0) > 0 for t in streams) and b.get(f"{ns}/extra", 0) > 0
+            return (all(a.get(t, 0) > 0 for t in streams if t != goal)
+                    and all(b.get(t, 0) > 0 for t in streams) and b.get(f"{ns}/extra", 0) > 0)
 
         wait_for(warmed_up, 60, 0.05, what="every topic in both recordings (warm-up)")
         go.touch()
@@ -220,7 +223,8 @@ def test_recorder_holds_exactly_what_was_published(tmp_path):
         types, msgs, counts, info = _read(tmp_path / name)
         assert {t: counts[t] for t in msgs} == {t: len(m) for t, m in msgs.items()}  # metadata.yaml agrees
         counted = {t: [(log, m) for log, m in rows if not _is_warmup(t, m)] for t, rows in msgs.items()}
-        expected = {t: c for t, c in sent.items() if extra or t != f"{ns}/extra"}
+        expected = {t: c for t, c in sent.items() if extra or t not in (f"{ns}/extra", goal)}
+        assert (goal in types) == extra, "the goal topic: recorded with --all, not by default"
         got = {t: len(counted.get(t, [])) for t in expected}
         missing = sorted(
             set(range(n)) - {int(m.position[0]) for _, m in counted.get(f"{ns}/joint_states", [])}

@@ -8,11 +8,11 @@
   custom_data and ``pkm info`` say how many messages it lost per topic, and that equals what
   the test's own subscriber (which loses nothing) received but the recording lacks;
 * goals with a recorder subscribed, in lockstep and realtime: goals published once as
-  ``ros2 topic pub --once -w 2 --keep-alive 5`` does (reliable, transient local; ``-w 2``:
-  with a recorder running the first subscriber to match may be the recorder, docs/graph.md)
-  and exits after the keep-alive -- each one its own rclpy context and node, in threads --
-  and goals sent with ``pkm goal``: every one reaches the shaper (it answers it), and every
-  answer the recording.
+  ``ros2 topic pub --once --keep-alive 5`` does (reliable, transient local; it publishes when
+  its first subscriber matches, which is the shaper: the recorder keeps the goals from the
+  shaper's answers and does not subscribe to ``goal``) and exits after the keep-alive -- each
+  one its own rclpy context and node, in threads -- and goals sent with ``pkm goal``: every one
+  reaches the shaper (it answers it), and every answer the recording.
 """
 
 from __future__ import annotations
@@ -192,7 +192,7 @@ def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp
 
 
 # ---------------------------------------------------------------------------- goals
-#: ros2 topic pub --once -w 2 --keep-alive 5 --qos-reliability reliable
+#: ros2 topic pub --once --keep-alive 5 --qos-reliability reliable
 #: --qos-durability transient_local (depth: the minimum, 1).
 def _readme_qos():
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -201,9 +201,10 @@ def _readme_qos():
 
 
 def _publish_once(domain: int, topic: str, x: float, y: float, stamp: int, keep_alive: float,
-                  out: dict, wait_for: int = 2) -> None:
-    """What `ros2 topic pub --once -w 2 --keep-alive N` does: its own node (and context here),
-    wait for two matching subscribers (the shaper and the recorder), publish once, stay N s, exit."""
+                  out: dict, wait_for: int = 1) -> None:
+    """What `ros2 topic pub --once --keep-alive N` does: its own node (and context here), wait
+    for the first matching subscriber (the shaper: a recorder does not read ``goal``), publish
+    once, stay N s, exit."""
     import rclpy
     from geometry_msgs.msg import PointStamped
     from rclpy.context import Context

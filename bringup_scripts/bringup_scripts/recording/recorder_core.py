@@ -13,8 +13,8 @@ from bringup_scripts.recording.bag import BagWriter, BagWriteError
 from bringup_scripts.recording.msgdefs import BagError
 
 
-__all__ = ["DEPTH", "READY", "ENERGY", "KEEP_ALL_TOPICS", "resolve_name", "in_namespace", "extra_topics",
-           "default_topics", "open_writer", "RecorderCore"]
+__all__ = ["DEPTH", "READY", "ENERGY", "KEEP_ALL_TOPICS", "GOAL_TOPICS", "resolve_name", "in_namespace",
+           "extra_topics", "default_topics", "open_writer", "RecorderCore"]
 
 #: History depth of every recorder subscription: the recorder must never be the reader
 #: whose queue overflows while it writes a chunk or the machine is busy (10000 = 1.4 s of a
@@ -45,11 +45,17 @@ def default_topics(namespace: str = "/pkm", clock: bool = False) -> dict[str, tu
     """Absolute name -> (type, QoS) of the live graph's topics in ``namespace``: the interface
     table and markers, ``/diagnostics`` (filtered to the namespace's nodes by the recorder) and,
     with ``clock``, ``/clock``. Not ``energy``: no node publishes it (offline recordings carry
-    it), and a live recording should not list a topic that nothing sends."""
+    it), and a live recording should not list a topic that nothing sends. Not the goal topics
+    (``goal``, ``goal_pose``): the shaper's answers on ``goal/status`` carry every goal it took
+    (id, point, frame, stamp), and a second reader of ``goal`` is a subscriber that
+    ``ros2 topic pub --once`` may match, and publish to, before the shaper. Name them in
+    ``topics`` (or record ``--all``) to keep the raw goal messages as well."""
     from pkm_msgs_py import topics as tp
 
     table = dict(tp.TOPICS, **extra_topics())
     table.pop(ENERGY)
+    for goal_topic in GOAL_TOPICS:
+        table.pop(goal_topic, None)
     if not clock:
         table.pop(tp.CLOCK)
     return {resolve_name(rel, namespace): (type_name, qos) for rel, (type_name, qos) in table.items()}
@@ -64,6 +70,8 @@ def in_namespace(name: str, namespace: str) -> bool:
 #: Topics whose every message the recorder must keep, however many arrive before it writes:
 #: the goals and the shaper's answer to each (history KEEP_ALL).
 KEEP_ALL_TOPICS = ("goal", "goal_pose", "goal/status")
+#: The goal topics themselves: recorded only when named (or with ``--all``), see default_topics.
+GOAL_TOPICS = ("goal", "goal_pose")
 
 
 def open_writer(
