@@ -45,7 +45,8 @@ from pkm_plant.integrators import BS3_A, BS3_B, BS3_C, DP5_A, DP5_B, DP5_C, RK4_
 
 __all__ = ["MDL_TERMS", "MDL_POINTS", "MDL_PBASE", "MDL_BODIES", "MDL_CONS", "MDL_T", "MDL_W0", "MDL_ACT",
            "MDL_FRIC", "MDL_SCAL", "MDL_PCOLS", "MDL_TCOL", "MDL_IND", "MDL_DEP", "SC_NT_CONS", "SC_NT_DYN",
-           "Work", "make_work", "eval_terms", "point_jacobian", "point_position",
+           "Work", "make_work",
+           "make_loop_work", "integrate_work", "eval_terms", "point_jacobian", "point_position",
            "mass_matrix", "dynamics_terms", "accel", "accel_kkt", "project", "integrate", "pose", "kinetic",
            "kinetic_terms",
            "MODE_HOLD", "MODE_PD", "MODE_SAMPLED", "N_AUX", "AUX_X", "AUX_Y", "AUX_PHI", "AUX_RESIDUAL",
@@ -648,7 +649,25 @@ def _sample_hold(mdl, t, q, qd, c, hold):
 
 
 @njit
+def make_loop_work(mdl, n):
+    """The work of :func:`integrate_work` for a model of n coordinates: (wk, loop), wk the
+    evaluation's (:func:`make_work`), loop = (K, y, qdd, tau, hold) of the stepping."""
+    nd = mdl[MDL_ACT].shape[0]
+    wk = make_work(n, mdl[MDL_TERMS].shape[0], mdl[MDL_CONS].shape[0])
+    return wk, (np.empty((7, 2 * n)), np.empty(2 * n), np.empty(n), np.zeros(nd), np.zeros(nd))
+
+
+@njit
 def integrate(x, t0, stops, record, sample, dt, method, mdl, c, alpha, beta, iters, out_x, out_aux, state):
+    """:func:`integrate_work` with its work arrays allocated for this call."""
+    wk, loop = make_loop_work(mdl, x.shape[0] // 2)
+    return integrate_work(x, t0, stops, record, sample, dt, method, mdl, c, alpha, beta, iters, out_x,
+                          out_aux, state, wk, loop)
+
+
+@njit
+def integrate_work(x, t0, stops, record, sample, dt, method, mdl, c, alpha, beta, iters, out_x, out_aux,
+                   state, wk, loop):
     """Integrate x = [q, qd] (2n) in place from t0 through each time in ``stops``.
 
     Intervals between stops are divided into ceil(length / dt) equal steps of the fixed-step
@@ -656,7 +675,9 @@ def integrate(x, t0, stops, record, sample, dt, method, mdl, c, alpha, beta, ite
     projection (``iters`` Gauss-Newton iterations; 0: none). After stop i with ``record[i]`` the
     state goes to the next row of out_x and the AUX_* values to out_aux; in MODE_SAMPLED the
     held efforts are recomputed from the state at t0 and at every stop with ``sample[i]``.
-    ``state`` (4,): [unused, max drift, n records, t_fail] in and out. Returns (status, t).
+    ``state`` (4,): [unused, max drift, n records, t_fail] in and out. ``wk``, ``loop``: the
+    work arrays (:func:`make_loop_work`; a caller that steps many times, the closed loop of
+    :mod:`pkm_plant.planar_loop`, allocates them once). Returns (status, t).
     """
     if method == 0:
         A, b, cn = BS3_A, BS3_B, BS3_C
@@ -668,12 +689,7 @@ def integrate(x, t0, stops, record, sample, dt, method, mdl, c, alpha, beta, ite
     n2 = x.shape[0]
     n = n2 // 2
     nd = mdl[MDL_ACT].shape[0]
-    wk = make_work(n, mdl[MDL_TERMS].shape[0], mdl[MDL_CONS].shape[0])
-    K = np.empty((ns, n2))
-    y = np.empty(n2)
-    qdd = np.empty(n)
-    tau = np.zeros(nd)
-    hold = np.zeros(nd)
+    K, y, qdd, tau, hold = loop[0], loop[1], loop[2], loop[3], loop[4]
     if c[CTL_MODE] == MODE_SAMPLED:
         _sample_hold(mdl, t0, x[:n], x[n:], c, hold)
     drift_max = state[1]

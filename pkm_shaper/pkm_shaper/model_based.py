@@ -41,7 +41,7 @@ from pkm_shaper.prediction import STATUS_OK, predict_kernel
 from pkm_shaper.shapers import ImpulseSequence, ShaperError
 from pkm_shaper.signals import PiecewiseLinear
 
-__all__ = ["RefineSettings", "DesignProblem", "DesignResult", "refine", "predict_states"]
+__all__ = ["RefineSettings", "DesignProblem", "DesignResult", "refine", "predict_states", "predictor_for"]
 
 A_MIN = 1e-3          # smallest amplitude the solve may give an impulse
 FD_TIME_S = 1e-4      # forward-difference steps: impulse times (s) ...
@@ -94,10 +94,11 @@ class RefineSettings:
 class DesignProblem:
     """Everything the design needs, taken when the goal is applied.
 
-    x0 : measured state [q, q_dot] (8,) at t0, the sample that applies the goal.
+    robot : the model (a RobotDescription, or a pkm_plant.planar_model.PlanarModel).
+    x0 : measured state [q, q_dot] (8,; 2n for a planar model) at t0, the sample that applies the goal.
     base : the reference in force without the new move (the earlier moves' shaped commands).
-    delta : the new move's increment of the actuated angles (2,); ramp_s > 0 for a ramp.
-    theta_goal : actuated angles of the goal (2,); seed : the linear design (times from 0).
+    delta : the new move's increment of the actuated angles (2,; dof); ramp_s > 0 for a ramp.
+    theta_goal : actuated angles of the goal (2,; dof); seed : the linear design (times from 0).
     control_rate : None for continuous PD, else the sampled PD rate (Hz).
     """
 
@@ -190,10 +191,21 @@ class Predictor:
         return float(kinetic_energy(x[:4], x[4:], self.p) + 0.5 * np.sum(self.sqrt_kp**2 * e**2))
 
 
+def predictor_for(problem: DesignProblem, settings: RefineSettings):
+    """The problem's prediction: :class:`Predictor` (the five-bar) or, for a planar model
+    (``problem.robot`` a pkm_plant.planar_model.PlanarModel), pkm_shaper.planar_prediction's."""
+    if isinstance(problem.robot, RobotDescription):
+        return Predictor(problem, settings)
+    from pkm_shaper.planar_prediction import PlanarPredictor
+
+    return PlanarPredictor(problem, settings)
+
+
 def predict_states(problem: DesignProblem, seq: ImpulseSequence, times,
                    settings: RefineSettings | None = None) -> np.ndarray:
-    """Predicted states (len(times), 8) at absolute ``times`` under ``seq`` (for plots and tests)."""
-    pr = Predictor(problem, settings or RefineSettings())
+    """Predicted states (len(times), 2n: 8 for the five-bar) at absolute ``times`` under ``seq``
+    (for plots and tests)."""
+    pr = predictor_for(problem, settings or RefineSettings())
     times = np.asarray(times, float)
     _, out = pr.run(seq.times, seq.amplitudes, float(times[-1]), smooth=False, rec_t=times)
     return out
@@ -312,7 +324,7 @@ def refine(problem: DesignProblem, settings: RefineSettings | None = None) -> De
     s = settings or RefineSettings()
     t_begin = time.perf_counter()
     seed, lead = problem.seed, s.lead_s
-    pr = Predictor(problem, s)
+    pr = predictor_for(problem, s)
     count = [0]
 
     def spent_ms() -> float:

@@ -200,25 +200,62 @@ class ShapedReference:
         self.designs: list[dict] = []  # every model-based design made: its report
         self.q_goal = np.asarray(q_initial, float).copy()
         self.point_goal = None
-        self._base = PiecewiseLinear.constant(self.q_goal[[0, 2]])
+        self._base = PiecewiseLinear.constant(self._act(self.q_goal))
         self._static = self._base  # sum of every fully known contribution
         self._moves: list[_Move] = []  # moves with impulses still to place
         self.history: list[dict] = []  # every move planned: times, amplitudes, poles
         self._queued: list[tuple[float, np.ndarray]] = []  # goals accepted, applied at a sample
         self.working_mode: tuple[int, int] | None = None  # IK branch of the goals (None: the robot's)
 
+    # ------------------------------------------------------------------ the robot's kinematics
+    # The five-bar's; a planar model's subclass (pkm_shaper.planar_planning) overrides these.
+    n_actuated = 2                 # channels of the reference
+    point_size = 2                 # numbers of a goal
+    mode_labels = MODE_LABELS
+
+    def _act(self, q) -> np.ndarray:
+        """The actuated joint values of configuration q (..., 4) (the channels of the reference)."""
+        return np.asarray(q, float)[..., [0, 2]]
+
+    def _q_of(self, x) -> np.ndarray:
+        """The configuration of a state x = [q, qd]."""
+        return np.asarray(x[:4], float)
+
+    def _ik(self, point, near) -> np.ndarray:
+        """IK of a point in the goals' working mode, continuous with ``near``."""
+        return inverse_kinematics(self.robot, point, self.working_mode, near=near)
+
+    def _check(self, q, what: str) -> None:
+        check_configuration(self.robot, q, what)
+
+    def _point(self, q) -> np.ndarray:
+        return end_effector(self.robot, q)
+
+    def _ik_many(self, points) -> tuple[np.ndarray, np.ndarray]:
+        return inverse_kinematics_many(self.robot, points, self.working_mode)
+
+    def _modes(self, q):
+        return modes(self.robot, q, shapes=False)
+
+    def _modes_many(self, points) -> dict:
+        return modes_many(self.robot, points)
+
+    def _goal_text(self, p) -> str:
+        return f"goal ({p[0]:.4g}, {p[1]:.4g})"
+
     # ------------------------------------------------------------------ goals
     def validate_goal(self, point) -> np.ndarray:
         """IK of the goal continuous with the last goal; GoalRejected with the reason."""
         p = np.asarray(point, float)
-        if p.shape != (2,) or not np.all(np.isfinite(p)):
-            raise GoalRejected("nan", f"goal {np.asarray(point).tolist()} is not two finite numbers")
+        n = self.point_size
+        if p.shape != (n,) or not np.all(np.isfinite(p)):
+            raise GoalRejected("nan", f"goal {np.asarray(point).tolist()} is not {n} finite numbers")
         try:
-            q = inverse_kinematics(self.robot, p, self.working_mode, near=self.q_goal)
+            q = self._ik(p, self.q_goal)
         except KinematicsError as exc:
             raise GoalRejected("unreachable", str(exc)) from None
         try:
-            check_configuration(self.robot, q, f"goal ({p[0]:.4g}, {p[1]:.4g})")
+            self._check(q, self._goal_text(p))
         except SingularityError as exc:
             raise GoalRejected("singular", str(exc)) from None
         return q
@@ -244,12 +281,12 @@ class ShapedReference:
             np.asarray(p_a, float)[None]
             + np.linspace(0.0, 1.0, 21)[:, None] * (np.asarray(p_b, float) - np.asarray(p_a, float))[None]
         )
-        mm = modes_many(self.robot, pts)
+        mm = self._modes_many(pts)
         opts = dict(self.config.options)
         margin = float(opts.pop("band_margin", 1.05))
         fam = SHAPERS[self.config.family]
         seq, poles = None, []
-        for lab in MODE_LABELS:
+        for lab in self.mode_labels:
             if self.config.modes not in ("all", lab):
                 continue
             f, z = mm[f"f_{lab}"], mm[f"zeta_{lab}"]
@@ -257,7 +294,7 @@ class ShapedReference:
                 raise GoalRejected(
                     "singular",
                     "the line to the goal crosses a configuration without "
-                    "two oscillatory modes; no swept design",
+                    "all its oscillatory modes; no swept design",
                 )
             fc = float(np.sqrt(f.min() * f.max()))
             kw = dict(opts)
@@ -278,7 +315,7 @@ class ShapedReference:
     def _factors(self, q) -> tuple[list[ImpulseSequence], list]:
         """One single-mode sequence per selected mode at configuration q, and the poles."""
         try:
-            ms = _selected(modes(self.robot, q, shapes=False), self.config.modes)
+            ms = _selected(self._modes(q), self.config.modes)
         except ModalError as exc:
             raise GoalRejected("singular", str(exc)) from None
         fam = SHAPERS[self.config.family]
@@ -295,7 +332,7 @@ class ShapedReference:
         q_goal = self.validate_goal(point)
         p_goal = np.asarray(point, float)
         q_from = self.q_goal.copy()
-        p_from = self.point_goal if self.point_goal is not None else end_effector(self.robot, q_from)
+        p_from = self.point_goal if self.point_goal is not None else self._point(q_from)
         kind, arg = parse_profile(self.config.profile)
         cfg = self.config
         plans = []
@@ -304,24 +341,25 @@ class ShapedReference:
             qs = []
             qprev = q_from
             for pt in pts:
-                qn = inverse_kinematics(self.robot, pt, self.working_mode, near=qprev)
-                check_configuration(self.robot, qn, "sub-step point")
+                qn = self._ik(pt, qprev)
+                self._check(qn, "sub-step point")
                 qs.append(qn)
                 qprev = qn
             t_k, q_a, p_a = t, q_from, p_from
             new_moves = []
             for pt, qn in zip(pts, qs):
-                inc = PiecewiseLinear.step(t_k, np.zeros(2), (qn - q_a)[[0, 2]])
+                inc = PiecewiseLinear.step(t_k, np.zeros(self.n_actuated), self._act(qn) - self._act(q_a))
                 mv = self._plan_one(t_k, inc, q_a, qn, p_a, pt, x_measured if t_k == t else None)
                 new_moves.append(mv)
                 dur = mv.seq.duration if mv.seq is not None else 0.0
                 t_k, q_a, p_a = t_k + dur, qn, pt
             plans = new_moves
         else:
+            d_act = self._act(q_goal) - self._act(q_from)
             if kind == "ramp":
-                inc = PiecewiseLinear.ramp(t, np.zeros(2), (q_goal - q_from)[[0, 2]], arg)
+                inc = PiecewiseLinear.ramp(t, np.zeros(self.n_actuated), d_act, arg)
             else:
-                inc = PiecewiseLinear.step(t, np.zeros(2), (q_goal - q_from)[[0, 2]])
+                inc = PiecewiseLinear.step(t, np.zeros(self.n_actuated), d_act)
             if sequence is not None:
                 plans = [_Move(t, inc, sequence, design_q=q_from, poles=[[("given", None, None)]])]
             else:
@@ -359,15 +397,15 @@ class ShapedReference:
         submitted worker) from the measured state; its impulses start ``lead_s`` after t."""
         self._resolve_all()            # the earlier moves' commands must be final first
         where = (np.asarray(p_a) + np.asarray(p_b)) / 2
-        factors, poles = self._factors(inverse_kinematics(self.robot, where, self.working_mode, near=q_a))
+        factors, poles = self._factors(self._ik(where, q_a))
         seed = factors[0]
         for f in factors[1:]:
             seed = seed.convolve(f)
         x0 = (np.asarray(x_measured, float) if x_measured is not None
-              else np.concatenate([q_a, np.zeros(4)]))
+              else np.concatenate([q_a, np.zeros(len(q_a))]))
         problem = DesignProblem(self.robot, x0.copy(), float(t), self._static,
-                                (q_b - q_a)[[0, 2]], q_b[[0, 2]], seed, self.control_rate, ramp_s,
-                                factors)
+                                self._act(q_b) - self._act(q_a), self._act(q_b), seed, self.control_rate,
+                                ramp_s, factors)
         mv = _Move(t, inc, None, design_q=q_a, poles=[poles])
         lead = self.refine_settings.lead_s
         mv.pending = _Pending(t, inc, t + lead, seed.duration + lead + ramp_s,
@@ -447,10 +485,10 @@ class ShapedReference:
         ArithmeticError when the prediction diverges; GoalRejected for a bad goal."""
         from dataclasses import replace
 
-        from pkm_shaper.model_based import Predictor
+        from pkm_shaper.model_based import predictor_for
         linear = self.config.design if self.config.design not in ("refined", "scheduled") else "mean"
-        probe = ShapedReference(self.robot, replace(self.config, design=linear), self.q_goal,
-                                control_rate=self.control_rate)
+        probe = type(self)(self.robot, replace(self.config, design=linear), self.q_goal,
+                           control_rate=self.control_rate)
         probe.working_mode, probe.point_goal = self.working_mode, self.point_goal
         probe._static = self.in_force()
         probe.add_goal(t, point)          # goals queued before it are left out: it overtakes them
@@ -458,11 +496,13 @@ class ShapedReference:
         bp = cmd.breakpoints()
         t_end = max(float(np.max(bp)) if len(bp) else t, t) + settle_s
         # continuous PD at 2 ms steps: a few ms a goal, close enough to the sampled loop to tell a mode
-        problem = DesignProblem(self.robot, np.asarray(x_measured, float).copy(), float(t), cmd, np.zeros(2),
-                                probe.q_goal[[0, 2]], ImpulseSequence(np.ones(1), np.zeros(1)), None)
+        problem = DesignProblem(self.robot, np.asarray(x_measured, float).copy(), float(t), cmd,
+                                np.zeros(self.n_actuated), self._act(probe.q_goal),
+                                ImpulseSequence(np.ones(1), np.zeros(1)), None)
         rec = np.linspace(t_end - window_s, t_end, 11)
         settings = RefineSettings(dt=PREDICT_DT, method=self.refine_settings.method)
-        _, out = Predictor(problem, settings).run(np.zeros(1), np.zeros(1), t_end, smooth=False, rec_t=rec)
+        _, out = predictor_for(problem, settings).run(np.zeros(1), np.zeros(1), t_end, smooth=False,
+                                                      rec_t=rec)
         return out
 
     def _substep_points(self, p_a, p_b, n: int) -> list[np.ndarray]:
@@ -474,11 +514,10 @@ class ShapedReference:
         """
         p_a, p_b = np.asarray(p_a, float), np.asarray(p_b, float)
         s = np.linspace(0.0, 1.0, 201)
-        q, ok = inverse_kinematics_many(self.robot, p_a[None] + s[:, None] * (p_b - p_a)[None],
-                                        self.working_mode)
+        q, ok = self._ik_many(p_a[None] + s[:, None] * (p_b - p_a)[None])
         if not ok.all():
             raise GoalRejected("unreachable", "the line to the goal leaves the workspace")
-        th = np.unwrap(q[:, [0, 2]], axis=0)
+        th = np.unwrap(self._act(q), axis=0)
         cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(th, axis=0), axis=1))])
         if cum[-1] <= 0:
             return [p_b] * n
@@ -527,7 +566,7 @@ class ShapedReference:
                 if i == 0:
                     seq = mv.seq
                 else:
-                    seq, poles = self._design(np.asarray(x[:4], float))
+                    seq, poles = self._design(self._q_of(x))
                     mv.poles.append(poles)
                 a = (1.0 - float(np.sum(mv.placed_a))) if mv.scheduled_n == 1 else float(seq.amplitudes[i])
                 mv.placed_t.append(mv.next_t)
@@ -606,11 +645,11 @@ def _plan_final(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ra
 
 def _plan_mean(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> _Move:
     where = (np.asarray(p_a) + np.asarray(p_b)) / 2
-    return ref._plan_at(t, inc, inverse_kinematics(ref.robot, where, ref.working_mode, near=q_a))
+    return ref._plan_at(t, inc, ref._ik(where, q_a))
 
 
 def _plan_scheduled(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> _Move:
-    q_now = np.asarray(x_measured[:4], float) if x_measured is not None else q_a
+    q_now = ref._q_of(x_measured) if x_measured is not None else q_a
     seq, poles = ref._design(q_now)
     return _Move(t, inc, seq, scheduled_n=len(seq), design_q=q_now, poles=[poles])
 

@@ -18,7 +18,7 @@ from typing import Any
 
 from bringup_scripts.cpus import usable_cpus
 
-__all__ = ["error_line", "point", "coordinate", "MAX_COORDINATE_M",
+__all__ = ["point_or_pose", "error_line", "point", "coordinate", "MAX_COORDINATE_M",
            "control_rate", "positive", "number", "ros_namespace", "domain_id",
            "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "shaper_config", "emit",
            "move_index", "add_recording_robot_args", "robot_or_none", "add_point_args", "process_main",
@@ -52,6 +52,24 @@ def point(text: str) -> tuple[float, float]:
         raise argparse.ArgumentTypeError(
             f"{text!r}: not a physical point (|x|, |y| <= {MAX_COORDINATE_M:g} m)")
     return (x, y)
+
+
+def point_or_pose(text: str) -> tuple[float, ...]:
+    """Parse 'X,Y' (m) or 'X,Y,PHI' (m, m, PHI in degrees as typed: the caller converts)."""
+    parts = text.replace(" ", "").split(",")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        v = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a point X,Y (two numbers in m) or a pose "
+                                         "X,Y,PHI (m, m, degrees)") from None
+    if not all(math.isfinite(c) for c in v):
+        raise argparse.ArgumentTypeError(f"{text!r}: coordinates must be finite")
+    if max(abs(c) for c in v[:2]) > MAX_COORDINATE_M:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: not a physical point (|x|, |y| <= {MAX_COORDINATE_M:g} m)")
+    return v
 
 
 def coordinate(text: str) -> float:

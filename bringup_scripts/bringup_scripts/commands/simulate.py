@@ -5,22 +5,30 @@ from __future__ import annotations
 import argparse
 
 from bringup_scripts.commands.common import (STAGES, add_budget_args, add_sim_args, check_budget, emit,
-                                             load_robot, point, positive, scenario_from, shaper_config)
+                                             load_robot, point_or_pose, positive, scenario_from,
+                                             shaper_config)
 
 NAME = "simulate"
 HELP = "simulate one move offline (unshaped or shaped)"
 PARSER = {
-    "description": "Simulate a move of E from --start to --goal with PD control, "
-    "optionally shaped; print metrics, write a trace/plot."
+    "description": "Simulate a move of E (the five-bar) or of the platform (a planar robot, robot.kind: "
+    "planar) from --start to --goal with PD control, optionally shaped; print metrics, write a trace/plot. "
+    "A planar robot's pose is X,Y (dof 2) or X,Y,PHI (dof 3) with PHI in DEGREES on the command line "
+    "(radians in the trace, the JSON and messages); write a negative first value as --start=-0.05,0,-10."
 }
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--start", type=point, required=True, metavar="X,Y", help="start point of E (m)")
-    p.add_argument("--goal", type=point, required=True, metavar="X,Y", help="goal point of E (m)")
+    p.add_argument("--start", type=point_or_pose, required=True, metavar="X,Y[,PHI]",
+                   help="start point of E (m), or a planar robot's platform pose X,Y (dof 2) or X,Y,PHI "
+                   "(dof 3; m, m, PHI in degrees)")
+    p.add_argument("--goal", type=point_or_pose, required=True, metavar="X,Y[,PHI]",
+                   help="goal point or pose, as --start")
     add_sim_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    p.add_argument("--trace", metavar="FILE.csv", help="write the time series as CSV")
+    p.add_argument("--trace", metavar="FILE.csv",
+                   help="write the time series as CSV (a planar robot: t, every joint by name, x, y, phi "
+                   "in rad; docs/robots.md)")
     p.add_argument("--trace-rate", type=positive, default=1000.0, metavar="HZ",
                    help="sample rate of the trace in Hz (default 1000)")
     p.add_argument("--plot", metavar="FILE.png", help="write a PNG of angles, path, torques, energy")
@@ -49,6 +57,14 @@ def run(args: argparse.Namespace) -> int:
 
     check_budget(args, *estimate_steps(args))
     robot = load_robot(args)
+    if getattr(robot, "kind", "five_bar") == "planar":
+        from bringup_scripts.commands.simulate_planar import run_planar_command
+
+        return run_planar_command(args, robot)
+    for name in ("start", "goal"):
+        if len(getattr(args, name)) != 2:
+            raise ValueError(f"--{name} {','.join(f'{v:g}' for v in getattr(args, name))}: the five-bar's "
+                             "point E takes X,Y (m); X,Y,PHI is a planar robot's pose (robot.kind: planar)")
     plant = load_params_file(args.plant_params) if args.plant_params else robot
     plant_file = args.plant_params or args.params          # the plant's joint sensors: its file's sensor.*
     sensor = load_sensor_settings(plant_file) if plant_file else None

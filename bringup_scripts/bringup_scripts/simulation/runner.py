@@ -39,7 +39,8 @@ from pkm_plant.sensor import SensorModel, SensorSettings
 
 from bringup_scripts.simulation.metrics import move_metrics, residual_vibration_m, value_at
 
-__all__ = ["Scenario", "RunResult", "SignalReference", "run", "run_batch", "BATCH_METRICS", "energy_series",
+__all__ = ["Scenario", "RunResult", "output_times",
+           "SignalReference", "run", "run_batch", "BATCH_METRICS", "energy_series",
            "RunnerError"]
 
 
@@ -68,11 +69,14 @@ class Scenario:
     goal_time: float = 0.0
     trace_times: tuple[float, ...] = ()
 
-    def __post_init__(self) -> None:
+    def _check_points(self) -> None:
         for name in ("start", "goal"):
             v = getattr(self, name)
             if len(v) != 2 or not all(math.isfinite(float(c)) for c in v):
                 raise RunnerError(f"{name} = {tuple(v)!r}: expected two finite coordinates in m")
+
+    def __post_init__(self) -> None:
+        self._check_points()
         if not (math.isfinite(self.duration) and 0 < self.duration <= 3600):
             raise RunnerError(f"duration = {self.duration!r}: expected 0 < duration <= 3600 s")
         if self.control_rate is not None and not (
@@ -199,6 +203,10 @@ def _output_times(scenario: Scenario) -> np.ndarray:
                           np.abs(t_out[np.clip(k - 1, 0, t_out.size - 1)] - extra))
         t_out = np.union1d(t_out, extra[near > 1e-9])
     return t_out
+
+
+#: The output sample times of a scenario (the planar runner's too).
+output_times = _output_times
 
 
 def run(robot: RobotDescription, scenario: Scenario, reference=None, progress=None,

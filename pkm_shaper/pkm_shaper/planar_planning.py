@@ -1,0 +1,83 @@
+"""The shaped reference of a planar parallel manipulator (``robot.kind: planar``).
+
+:class:`PlanarShapedReference` is :class:`pkm_shaper.planning.ShapedReference` (every family,
+design and profile, goals superposed, the same reference-source interface the offline runner
+reads) about a :class:`pkm_plant.planar_model.PlanarModel`: goals are platform poses (x, y) or
+(x, y, phi) (m, rad), the reference's channels are the dof actuated joint values (rad or m),
+the poles are :func:`pkm_shaper.planar_modal.planar_modes` (dof modes, ``low``/``mid``/
+``high`` by frequency; ``--modes all`` shapes every one), a goal is refused within the
+description's singularity margins (type-2 sigma ratio ``min_type2_ratio``, type-1
+``min_type1``), and the ``refined`` design predicts with pkm_shaper.planar_prediction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pkm_msgs_py.planar import PlanarDescription
+from pkm_plant.kinematics import KinematicsError
+from pkm_plant.planar_model import PlanarKinematicsError, PlanarModel
+from pkm_plant.singularity import SingularityError
+
+from pkm_shaper.planar_modal import mode_labels, modes_grid, planar_modes
+from pkm_shaper.planning import ShapedReference
+
+__all__ = ["PlanarShapedReference", "check_pose_configuration"]
+
+
+def check_pose_configuration(model: PlanarModel, q, what: str) -> dict:
+    """The singularity measures at q; SingularityError naming the measure and its margin when q
+    is within one (type 2: the homogenised A's sigma ratio; type 1: min normalised |b_i|)."""
+    m = model.measures(q)
+    d = model.desc
+    if not np.isfinite(m["A_sigma_ratio"]) or m["A_sigma_ratio"] < d.min_type2_ratio:
+        raise SingularityError(f"{what} is near a type-2 (parallel) singularity: sigma ratio of A "
+                               f"{m['A_sigma_ratio']:.3g} < robot.min_type2_ratio {d.min_type2_ratio:g}")
+    if m["B_min_abs_normalised"] < d.min_type1:
+        raise SingularityError(f"{what} is near a type-1 (serial) singularity: min |b_i| "
+                               f"{m['B_min_abs_normalised']:.3g} < robot.min_type1 {d.min_type1:g}")
+    return m
+
+
+class PlanarShapedReference(ShapedReference):
+    """ShapedReference of a planar model; ``robot`` a PlanarModel (or its description)."""
+
+    def __init__(self, robot: PlanarModel | PlanarDescription, config, q_initial, t0: float = 0.0, **kw):
+        model = robot if isinstance(robot, PlanarModel) else PlanarModel(robot)
+        self.model = model
+        self.n_actuated = model.dof
+        self.point_size = model.dof
+        self.mode_labels = mode_labels(model.dof)
+        super().__init__(model, config, q_initial, t0, **kw)
+
+    def _act(self, q) -> np.ndarray:
+        return self.model.actuated(q)
+
+    def _q_of(self, x) -> np.ndarray:
+        return np.asarray(x[:self.model.n], float)
+
+    def _ik(self, point, near) -> np.ndarray:
+        try:
+            return self.model.ik(point, self.working_mode, near=near)
+        except PlanarKinematicsError as exc:
+            raise KinematicsError(str(exc)) from None
+
+    def _check(self, q, what: str) -> None:
+        check_pose_configuration(self.model, q, what)
+
+    def _point(self, q) -> np.ndarray:
+        return self.model.pose(q)[:self.model.dof]
+
+    def _ik_many(self, points) -> tuple[np.ndarray, np.ndarray]:
+        return self.model.ik_many(points, self.working_mode)
+
+    def _modes(self, q):
+        return planar_modes(self.model, q, shapes=False)
+
+    def _modes_many(self, points) -> dict:
+        return modes_grid(self.model, np.asarray(points, float))
+
+    def _goal_text(self, p) -> str:
+        return "goal (" + ", ".join(f"{v:.4g}" for v in p) + ")"
+
+    def rebase(self, q_measured) -> None:
+        raise NotImplementedError("rebase (a recovery of the graph's shaper) is the five-bar's only")
