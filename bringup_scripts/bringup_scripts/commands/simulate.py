@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import math
+import sys
 
 from bringup_scripts.commands.common import (STAGES, add_budget_args, add_sim_args, check_budget, emit,
                                              load_robot, point_or_pose, positive, scenario_from,
@@ -58,8 +60,6 @@ def run(args: argparse.Namespace) -> int:
     check_budget(args, *estimate_steps(args))
     robot = load_robot(args)
     if getattr(robot, "kind", "five_bar") == "planar":
-        from bringup_scripts.commands.simulate_planar import run_planar_command
-
         return run_planar_command(args, robot)
     for name in ("start", "goal"):
         if len(getattr(args, name)) != 2:
@@ -126,7 +126,109 @@ def run(args: argparse.Namespace) -> int:
             lines.append(f"  wrote {f}")
     emit(args, out.result, "\n".join(lines))
     if oc["failed"] and args.json:       # the text says it on its outcome line
-        import sys
+        print(f"pkm simulate: the move failed: {oc['why']}", file=sys.stderr)
+    return 1 if oc["failed"] else 0
 
+
+# ----------------------------------------------------------------------------- a planar robot
+def pose_from_args(values: tuple[float, ...], dof: int, name: str) -> tuple[float, ...]:
+    """A command line's X,Y or X,Y,PHI (PHI in degrees) as the pose in m and rad; a ValueError
+    naming the option when the count does not fit the robot's dof."""
+    shown = ",".join(f"{v:g}" for v in values)
+    if len(values) != dof:
+        want = "X,Y (m)" if dof == 2 else "X,Y,PHI (m, m, degrees)"
+        raise ValueError(f"--{name} {shown}: this robot has dof {dof}; give {want}")
+    return tuple(values[:2]) + ((math.radians(values[2]),) if dof == 3 else ())
+
+
+def _refused(args: argparse.Namespace) -> None:
+    if args.plant_params:
+        raise ValueError("--plant-params: a planar robot is simulated with its own description (--params); "
+                         "a separate plant file is the five-bar's only")
+    if getattr(args, "record", None):
+        raise ValueError("--record: recording a planar robot comes with the graph's planar support")
+    if args.integrator == "adaptive":
+        raise ValueError("--integrator adaptive: the planar plant has the fixed-step methods "
+                         "(ode3, rk4, ode5)")
+    if args.params:
+        from pkm_plant.sensor import load_sensor_settings
+
+        sensor = load_sensor_settings(args.params)
+        if sensor is not None and sensor.enabled:
+            raise ValueError(f"{args.params}: sensor.* effects are the five-bar's only in pkm simulate")
+
+
+def _pose_text(p, dof: int) -> str:
+    xy = f"({p[0]:.5g}, {p[1]:.5g}"
+    return xy + (f", {math.degrees(p[2]):.4g}°)" if dof == 3 else ")")
+
+
+def run_planar_command(args: argparse.Namespace, desc) -> int:
+    from bringup_scripts.formatting import fmt
+    from bringup_scripts.simulation.planar_runner import (PlanarScenario, simulate_planar_move,
+                                                          write_planar_trace)
+    from bringup_scripts.simulation.runner import Scenario
+    from pkm_plant.planar_model import PlanarModel
+    from pkm_shaper.model_based import RefineSettings
+    from pkm_shaper.planar_prediction import PLANAR_PREDICT_DT
+
+    _refused(args)
+    model = PlanarModel(desc)
+    start = pose_from_args(args.start, model.dof, "start")
+    goal = pose_from_args(args.goal, model.dof, "goal")
+    base: Scenario = scenario_from(args, start[:2], goal[:2])
+    sc = PlanarScenario(start=start, goal=goal, duration=base.duration, control_rate=base.control_rate,
+                        integrator=base.integrator, trace_rate=base.trace_rate)
+    cfg = shaper_config(args)
+    budget = {k: v for k, v in (("max_evaluations", args.design_evaluations),
+                                ("lead_s", args.design_lead)) if v is not None}
+    out = simulate_planar_move(model, sc, cfg, refine_settings=RefineSettings(dt=PLANAR_PREDICT_DT, **budget))
+    r = out.main
+    dof = model.dof
+    if args.trace:
+        write_planar_trace(r, args.trace)
+    if args.plot:
+        from bringup_scripts.plots import plot_planar_run
+
+        runs = {"unshaped": out.unshaped}
+        if out.shaped is not None:
+            runs[f"{cfg.family} ({cfg.modes}, {cfg.design})"] = out.shaped
+        title = f"{_pose_text(start, dof)} → {_pose_text(goal, dof)}, {desc.name}"
+        plot_planar_run(runs, args.plot, title=title)
+    m = out.result["metrics"]
+    units = "/".join("N m" if k == "R" else "N" for k in desc.actuated_kinds)
+    names = ", ".join(desc.actuated_names)
+    final = r.pose[-1]
+    err = f"error {m['final_error_m']:.2e} m" + (f", {m['final_phi_error_rad']:.2e} rad" if dof == 3 else "")
+    ts = f"{fmt(m['settling_time_s'])} s" + (f" (φ {fmt(m['settling_time_phi_s'])} s)" if dof == 3 else "")
+    lines = [
+        f"move {_pose_text(start, dof)} -> {_pose_text(goal, dof)}  ({desc.name}, dof {dof}, "
+        f"{out.result['control']} PD, {sc.integrator.method} dt={sc.integrator.dt:g} s, {sc.duration:g} s)",
+        f"  final pose         {_pose_text(final, dof)} ({err})",
+        f"  overshoot          {fmt(m['overshoot_pct'], 2)} % ({names})",
+        f"  settling time (2%) {ts}",
+        f"  peak effort        {fmt(m['peak_effort'])} ({units})",
+        f"  max |C(q)|         {m['max_constraint_residual_m']:.2e} m",
+        f"  min type-2 ratio   {m['min_type2_ratio']:.3f} (sigma ratio of A along the run)",
+    ]
+    oc = out.outcome
+    verdict = {"ok": "ok", "not_settled": "not settled", "failed": "FAILED"}[oc["verdict"]]
+    lines.append(f"  outcome            {verdict}: {oc['why']}")
+    if out.shaped is not None:
+        sh = out.result["shaper"]
+        pre = (f"PRE — (failed: {oc['why']})" if oc["failed"] else
+               f"PRE {m['pre_pct']:.3f} %   PRV {fmt(m['prv_pct'], 2)} %"
+               + (" (not settled)" if oc["verdict"] == "not_settled" else ""))
+        lines += [
+            f"  shaper {cfg.family}/{cfg.modes}/{cfg.design}/{cfg.profile}: {len(sh['times_s'])} impulses, "
+            f"duration {m['shaper_duration_s']:.4f} s",
+            f"  {pre}   unshaped overshoot {fmt(m['unshaped']['overshoot_pct'], 2)} %, "
+            f"settling {fmt(m['unshaped']['settling_time_s'])} s",
+        ]
+    for f in (args.trace, args.plot):
+        if f:
+            lines.append(f"  wrote {f}")
+    emit(args, out.result, "\n".join(lines))
+    if oc["failed"] and args.json:
         print(f"pkm simulate: the move failed: {oc['why']}", file=sys.stderr)
     return 1 if oc["failed"] else 0
