@@ -65,7 +65,8 @@ class PlanarRunResult:
     t: np.ndarray          # (N,) s
     x: np.ndarray          # (N, 2n) [q, qd] in the model's coordinates
     pose: np.ndarray       # (N, 3) platform x, y (m), phi (rad; 0 for dof 2), continuous
-    joints: np.ndarray     # (N, nj) every joint's value w = T q + w0 (rad or m), continuous
+    joints: np.ndarray     # (N, nj) every joint's value w = T q + w0 (rad or m): revolute ones in
+    #                        [-pi, pi) at t = 0, continuous from there
     qa: np.ndarray         # (N, dof) actuated joint values
     efforts: np.ndarray    # (N, dof) actuator efforts (N m or N)
     ref: np.ndarray        # (N, dof) reference of the actuated joints
@@ -190,6 +191,9 @@ def run_planar(robot: PlanarModel | PlanarDescription, scenario: Scenario, refer
     q = x_all[:, :m.n]
     qa = m.actuated(q)
     joints = m.joint_values(q)
+    revolute = np.array([j == "R" for c in m.desc.chains for j in c.joints])
+    # revolute joints start in [-pi, pi) and stay continuous (the body angles' IK wraps each body)
+    joints[:, revolute] -= 2 * np.pi * np.floor((joints[0, revolute] + np.pi) / (2 * np.pi))
     energy = aux[:, pdyn.AUX_KINETIC] + 0.5 * ((qa1[None, :] - qa) ** 2 * m.kp[None, :]).sum(axis=1)
     step = max(1, int(round(0.01 * scenario.trace_rate)))
     ratios = [m.measures(q[i])["A_sigma_ratio"] for i in [*range(0, rows, step), rows - 1]]
