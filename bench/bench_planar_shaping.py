@@ -9,7 +9,9 @@ the ``mean`` ZV design on all modes and the ``refined`` one (pkm_simulate's defa
 predictions at most, the first adjusted impulse 40 ms after the goal). It prints PRE of both,
 the refined design's time (its own report: the wall time of the solve) and status, then per
 timing the worst refined PRE (target <= 0.1 %) and the median design time (target <= 50 ms).
-Then each refined design of one move per preset again, 5 times, for the median of a warm solve.
+Then the refined design of each preset's large move again, 5 times: the median of a warm solve
+in wall time and in the process's CPU time (on a loaded machine the wall time counts the other
+processes' share of the cores too). With sampled PD the design is refine_planar's two passes.
 
     python bench/bench_planar_shaping.py [--json out.json]
 """
@@ -30,9 +32,9 @@ use_workspace()
 from bringup_scripts.simulation.planar_runner import PlanarScenario, simulate_planar_move  # noqa: E402
 from pkm_msgs_py.robot import load_preset  # noqa: E402
 from pkm_plant.planar_model import PlanarModel  # noqa: E402
-from pkm_shaper.model_based import RefineSettings, refine  # noqa: E402
+from pkm_shaper.model_based import RefineSettings  # noqa: E402
 from pkm_shaper.planar_planning import PlanarShapedReference  # noqa: E402
-from pkm_shaper.planar_prediction import PLANAR_PREDICT_DT  # noqa: E402
+from pkm_shaper.planar_prediction import PLANAR_PREDICT_DT, refine_planar  # noqa: E402
 from pkm_shaper.planning import ShaperConfig  # noqa: E402
 
 DEG = math.pi / 180
@@ -117,16 +119,17 @@ def main() -> None:
             ref = PlanarShapedReference(model, refined, model.ik(p0), control_rate=rate,
                                         refine_settings=settings, submit=submit)
             ref.add_goal(0.0, p1)
-            times = []
+            times, cpu = [], []
             for _ in range(5):
-                t0 = time.perf_counter()
-                res = refine(got["problem"], settings)
+                t0, c0 = time.perf_counter(), time.process_time()
+                res = refine_planar(got["problem"], settings)
                 times.append((time.perf_counter() - t0) * 1e3)
+                cpu.append((time.process_time() - c0) * 1e3)
             warm_rows.append({"preset": preset, "control": "continuous" if rate is None else "1 kHz",
-                              "median_ms": statistics.median(times), "evaluations": res.evaluations,
-                              "status": res.status})
+                              "median_ms": statistics.median(times), "median_cpu_ms": statistics.median(cpu),
+                              "evaluations": res.evaluations, "status": res.status})
             print(f"warm refine {preset} large {warm_rows[-1]['control']:10s}: "
-                  f"median {statistics.median(times):.1f} ms "
+                  f"median {statistics.median(times):.1f} ms wall, {statistics.median(cpu):.1f} ms CPU "
                   f"of 5 ({res.evaluations} predictions, {res.status})")
     write_json(a.json, {"rows": rows, "summary": summary, "warm": warm_rows,
                         "prediction_dt_s": PLANAR_PREDICT_DT})

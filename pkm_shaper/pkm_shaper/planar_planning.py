@@ -19,6 +19,7 @@ from pkm_plant.planar_model import PlanarKinematicsError, PlanarModel
 from pkm_plant.singularity import SingularityError
 
 from pkm_shaper.planar_modal import mode_labels, modes_grid, planar_modes
+from pkm_shaper.planar_prediction import refine_planar
 from pkm_shaper.planning import ShapedReference
 
 __all__ = ["PlanarShapedReference", "check_pose_configuration"]
@@ -40,6 +41,8 @@ def check_pose_configuration(model: PlanarModel, q, what: str) -> dict:
 
 class PlanarShapedReference(ShapedReference):
     """ShapedReference of a planar model; ``robot`` a PlanarModel (or its description)."""
+
+    _refine = staticmethod(refine_planar)
 
     def __init__(self, robot: PlanarModel | PlanarDescription, config, q_initial, t0: float = 0.0, **kw):
         model = robot if isinstance(robot, PlanarModel) else PlanarModel(robot)

@@ -210,6 +210,7 @@ class ShapedReference:
     # ------------------------------------------------------------------ the robot's kinematics
     # The five-bar's; a planar model's subclass (pkm_shaper.planar_planning) overrides these.
     n_actuated = 2                 # channels of the reference
+    _refine = staticmethod(refine)  # the model-based design's solve (problem, settings) -> DesignResult
     point_size = 2                 # numbers of a goal
     mode_labels = MODE_LABELS
 
@@ -409,7 +410,7 @@ class ShapedReference:
         mv = _Move(t, inc, None, design_q=q_a, poles=[poles])
         lead = self.refine_settings.lead_s
         mv.pending = _Pending(t, inc, t + lead, seed.duration + lead + ramp_s,
-                              self._submit(refine, problem, self.refine_settings),
+                              self._submit(self._refine, problem, self.refine_settings),
                               seed.shifted(lead - float(seed.times[0])))
         return mv
 
