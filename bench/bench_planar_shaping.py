@@ -9,9 +9,9 @@ the ``mean`` ZV design on all modes and the ``refined`` one (pkm_simulate's defa
 predictions at most, the first adjusted impulse 40 ms after the goal). It prints PRE of both,
 the refined design's time (its own report: the wall time of the solve) and status, then per
 timing the worst refined PRE (target <= 0.1 %) and the median design time (target <= 50 ms).
-Then the refined design of each preset's large move again, 5 times: the median of a warm solve
-in wall time and in the process's CPU time (on a loaded machine the wall time counts the other
-processes' share of the cores too). With sampled PD the design is refine_planar's two passes.
+Then the refined design of every move again, 3 times: the median of a warm solve in wall time
+and in the process's CPU time (on a loaded machine the wall time counts the other processes'
+share of the cores too). With sampled PD the design is refine_planar's two passes.
 
     python bench/bench_planar_shaping.py [--json out.json]
 """
@@ -103,34 +103,47 @@ def main() -> None:
         print(f"{ctl:10s}: refined PRE worst {s['worst_pre_refined_pct']:.4f} % (target <= 0.1; mean design "
               f"worst {s['worst_pre_mean_pct']:.4f} %), design time median {s['median_design_ms']:.1f} ms, "
               f"max {s['max_design_ms']:.1f} ms (target median <= 50)")
-    # a warm solve of the same problem, repeated: the design time without the runs around it
+    # a warm solve of each move's problem, repeated: the design time without the runs around it,
+    # in wall time and in this process's CPU time
     warm_rows = []
     for preset in ("3rrr", "3prr", "3rpr"):
         model = PlanarModel(load_preset(preset))
-        _, p0, p1 = moves(preset)[1]
-        for rate in (None, 1000.0):
-            got = {}
+        for label, p0, p1 in moves(preset):
+            for rate in (None, 1000.0):
+                got = {}
 
-            def submit(fn, problem, s, got=got):
-                got["problem"] = problem
-                return type("Done", (), {"result": lambda self, timeout=None: fn(problem, s),
-                                         "done": lambda self: True})()
+                def submit(fn, problem, s, got=got):
+                    got["problem"] = problem
+                    return type("Done", (), {"result": lambda self, timeout=None: fn(problem, s),
+                                             "done": lambda self: True})()
 
-            ref = PlanarShapedReference(model, refined, model.ik(p0), control_rate=rate,
-                                        refine_settings=settings, submit=submit)
-            ref.add_goal(0.0, p1)
-            times, cpu = [], []
-            for _ in range(5):
-                t0, c0 = time.perf_counter(), time.process_time()
-                res = refine_planar(got["problem"], settings)
-                times.append((time.perf_counter() - t0) * 1e3)
-                cpu.append((time.process_time() - c0) * 1e3)
-            warm_rows.append({"preset": preset, "control": "continuous" if rate is None else "1 kHz",
-                              "median_ms": statistics.median(times), "median_cpu_ms": statistics.median(cpu),
-                              "evaluations": res.evaluations, "status": res.status})
-            print(f"warm refine {preset} large {warm_rows[-1]['control']:10s}: "
-                  f"median {statistics.median(times):.1f} ms wall, {statistics.median(cpu):.1f} ms CPU "
-                  f"of 5 ({res.evaluations} predictions, {res.status})")
+                ref = PlanarShapedReference(model, refined, model.ik(p0), control_rate=rate,
+                                            refine_settings=settings, submit=submit)
+                ref.add_goal(0.0, p1)
+                times, cpu = [], []
+                for _ in range(3):
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    res = refine_planar(got["problem"], settings)
+                    times.append((time.perf_counter() - t0) * 1e3)
+                    cpu.append((time.process_time() - c0) * 1e3)
+                warm_rows.append({"preset": preset, "move": label,
+                                  "control": "continuous" if rate is None else "1 kHz",
+                                  "median_ms": statistics.median(times),
+                                  "median_cpu_ms": statistics.median(cpu),
+                                  "evaluations": res.evaluations, "status": res.status})
+                print(f"warm refine {preset} {label:6s} {warm_rows[-1]['control']:10s}: "
+                      f"median of 3 {statistics.median(times):6.1f} ms wall, "
+                      f"{statistics.median(cpu):5.1f} ms CPU "
+                      f"({res.evaluations} predictions, {res.status})")
+    for ctl in ("continuous", "1 kHz"):
+        sel = [r for r in warm_rows if r["control"] == ctl]
+        summary[ctl]["warm_median_cpu_ms"] = statistics.median(r["median_cpu_ms"] for r in sel)
+        summary[ctl]["warm_median_wall_ms"] = statistics.median(r["median_ms"] for r in sel)
+        summary[ctl]["warm_max_cpu_ms"] = max(r["median_cpu_ms"] for r in sel)
+        print(f"{ctl:10s}: warm design time median {summary[ctl]['warm_median_cpu_ms']:.1f} ms CPU "
+              f"({summary[ctl]['warm_median_wall_ms']:.1f} ms wall), "
+              f"max {summary[ctl]['warm_max_cpu_ms']:.1f} ms "
+              "CPU (target median <= 50)")
     write_json(a.json, {"rows": rows, "summary": summary, "warm": warm_rows,
                         "prediction_dt_s": PLANAR_PREDICT_DT})
 
