@@ -250,7 +250,8 @@ class ShapedReference:
         p = np.asarray(point, float)
         n = self.point_size
         if p.shape != (n,) or not np.all(np.isfinite(p)):
-            raise GoalRejected("nan", f"goal {np.asarray(point).tolist()} is not {n} finite numbers")
+            count = {2: "two", 3: "three"}.get(n, str(n))
+            raise GoalRejected("nan", f"goal {np.asarray(point).tolist()} is not {count} finite numbers")
         try:
             q = self._ik(p, self.q_goal)
         except KinematicsError as exc:
