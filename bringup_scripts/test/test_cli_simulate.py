@@ -213,3 +213,25 @@ def test_a_move_still_ringing_when_the_run_ends_is_not_settled_not_failed(capsys
                  "--integrator", "rk4", "--dt", "1e-3"]) == 0
     text = capsys.readouterr().out
     assert "outcome            not settled: E 9.89 mm from the goal" in text and "(not settled)" in text
+
+
+def test_simulate_takes_the_shaper_nodes_settings_where_no_option_says_otherwise():
+    """Derived, not copied: `pkm simulate`'s budget, tolerance, modes and profile are the shaper
+    node's defaults (pkm_shaper.shaper_params); only the family and the design are offline's own."""
+    from bringup_scripts.cli import build_parser
+    from bringup_scripts.commands.common import shaper_settings
+    from pkm_msgs_py.robot import load_preset
+    from pkm_shaper.shaper_params import ShaperSettings
+
+    robot, ap = load_preset("paper"), build_parser("simulate")
+    base = ["simulate", "--start", "0.6,1.15", "--goal", "0.7,1.15"]
+    node = ShaperSettings.from_values(robot, {})
+    offline = shaper_settings(ap.parse_args(base + ["--shaper", "ei"]), robot)
+    assert offline.refine == node.refine and dict(offline.values, **{
+        "shaper.family": "zv", "shaper.design": "refined"}) == dict(node.values)
+    assert offline.config.options == {"v_tol": node.values["shaper.v_tol"]}
+    budget = ["--design-evaluations", "7", "--design-lead", "0.1"]
+    given = shaper_settings(ap.parse_args(base + budget), robot)
+    assert (given.refine.max_evaluations, given.refine.lead_s, given.refine.budget_ms) == (7, 0.1, None)
+    with pytest.raises(ValueError, match=r"^--v-tol: shaper.v_tol = 0.9: outside"):
+        shaper_settings(ap.parse_args(base + ["--v-tol", "0.9"]), robot)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
 import numpy as np
@@ -30,6 +29,7 @@ from std_msgs.msg import Header
 
 from pkm_msgs_py.errors import MessageError, ParameterError
 from pkm_msgs_py.json_values import json_value
+from pkm_msgs_py.param_spec import ParamSpec
 from pkm_msgs_py.protocol import Percentiles
 from pkm_msgs_py.robot import RobotDescription, RobotDescriptionError, from_flat
 from pkm_msgs_py.topics import ACTUATED_JOINTS, JOINT_NAMES, WORLD_FRAME
@@ -236,43 +236,6 @@ def status_values(msg: DiagnosticStatus) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- parameters
-@dataclass(frozen=True)
-class ParamSpec:
-    """One node parameter: typed default, description (with unit), range, read-only flag.
-
-    ``range`` (lo, hi) becomes a FloatingPointRange (float default) or IntegerRange (int
-    default), so rclpy itself rejects values outside it; ``choices`` (strings) is checked
-    here at declaration and by the node's set-parameters callback at run time.
-    """
-
-    name: str
-    default: Any
-    description: str
-    range: tuple[float, float] | None = None
-    read_only: bool = True
-    choices: tuple[str, ...] | None = None
-
-    def descriptor(self):
-        from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-        d = ParameterDescriptor(name=self.name, read_only=self.read_only,
-                                description=self.description + (
-                                    f" (one of: {', '.join(self.choices)})" if self.choices else ""))
-        if self.range is not None:
-            lo, hi = self.range
-            if isinstance(self.default, bool) or not isinstance(self.default, (int, float)):
-                raise TypeError(f"{self.name}: a range needs a numeric default")
-            if isinstance(self.default, int):
-                d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
-            else:
-                d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi))]
-        return d
-
-    def check(self, value) -> None:
-        """ParameterError if a string value is not one of the choices."""
-        if self.choices is not None and value not in self.choices:
-            raise ParameterError(f"{self.name} = {value!r}: expected one of {', '.join(self.choices)}")
-
-
 def _integers_as_floats(node, spec: ParamSpec) -> None:
     """A params file's ``m1: 1`` or ``base1: [1, 0]`` for a parameter declared as a float
     (list): take it as that float, as a user means it (rclpy would refuse the type)."""

@@ -26,8 +26,8 @@ joint-space move can take the robot through the parallel singularity between the
 
 The ``refined`` design runs on ``submit`` (the node: a worker thread) while the core keeps
 answering states; the planner (:class:`pkm_shaper.planning.ShapedReference`) waits for it
-only at the sample where its first impulse is due. Settings are validated with the full
-parameter name in every error.
+only at the sample where its first impulse is due. Its settings are a
+:class:`pkm_shaper.shaper_params.ShaperSettings` (checked, every error naming the parameter).
 """
 
 from __future__ import annotations
@@ -39,23 +39,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pkm_msgs_py.errors import ParameterError
 from pkm_msgs_py.protocol import TokenBucket
 from pkm_msgs_py.robot import RobotDescription
 from pkm_plant.health import modes_of
 from pkm_plant.kinematics import KinematicsError, end_effector, forward_kinematics, inverse_kinematics
-from pkm_shaper.model_based import RefineSettings
-from pkm_shaper.planning import DESIGNS, FAMILIES, MODE_SETS, GoalRejected, PlanningError, ShapedReference, \
-    ShaperConfig, parse_profile, run_now
-from pkm_shaper.shapers import SHAPERS
+from pkm_shaper.planning import GoalRejected, ShapedReference, run_now
+from pkm_shaper.shaper_params import ShaperSettings, describe
 
-__all__ = ["ShaperCore", "GoalEvent", "SETTINGS", "config_of", "refine_settings_of", "describe"]
+__all__ = ["ShaperCore", "GoalEvent"]
 
 REST_SPEED = 0.05    # rad/s: below this on every joint the robot is at rest (mode checks)
 NOT_READY_S = 5.0    # s a goal that came before the first joint_states waits for it
-# Parameters that can change while the graph runs (from the next goal on).
-SETTINGS = ("shaper.family", "shaper.modes", "shaper.design", "shaper.profile", "shaper.v_tol",
-            "shaper.design_max_evaluations", "shaper.design_budget_ms", "shaper.check_modes")
 WORLD_FRAME = "world"   # pkm_msgs_py.topics.WORLD_FRAME (the core imports no ROS)
 STOP_ID = 0          # the id of a stop's own move (goal ids count from 1); its events are not answers
 
@@ -105,52 +99,16 @@ class _Goal:
     note: str | None = None
 
 
-def config_of(v) -> ShaperConfig:
-    """The planner's settings from the parameter values; ParameterError names the parameter."""
-    for name, choices in (("shaper.family", FAMILIES), ("shaper.modes", MODE_SETS),
-                          ("shaper.design", DESIGNS)):
-        if v[name] not in choices:
-            raise ParameterError(f"{name} = {v[name]!r}: expected one of {', '.join(choices)}")
-    fam = v["shaper.family"]
-    takes_v_tol = fam in SHAPERS and SHAPERS[fam].takes_v_tol
-    try:
-        parse_profile(v["shaper.profile"])
-        return ShaperConfig(family=fam, modes=v["shaper.modes"], design=v["shaper.design"],
-                            profile=v["shaper.profile"],
-                            options={"v_tol": v["shaper.v_tol"]} if takes_v_tol else {})
-    except PlanningError as exc:
-        raise ParameterError(f"shaper.profile: {exc}") from None
-
-
-def refine_settings_of(v) -> RefineSettings:
-    """The model-based design's budget: the lead is design_budget_ms in both modes (so that
-    lockstep and offline agree); the wall-clock limit applies in realtime only."""
-    budget = float(v["shaper.design_budget_ms"])
-    try:
-        return RefineSettings(max_evaluations=int(v["shaper.design_max_evaluations"]), lead_s=budget / 1e3,
-                              budget_ms=budget if v.get("plant.mode") == "realtime" else None)
-    except ValueError as exc:
-        raise ParameterError(f"shaper.design_max_evaluations / shaper.design_budget_ms: {exc}") from None
-
-
-def describe(c: ShaperConfig) -> str:
-    return f"shaper {c.family}, modes {c.modes}, design {c.design}, profile {c.profile}"
-
-
 class ShaperCore:
     """Goals, the shaped reference and the goal events of one shaper (no ROS)."""
 
-    def __init__(self, robot: RobotDescription, values: dict, submit=None, clock=time.monotonic):
-        self.robot, self.values, self.clock = robot, dict(values), clock
-        self.h = 1.0 / float(values["graph.control_rate"])
-        self.bounds = list(values["shaper.goal_bounds"])
-        b = self.bounds
-        if len(b) != 4 or not (b[0] < b[2] and b[1] < b[3]):
-            raise ParameterError(f"shaper.goal_bounds = {b}: expected [xmin, ymin, xmax, ymax] with "
-                                 "xmin < xmax, ymin < ymax")
-        self.config, self.refine_settings = config_of(self.values), refine_settings_of(self.values)
-        rate = float(values["shaper.max_goal_rate"])
-        self.bucket = TokenBucket(rate, rate)
+    def __init__(self, robot: RobotDescription, settings: ShaperSettings, submit=None, clock=time.monotonic):
+        self.robot, self.settings, self.clock = robot, settings, clock
+        self.h = settings.h
+        self.tolerance, self.settle_s = settings.goal_tolerance, settings.settle_time
+        self.timeout_s = settings.move_timeout
+        self.config, self.refine_settings = settings.config, settings.refine
+        self.bucket = TokenBucket(settings.max_goal_rate, settings.max_goal_rate)
         self._submit_fn = submit
         self.queued: deque[_Goal] = deque()   # accepted, not applied yet
         self.active: list[_Goal] = []         # applied, not ended: the latest goal (or a stop's move)
@@ -160,9 +118,6 @@ class ShaperCore:
         self.pending, self.next_id, self.n_designs = None, 1, 0
         self.stats: dict[str, int] = {}
         self.last_design: dict | None = None
-        self.tolerance = float(values.get("shaper.goal_tolerance", 5e-4))
-        self.settle_s = float(values.get("shaper.settle_time", 0.2))
-        self.timeout_s = float(values.get("shaper.move_timeout", 10.0))
         self.modes_expected: tuple | None = None      # from the first state seen
         self.fault: str | None = None
         self.settle: dict = {}           # gid -> time E entered (and stayed in) its band
@@ -173,15 +128,15 @@ class ShaperCore:
         self.rest_on_return = False            # a stop came during it: hold where the robot is after
 
     # ------------------------------------------------------------------ settings
-    def check(self, changes: dict) -> tuple:
-        """The (config, refine settings) the changed values would give; ParameterError."""
-        v = dict(self.values, **changes)
-        return config_of(v), refine_settings_of(v)
+    def check(self, changes: dict) -> ShaperSettings:
+        """The settings the changed values would give; ParameterError names the parameter."""
+        return self.settings.changed(self.robot, changes)
 
     def change(self, changes: dict) -> None:
-        """Take new settings from the next goal on (once no move is placing impulses)."""
-        self.pending = self.check(changes)
-        self.values.update(changes)
+        """Take new settings: the planner's from the next goal on (once no move is placing
+        impulses), the mode check at once."""
+        self.settings = self.check(changes)
+        self.pending = (self.settings.config, self.settings.refine)
 
     # ------------------------------------------------------------------ the planner
     def new_reference(self, q) -> ShapedReference:
@@ -230,7 +185,7 @@ class ShaperCore:
                 raise GoalRejected(*error)
             if not self.bucket.take(g.t_recv):
                 raise GoalRejected("flood", f"more than {self.bucket.rate:g} goals per second")
-            x0, y0, x1, y1 = self.bounds
+            x0, y0, x1, y1 = self.settings.goal_bounds
             p = np.asarray(g.point, float)
             if np.all(np.isfinite(p)) and not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
                 raise GoalRejected("out_of_range", f"goal ({p[0]:.4g}, {p[1]:.4g}) is outside the "
@@ -266,7 +221,7 @@ class ShaperCore:
                                     reason="already_there",
                                     why=f"E rests {there * 1e3:.2f} mm from the goal, "
                                     f"inside the goal band ({self.tolerance * 1e3:.2f} mm): no move")]
-            if self.values.get("shaper.check_modes", True):
+            if self.settings.check_modes:
                 self._predict_modes(p)
             q = self.ref.queue_goal((self.k + 1) * self.h, p)
         except GoalRejected as exc:

@@ -18,8 +18,8 @@ from std_srvs.srv import Trigger
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import topics as tp
 from pkm_shaper.planning import GoalRejected
-from pkm_shaper.shaper_core import SETTINGS, ShaperCore, describe
-from pkm_shaper.shaper_params import parameters
+from pkm_shaper.shaper_core import ShaperCore
+from pkm_shaper.shaper_params import SETTINGS, ShaperSettings, describe, parameters
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
@@ -33,7 +33,8 @@ class ShaperNode(Node):
         super().__init__("shaper", **kwargs)
         robot = cv.robot_from_parameters(cv.declare_parameters(self, cv.ROBOT_PARAMS))
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="design")
-        self.core = ShaperCore(robot, cv.declare_parameters(self, parameters(robot)), submit=self.pool.submit)
+        settings = ShaperSettings.from_values(robot, cv.declare_parameters(self, parameters(robot)))
+        self.core = ShaperCore(robot, settings, submit=self.pool.submit)
         self.core.warm_up()
         self.cache, self.k, self.candidate = None, -1, None
         self.reject_log, self.drop_log = cv.DropLog(self.get_logger()), cv.DropLog(self.get_logger())
@@ -45,7 +46,7 @@ class ShaperNode(Node):
         self.create_subscription(DiagnosticStatus, tp.PLANT_STATUS, self.on_plant, tp.LATCHED_QOS)
         # one volatile keep-all reader per goal topic (topics.GOAL_QOS): a sample arrives once
         inputs = [(PointStamped, tp.GOAL), (PoseStamped, tp.GOAL_POSE)]
-        if self.core.values["shaper.rviz_topics"]:
+        if self.core.settings.rviz_topics:
             inputs += list(zip((PointStamped, PoseStamped), tp.RVIZ_GOALS))
         self.goal_topics = {self.resolve_topic_name(t): ty for ty, t in inputs}   # one reader per name
         for name, ty in self.goal_topics.items():

@@ -9,13 +9,14 @@ from pkm_msgs_py.errors import ParameterError
 from pkm_msgs_py.robot import load_preset
 from pkm_plant.kinematics import inverse_kinematics
 from pkm_shaper.shaper_core import ShaperCore
+from pkm_shaper.shaper_params import ShaperSettings
 
 ROBOT = load_preset("paper")
-VALUES = {"graph.control_rate": 1000.0, "plant.mode": "lockstep", "shaper.family": "zv",
-          "shaper.modes": "all", "shaper.design": "refined", "shaper.design_max_evaluations": 60,
-          "shaper.design_budget_ms": 40.0, "shaper.profile": "step", "shaper.v_tol": 0.05,
-          "shaper.max_goal_rate": 10.0, "shaper.goal_bounds": [-1.0, -1.0, 2.0, 2.0],
-          "shaper.goal_tolerance": 5e-4, "shaper.settle_time": 0.2, "shaper.move_timeout": 10.0}
+VALUES = {"shaper.goal_bounds": [-1.0, -1.0, 2.0, 2.0]}    # the rest: the table's defaults
+
+
+def _settings(**changes) -> ShaperSettings:
+    return ShaperSettings.from_values(ROBOT, dict(VALUES, **changes))
 
 
 class Clock:
@@ -28,7 +29,7 @@ class Clock:
 
 def _core(**changes):
     clock = Clock()
-    return ShaperCore(ROBOT, dict(VALUES, **changes), clock=clock), clock
+    return ShaperCore(ROBOT, _settings(**changes), clock=clock), clock
 
 
 def _rest(point):
@@ -88,7 +89,7 @@ def test_bad_settings_name_the_full_parameter(key, value):
     with pytest.raises(ParameterError, match=key.replace(".", r"\.")):
         core.check({key: value})
     with pytest.raises(ParameterError, match=key.replace(".", r"\.")):
-        ShaperCore(ROBOT, dict(VALUES, **{key: value}))
+        _settings(**{key: value})
 
 
 def test_new_settings_apply_from_the_next_goal():
@@ -133,7 +134,8 @@ def test_done_only_once_e_is_in_the_goal_band_and_failed_when_it_never_gets_ther
     assert k_done * 1e-3 >= t_end + 0.2 - 1e-9           # held in the band for settle_time
     # a robot whose torques cannot reach (saturated at 0.05 N m): never in the band -> failed
     weak = ROBOT.replace(tau_max=(0.05, 0.05))
-    core = ShaperCore(weak, dict(VALUES, **{"shaper.move_timeout": 0.5, "shaper.design": "mean"}))
+    core = ShaperCore(weak, ShaperSettings.from_values(weak, dict(VALUES, **{"shaper.move_timeout": 0.5,
+                                                                            "shaper.design": "mean"})))
     global_robot = ROBOT
     try:
         globals()["ROBOT"] = weak

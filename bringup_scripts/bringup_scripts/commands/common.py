@@ -20,7 +20,8 @@ from bringup_scripts.cpus import usable_cpus
 
 __all__ = ["error_line", "point", "coordinate", "MAX_COORDINATE_M",
            "control_rate", "positive", "number", "ros_namespace", "domain_id",
-           "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "shaper_config", "emit",
+           "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "SHAPER_OPTIONS",
+           "shaper_settings", "emit",
            "move_index", "add_recording_robot_args", "robot_or_none", "add_point_args", "process_main",
            "add_budget_args", "check_budget", "cap_workers", "usable_cpus", "note", "DEFAULT_MAX_STEPS",
            "MAX_STEPS_ENV", "STAGES"]
@@ -175,8 +176,13 @@ def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
         "at HZ with zero-order hold (as the ROS graph)",
     )
     if with_shaper:
+        from pkm_shaper.shaper_params import DEFAULTS
+
+        # offline, a run is unshaped by default and designed on the mean configuration (the
+        # shaper node's defaults: shaper.family zv, shaper.design refined); the rest as the node
         p.add_argument("--shaper", choices=FAMILIES, default="none", help="shaper family (default none)")
-        p.add_argument("--modes", choices=MODE_SETS, default="all", help="modes to cancel (default all)")
+        modes = DEFAULTS["shaper.modes"]
+        p.add_argument("--modes", choices=MODE_SETS, default=modes, help=f"modes to cancel (default {modes})")
         p.add_argument(
             "--design",
             choices=DESIGNS,
@@ -189,12 +195,14 @@ def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
         )
         p.add_argument(
             "--design-evaluations", type=int, default=None, metavar="N",
-            help="refined design: at most N predictions per goal (default 60, as the shaper node)",
+            help="refined design: at most N predictions per goal (default "
+            f"{DEFAULTS['shaper.design_max_evaluations']}, as the shaper node)",
         )
         p.add_argument(
             "--design-lead", type=float, default=None, metavar="S",
             help="refined design: its first impulse S s after the goal, the time the design has "
-            "(default 0.04, the shaper node's shaper.design_budget_ms)",
+            f"(default {DEFAULTS['shaper.design_budget_ms'] / 1e3:g}, the shaper node's "
+            "shaper.design_budget_ms)",
         )
         p.add_argument(
             "--plant-params", metavar="FILE", default=None,
@@ -202,14 +210,17 @@ def add_sim_args(p: argparse.ArgumentParser, with_shaper: bool = True) -> None:
             "designs with (--params / --preset); its robot.friction_* and sensor.* (noise, encoder "
             "resolution; they need --control-rate) are the plant's (docs/plant-effects.md)",
         )
+        profile = DEFAULTS["shaper.profile"]
         p.add_argument(
-            "--profile", default="step", help="unshaped reference: step, multistep:N or ramp:T (default step)"
+            "--profile", default=profile,
+            help=f"unshaped reference: step, multistep:N or ramp:T (default {profile})"
         )
         p.add_argument(
             "--v-tol",
             type=float,
             default=None,
-            help="tolerable residual vibration of the EI family and SI (default 0.05)",
+            help="tolerable residual vibration of the EI family and SI "
+            f"(default {DEFAULTS['shaper.v_tol']:g})",
         )
 
 
@@ -228,16 +239,29 @@ def scenario_from(args: argparse.Namespace, start, goal):
     )
 
 
-def shaper_config(args: argparse.Namespace):
-    """The planning.ShaperConfig of the parsed shaper options."""
-    from pkm_shaper.planning import ShaperConfig
+#: The shaper options of an offline run and the shaper parameter each one sets.
+SHAPER_OPTIONS = {"shaper": "shaper.family", "modes": "shaper.modes", "design": "shaper.design",
+                  "profile": "shaper.profile", "v_tol": "shaper.v_tol",
+                  "design_evaluations": "shaper.design_max_evaluations"}
 
-    opts = (
-        {"v_tol": args.v_tol} if args.v_tol is not None and args.shaper in ("ei", "ei2", "ei3", "si") else {}
-    )
-    return ShaperConfig(
-        family=args.shaper, modes=args.modes, design=args.design, profile=args.profile, options=opts
-    )
+
+def shaper_settings(args: argparse.Namespace, robot):
+    """The pkm_shaper.shaper_params.ShaperSettings of the parsed shaper options (the shaper node's
+    defaults where an option is not given); ValueError names the option and the bad value."""
+    from pkm_msgs_py.errors import ParameterError
+    from pkm_shaper.shaper_params import ShaperSettings
+
+    values = {name: getattr(args, opt) for opt, name in SHAPER_OPTIONS.items()
+              if getattr(args, opt) is not None}
+    options = {name: "--" + opt.replace("_", "-") for opt, name in SHAPER_OPTIONS.items()}
+    if args.design_lead is not None:
+        values["shaper.design_budget_ms"] = args.design_lead * 1e3
+        options["shaper.design_budget_ms"] = "--design-lead (s)"
+    try:
+        return ShaperSettings.from_values(robot, values)
+    except ParameterError as exc:
+        opt = next((o for name, o in options.items() if str(exc).startswith(name)), None)
+        raise ValueError(f"{opt}: {exc}" if opt else str(exc)) from None
 
 
 # ----------------------------------------------------------------------------- output

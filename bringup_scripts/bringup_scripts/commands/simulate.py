@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from bringup_scripts.commands.common import (STAGES, add_budget_args, add_sim_args, check_budget, emit,
-                                             load_robot, point, positive, scenario_from, shaper_config)
+                                             load_robot, point, positive, scenario_from, shaper_settings)
 
 NAME = "simulate"
 HELP = "simulate one move offline (unshaped or shaped)"
@@ -45,7 +45,6 @@ def run(args: argparse.Namespace) -> int:
 
     from pkm_msgs_py.robot import load_params_file
     from pkm_plant.sensor import load_sensor_settings
-    from pkm_shaper.model_based import RefineSettings
 
     check_budget(args, *estimate_steps(args))
     robot = load_robot(args)
@@ -56,10 +55,9 @@ def run(args: argparse.Namespace) -> int:
     if sensor is not None and sensor.enabled and sc.control_rate is None:
         raise ValueError(f"{plant_file}: sensor noise/quantisation act on the state a sampled controller "
                          "reads; continuous PD reads the true state: add --control-rate HZ")
-    cfg = shaper_config(args)
-    budget = {k: v for k, v in (("max_evaluations", args.design_evaluations),
-                                ("lead_s", args.design_lead)) if v is not None}
-    out = simulate_move(robot, sc, cfg, plant_robot=plant, refine_settings=RefineSettings(**budget),
+    settings = shaper_settings(args, robot)
+    cfg = settings.config
+    out = simulate_move(robot, sc, cfg, plant_robot=plant, refine_settings=settings.refine,
                         plant_sensor=sensor)
     r = out.main
     if args.trace:

@@ -344,11 +344,12 @@ def default_design(params_path=None):
     """The shaper node's design of a params file (its shaper section; the preset's by default)."""
     from pkm_msgs_py.robot import load_flat_params, preset_path
     from pkm_shaper.planning import ShaperConfig
+    from pkm_shaper.shaper_params import DEFAULTS
 
-    flat = load_flat_params(params_path or preset_path("paper"))
-    family = str(flat.get("shaper.family", "zv"))
-    return ShaperConfig(family if family != "none" else "zv", str(flat.get("shaper.modes", "all")),
-                        str(flat.get("shaper.design", "refined")))
+    flat = {**DEFAULTS, **load_flat_params(params_path or preset_path("paper"))}
+    family = str(flat["shaper.family"])
+    return ShaperConfig(family if family != "none" else str(DEFAULTS["shaper.family"]),
+                        str(flat["shaper.modes"]), str(flat["shaper.design"]))
 
 
 def write_params_file(path, robot: RobotDescription, sensor=None) -> Path:
