@@ -29,6 +29,9 @@ __all__ = [
     "load_params_file",
     "load_yaml",
     "load_flat_params",
+    "flat_params",
+    "robot_from_params",
+    "ROBOT_SECTIONS",
     "from_flat",
     "preset_path",
     "PLANAR_PRESETS",
@@ -268,10 +271,29 @@ def load_yaml(path: str | Path, label: str, error: type[Exception] = ValueError)
         raise error(f"{label}: not valid YAML ({str(exc).splitlines()[0]})") from None
 
 
+#: The sections of a params file that describe the robot (the rest are node settings).
+ROBOT_SECTIONS = ("robot", "control", "limits")
+
+
+def flat_params(doc: Any, source: str) -> dict[str, Any]:
+    """Every parameter of a params file's YAML document as dotted keys (``{"robot.L1": 0.65, ..}``);
+    ``source`` names the file in an error."""
+    return _flatten(_ros_parameters(doc, source))
+
+
 def load_flat_params(path: str | Path) -> dict[str, Any]:
     """Every parameter of a ROS 2 params file as dotted keys (``{"robot.L1": 0.65, ..}``)."""
-    doc = load_yaml(path, f"params file {str(path)!r}", RobotDescriptionError)
-    return _flatten(_ros_parameters(doc, str(path)))
+    return flat_params(load_yaml(path, f"params file {str(path)!r}", RobotDescriptionError), str(path))
+
+
+def robot_from_params(flat: Mapping[str, Any], name: str = "custom",
+                      ignore_unknown_sections: bool = True) -> Any:
+    """The robot description of a params file's parameters (:func:`flat_params`): its
+    :data:`ROBOT_SECTIONS` (with ``ignore_unknown_sections``, the other sections are left to the
+    nodes), as :func:`load_params_file` reads it."""
+    if ignore_unknown_sections:
+        flat = {k: v for k, v in flat.items() if k.split(".", 1)[0] in ROBOT_SECTIONS}
+    return from_flat(flat, name=name)
 
 
 def load_params_file(path: str | Path, name: str | None = None,
@@ -285,10 +307,7 @@ def load_params_file(path: str | Path, name: str | None = None,
     (its keys all required but friction and limits); ``kind: five_bar`` or none the five-bar.
     """
     path = Path(path)
-    flat = load_flat_params(path)
-    if ignore_unknown_sections:
-        flat = {k: v for k, v in flat.items() if k.split(".", 1)[0] in ("robot", "control", "limits")}
-    return from_flat(flat, name=name or path.stem)
+    return robot_from_params(load_flat_params(path), name or path.stem, ignore_unknown_sections)
 
 
 def from_flat(flat: Mapping[str, Any], name: str = "custom") -> Any:

@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bringup_scripts.commands.common import (add_robot_args, domain_id, load_robot, point, positive,
-                                             ros_namespace)
+from bringup_scripts.commands.common import add_robot_args, domain_id, point, positive, ros_namespace
 
 NAME = "up"
 HELP = "start the ROS 2 node graph (plant, controller, shaper)"
@@ -77,18 +76,11 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 
 def _params_file(args: argparse.Namespace) -> Path:
-    """The params file of --params or --preset, checked as the nodes will (robot, sensors, names)."""
+    """The params file of --params or --preset, read once and checked as the nodes will (robot,
+    sensors, names): graph.bringup.read_params_file."""
+    from bringup_scripts.graph.bringup import read_params_file
     from pkm_msgs_py.robot import preset_path
-    from pkm_plant.sensor import load_sensor_settings
-    load_robot(args)                          # a bad file fails here, naming the key
-    path = Path(args.params) if args.params else preset_path(args.preset)
-    load_sensor_settings(path)                # and its plant's sensor section
-    from bringup_scripts.graph.bringup import unknown_parameters
-
-    unknown = unknown_parameters(path)
-    if unknown:
-        raise ValueError(f"{path}: {unknown[0]}: not a parameter of any node (unknown: {', '.join(unknown)})")
-    return path
+    return read_params_file(Path(args.params) if args.params else preset_path(args.preset)).path
 
 
 def run(args: argparse.Namespace) -> int:

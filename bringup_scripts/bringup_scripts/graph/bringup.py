@@ -20,15 +20,15 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
-
-import yaml
+from typing import Any
 
 from bringup_scripts.params_yaml import yaml_value
 from bringup_scripts.processes import die_with_parent
 
-__all__ = ["bring_up", "compose", "ros_arguments", "known_parameters", "unknown_parameters", "Monitor",
-           "NODE_MODULES"]
+__all__ = ["bring_up", "compose", "ros_arguments", "known_parameters", "unknown_parameters", "ParamsFile",
+           "read_params_file", "Monitor", "NODE_MODULES"]
 
 NODE_MODULES = {"plant": "pkm_plant.plant_node", "controller": "pkm_controller.controller_node",
                 "shaper": "pkm_shaper.shaper_node"}
@@ -47,22 +47,57 @@ def ros_arguments(params_file, namespace: str = "/pkm", overrides: dict | None =
 
 
 def known_parameters(robot=None) -> set[str]:
-    """Every parameter name a node of the graph declares (the robot's and each node's own)."""
+    """Every parameter name a node of the graph declares (the robot's and each node's own; the
+    names are every robot's, ``robot`` only gives the defaults)."""
     from pkm_controller.controller_node import PARAMETERS
     from pkm_msgs_py import convert as cv
-    from pkm_msgs_py.robot import load_preset
+    from pkm_msgs_py.robot import RobotDescription
     from pkm_plant.plant_params import parameters as plant_parameters
     from pkm_shaper.shaper_params import parameters as shaper_parameters
-    robot = robot or load_preset("paper")
+    robot = robot or RobotDescription()
     specs = (*cv.ROBOT_PARAMS, *PARAMETERS, *plant_parameters(robot), *shaper_parameters(robot))
     return {s.name for s in specs} | {"use_sim_time"}
 
 
+@dataclass(frozen=True)
+class ParamsFile:
+    """A params file as ``pkm up`` reads it, once (:func:`read_params_file`): its YAML document,
+    its parameters by dotted name, the robot and the joint sensors it describes. The nodes read
+    the file themselves (``--params-file``); this is what the composition root checks first."""
+
+    path: Path
+    doc: Any
+    flat: dict
+    robot: Any                  # pkm_msgs_py.robot.RobotDescription or PlanarDescription
+    sensor: Any                 # pkm_plant.sensor.SensorSettings
+
+
+def read_params_file(path, check_names: bool = True) -> ParamsFile:
+    """Read and check a params file as the nodes will (robot, sensors and, with
+    ``check_names``, that every key of the graph's sections is a parameter of a node); one
+    parse of the file. ValueError (RobotDescriptionError, SensorError) with one line naming
+    the file and the bad key."""
+    from pkm_msgs_py.robot import RobotDescriptionError, flat_params, load_yaml, robot_from_params
+    from pkm_plant.sensor import SensorSettings
+    path = Path(path)
+    doc = load_yaml(path, f"params file {str(path)!r}", RobotDescriptionError)
+    flat = flat_params(doc, str(path))
+    params = ParamsFile(path, doc, flat, robot_from_params(flat, path.stem), SensorSettings.from_flat(flat))
+    unknown = unknown_parameters(params) if check_names else []
+    if unknown:
+        raise ValueError(f"{path}: {unknown[0]}: not a parameter of any node (unknown: {', '.join(unknown)})")
+    return params
+
+
 def unknown_parameters(params_file) -> list[str]:
-    """Keys of a params file that no node of the graph declares (what the nodes would refuse),
-    in the sections the graph reads (robot, control, limits, graph, plant, sensor, controller, shaper)."""
+    """Keys of a params file (a path or a :class:`ParamsFile`) that no node of the graph declares
+    (what the nodes would refuse), in the sections the graph reads (robot, control, limits, graph,
+    plant, sensor, controller, shaper), in any node's section of the file."""
+    from pkm_msgs_py.robot import load_yaml
     from pkm_msgs_py.topics import SHARED_SECTIONS
-    doc = yaml.safe_load(Path(params_file).read_text()) or {}
+    doc = params_file.doc if isinstance(params_file, ParamsFile) else \
+        load_yaml(params_file, f"params file {str(params_file)!r}")
+    doc = doc or {}
     keys: set[str] = set()
     for section in doc.values() if isinstance(doc, dict) else ():
         params = (section or {}).get("ros__parameters", {}) if isinstance(section, dict) else {}
@@ -201,11 +236,8 @@ def bring_up(params_file, overrides: dict | None = None, *, namespace: str = "/p
             print("pkm up: --plant-params needs the nodes in their own processes (drop --single-process)",
                   file=sys.stderr)
             return 2
-        from pkm_msgs_py.robot import load_params_file
-        from pkm_plant.sensor import load_sensor_settings
         try:
-            load_params_file(plant_params)
-            load_sensor_settings(plant_params)
+            read_params_file(plant_params, check_names=False)
         except (OSError, ValueError) as exc:
             print(f"pkm up: --plant-params {plant_params}: {exc}", file=sys.stderr)
             return 2
