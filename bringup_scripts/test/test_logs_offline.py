@@ -199,6 +199,8 @@ def test_custom_data_marks_the_recording_offline(recorded):
     assert custom["pkm.baseline"]["metrics"] == json.loads(json.dumps(o.result["metrics"]["unshaped"]))
     assert len(custom["pkm.baseline"]["t"]) <= 10
     assert info["starting_time"]["nanoseconds_since_epoch"] == 0
+    from bringup_scripts.recording.metadata import CUSTOM_KEYS, custom_key
+    assert set(custom) <= set(map(custom_key, CUSTOM_KEYS))       # the one definition of the keys
 
 
 # ----------------------------------------------------------------------------- report = offline metrics

@@ -82,8 +82,9 @@ def run(args: argparse.Namespace) -> int:
     width = max((len(n) for n in topics), default=10)
     for name, t in topics.items():
         lines.append(f"  {name:<{width}}  {t['count']:8d}  {t['type'] or '?'}")
-    for key in ("pkm.source", "pkm.namespace", "pkm.scenario", "pkm.shaper", "pkm.recovered_from",
-                "pkm.left_out"):
+    from bringup_scripts.recording.metadata import custom_key
+
+    for key in map(custom_key, ("source", "namespace", "scenario", "shaper", "recovered_from", "left_out")):
         if key in custom:
             text = str(custom[key])
             lines.append(f"  {key}: {text if len(text) < 200 else text[:197] + '...'}")

@@ -26,7 +26,6 @@ who mean it.
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import time
@@ -35,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bringup_scripts.recording.metadata import custom_of
 from bringup_scripts.recording.msgdefs import BagError
 
 __all__ = [
@@ -360,15 +360,9 @@ class Player:
         return topic
 
     def _recorded_namespace(self, types: dict[str, str]) -> str:
-        custom = (self.reader.metadata or {}).get("custom_data") or {}
-        raw = custom.get("pkm.namespace")
-        if isinstance(raw, str):
-            try:
-                value = json.loads(raw)
-            except ValueError:
-                value = raw
-            if isinstance(value, str):
-                return value.rstrip("/")
+        value = custom_of(self.reader.metadata).get("namespace")
+        if isinstance(value, str):
+            return value.rstrip("/")
         for name, ty in types.items():
             if name.endswith("/joint_states") and ty == "sensor_msgs/msg/JointState":
                 return name[: -len("/joint_states")]

@@ -197,14 +197,13 @@ def write_recording(series: JointSeries, directory, robot: RobotDescription, nam
     """The series as a rosbag2/MCAP recording of the graph's topics (joint_states with the
     efforts as the plant publishes them, goal and goal/status ``started`` per move, /clock),
     marked offline in custom_data with the simulated robot and its sensors."""
-    import json
-
     from diagnostic_msgs.msg import DiagnosticStatus
     from geometry_msgs.msg import PointStamped
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
     from bringup_scripts.recording.bag import BagWriter
+    from bringup_scripts.recording.metadata import to_custom_data
     from pkm_msgs_py import convert as cv
     from pkm_msgs_py import topics as tp
 
@@ -239,7 +238,7 @@ def write_recording(series: JointSeries, directory, robot: RobotDescription, nam
              tp.CLOCK: Clock}
     names = {rel: (rel if rel.startswith("/") else f"{ns}/{rel}") for rel in types}
     with BagWriter(directory, checkpoint_period_s=3600.0, checkpoint_messages=10**9,
-                   custom_data={f"pkm.{k}": json.dumps(v) for k, v in custom.items()}) as bag:
+                   custom_data=to_custom_data(custom)) as bag:
         for rel, cls in types.items():
             entry = qos.get(rel)
             bag.add_topic(names[rel], f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}",

@@ -3,7 +3,6 @@ the recording's metadata read for the namespace and the control period."""
 
 from __future__ import annotations
 
-import json
 import struct
 
 import numpy as np
@@ -88,7 +87,8 @@ def _read_recording(path, namespace: str | None):
     messages with mcap-ros2 (no ROS needed)."""
     from mcap_ros2.decoder import DecoderFactory
 
-    from bringup_scripts.reports.recording import CUSTOM_PREFIX, ReportError
+    from bringup_scripts.recording.metadata import custom_of
+    from bringup_scripts.reports.recording import ReportError
     from bringup_scripts.recording.integrity import check, damage_line
     from bringup_scripts.recording.msgdefs import BagError
     from pkm_msgs_py.convert import stamp_ns, status_values
@@ -99,13 +99,7 @@ def _read_recording(path, namespace: str | None):
     if result.truncated:
         raise BagError(f"{path}: the recording is truncated; `pkm salvage {path}` salvages the complete part "
                        "into a new recording")
-    custom = {}
-    for key, value in ((result.metadata or {}).get("custom_data") or {}).items():
-        if str(key).startswith(CUSTOM_PREFIX):
-            try:
-                custom[str(key)[len(CUSTOM_PREFIX):]] = json.loads(value)
-            except (TypeError, ValueError):
-                custom[str(key)[len(CUSTOM_PREFIX):]] = value
+    custom = custom_of(result.metadata)
     by_topic: dict[str, list] = {}
     types: dict[str, str] = {}
     decode: dict[str, object] = {}

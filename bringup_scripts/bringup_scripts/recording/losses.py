@@ -12,11 +12,11 @@ recorded span (``states_skipped`` interpolated at the span's first and last step
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 
 from bringup_scripts.formatting import plural
+from bringup_scripts.recording.metadata import custom_of
 
 __all__ = ["recording_losses", "loss_lines"]
 
@@ -50,12 +50,12 @@ def recording_losses(reader) -> dict | None:
     taken off (an estimate in realtime, to within the uncertainty: plant/status comes once a
     second), and every other stream topic as missing.
     """
-    custom = (reader.metadata or {}).get("custom_data") or {}
-    if "pkm.losses" not in custom:
+    custom = custom_of(reader.metadata)
+    if "losses" not in custom:
         return None
-    doc = json.loads(custom["pkm.losses"])
+    doc = custom["losses"]
     gaps = doc.get("gaps", {})
-    namespace = json.loads(custom.get("pkm.namespace", '"/pkm"'))
+    namespace = custom.get("namespace", "/pkm")
     skips, h = _plant_skips(reader, namespace)
     js = f"{namespace}/joint_states"
     span = uncertain = None

@@ -1,10 +1,14 @@
 """The recording's metadata, written in one place: metadata.yaml (rosbag2 v9 bagfile information),
-the offered-QoS profiles, the MCAP library record; for the writer, recover and salvage."""
+the offered-QoS profiles, the MCAP library record; for the writer, recover and salvage. And the
+one definition of this project's ``custom_data`` entries (:data:`CUSTOM_KEYS`): written by
+:func:`to_custom_data` (the live recorder, offline runs, calibration recordings), read back by
+:func:`from_custom_data` (the reports, identification, losses, replay)."""
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import operator
 import os
 import tempfile
@@ -17,6 +21,7 @@ import yaml
 from mcap.writer import LIBRARY_IDENTIFIER
 
 from bringup_scripts.recording.msgdefs import BagError
+from pkm_msgs_py.json_values import json_default
 
 #: rosbag2 metadata format version written (Jazzy).
 METADATA_VERSION = 9
@@ -252,3 +257,80 @@ def read_metadata(directory: Path) -> dict[str, Any] | None:
         return info if isinstance(info, dict) else None
     except (OSError, yaml.YAMLError, KeyError, TypeError):
         return None
+
+
+# ----------------------------------------------------------------------------- custom_data
+#: The prefix of this project's keys in a recording's ``custom_data``; each value is JSON.
+CUSTOM_PREFIX = "pkm."
+
+#: Every ``custom_data`` entry a recording here may carry (key without the prefix): what it
+#: holds. Live recordings: source, namespace, recorder, losses, left_out; offline runs
+#: (``pkm simulate --record``): source, namespace, scenario, robot, shaper, t_s, max_drift,
+#: metrics, baseline; calibration recordings: source, namespace, calibration, scenario, robot,
+#: sensor; a recovered or salvaged one also recovered_from.
+CUSTOM_KEYS: Mapping[str, str] = types.MappingProxyType({
+    "source": '"live" or "offline"',
+    "namespace": "the graph's namespace (/pkm), '' for none",
+    "recorder": "the live recorder's host, pid and start (ns since the epoch)",
+    "losses": "per stream topic the stamps' gaps, as recording.losses reads them",
+    "left_out": "the topics the recorder was asked for and did not record, with why",
+    "scenario": "the offline run's start, goal, duration, control and trace rates, integrator",
+    "robot": "the simulated robot: its preset name and flat parameters",
+    "sensor": "the simulated joint sensors' flat settings (pkm_plant.sensor)",
+    "shaper": "the design and its impulses",
+    "t_s": "the end of the shaped command (s; None unshaped)",
+    "max_drift": "the plant's largest internal constraint drift (m)",
+    "metrics": "the offline metrics, as pkm simulate --json prints them",
+    "baseline": "the unshaped run's digest (simulation.baseline.baseline_digest)",
+    "calibration": "true: a calibration run (identification.calibration)",
+    "recovered_from": "the recording pkm recover / salvage made this one from (its path)",
+})
+
+
+def custom_key(key: str) -> str:
+    """``pkm.KEY``, the entry's name in custom_data; BagError for a key not in :data:`CUSTOM_KEYS`."""
+    if key not in CUSTOM_KEYS:
+        raise BagError(f"custom_data {key!r}: not a key of recording.metadata.CUSTOM_KEYS "
+                       f"({', '.join(CUSTOM_KEYS)})")
+    return CUSTOM_PREFIX + key
+
+
+def to_custom_data(values: Mapping[str, Any]) -> dict[str, str]:
+    """The ``custom_data`` entries of ``values`` (key -> JSON-able value; numpy values as
+    lists and numbers): each under ``pkm.KEY`` as JSON. BagError for a key not in
+    :data:`CUSTOM_KEYS`."""
+    return {custom_key(k): json.dumps(v, default=json_default) for k, v in values.items()}
+
+
+class CustomData(dict):
+    """A recording's ``custom_data`` entries of this project, decoded (key without the prefix ->
+    value). Reading a key that is not in :data:`CUSTOM_KEYS` is a programming error (BagError);
+    a recording may still carry other ``pkm.`` keys (a later version's), kept as read."""
+
+    def __getitem__(self, key: str) -> Any:
+        custom_key(key)
+        return super().__getitem__(key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        custom_key(key)
+        return super().get(key, default)
+
+
+def from_custom_data(custom_data: Mapping[str, Any] | None) -> CustomData:
+    """The ``pkm.`` entries of a ``custom_data`` mapping, JSON decoded; a value that is not JSON
+    (an older recording's) as its string; other keys are left out."""
+    out = CustomData()
+    for key, value in (custom_data or {}).items() if isinstance(custom_data, Mapping) else ():
+        if str(key).startswith(CUSTOM_PREFIX):
+            try:
+                decoded = json.loads(value)
+            except (TypeError, ValueError):
+                decoded = value
+            dict.__setitem__(out, str(key)[len(CUSTOM_PREFIX):], decoded)
+    return out
+
+
+def custom_of(metadata: Mapping[str, Any] | None) -> CustomData:
+    """:func:`from_custom_data` of a recording's metadata (metadata.yaml's information, a
+    reader's ``metadata``; None: none)."""
+    return from_custom_data((metadata or {}).get("custom_data") if isinstance(metadata, Mapping) else None)

@@ -10,6 +10,7 @@ import threading
 import time
 
 from bringup_scripts.recording.bag import BagWriter, BagWriteError
+from bringup_scripts.recording.metadata import to_custom_data
 from bringup_scripts.recording.msgdefs import BagError
 
 
@@ -75,19 +76,15 @@ GOAL_TOPICS = ("goal", "goal_pose")
 
 
 def open_writer(
-    directory, namespace: str = "/pkm", compression: str | None = None, custom: dict | None = None,
-    open_file=None,
+    directory, namespace: str = "/pkm", compression: str | None = None, open_file=None,
 ) -> BagWriter:
-    """A BagWriter for a live recording (custom_data: source live, namespace); BagError if DIR
-    is used. ``open_file``: see :class:`BagWriter` (tests inject a full disk)."""
-    data = {
-        "pkm.source": json.dumps("live"),
-        "pkm.namespace": json.dumps(resolve_name("", namespace).rstrip("/")),
-        "pkm.recorder": json.dumps(
-            {"host": os.uname().nodename, "pid": os.getpid(), "started_ns": time.time_ns()}
-        ),
-    }
-    data.update({f"pkm.{k}": json.dumps(v) for k, v in (custom or {}).items()})
+    """A BagWriter for a live recording (custom_data: source live, namespace, recorder); BagError
+    if DIR is used. ``open_file``: see :class:`BagWriter` (tests inject a full disk)."""
+    data = to_custom_data({
+        "source": "live",
+        "namespace": resolve_name("", namespace).rstrip("/"),
+        "recorder": {"host": os.uname().nodename, "pid": os.getpid(), "started_ns": time.time_ns()},
+    })
     return BagWriter(directory, compression=compression, custom_data=data, open_file=open_file)
 
 
@@ -245,9 +242,9 @@ class RecorderCore:
         self.left_out[topic] = self.left_out.get(topic, 0) + 1
 
     def store_losses(self) -> None:
-        self.writer.set_custom_data("pkm.losses", json.dumps(self.losses()))
-        if self.left_out:
-            self.writer.set_custom_data("pkm.left_out", json.dumps(self.left_out))
+        entries = {"losses": self.losses(), **({"left_out": self.left_out} if self.left_out else {})}
+        for key, value in to_custom_data(entries).items():
+            self.writer.set_custom_data(key, value)
 
     def close(self) -> dict[str, int]:
         """Write what is queued, store the losses, finish the bag (idempotent); the messages

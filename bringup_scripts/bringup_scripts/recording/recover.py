@@ -17,7 +17,7 @@ from mcap.writer import CompressionType, Writer
 
 from bringup_scripts.recording.integrity import FileCheck, RecordingCheck, check
 from bringup_scripts.recording.metadata import (LIBRARY, bag_information, dump_yaml, metadata_topic,
-                                                metadata_topics, write_metadata)
+                                                metadata_topics, to_custom_data, write_metadata)
 from bringup_scripts.recording.msgdefs import BagError
 
 __all__ = ["recover", "salvage", "SalvageResult"]
@@ -158,7 +158,7 @@ def salvage(source: str | os.PathLike[str], target: str | os.PathLike[str] | Non
             if result.truncated and expected is not None and not expected[1]:
                 exact = False
             custom = (metadata or {}).get("custom_data") or {}
-            custom = {**custom, "pkm.recovered_from": _json_str(str(src.resolve()))}
+            custom = {**custom, **to_custom_data({"recovered_from": str(src.resolve())})}
             information = bag_information(mcap_name, list(topics.values()), recovered, start_ns, end_ns,
                                            custom)
             out.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(information)})
@@ -174,12 +174,6 @@ def salvage(source: str | os.PathLike[str], target: str | os.PathLike[str] | Non
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return SalvageResult(dst, recovered, {k: v for k, v in lost.items() if v}, exact, result)
-
-
-def _json_str(text: str) -> str:
-    import json
-
-    return json.dumps(text)
 
 
 def _expected_counts(result: RecordingCheck) -> tuple[dict[str, int], bool] | None:

@@ -3,7 +3,6 @@ recorder or the offline runner wrote, the namespace, the robot it was made with.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -11,10 +10,9 @@ from typing import Any
 import numpy as np
 
 from bringup_scripts.recording import BagError, BagReader
+from bringup_scripts.recording.metadata import custom_of
 from pkm_msgs_py.convert import stamp_ns, status_values
 
-
-CUSTOM_PREFIX = "pkm."
 
 
 class ReportError(ValueError):
@@ -113,19 +111,6 @@ def _detect_namespace(topics: dict[str, str], custom: dict[str, Any]) -> str:
     raise ReportError(f"no joint_states topic (sensor_msgs/msg/JointState) among {sorted(topics)}")
 
 
-def custom_data_of(reader: BagReader) -> dict[str, Any]:
-    raw = (reader.metadata or {}).get("custom_data") or {}
-    out: dict[str, Any] = {}
-    for key, value in raw.items():
-        if not str(key).startswith(CUSTOM_PREFIX):
-            continue
-        try:
-            out[str(key)[len(CUSTOM_PREFIX) :]] = json.loads(value)
-        except (TypeError, ValueError):
-            out[str(key)[len(CUSTOM_PREFIX) :]] = value
-    return out
-
-
 def load_recording(path, namespace: str | None = None) -> Recording:
     """Read the graph's topics of a recording (any rosbag2 MCAP with them).
 
@@ -146,7 +131,7 @@ def load_recording(path, namespace: str | None = None) -> Recording:
     """
     reader = open_bag(path)
     topics = {name: info.type_name for name, info in reader.topics.items()}
-    custom = custom_data_of(reader)
+    custom = custom_of(reader.metadata)
     ns = namespace.rstrip("/") if namespace is not None else _detect_namespace(topics, custom)
 
     def name(rel: str) -> str:

@@ -36,6 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from bringup_scripts.recording.bag import BagWriter
+from bringup_scripts.recording.metadata import to_custom_data
+from pkm_msgs_py.json_values import json_default
 from bringup_scripts.recording.recorder_core import extra_topics
 
 __all__ = ["record_run", "OFFLINE_TOPICS"]
@@ -54,19 +56,6 @@ OFFLINE_TOPICS = (
     "markers",
     "energy",
 )
-
-
-def _json(value) -> str:
-    def default(o):
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        if isinstance(o, (np.floating, np.integer, np.bool_)):
-            return o.item()
-        if isinstance(o, tuple):
-            return list(o)
-        raise TypeError(f"{type(o).__name__} is not JSON serialisable")
-
-    return json.dumps(value, default=default)
 
 
 def _ns(t: float) -> int:
@@ -160,7 +149,7 @@ def _status_events(outcome, run, h: float, t_end: float) -> tuple[list, list]:
         for t, v in out
     ]
 
-    start_plan = json.loads(_json(plan))
+    start_plan = json.loads(json.dumps(plan, default=json_default))   # a copy, numpy as lists
     if scheduled:  # as the node sees it at the start: only the first design is known
         for mv in start_plan["moves"]:
             if mv.get("scheduled"):
@@ -343,7 +332,7 @@ def record_run(
         compression=compression,
         checkpoint_period_s=3600.0,
         checkpoint_messages=10**9,
-        custom_data={f"pkm.{k}": _json(v) for k, v in custom.items()},
+        custom_data=to_custom_data(custom),
     ) as bag:
         for rel, (name, cls) in data.items():
             type_name = f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
