@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from bringup_scripts.formatting import plural
+from bringup_scripts.graph.process_session import ProcessSession
 from bringup_scripts.recording.msgdefs import BagError
 from bringup_scripts.recording.recorder_core import READY, open_writer
 
@@ -161,27 +162,15 @@ def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool 
     ``finally``. ``executor`` "events" or "single" (log/publish times from the middleware's
     receive/source timestamps). Prints the ready line, the counts (unless ``quiet``) and a
     summary; returns the exit status (1: a write error stopped it, its line on stderr)."""
-    stop: list[int] = []
-    kind = executor
-
-    def request(signum, frame):
-        stop.append(signum)
-
-    previous = {s: signal.signal(s, request) for s in (signal.SIGINT, signal.SIGTERM)}
+    kind, session = executor, ProcessSession()
     writer = node = executor = None
-    context = None
     counts: dict[str, int] = {}
     t0 = time.monotonic()
     try:
         if duration is not None and not duration > 0:
             raise ValueError(f"duration = {duration}: expected a number of seconds > 0")
         writer = open_writer(directory, namespace, compression)
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.signals import SignalHandlerOptions
-
-        context = Context()
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+        context = session.ros_context()
         from bringup_scripts.graph.recorder_node import RecorderNode
 
         node = RecorderNode(writer, namespace=namespace, topics=topics, all_topics=all_topics, clock=clock,
@@ -201,7 +190,7 @@ def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool 
             flush=True,
         )
         deadline = None if duration is None else t0 + duration
-        while not stop and context.ok() and node.failure is None:
+        while not session.requests and context.ok() and node.failure is None:
             if deadline is not None and time.monotonic() >= deadline:
                 break
             executor.spin_once(timeout_sec=0.1)
@@ -213,24 +202,19 @@ def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool 
             counts = writer.message_counts
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        if context is not None:
-            context.try_shutdown()
+        session.shut_down(node)
         if writer is None or not writer.finished:
-            for s, old in previous.items():
-                signal.signal(s, old)
+            session.restore()
     if node is not None and node.failure is not None:
         print(f"pkm record: {node.failure}", file=sys.stderr, flush=True)
-        for s, old in previous.items():
-            signal.signal(s, old)
+        session.restore()
         return 1
     try:
         total = sum(counts.values())
         if not quiet:
             for topic, n in counts.items():
                 print(f"  {n:8d}  {topic}")
-        why = f"signal {signal.Signals(stop[0]).name}" if stop else "duration reached"
+        why = f"signal {session.stopped_by}" if session.requests else "duration reached"
         print(
             f"recorded {plural(total, 'message')} on "
             f"{plural(sum(1 for n in counts.values() if n), 'topic')} in "
@@ -238,8 +222,7 @@ def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool 
             flush=True,
         )
     finally:
-        for s, old in previous.items():
-            signal.signal(s, old)
+        session.restore()
     return 0
 
 

@@ -13,6 +13,7 @@ import threading
 
 from bringup_scripts.formatting import plural
 from bringup_scripts.graph.bag_replay import Player
+from bringup_scripts.graph.process_session import ProcessSession
 
 __all__ = ["replay"]
 
@@ -23,20 +24,10 @@ def replay(directory, *, rate: float = 1.0, topics=None, start: float = 0.0, loo
            json_out: bool = False) -> int:
     """Replay ``directory`` until the end or SIGINT/SIGTERM (see ``pkm replay --help`` for what each
     setting does); print a summary (one JSON object with ``json_out``). Returns the exit status."""
-    stop: list[int] = []
-    player = None
-
-    def request(signum, frame):
-        stop.append(signum)
-        if player is not None:
-            player.stop()
-
-    previous = {s: signal.signal(s, request) for s in (signal.SIGINT, signal.SIGTERM)}
-    context = node = None
+    player = node = None
+    session = ProcessSession(on_stop=lambda: player.stop() if player is not None else None)
     try:
         import rclpy
-        from rclpy.context import Context
-        from rclpy.signals import SignalHandlerOptions
 
         player = Player(
             directory,
@@ -49,10 +40,9 @@ def replay(directory, *, rate: float = 1.0, topics=None, start: float = 0.0, loo
             namespace=namespace,
             into_live_graph=into_live_graph,
         )
-        if stop:
+        if session.requests:
             player.stop()
-        context = Context()
-        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+        context = session.ros_context()
         node = rclpy.create_node(f"pkm_replay_{os.getpid()}", context=context, start_parameter_services=False)
         player.create_publishers(node)
         wait = wait if wait is not None else (10.0 if goals_only else 2.0)
@@ -61,18 +51,14 @@ def replay(directory, *, rate: float = 1.0, topics=None, start: float = 0.0, loo
             resume = threading.Event()
             signal.signal(signal.SIGUSR1, lambda signum, frame: resume.set())
             print(f"paused: kill -USR1 {os.getpid()} to start", flush=True)
-            while not resume.is_set() and not stop:
+            while not resume.is_set() and not session.requests:
                 resume.wait(0.1)
         player.check_live_graph(node)           # a graph may have started while it waited
         stats = player.play()
         player.flush()
     finally:
-        if node is not None:
-            node.destroy_node()
-        if context is not None:
-            context.try_shutdown()
-        for s, old in previous.items():
-            signal.signal(s, old)
+        session.shut_down(node)
+        session.restore()
         signal.signal(signal.SIGUSR1, signal.SIG_DFL)
     late = stats.lateness_us()
     doc = {
@@ -85,7 +71,7 @@ def replay(directory, *, rate: float = 1.0, topics=None, start: float = 0.0, loo
         "rate": rate if math.isfinite(rate) else "max",
         "messages_per_s": stats.total / stats.wall_s if stats.wall_s > 0 else None,
         "lateness_us": late,
-        "stopped_by": signal.Signals(stop[0]).name if stop else None,
+        "stopped_by": session.stopped_by,
     }
     if json_out:
         print(json.dumps(doc))
