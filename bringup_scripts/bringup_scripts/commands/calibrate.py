@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from bringup_scripts.commands.common import add_robot_args, domain_id, emit, positive, ros_namespace
+from bringup_scripts.commands.common import add_graph_args, add_robot_args, emit, integer, positive
 
 NAME = "calibrate"
 HELP = "excite a live graph (or the offline runner), identify the robot, write a tuned params file"
@@ -17,25 +17,14 @@ PARSER = {
 }
 
 
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 4 <= v <= 1000:
-        raise argparse.ArgumentTypeError(f"{text!r}: the plan needs 4..1000 moves")
-    return v
+#: Moves of a calibration plan.
+_count = integer(4, 1000, "the plan needs 4..1000 moves")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from pkm_msgs_py.topics import DEFAULT_NAMESPACE
-
     p.add_argument("--out", required=True, metavar="TUNED.yaml", help="params file to write (atomically)")
     add_robot_args(p)
-    p.add_argument("--namespace", type=ros_namespace, default=DEFAULT_NAMESPACE,
-                   help="namespace (default /pkm)")
-    p.add_argument("--domain-id", type=domain_id, default=None,
-                   help="ROS_DOMAIN_ID of the graph (default: env)")
+    add_graph_args(p)
     p.add_argument("--offline", action="store_true", help="play the robot with the offline runner (no ROS)")
     p.add_argument("--plant-params", metavar="TRUE.yaml", default=None,
                    help="--offline: params file of the simulated robot (its robot and sensor sections)")

@@ -19,7 +19,7 @@ from typing import Any
 from bringup_scripts.cpus import usable_cpus
 
 __all__ = ["error_line", "point", "coordinate", "MAX_COORDINATE_M",
-           "control_rate", "positive", "number", "ros_namespace", "domain_id",
+           "control_rate", "positive", "number", "ros_namespace", "integer", "domain_id", "add_graph_args",
            "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "SHAPER_OPTIONS",
            "shaper_settings", "emit",
            "move_index", "add_recording_robot_args", "robot_or_none", "add_point_args", "process_main",
@@ -108,15 +108,21 @@ def ros_namespace(text: str) -> str:
     return ns
 
 
-def domain_id(text: str) -> int:
-    """A ROS_DOMAIN_ID, 0..232."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= v <= 232:
-        raise argparse.ArgumentTypeError(f"{text!r}: a ROS domain id is 0..232")
-    return v
+def integer(lo: int, hi: int, what: str) -> Callable[[str], int]:
+    """The argparse type of an integer lo..hi; ``what`` is the error's words for the range."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r}: {what}")
+        return v
+    return parse
+
+
+#: A ROS_DOMAIN_ID, 0..232.
+domain_id = integer(0, 232, "a ROS domain id is 0..232")
 
 
 def add_point_args(p: argparse.ArgumentParser, what: str) -> None:
@@ -137,6 +143,16 @@ def add_recording_arg(p: argparse.ArgumentParser, help: str = RECORDING) -> None
 def add_topics_arg(p: argparse.ArgumentParser, help: str) -> None:
     """``--topics TOPIC...`` (relative names resolve in the namespace)."""
     p.add_argument("--topics", nargs="+", metavar="TOPIC", help=help)
+
+
+def add_graph_args(p: argparse.ArgumentParser) -> None:
+    """--namespace NS and --domain-id N of the graph a command starts or talks to."""
+    from pkm_msgs_py.topics import DEFAULT_NAMESPACE
+
+    p.add_argument("--namespace", type=ros_namespace, default=DEFAULT_NAMESPACE,
+                   help="namespace (default /pkm)")
+    p.add_argument("--domain-id", type=domain_id, default=None,
+                   help="ROS_DOMAIN_ID of the graph (default: env)")
 
 
 def add_robot_args(p: argparse.ArgumentParser) -> None:

@@ -8,8 +8,8 @@ import io
 import json
 import sys
 
-from bringup_scripts.commands.common import (add_point_args, add_robot_args, domain_id, emit, error_line,
-                                             load_robot, positive, ros_namespace)
+from bringup_scripts.commands.common import (add_graph_args, add_point_args, add_robot_args, emit, error_line,
+                                             load_robot, positive)
 
 NAME = "goal"
 HELP = "send a goal to a running graph"
@@ -18,18 +18,13 @@ PARSER = {"description": "Publish one goal for E, print the shaper's answer; wit
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from pkm_msgs_py.topics import DEFAULT_NAMESPACE
-
     add_point_args(p, "the goal")
     p.add_argument("--wait", action="store_true", help="wait until the move settles, print its metrics")
     p.add_argument("--timeout", type=positive, default=60.0, metavar="S",
                    help="give up after S s (default 60)")
     p.add_argument("--settle", type=positive, default=0.5, metavar="S",
                    help="settled = inside the 2 %% band for S s of graph time (default 0.5)")
-    p.add_argument("--namespace", type=ros_namespace, default=DEFAULT_NAMESPACE,
-                   help="namespace (default /pkm)")
-    p.add_argument("--domain-id", type=domain_id, default=None,
-                   help="ROS_DOMAIN_ID of the graph (default: env)")
+    add_graph_args(p)
     p.add_argument("--frame", default="world", help=argparse.SUPPRESS)
     add_robot_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from bringup_scripts.commands.common import domain_id, positive, ros_namespace
+from bringup_scripts.commands.common import add_graph_args, positive
 
 NAME = "stop"
 HELP = "stop the move in progress at rest, cancel queued goals"
@@ -26,12 +26,7 @@ def run(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------- shared with pkm recover
 def add_trigger_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `pkm stop` and `pkm recover` (a shaper's Trigger service)."""
-    from pkm_msgs_py.topics import DEFAULT_NAMESPACE
-
-    p.add_argument("--namespace", type=ros_namespace, default=DEFAULT_NAMESPACE,
-                   help="namespace (default /pkm)")
-    p.add_argument("--domain-id", type=domain_id, default=None,
-                   help="ROS_DOMAIN_ID of the graph (default: env)")
+    add_graph_args(p)
     p.add_argument("--timeout", type=positive, default=30.0, metavar="S",
                    help="give up after S s (default 30)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bringup_scripts.commands.common import add_robot_args, domain_id, point, positive, ros_namespace
+from bringup_scripts.commands.common import add_graph_args, add_robot_args, point, positive
 
 NAME = "up"
 HELP = "start the ROS 2 node graph (plant, controller, shaper)"
@@ -17,7 +17,7 @@ PARSER = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from pkm_msgs_py.topics import DEFAULT_NAMESPACE, EXECUTORS
+    from pkm_msgs_py.topics import EXECUTORS
     from pkm_shaper.names import DESIGNS, FAMILIES, MODE_SETS
 
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
@@ -28,10 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant-params", metavar="FILE", default=None,
                    help="params file of the plant node only: the simulated robot differs from the model "
                         "the controller and shaper use (--params / --preset)")
-    p.add_argument("--namespace", type=ros_namespace, default=DEFAULT_NAMESPACE,
-                   help="namespace (default /pkm)")
-    p.add_argument("--domain-id", type=domain_id, default=None,
-                   help="ROS_DOMAIN_ID of the graph (default: env)")
+    add_graph_args(p)
     p.add_argument("--single-process", action="store_true", help="compose the three nodes on one executor")
     p.add_argument("--executor", choices=EXECUTORS, default=EXECUTORS[0],
                    help="events (rclpy.experimental.EventsExecutor, default: ~4x less overhead per message) "
