@@ -4,8 +4,9 @@ A params file is ``/**: ros__parameters: <section>: <key>: <value>`` (every node
 namespace). Values are written as ROS 2 reads them back: floats by ``repr`` (exact; 1e-05 as
 1.0e-05, which YAML 1.1 reads as a number), the infinities as ``.inf``, booleans
 ``true``/``false``, lists in flow style, strings quoted where YAML would read them as
-something else. ``pkm up``'s ``-p key:=value`` overrides, the tuned file of ``pkm identify``
-and the robot files of calibration and the tests are written here.
+something else. ``pkm up``'s ``-p key:=value`` overrides, the tuned file of ``pkm identify``,
+a robot's file (:func:`robot_params_text`: calibration, campaigns, the in-process graph,
+the tests) are written here.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 
-__all__ = ["yaml_value", "section_lines", "params_text"]
+__all__ = ["yaml_value", "section_lines", "params_text", "robot_sections", "robot_params_text"]
 
 
 def yaml_value(v, sep: str = ", ") -> str:
@@ -63,3 +64,22 @@ def params_text(sections: Mapping[str, Mapping], header: Iterable[str] = (),
     for name, body in sections.items():
         lines += section_lines(name, body, notes=(notes or {}).get(name))
     return "\n".join(lines + list(after)) + "\n"
+
+
+def robot_sections(robot, sensor=None) -> dict[str, dict]:
+    """The sections of ``robot``'s params file (robot, control, limits: its ``to_flat()``, a
+    dotted key ``section.key`` under its section) and, if given, its joint sensors' (``sensor``:
+    pkm_plant.sensor.SensorSettings ``to_flat()``)."""
+    sections: dict[str, dict] = {}
+    for key, v in robot.to_flat().items():
+        section, short = key.split(".", 1)
+        sections.setdefault(section, {})[short] = v
+    if sensor is not None:
+        sections["sensor"] = {k.split(".", 1)[1]: v for k, v in sensor.to_flat().items()}
+    return sections
+
+
+def robot_params_text(robot, sensor=None) -> str:
+    """``robot`` (and ``sensor``) as a ROS 2 params file that reads back exactly
+    (pkm_msgs_py.robot.load_params_file, pkm_plant.sensor.load_sensor_settings)."""
+    return params_text(robot_sections(robot, sensor))

@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 import yaml
 
 from bringup_scripts.params_yaml import params_text, yaml_value
@@ -26,3 +27,20 @@ def test_a_params_file_of_nested_sections_with_notes():
     assert "      m1: 0.1" in text and text.split("m1: 0.1")[1].lstrip().startswith("# kg, nominal")
     doc = yaml.safe_load(text)["/**"]["ros__parameters"]
     assert doc == sections
+
+
+@pytest.mark.parametrize("preset", ["paper", "3rrr", "3prr", "3rpr"])
+def test_a_robots_params_file_reads_back_exactly_with_its_sensors(tmp_path, preset):
+    """robot_params_text: the one writer of a robot's file (calibration, campaigns, the graph)."""
+    from bringup_scripts.params_yaml import robot_params_text
+    from pkm_msgs_py.robot import load_params_file, load_preset
+    from pkm_plant.sensor import SensorSettings, load_sensor_settings
+
+    robot = load_preset(preset)
+    if preset == "paper":
+        robot = robot.replace(mp=0.1 + 0.2, friction_viscous=(1e-05, 0.0, 0.02, 0.0))
+    sensor = SensorSettings(2e-5, 1.0 / 3, 7)
+    f = tmp_path / "r.yaml"
+    f.write_text(robot_params_text(robot, sensor))
+    assert load_params_file(f).to_flat() == robot.to_flat()
+    assert load_sensor_settings(f) == sensor

@@ -8,21 +8,16 @@ import tempfile
 import time
 from pathlib import Path
 
-import yaml
-
-
 from bringup_scripts.graph.bringup import compose, ros_arguments
 from bringup_scripts.graph.goal_client import graph_run_result, move_report, shaper_listens, states_arrays
+from bringup_scripts.params_yaml import robot_params_text
 
 
 # ----------------------------------------------------------------------------- run_scenario
 def params_file_of(robot, directory) -> Path:
-    nested: dict = {}
-    for k, v in robot.to_flat().items():
-        sec, key = k.split(".", 1)
-        nested.setdefault(sec, {})[key] = v
+    """``robot`` as the params file ``robot.yaml`` in ``directory`` (what the composed nodes read)."""
     path = Path(directory) / "robot.yaml"
-    path.write_text(yaml.safe_dump({"/**": {"ros__parameters": nested}}))
+    path.write_text(robot_params_text(robot))
     return path
 
 

@@ -27,7 +27,7 @@ from bringup_scripts.identification.regressor import JointSeries
 from pkm_msgs_py.robot import RobotDescription
 
 __all__ = ["ExcitationPlan", "excitation_plan", "run_offline", "write_recording", "before_after",
-           "spread_points", "CalibrationError"]
+           "spread_points", "farthest_points", "CalibrationError"]
 
 
 class CalibrationError(ValueError):
@@ -137,13 +137,19 @@ def spread_points(robot: RobotDescription, n: int = 12, start=None, margin: floa
     pts = pts[_good(robot, pts, sign, margin)]
     if len(pts) < n:
         raise CalibrationError(f"only {len(pts)} points of the workspace are within the margins")
-    chosen = [int(np.argmin(np.linalg.norm(pts - start, axis=1)))]
-    d = np.linalg.norm(pts - pts[chosen[0]], axis=1)
+    return pts[farthest_points(pts, n, int(np.argmin(np.linalg.norm(pts - start, axis=1))))]
+
+
+def farthest_points(pts: np.ndarray, n: int, first: int = 0) -> list[int]:
+    """Indices of ``n`` of the points ``pts`` (m, 2) in farthest-point order from ``pts[first]``:
+    each next one the farthest from those chosen."""
+    chosen = [first]
+    d = np.linalg.norm(pts - pts[first], axis=1)
     while len(chosen) < n:
         k = int(np.argmax(d))
         chosen.append(k)
         d = np.minimum(d, np.linalg.norm(pts - pts[k], axis=1))
-    return pts[chosen]
+    return chosen
 
 
 # ----------------------------------------------------------------------------- offline
@@ -330,13 +336,7 @@ def thin_points(points, n: int) -> list[tuple[float, float]]:
     pts = np.asarray(points, float)
     if len(pts) <= n:
         return [tuple(map(float, p)) for p in pts]
-    chosen = [0]
-    d = np.linalg.norm(pts - pts[0], axis=1)
-    while len(chosen) < n:
-        k = int(np.argmax(d))
-        chosen.append(k)
-        d = np.minimum(d, np.linalg.norm(pts - pts[k], axis=1))
-    return [tuple(map(float, pts[k])) for k in sorted(chosen)]
+    return [tuple(map(float, pts[k])) for k in sorted(farthest_points(pts, n))]
 
 
 def default_design(params_path=None):
@@ -355,15 +355,9 @@ def write_params_file(path, robot: RobotDescription, sensor=None) -> Path:
     """A ROS 2 params file of ``robot`` (its robot, control and limits sections) and, if given,
     its joint sensors (``sensor`` section): the kind of file ``--plant-params`` takes. Atomic."""
     from bringup_scripts.files import write_text_atomic
-    from bringup_scripts.params_yaml import params_text
+    from bringup_scripts.params_yaml import robot_params_text
 
-    nested: dict = {}
-    for key, v in robot.to_flat().items():
-        sec, short = key.split(".", 1)
-        nested.setdefault(sec, {})[short] = v
-    if sensor is not None:
-        nested["sensor"] = {k.split(".", 1)[1]: v for k, v in sensor.to_flat().items()}
-    return write_text_atomic(path, params_text(nested))
+    return write_text_atomic(path, robot_params_text(robot, sensor))
 
 
 def random_robot(nominal: RobotDescription, seed: int, spread: float = 0.25, payload=(0.3, 0.8),

@@ -30,10 +30,10 @@ PERCENTILES = (50, 95, 99)
 
 def write_params_file(robot, path) -> Path:
     """``robot`` as a ROS 2 params file (robot/control/limits sections), atomically."""
-    from bringup_scripts.studies.campaign_runs import params_text
     from bringup_scripts.files import write_text_atomic
+    from bringup_scripts.params_yaml import robot_params_text
 
-    return write_text_atomic(path, params_text(robot))
+    return write_text_atomic(path, robot_params_text(robot))
 
 
 def _num(x: float) -> str:

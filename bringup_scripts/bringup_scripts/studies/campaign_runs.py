@@ -16,7 +16,7 @@ from typing import Any
 
 from pkm_msgs_py.robot import RobotDescription, from_flat
 
-__all__ = ["RunContext", "context_of", "plant_of", "params_text", "run_scenarios", "scenario_rows",
+__all__ = ["RunContext", "context_of", "plant_of", "run_scenarios", "scenario_rows",
            "run_campaign", "spec_summary", "estimate_steps", "METRICS", "SPEC_FILE", "NOMINAL_FILE"]
 
 #: Files `pkm campaign run` writes beside the engine's manifest: what the report needs to
@@ -51,17 +51,6 @@ def plant_of(nominal: RobotDescription, params: dict) -> RobotDescription:
     if not params:
         return nominal
     return from_flat({**nominal.to_flat(), **params}, name=f"{nominal.name}-drawn")
-
-
-def params_text(robot: RobotDescription) -> str:
-    """``robot`` as a ROS 2 params file (robot/control/limits sections; reads back exactly)."""
-    import yaml
-
-    nested: dict = {}
-    for k, v in robot.to_flat().items():
-        sec, key = k.split(".", 1)
-        nested.setdefault(sec, {})[key] = v
-    return yaml.safe_dump({"/**": {"ros__parameters": nested}}, sort_keys=False)
 
 
 def scenario_rows(ctx: RunContext, sc: dict) -> list[dict]:
@@ -136,13 +125,14 @@ def run_campaign(spec, out_dir, execution=None, progress=None):
     """
     import json
 
+    from bringup_scripts.params_yaml import robot_params_text
     from bringup_scripts.studies.engine import map_items
     from bringup_scripts.studies.campaign_spec import expand
     from pkm_msgs_py.json_values import finite_or_none
 
     scenarios = expand(spec)            # every check before any run
     files = {SPEC_FILE: json.dumps(finite_or_none(spec_summary(spec)), indent=1),
-             NOMINAL_FILE: params_text(spec.nominal)}
+             NOMINAL_FILE: robot_params_text(spec.nominal)}
     return map_items(run_scenarios, scenarios, context_of(spec), execution, out_dir=out_dir,
                      fingerprint=spec.fingerprint, description={"campaign": spec.name, "runs": spec.runs},
                      files=files, progress=progress)
