@@ -39,6 +39,53 @@ class SalvageResult:
     check: RecordingCheck
 
 
+class _Copy:
+    """A new MCAP file written from another recording's records (salvage and recover): one
+    schema per (name, definition), the channels the caller registers, the messages it adds, their
+    counts per topic and span; :meth:`finish` ends it with the rosbag2 metadata record, synced."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        self.out = Writer(stream, compression=CompressionType.NONE)
+        self.out.start(profile="ros2", library=LIBRARY)
+        self.schema_ids: dict[tuple[str, bytes], int] = {}
+        self.topics: dict[str, tuple[str, str, list[dict[str, Any]], str]] = {}
+        self.counts: dict[str, int] = {}
+        self.start_ns: int | None = None
+        self.end_ns: int | None = None
+
+    def register(self, channel: Channel, schema: Schema) -> int:
+        """A new channel like ``channel`` (its topic, encoding, metadata) of type ``schema``: its id."""
+        key = (schema.name, schema.data)
+        if key not in self.schema_ids:
+            self.schema_ids[key] = self.out.register_schema(schema.name, schema.encoding, schema.data)
+        oid = self.out.register_channel(channel.topic, channel.message_encoding, self.schema_ids[key],
+                                        dict(channel.metadata))
+        profiles = yaml.safe_load(channel.metadata.get("offered_qos_profiles") or "[]") or []
+        self.topics[channel.topic] = (channel.topic, schema.name, profiles,
+                                      channel.metadata.get("topic_type_hash", ""))
+        self.counts.setdefault(channel.topic, 0)
+        return oid
+
+    def add(self, oid: int, topic: str, m) -> None:
+        """Message ``m`` (an mcap Message record) on the channel ``oid`` of ``topic``."""
+        self.out.add_message(oid, m.log_time, m.data, m.publish_time, m.sequence)
+        self.counts[topic] += 1
+        self.start_ns = m.log_time if self.start_ns is None else min(self.start_ns, m.log_time)
+        self.end_ns = m.log_time if self.end_ns is None else max(self.end_ns, m.log_time)
+
+    def finish(self, mcap_name: str, custom_data) -> dict[str, Any]:
+        """End the file (the rosbag2 metadata record, summary, footer; flushed and synced); the
+        bag information its metadata.yaml gets."""
+        information = bag_information(mcap_name, list(self.topics.values()), self.counts, self.start_ns,
+                                      self.end_ns, custom_data)
+        self.out.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(information)})
+        self.out.finish()
+        self.stream.flush()
+        os.fsync(self.stream.fileno())
+        return information
+
+
 def _schema_for(fc: FileCheck, channel: Channel, metadata) -> Schema | None:
     s = fc.schema(channel.schema_id) if channel.schema_id else None
     if s is not None:
@@ -96,15 +143,11 @@ def salvage(source: str | os.PathLike[str], target: str | os.PathLike[str] | Non
     except OSError as exc:
         raise BagError(f"{dst}: cannot create: {exc.strerror}") from None
     mcap_name = f"{dst.name}_0.mcap"
-    recovered: dict[str, int] = {}
     lost: dict[str, int] = {}
     try:
-        topics: dict[str, tuple[str, str, list[dict[str, Any]], str]] = {}
-        start_ns = end_ns = None
         with open(tmp / mcap_name, "wb") as stream:
-            out = Writer(stream, compression=CompressionType.NONE)
-            out.start(profile="ros2", library=LIBRARY)
-            schema_ids: dict[tuple[str, bytes], int] = {}
+            copy = _Copy(stream)
+            recovered = copy.counts
             channel_ids: dict[str, int] = {}
             topic_of: dict[int, str] = {}
 
@@ -117,16 +160,9 @@ def salvage(source: str | os.PathLike[str], target: str | os.PathLike[str] | Non
                 schema = _schema_for(fc, ch, metadata)
                 if schema is None:
                     return None
-                key = (schema.name, schema.data)
-                if key not in schema_ids:
-                    schema_ids[key] = out.register_schema(schema.name, schema.encoding, schema.data)
-                oid = out.register_channel(ch.topic, ch.message_encoding, schema_ids[key], dict(ch.metadata))
-                channel_ids[ch.topic] = oid
-                profiles = yaml.safe_load(ch.metadata.get("offered_qos_profiles") or "[]") or []
-                topics[ch.topic] = (ch.topic, schema.name, profiles, ch.metadata.get("topic_type_hash", ""))
+                oid = channel_ids[ch.topic] = copy.register(ch, schema)
                 topic_of[oid] = ch.topic
-                recovered.setdefault(ch.topic, 0)
-                return channel_ids[ch.topic]
+                return oid
 
             for fc in result.files:
                 for cid in sorted(set(fc.channels) | set(fc.summary_channels)):
@@ -137,10 +173,7 @@ def salvage(source: str | os.PathLike[str], target: str | os.PathLike[str] | Non
                         name = f"channel {m.channel_id} (no channel record survived)"
                         lost[name] = lost.get(name, 0) + 1
                         continue
-                    out.add_message(oid, m.log_time, m.data, m.publish_time, m.sequence)
-                    recovered[topic_of[oid]] += 1
-                    start_ns = m.log_time if start_ns is None else min(start_ns, m.log_time)
-                    end_ns = m.log_time if end_ns is None else max(end_ns, m.log_time)
+                    copy.add(oid, topic_of[oid], m)
                 for c in fc.damaged_chunks:
                     for cid, n in c.lost_per_channel.items():
                         ch = _channel_for(fc, cid, metadata)
@@ -159,12 +192,7 @@ def salvage(source: str | os.PathLike[str], target: str | os.PathLike[str] | Non
                 exact = False
             custom = (metadata or {}).get("custom_data") or {}
             custom = {**custom, **to_custom_data({"recovered_from": str(src.resolve())})}
-            information = bag_information(mcap_name, list(topics.values()), recovered, start_ns, end_ns,
-                                           custom)
-            out.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(information)})
-            out.finish()
-            stream.flush()
-            os.fsync(stream.fileno())
+            information = copy.finish(mcap_name, custom)
         write_metadata(tmp, information, fsync=True)
         os.rename(tmp, dst)
     except OSError as exc:
@@ -234,48 +262,16 @@ def recover(directory: str | os.PathLike[str]) -> dict[str, int]:
     path = reader.files[0]
     custom_data = (reader.metadata or {}).get("custom_data") or None
     temporary = path.with_name(f".{path.name}.recovering")
-    counts: dict[str, int] = {}
-    topics: dict[str, tuple[str, str, list[dict[str, Any]], str]] = {}
-    start_ns: int | None = None
-    end_ns: int | None = None
-    schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
     try:
         with open(temporary, "wb") as stream:
-            out = Writer(stream, compression=CompressionType.NONE)
-            out.start(profile="ros2", library=LIBRARY)
+            copy = _Copy(stream)
             for schemas, channels, message in Scan(path):
                 channel = channels[message.channel_id]
                 if channel.id not in channel_ids:
-                    schema = schemas[channel.schema_id]
-                    if schema.id not in schema_ids:
-                        schema_ids[schema.id] = out.register_schema(schema.name, schema.encoding, schema.data)
-                    channel_ids[channel.id] = out.register_channel(
-                        channel.topic,
-                        channel.message_encoding,
-                        schema_ids[schema.id],
-                        dict(channel.metadata),
-                    )
-                    profiles = yaml.safe_load(channel.metadata.get("offered_qos_profiles") or "[]")
-                    type_hash = channel.metadata.get("topic_type_hash", "")
-                    topics[channel.topic] = (channel.topic, schema.name, profiles, type_hash)
-                out.add_message(
-                    channel_ids[channel.id],
-                    message.log_time,
-                    message.data,
-                    message.publish_time,
-                    message.sequence,
-                )
-                counts[channel.topic] = counts.get(channel.topic, 0) + 1
-                start_ns = message.log_time if start_ns is None else min(start_ns, message.log_time)
-                end_ns = message.log_time if end_ns is None else max(end_ns, message.log_time)
-            information = bag_information(
-                path.name, list(topics.values()), counts, start_ns, end_ns, custom_data
-            )
-            out.add_metadata("rosbag2", {"serialized_metadata": dump_yaml(information)})
-            out.finish()
-            stream.flush()
-            os.fsync(stream.fileno())
+                    channel_ids[channel.id] = copy.register(channel, schemas[channel.schema_id])
+                copy.add(channel_ids[channel.id], channel.topic, message)
+            information = copy.finish(path.name, custom_data)
         os.replace(temporary, path)
     except OSError as exc:
         raise BagError(f"{path}: cannot rewrite: {exc.strerror}") from None
@@ -283,4 +279,4 @@ def recover(directory: str | os.PathLike[str]) -> dict[str, int]:
         with contextlib.suppress(OSError):
             os.unlink(temporary)
     write_metadata(path.parent, information, fsync=True)
-    return counts
+    return copy.counts
