@@ -22,7 +22,8 @@ import os
 import threading
 from pathlib import Path
 
-__all__ = ["njit", "fixed_tuple", "interpreted", "Kernel", "CACHE_DIR", "KERNEL_MODULES"]
+__all__ = ["njit", "fixed_tuple", "interpreted", "Kernel", "CACHE_DIR", "KERNEL_MODULES",
+           "module_cache_subpath"]
 
 # Every module with @njit(cache=True) functions (their sources form the cache key).
 KERNEL_MODULES = ("pkm_plant.dynamics", "pkm_plant.integrators", "pkm_plant.closed_loop",
@@ -66,7 +67,46 @@ def _numba():
 
     if getattr(numba.config, "CACHE_DIR", None) != CACHE_DIR:      # numba was imported before us
         numba.config.reload_config()
+    _install_locator()
     return numba
+
+
+@functools.cache
+def _install_locator() -> None:
+    """Put the workspace's kernels in the cache by module name, not by folder.
+
+    numba files a cached function under a hash of its source folder's absolute path, so a
+    second checkout, a ``colcon build`` install tree or a CI clone of the same sources would
+    compile every kernel again (over a minute). The cache directory is already keyed by the
+    contents of every kernel source (:data:`CACHE_DIR`) and numba checks each entry against a
+    hash of its source file's contents, so filing by module name is safe: identical sources
+    share their compiled code wherever they are.
+    """
+    from numba.core import caching
+
+    impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl      # renamed in numba 0.60
+    if any(getattr(c, "__name__", "") == "WorkspaceCacheLocator" for c in impl._locator_classes):
+        return
+
+    class WorkspaceCacheLocator(caching.UserProvidedCacheLocator):
+        def __init__(self, py_func, py_file):
+            super().__init__(py_func, py_file)
+            module = module_cache_subpath(py_func)
+            self._cache_path = os.path.join(caching.config.CACHE_DIR, "modules", module)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            if module_cache_subpath(py_func) is None:
+                return None
+            return super().from_function(py_func, py_file)
+
+    impl._locator_classes.insert(0, WorkspaceCacheLocator)
+
+
+def module_cache_subpath(py_func) -> str | None:
+    """The cache folder of a workspace kernel (its module's name), None for any other function."""
+    module = getattr(py_func, "__module__", None)
+    return module if module in KERNEL_MODULES else None
 
 
 class Kernel:
@@ -101,7 +141,8 @@ class Kernel:
         return self.dispatcher(*args, **kwargs)
 
     def __getattr__(self, name):          # signatures, inspect_types, ... of the dispatcher
-        if name.startswith("__") or name in ("_options", "_dispatcher", "py_func"):
+        # "dispatcher" too: an AttributeError raised while compiling must not come back here
+        if name.startswith("__") or name in ("_options", "_dispatcher", "py_func", "dispatcher"):
             raise AttributeError(name)
         return getattr(self.dispatcher, name)
 
