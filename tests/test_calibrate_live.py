@@ -15,7 +15,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from rosutil import ROOT, Graph  # noqa: E402
 
-pytestmark = pytest.mark.ros
+# the live calibration takes ~45 s of graph time; make test keeps the offline calibration (slow)
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 PKM = str(Path(sys.executable).parent / "pkm")
 
 

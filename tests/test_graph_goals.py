@@ -71,7 +71,8 @@ def graph(tmp_path_factory):
         yield g, pr
 
 
-@pytest.mark.parametrize("qos", [DEFAULT_QOS, TRANSIENT_LOCAL], ids=["default_qos", "transient_local"])
+@pytest.mark.parametrize("qos", [DEFAULT_QOS, pytest.param(TRANSIENT_LOCAL, marks=pytest.mark.slow)],
+                         ids=["default_qos", "transient_local"])
 def test_a_b_a_with_zero_stamps_three_answers_three_moves_no_qos_warning(graph, qos):
     g, pr = graph
     pub = pr.publisher(tp.GOAL, PointStamped, qos)
@@ -95,7 +96,7 @@ def test_a_b_a_with_zero_stamps_three_answers_three_moves_no_qos_warning(graph, 
     assert "incompatible QoS" not in g.logs()
 
 
-@pytest.mark.parametrize("qos", [KEEP_ALL, KEEP_ALL_TL],
+@pytest.mark.parametrize("qos", [KEEP_ALL, pytest.param(KEEP_ALL_TL, marks=pytest.mark.slow)],
                          ids=["keep_all_volatile", "keep_all_transient_local"])
 def test_2000_goals_over_three_points_get_2000_answers(graph, qos):
     g, pr = graph

@@ -31,7 +31,7 @@ def _exit_time(popen, sig):
     return rc, time.monotonic() - t0
 
 
-@pytest.mark.parametrize("executor", ["events", "single"])
+@pytest.mark.parametrize("executor", ["events", pytest.param("single", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("signame", list(SIGNALS))
 def test_each_node_exits_cleanly_within_2_s_of_the_signal(tmp_path, signame, executor):
     with Graph(tmp_path) as g, GraphProbe(g) as pr:

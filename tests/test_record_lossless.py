@@ -241,7 +241,8 @@ def _recorder_matched(acks, topic: str, pid: int) -> bool:
                for _, m in list(acks) if m.value != "bye")
 
 
-@pytest.fixture(scope="module", params=["lockstep", "realtime"])
+# make test keeps lockstep 3+3; the realtime graph and 10+10 repeat it under more load (slow)
+@pytest.fixture(scope="module", params=["lockstep", pytest.param("realtime", marks=pytest.mark.slow)])
 def goal_graph(request, tmp_path_factory):
     """A running graph in ``mode`` (lockstep, realtime) for the goal tests of that mode, its probe
     (recording recorder/ack too); started once per mode, each test records it anew."""
@@ -277,7 +278,8 @@ def _publish_once_in_batches(domain: int, topic: str, stamps: list[int], matched
         t.join(timeout=90)
 
 
-@pytest.mark.parametrize("n", [pytest.param(3, id="3+3"), pytest.param(10, id="10+10")])
+@pytest.mark.parametrize("n", [pytest.param(3, id="3+3"),
+                               pytest.param(10, id="10+10", marks=pytest.mark.slow)])
 def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscribed(goal_graph, tmp_path, n):
     """Every goal the shaper answers is in the recording: the recorder keeps every answer on
     goal/status (reliable, keep all), and the accepted ones carry the goal, so a goal whose

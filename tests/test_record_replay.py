@@ -107,7 +107,7 @@ def _run(tmp_path, bag_dir, topic, msg_type, qos, expected, *args):
         return list(got), proc.log()
 
 
-@pytest.mark.parametrize("rate", [1.0, 5.0])
+@pytest.mark.parametrize("rate", [1.0, pytest.param(5.0, marks=pytest.mark.slow)])
 def test_replay_reproduces_the_recorded_intervals(tmp_path, bag, rate):
     bag_dir, logs = bag
     got, log = _run(

@@ -116,7 +116,7 @@ def digest(d: Path) -> str:
     return hashlib.sha256(b"".join(p.read_bytes() for p in sorted(d.iterdir()))).hexdigest()
 
 
-@pytest.mark.parametrize("case", range(2))
+@pytest.mark.parametrize("case", [0, pytest.param(1, marks=pytest.mark.slow)])
 def test_flipped_bits_in_a_chunk(good, tmp_path, capsys, case):
     rng = random.Random(SEED + case)
     chunks = chunks_of(good)

@@ -143,6 +143,7 @@ def _signal_runs():
             sig := rng.choice([signal.SIGINT, signal.SIGTERM]),
             round(rng.uniform(0.0, 0.25), 3),
             id=f"{i:02d}-{sig.name}-{seed}",
+            marks=[pytest.mark.slow] if i >= 6 else [],         # 6 random moments in make test, 20 in all
         )
         for i in range(20)
     ]

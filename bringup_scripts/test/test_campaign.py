@@ -120,6 +120,7 @@ def test_scenarios_follow_the_spec_and_do_not_depend_on_what_else_is_drawn(spec_
 
 
 # ----------------------------------------------------------------------------- same rows everywhere
+@pytest.mark.slow   # make test: the scheduler and two workers started as processes
 def test_local_cluster_of_two_workers_gives_the_rows_of_the_in_process_run(spec_file, reference, tmp_path):
     ref_dir, ref_rows = reference
     seen = []

@@ -108,6 +108,7 @@ def test_robustness_runs_on_threads_by_default_and_the_cli_names_conflicts(monke
     assert seen["threads"] is None and seen["workers"] is None
 
 
+@pytest.mark.slow   # make test: the table on a local cluster
 def test_table_designs_are_made_once_on_the_workers_and_sent_with_the_jobs(robot, monkeypatch):
     """On a cluster the table's first stage designs each (move, family) group on a worker; the
     designs come back and go out with the jobs, which then solve none of them again."""
@@ -170,6 +171,7 @@ def test_map_and_geometry_do_not_depend_on_where_they_run(robot, tmp_path):
     assert g1["best_per_mode"] == g2["best_per_mode"] and g1["preset"] == g2["preset"]
 
 
+@pytest.mark.slow   # make test: the table on a local cluster
 def test_vs_trajectory_and_the_refined_monte_carlo_in_other_chunks_give_the_same_numbers(robot, tmp_path):
     a = vs_trajectory.run_vs_trajectory(robot, tmp_path / "a", ("A", "B"), settings=FAST, duration=3.0)
     b = vs_trajectory.run_vs_trajectory(robot, tmp_path / "b", ("A", "B"), settings=FAST, duration=3.0,
@@ -207,6 +209,7 @@ def test_study_commands_take_the_engine_options(monkeypatch, capsys, tmp_path):
     assert json.loads(capsys.readouterr().out)["grid"] == 12
 
 
+@pytest.mark.slow   # make test: the table on a local cluster
 def test_si_rows_of_pkm_study_table_are_the_same_in_process_and_on_a_local_cluster(tmp_path):
     """The SI design's solves round with the BLAS's thread count: `pkm` runs one BLAS thread, as
     Dask's workers do, so --workers 1 and a LocalCluster give the same rows to the last bit (a
@@ -254,6 +257,7 @@ def _warmed(context, items):
     return [len(_WARMED) for _ in items]
 
 
+@pytest.mark.slow   # make test: the table on a local cluster
 def test_a_session_starts_the_cluster_once_for_several_maps_and_warms_each_worker(monkeypatch):
     from bringup_scripts.studies import engine
     from bringup_scripts.studies.engine import Session
