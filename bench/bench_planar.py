@@ -16,7 +16,8 @@ One invocation measures (best of N after a warm-up that loads or compiles the ke
   ``mj_step`` loop to the final state, no trace), timed in the same run: the ratio
   MuJoCo / planar (target >= 200);
 * poles at a configuration (the compiled reduction, from Python) against the 50 us target, and a
-  100 x 100 map slice at a fixed platform angle (IK + poles) against the 1 s target.
+  100 x 100 map slice at a fixed platform angle (IK + poles; and with the singularity measures,
+  ``pkm study map``'s slice) against the 1 s target.
 
     python bench/bench_planar.py [--repeat 5] [--clock wall|cpu] [--json out.json]
 """
@@ -42,6 +43,7 @@ from pkm_plant.plant import Plant  # noqa: E402
 from pkm_plant.planar_model import PlanarModel  # noqa: E402
 from pkm_plant.planar_plant import simulate_step  # noqa: E402
 from pkm_shaper.planar_modal import PlanarPoleSolver, modes_grid  # noqa: E402
+from bringup_scripts.studies.planar_map import map_slice  # noqa: E402
 
 DATA = ROOT / "tests" / "data" / "reference" / "planar"
 SETS = {"RRR_pub": "3rrr", "PRR_pub": "3prr", "RPR_pub": "3rpr"}
@@ -169,8 +171,10 @@ def presets(repeat: int) -> list[dict]:
         X, Y = np.meshgrid(xs, xs)
         P = np.stack([X, Y, np.full_like(X, np.radians(5.0))], -1)
         t_map = best_of(lambda: modes_grid(m, P), max(1, repeat // 2))
+        t_slice = best_of(lambda: map_slice(m, X, Y, np.radians(5.0)), max(1, repeat // 2))
         rows[-1]["poles_us"] = t_poles * 1e6
         rows[-1]["map_100x100_s"] = t_map
+        rows[-1]["map_slice_100x100_s"] = t_slice
     return rows
 
 
@@ -197,7 +201,8 @@ def main() -> None:
             print(f"  {r['set']} {r['move']}: no candidate within {TOL:g}")
             continue
         extra = (f"; poles {r['poles_us']:.1f} us/config (target 50), 100x100 map slice "
-                 f"{r['map_100x100_s'] * 1e3:.0f} ms (target 1000)") if "poles_us" in r else ""
+                 f"{r['map_100x100_s'] * 1e3:.0f} ms, with the singularity measures (pkm study map's "
+                 f"slice) {r['map_slice_100x100_s'] * 1e3:.0f} ms (target 1000)") if "poles_us" in r else ""
         mj = (f"; MuJoCo RK4 1e-4 s {r['mujoco_rk4_s'] * 1e3:.0f} ms: {r['over_mujoco']:.0f}x (target 200)"
               if "over_mujoco" in r else "; MuJoCo not installed")
         print(f"  {r['set']} {r['move']:>5}: {r['setting']} err {r['max_err']:.1e}, "

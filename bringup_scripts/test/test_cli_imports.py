@@ -25,6 +25,7 @@ def _probe(*argv):
 
 
 @pytest.mark.parametrize("argv", [("--help",), ("poles", "0.6", "1.15"), ("poles", "0.6", "1.15", "--json"),
+                                  ("poles", "0.01", "0", "5", "--preset", "3rrr", "--json"),
                                   ("poles", "--help")])
 def test_light_commands_import_no_compiler_and_no_scipy(argv):
     doc, _ = _probe(*argv)

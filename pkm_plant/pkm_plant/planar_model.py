@@ -563,3 +563,65 @@ class PlanarModel:
                 "A_raw_sigma_ratio": float(sr[-1] / sr[0]), "det_A": float(np.linalg.det(A)),
                 "B_diag": b.tolist(), "B_sigma_ratio": float(ab.min() / ab.max()) if ab.max() > 0 else 0.0,
                 "B_min_abs_normalised": float(np.min(ab / np.hypot(Jc[:, 0], Jc[:, 1])))}
+
+    def measures_many(self, Q) -> dict[str, np.ndarray]:
+        """:meth:`measures` of an (..., n) array of configurations, vectorised (a map slice of
+        10^4 poses in ~10 ms): ``A_sigma_ratio``, ``A_sigma_min``, ``A_sigma_max``, ``det_A``,
+        ``B_min_abs_normalised`` (...,); NaN where a row of Q is not finite (unreachable)."""
+        Q = np.asarray(Q, float)
+        shape = Q.shape[:-1]
+        q = Q.reshape(-1, self.n)
+        good = np.all(np.isfinite(q), axis=1)
+        q = np.where(good[:, None], q, 0.0)
+        N = q.shape[0]
+        terms = self.mdl[pdyn.MDL_TERMS]
+        a = terms[:, 0].astype(np.int64)
+        s = terms[:, 5].astype(np.int64)
+        cd, sd, c0, c1 = terms[:, 1], terms[:, 2], terms[:, 3], terms[:, 4]
+        rot = a >= 0
+        th = np.where(rot, q[:, np.maximum(a, 0)], 0.0)
+        c, sn = np.cos(th), np.sin(th)
+        ex = np.where(rot, c * cd - sn * sd, cd)
+        ey = np.where(rot, sn * cd + c * sd, sd)
+        ln = np.where(c1 != 0.0, c0 + c1 * q[:, s], c0)
+        nd = self.dof
+        Ja, Jp, Jc = (np.zeros((N, nd, 2)) for _ in range(3))
+        for ci, ch in enumerate(self.desc.chains):
+            t0, t1 = self.mdl[pdyn.MDL_POINTS][self.target_points[ci]]
+            J = np.zeros((N, 2, self.n))
+            for t in range(t0, t1):
+                if a[t] >= 0:
+                    J[:, 0, a[t]] += -ln[:, t] * ey[:, t]
+                    J[:, 1, a[t]] += ln[:, t] * ex[:, t]
+                if c1[t] != 0.0:
+                    J[:, 0, s[t]] += c1[t] * ex[:, t]
+                    J[:, 1, s[t]] += c1[t] * ey[:, t]
+            idx = self.chain_coords[ci][:2]
+            j0 = sum(len(cc.joints) for cc in self.desc.chains[:ci])
+            Jw = J[:, :, idx] @ np.linalg.inv(self.T[j0:j0 + 2][:, idx])
+            k = ch.actuated
+            Ja[:, ci], Jp[:, ci], Jc[:, ci] = Jw[:, :, k], Jw[:, :, 1 - k], J[:, :, idx[k]]
+        nrm = np.hypot(Jp[..., 0], Jp[..., 1])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            n_i = np.stack([Jp[..., 1], -Jp[..., 0]], -1) / nrm[..., None]
+            b = -np.sum(n_i * Ja, axis=-1)
+            b1 = np.min(np.abs(b) / np.hypot(Jc[..., 0], Jc[..., 1]), axis=-1)
+        if nd == 3:
+            phi = q[:, self.phi_index]
+            cph, sph = np.cos(phi)[:, None], np.sin(phi)[:, None]
+            att = np.array([ch.attach for ch in self.desc.chains], float)
+            rx, ry = cph * att[:, 0] - sph * att[:, 1], sph * att[:, 0] + cph * att[:, 1]
+            A = np.concatenate([n_i, (rx * n_i[..., 1] - ry * n_i[..., 0])[..., None]], -1)
+            Ah = A * np.array([1.0, 1.0, 1.0 / self.desc.platform_radius])
+        else:
+            A = Ah = n_i
+        ok = good & np.all(np.isfinite(Ah), axis=(1, 2))
+        Ah = np.where(ok[:, None, None], Ah, np.eye(nd))
+        sv = np.linalg.svd(Ah, compute_uv=False)
+        det = np.linalg.det(np.where(ok[:, None, None], A, np.eye(nd)))
+
+        def out(v):
+            return np.where(ok, v, np.nan).reshape(shape)
+
+        return {"A_sigma_ratio": out(sv[:, -1] / sv[:, 0]), "A_sigma_min": out(sv[:, -1]),
+                "A_sigma_max": out(sv[:, 0]), "det_A": out(det), "B_min_abs_normalised": out(b1)}

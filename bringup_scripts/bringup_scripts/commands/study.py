@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from bringup_scripts.commands.common import (add_budget_args, add_engine_args, add_robot_args, cap_workers,
@@ -62,8 +63,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     for name, help_, description, grid, grid_help in (
         ("map", "modal map of the workspace (Fig. 5) with singularity loci",
          "Natural frequency and damping of both modes over the workspace of the "
-         "working mode, singularity loci, conditioning, and trajectories A, B, C.",
-         200, "grid points per axis (default 200)"),
+         "working mode, singularity loci, conditioning, and trajectories A, B, C. A planar robot "
+         "(robot.kind: planar, e.g. --preset 3rrr): slices of the platform's (x, y) at fixed platform "
+         "angles (--phi, degrees), each with the lowest mode's frequency and damping and the type-2 "
+         "ratio, the singularity loci (type-2 ratio and type-1 margin at the robot's limits, det A = 0) "
+         "and the cells out of reach masked; map.png, map.npz, map.csv, map.json in --out.",
+         None, "grid points per axis (default 200; a planar robot's slices 100)"),
         ("geometry", "sweep link lengths and working modes: conditioning along A, B, C",
          "Why the preset's lengths and working mode: for L1, L2 in [0.5, 1.5] m and all "
          "four working modes, the worst sigma_min/sigma_max of the platform Jacobian "
@@ -72,6 +77,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ):
         g = _study_parser(ss, name, help_, description)
         g.add_argument("--grid", type=int, default=grid, help=grid_help)
+        if name == "map":
+            g.add_argument("--phi", type=_number, nargs="+", default=None, metavar="DEG",
+                           help="planar robots of dof 3: the slices' platform angles in DEGREES "
+                           "(default -10 0 10)")
+            g.add_argument("--box", type=_box, default=None, metavar="X0,X1,Y0,Y1",
+                           help="planar robots: the slices' x, y range in m (default: the bounding box of "
+                           "the poses reachable at any of the angles)")
         add_engine_args(g, default_workers=1)
         g.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -198,9 +210,78 @@ def _grid_study(args: argparse.Namespace, study, lo: int, hi: int) -> dict | Non
     return doc
 
 
+def _number(text: str) -> float:
+    from bringup_scripts.commands.common import number
+
+    return number(text)
+
+
+def _box(text: str) -> tuple[float, float, float, float]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        if len(parts) != 4:
+            raise ValueError
+        box = tuple(float(v) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a box X0,X1,Y0,Y1 (four numbers in m)") from None
+    if not all(math.isfinite(v) for v in box) or not (box[1] > box[0] and box[3] > box[2]):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected finite X0 < X1 and Y0 < Y1 (m)")
+    return box
+
+
+def run_planar_map(args: argparse.Namespace, robot) -> int:
+    """``pkm study map`` of a planar description: slices at fixed platform angles."""
+    from bringup_scripts.studies.planar_map import DEFAULT_GRID, run_planar_map as planar_map
+    from bringup_scripts.studies.workspace import Progress
+
+    n = DEFAULT_GRID if args.grid is None else args.grid
+    if not 10 <= n <= 2000:
+        raise ValueError(f"--grid {n}: expected 10..2000")
+    bar = None
+
+    def progress(done, total):
+        nonlocal bar
+        if bar is None:
+            bar = Progress(total, "study map: slices")
+        if done:
+            bar.update(done - bar.n)
+
+    doc = planar_map(robot, Path(args.out), n, args.phi, args.box, progress=progress)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    box, ns = doc["box_m"], len(doc["slices"])
+    print(f"{n}x{n} x {ns} slice{'s' if ns > 1 else ''} in {doc['wall_s']:.2f} s over "
+          f"x {box[0]:.3f}..{box[1]:.3f}, y {box[2]:.3f}..{box[3]:.3f} m")
+    lim = doc["limits"]
+    for s in doc["slices"]:
+        angle = "" if s["phi_deg"] is None else f"φ = {s['phi_deg']:g} deg: "
+        if not s["reachable_cells"]:
+            print(f"  {angle}no cell reachable")
+            continue
+        fl, zl = s[f"f_{doc['modes'][0]}_range"], s[f"zeta_{doc['modes'][0]}_range"]
+        modes = (f"lowest mode {fl[0]:.3f}-{fl[1]:.3f} Hz, ζ {zl[0]:.4f}-{zl[1]:.4f}" if fl else
+                 "no cell with every mode")
+        print(f"  {angle}{s['reachable_cells']}/{s['cells']} cells reachable, {modes}; type-2 ratio min "
+              f"{s['min_A_sigma_ratio']:.3g} ({s['type2_below_limit_cells']} cells < "
+              f"{lim['min_type2_ratio']:g}), type-1 margin min {s['min_B_min_abs_normalised']:.3g} "
+              f"({s['type1_below_limit_cells']} cells < {lim['min_type1']:g})")
+    print("wrote " + ", ".join(doc["files"].values()))
+    return 0
+
+
 def run_map(args: argparse.Namespace) -> int:
     from bringup_scripts.studies.workspace import run_map as modal_map
 
+    robot = load_robot(args)
+    if getattr(robot, "kind", "five_bar") == "planar":
+        return run_planar_map(args, robot)
+    for opt, v in (("--phi", args.phi), ("--box", args.box)):
+        if v is not None:
+            raise ValueError(f"{opt}: robot {robot.name!r} is the five-bar; {opt} slices a planar robot "
+                             "(robot.kind: planar)")
+    if args.grid is None:
+        args.grid = 200
     doc = _grid_study(args, modal_map, 10, 2000)
     if doc is not None:
         print(f"{args.grid}x{args.grid} map in {doc['wall_s']:.2f} s -> {doc['png']}")
