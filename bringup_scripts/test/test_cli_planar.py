@@ -231,3 +231,37 @@ def test_mechanism_snapshots_of_a_move(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match=r"q has shape \(301, 5\): expected \(301, 7\)"):
         save_mechanism_snapshots(tmp_path / "bad.png", desc, t, q[:, :5])
+
+
+# ----------------------------------------------------------------------------- pkm study robustness
+def test_robustness_of_the_modes(tmp_path):
+    code, js, err = run("study", "robustness", "--preset", "3rrr", "--pose", "0.02,-0.01,3", "--runs", "30",
+                        "--families", "zv,zvd", "--out", str(tmp_path), "--json")
+    assert code == 0, err
+    doc = json.loads(js)
+    _, pj, _ = run("poles", "0.02", "-0.01", "3", "--preset", "3rrr", "--json")
+    for got, want in zip(doc["nominal_modes"], json.loads(pj)["modes"]):
+        assert got["f_hz"] == pytest.approx(want["f_hz"], rel=1e-12) and got["label"] == want["label"]
+    # every mass and inertia scaled by l scales M by l: f and zeta as l^-1/2, so the elasticities
+    # over the inertial parameters sum to -1/2 for every mode
+    inertial = doc["config"]["perturbed"]
+    assert len(inertial) == 3 * 2 * 2 + 2
+    for key in ("f", "zeta"):
+        total = np.sum([doc["elasticities"][p][key] for p in inertial], axis=0)
+        assert np.allclose(total, -0.5, atol=1e-4), (key, total)
+    assert all(abs(v) < 1e-3 for p in ("control.kd[0]", "control.kd[1]", "control.kd[2]")
+               for v in doc["elasticities"][p]["f"])            # f = |s|: kd moves zeta, omega_n hardly
+    assert all(abs(v) > 0.05 for p in ("control.kd[0]", "control.kd[1]", "control.kd[2]")
+               for v in doc["elasticities"][p]["zeta"][:1])
+    with open(tmp_path / "robustness_samples.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 30
+    fac = np.array([[float(r[p]) for p in inertial] for r in rows])
+    assert fac.min() >= 0.9 and fac.max() <= 1.1
+    f_low = np.array([float(r["f_low_hz"]) for r in rows]) / doc["nominal_modes"][0]["f_hz"] - 1
+    assert np.all(np.abs(f_low) <= 0.9 ** -0.5 - 1 + 1e-9)
+    assert max(float(r["V_zv_worst"]) for r in rows) == pytest.approx(doc["summary"]["zv"]["worst_V"]["max"],
+                                                                     rel=1e-5)
+    assert {p.name for p in tmp_path.iterdir()} >= {"robustness.json", "robustness.md", "robustness.png"}
+    code, _, err = run("study", "robustness", "--preset", "3rrr", "--move", "B", "--out", str(tmp_path))
+    assert code == 2 and "--move B: the trajectories A, B, C are the five-bar's" in err

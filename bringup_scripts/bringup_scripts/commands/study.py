@@ -91,6 +91,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r = ss.add_parser("robustness", help=doc.splitlines()[0], description=doc)
     add_robot_args(r)
     add_robustness_arguments(r)
+    r.set_defaults(move=None)          # B for the five-bar; a planar robot takes --pose instead
+    r.add_argument("--pose", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots: the pose whose modes are studied, x, y in m and the platform angle "
+                   "in DEGREES (default: the home pose); the five-bar takes --move")
     r.add_argument(
         "--refined",
         action="store_true",
@@ -376,9 +380,77 @@ def robustness_study(args: argparse.Namespace, robot) -> int:
     return 0
 
 
+def _pose(text: str) -> tuple[float, ...]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        v = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a pose X,Y or X,Y,PHI_DEG (m, m, degrees)") \
+            from None
+    if not all(math.isfinite(x) for x in v):
+        raise argparse.ArgumentTypeError(f"{text!r}: coordinates must be finite")
+    return v
+
+
+def run_planar_robustness(args: argparse.Namespace, robot) -> int:
+    """``pkm study robustness`` of a planar description: the modes' sensitivity (no simulation)."""
+    from bringup_scripts.studies.planar_robustness import run_planar_robustness as planar_robustness
+    from bringup_scripts.studies.workspace import Progress
+
+    if args.refined:
+        raise ValueError(f"--refined: robot {robot.name!r} is planar; its robustness study covers the modes "
+                         "only (no simulated moves yet)")
+    if args.move is not None:
+        raise ValueError(f"--move {args.move}: the trajectories A, B, C are the five-bar's; a planar robot "
+                         "takes --pose X,Y[,PHI_DEG]")
+    pose = None
+    if args.pose is not None:
+        if len(args.pose) != robot.dof:
+            raise ValueError(f"--pose {','.join(f'{v:g}' for v in args.pose)}: robot {robot.name!r} has dof "
+                             f"{robot.dof}: expected " + ("X,Y" if robot.dof == 2 else "X,Y,PHI_DEG"))
+        pose = args.pose[:2] + ((math.radians(args.pose[2]),) if robot.dof == 3 else ())
+    families = tuple(f.strip() for f in args.families.split(",") if f.strip())
+    bar = None
+
+    def progress(done, total):
+        nonlocal bar
+        if bar is None:
+            bar = Progress(total, "study robustness: samples")
+        if done:
+            bar.update(done - bar.n)
+
+    doc = planar_robustness(robot, args.out, pose, n_runs=args.runs, seed=args.seed,
+                            perturbation=args.perturbation, families=families, progress=progress)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"{robot.name} at pose {[round(v, 6) for v in doc['pose']]}: {doc['config']['n_runs']} samples in "
+          f"{doc['wall_s']:.1f} s; nominal " + ", ".join(f"{m['label']} {m['f_hz']:.4f} Hz ζ {m['zeta']:.4f}"
+                                                         for m in doc["nominal_modes"]))
+    for lab, st in doc["monte_carlo"]["f_rel_change"].items():
+        print(f"  {lab:4s} f change {100 * st['min']:+.2f} .. {100 * st['max']:+.2f} % "
+              f"(±{100 * args.perturbation:g} % on every mass and inertia)")
+    for fam, st in doc["summary"].items():
+        v = st["worst_V"]
+        print(f"  {fam:4s} nominal multi-mode shaper: V at the perturbed modes median {v['median']:.4f}, "
+              f"max {v['max']:.4f}; {st['within_v_tol_pct']:.1f} % of samples within V <= "
+              f"{doc['config']['v_tol']:g}")
+    print(f"  not done for a planar robot: {doc['not_done']}")
+    print("wrote " + ", ".join(doc["files"].values()))
+    return 0
+
+
 def run_robustness(args: argparse.Namespace) -> int:
     """``pkm study robustness [--refined]``."""
     robot = load_robot(args)
+    if getattr(robot, "kind", "five_bar") == "planar":
+        return run_planar_robustness(args, robot)
+    if args.pose is not None:
+        raise ValueError(f"--pose: robot {robot.name!r} is the five-bar; it takes --move A|B|C")
+    if args.move is None:
+        args.move = "B"
     rc = robustness_study(args, robot)
     if rc or not args.refined:
         return rc
