@@ -18,8 +18,8 @@ Each takes a ``PlanarDescription`` or the five-bar's ``RobotDescription`` (drawn
 
 from __future__ import annotations
 
-import argparse
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -198,17 +198,19 @@ def step_figure(name: str, file) -> Path:
 
 
 def main(argv=None) -> int:
-    """Write the figures of the presets named in argv (default: every planar preset) into docs/img."""
-    ap = argparse.ArgumentParser(prog="python -m bringup_scripts.studies.robot_figure",
-                                 description=__doc__.splitlines()[0])
-    ap.add_argument("presets", nargs="*", default=list(PLANAR_PRESETS))
-    ap.add_argument("--step", action="store_true", help="the snapshots of an unshaped step instead")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[3] / "docs" / "img"),
-                    help="folder (default docs/img)")
-    a = ap.parse_args(argv)
-    out_dir = Path(a.out)
-    for name in a.presets or list(PLANAR_PRESETS):
-        if a.step:
+    """Write the figures of the presets named in argv (default: every planar preset) into docs/img;
+    ``--step``: the snapshots of :data:`STEP_MOVES` instead."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    step = "--step" in args
+    names = [a for a in args if a != "--step"] or list(PLANAR_PRESETS)
+    for name in names:
+        if name.startswith("-") or name not in PLANAR_PRESETS:
+            print(f"robot_figure: error: {name!r} is not one of --step, {', '.join(PLANAR_PRESETS)}",
+                  file=sys.stderr)
+            return 2
+    out_dir = Path(__file__).resolve().parents[3] / "docs" / "img"
+    for name in names:
+        if step:
             out = step_figure(name, out_dir / f"step_{name}.png")
         else:
             out = save_robot_figure(out_dir / f"robot_{name}.png", load_preset(name))
