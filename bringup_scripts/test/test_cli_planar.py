@@ -99,6 +99,12 @@ def test_poles_text_and_the_home_angle_by_default():
     doc = json.loads(js)
     for ln, m in zip(lines[2:5], doc["modes"]):
         assert f"f = {m['f_hz']:.6f} Hz" in ln and f"ζ = {m['zeta']:.6f}" in ln
+    code, js, _ = run("poles", "0", "0.05", "--preset", "3rrr", "--json", "--method", "descriptor")
+    desc = json.loads(js)
+    assert code == 0 and desc["method"] == "descriptor"
+    for a, b in zip(desc["modes"], doc["modes"]):
+        assert a["f_hz"] == pytest.approx(b["f_hz"], rel=1e-9)
+        assert a["zeta"] == pytest.approx(b["zeta"], rel=1e-9)
 
 
 def test_poles_warns_near_a_type2_singularity():
