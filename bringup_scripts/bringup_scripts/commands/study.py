@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from bringup_scripts.commands.common import (add_budget_args, add_engine_args, add_robot_args, cap_workers,
@@ -62,8 +63,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     for name, help_, description, grid, grid_help in (
         ("map", "modal map of the workspace (Fig. 5) with singularity loci",
          "Natural frequency and damping of both modes over the workspace of the "
-         "working mode, singularity loci, conditioning, and trajectories A, B, C.",
-         200, "grid points per axis (default 200)"),
+         "working mode, singularity loci, conditioning, and trajectories A, B, C. A planar robot "
+         "(robot.kind: planar, e.g. --preset 3rrr): slices of the platform's (x, y) at fixed platform "
+         "angles (--phi, degrees), each with the lowest mode's frequency and damping and the type-2 "
+         "ratio, the singularity loci (type-2 ratio and type-1 margin at the robot's limits, det A = 0) "
+         "and the cells out of reach masked; map.png, map.npz, map.csv, map.json in --out.",
+         None, "grid points per axis (default 200; a planar robot's slices 100)"),
         ("geometry", "sweep link lengths and working modes: conditioning along A, B, C",
          "Why the preset's lengths and working mode: for L1, L2 in [0.5, 1.5] m and all "
          "four working modes, the worst sigma_min/sigma_max of the platform Jacobian "
@@ -72,6 +77,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     ):
         g = _study_parser(ss, name, help_, description)
         g.add_argument("--grid", type=int, default=grid, help=grid_help)
+        if name == "map":
+            g.add_argument("--phi", type=_number, nargs="+", default=None, metavar="DEG",
+                           help="planar robots of dof 3: the slices' platform angles in DEGREES "
+                           "(default -10 0 10)")
+            g.add_argument("--box", type=_box, default=None, metavar="X0,X1,Y0,Y1",
+                           help="planar robots: the slices' x, y range in m (default: the bounding box of "
+                           "the poses reachable at any of the angles)")
         add_engine_args(g, default_workers=1)
         g.add_argument("--json", action="store_true", help="print the summary as JSON")
 
@@ -79,6 +91,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r = ss.add_parser("robustness", help=doc.splitlines()[0], description=doc)
     add_robot_args(r)
     add_robustness_arguments(r)
+    r.set_defaults(move=None)          # B for the five-bar; a planar robot takes --pose instead
+    r.add_argument("--pose", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots: the pose whose modes are studied, x, y in m and the platform angle "
+                   "in DEGREES (default: the home pose); the five-bar takes --move")
     r.add_argument(
         "--refined",
         action="store_true",
@@ -198,9 +214,78 @@ def _grid_study(args: argparse.Namespace, study, lo: int, hi: int) -> dict | Non
     return doc
 
 
+def _number(text: str) -> float:
+    from bringup_scripts.commands.common import number
+
+    return number(text)
+
+
+def _box(text: str) -> tuple[float, float, float, float]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        if len(parts) != 4:
+            raise ValueError
+        box = tuple(float(v) for v in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a box X0,X1,Y0,Y1 (four numbers in m)") from None
+    if not all(math.isfinite(v) for v in box) or not (box[1] > box[0] and box[3] > box[2]):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected finite X0 < X1 and Y0 < Y1 (m)")
+    return box
+
+
+def run_planar_map(args: argparse.Namespace, robot) -> int:
+    """``pkm study map`` of a planar description: slices at fixed platform angles."""
+    from bringup_scripts.studies.planar_map import DEFAULT_GRID, run_planar_map as planar_map
+    from bringup_scripts.studies.workspace import Progress
+
+    n = DEFAULT_GRID if args.grid is None else args.grid
+    if not 10 <= n <= 2000:
+        raise ValueError(f"--grid {n}: expected 10..2000")
+    bar = None
+
+    def progress(done, total):
+        nonlocal bar
+        if bar is None:
+            bar = Progress(total, "study map: slices")
+        if done:
+            bar.update(done - bar.n)
+
+    doc = planar_map(robot, Path(args.out), n, args.phi, args.box, progress=progress)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    box, ns = doc["box_m"], len(doc["slices"])
+    print(f"{n}x{n} x {ns} slice{'s' if ns > 1 else ''} in {doc['wall_s']:.2f} s over "
+          f"x {box[0]:.3f}..{box[1]:.3f}, y {box[2]:.3f}..{box[3]:.3f} m")
+    lim = doc["limits"]
+    for s in doc["slices"]:
+        angle = "" if s["phi_deg"] is None else f"φ = {s['phi_deg']:g} deg: "
+        if not s["reachable_cells"]:
+            print(f"  {angle}no cell reachable")
+            continue
+        fl, zl = s[f"f_{doc['modes'][0]}_range"], s[f"zeta_{doc['modes'][0]}_range"]
+        modes = (f"lowest mode {fl[0]:.3f}-{fl[1]:.3f} Hz, ζ {zl[0]:.4f}-{zl[1]:.4f}" if fl else
+                 "no cell with every mode")
+        print(f"  {angle}{s['reachable_cells']}/{s['cells']} cells reachable, {modes}; type-2 ratio min "
+              f"{s['min_A_sigma_ratio']:.3g} ({s['type2_below_limit_cells']} cells < "
+              f"{lim['min_type2_ratio']:g}), type-1 margin min {s['min_B_min_abs_normalised']:.3g} "
+              f"({s['type1_below_limit_cells']} cells < {lim['min_type1']:g})")
+    print("wrote " + ", ".join(doc["files"].values()))
+    return 0
+
+
 def run_map(args: argparse.Namespace) -> int:
     from bringup_scripts.studies.workspace import run_map as modal_map
 
+    robot = load_robot(args)
+    if getattr(robot, "kind", "five_bar") == "planar":
+        return run_planar_map(args, robot)
+    for opt, v in (("--phi", args.phi), ("--box", args.box)):
+        if v is not None:
+            raise ValueError(f"{opt}: robot {robot.name!r} is the five-bar; {opt} slices a planar robot "
+                             "(robot.kind: planar)")
+    if args.grid is None:
+        args.grid = 200
     doc = _grid_study(args, modal_map, 10, 2000)
     if doc is not None:
         print(f"{args.grid}x{args.grid} map in {doc['wall_s']:.2f} s -> {doc['png']}")
@@ -295,9 +380,77 @@ def robustness_study(args: argparse.Namespace, robot) -> int:
     return 0
 
 
+def _pose(text: str) -> tuple[float, ...]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        v = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a pose X,Y or X,Y,PHI_DEG (m, m, degrees)") \
+            from None
+    if not all(math.isfinite(x) for x in v):
+        raise argparse.ArgumentTypeError(f"{text!r}: coordinates must be finite")
+    return v
+
+
+def run_planar_robustness(args: argparse.Namespace, robot) -> int:
+    """``pkm study robustness`` of a planar description: the modes' sensitivity (no simulation)."""
+    from bringup_scripts.studies.planar_robustness import run_planar_robustness as planar_robustness
+    from bringup_scripts.studies.workspace import Progress
+
+    if args.refined:
+        raise ValueError(f"--refined: robot {robot.name!r} is planar; its robustness study covers the modes "
+                         "only (no simulated moves yet)")
+    if args.move is not None:
+        raise ValueError(f"--move {args.move}: the trajectories A, B, C are the five-bar's; a planar robot "
+                         "takes --pose X,Y[,PHI_DEG]")
+    pose = None
+    if args.pose is not None:
+        if len(args.pose) != robot.dof:
+            raise ValueError(f"--pose {','.join(f'{v:g}' for v in args.pose)}: robot {robot.name!r} has dof "
+                             f"{robot.dof}: expected " + ("X,Y" if robot.dof == 2 else "X,Y,PHI_DEG"))
+        pose = args.pose[:2] + ((math.radians(args.pose[2]),) if robot.dof == 3 else ())
+    families = tuple(f.strip() for f in args.families.split(",") if f.strip())
+    bar = None
+
+    def progress(done, total):
+        nonlocal bar
+        if bar is None:
+            bar = Progress(total, "study robustness: samples")
+        if done:
+            bar.update(done - bar.n)
+
+    doc = planar_robustness(robot, args.out, pose, n_runs=args.runs, seed=args.seed,
+                            perturbation=args.perturbation, families=families, progress=progress)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    print(f"{robot.name} at pose {[round(v, 6) for v in doc['pose']]}: {doc['config']['n_runs']} samples in "
+          f"{doc['wall_s']:.1f} s; nominal " + ", ".join(f"{m['label']} {m['f_hz']:.4f} Hz ζ {m['zeta']:.4f}"
+                                                         for m in doc["nominal_modes"]))
+    for lab, st in doc["monte_carlo"]["f_rel_change"].items():
+        print(f"  {lab:4s} f change {100 * st['min']:+.2f} .. {100 * st['max']:+.2f} % "
+              f"(±{100 * args.perturbation:g} % on every mass and inertia)")
+    for fam, st in doc["summary"].items():
+        v = st["worst_V"]
+        print(f"  {fam:4s} nominal multi-mode shaper: V at the perturbed modes median {v['median']:.4f}, "
+              f"max {v['max']:.4f}; {st['within_v_tol_pct']:.1f} % of samples within V <= "
+              f"{doc['config']['v_tol']:g}")
+    print(f"  not done for a planar robot: {doc['not_done']}")
+    print("wrote " + ", ".join(doc["files"].values()))
+    return 0
+
+
 def run_robustness(args: argparse.Namespace) -> int:
     """``pkm study robustness [--refined]``."""
     robot = load_robot(args)
+    if getattr(robot, "kind", "five_bar") == "planar":
+        return run_planar_robustness(args, robot)
+    if args.pose is not None:
+        raise ValueError(f"--pose: robot {robot.name!r} is the five-bar; it takes --move A|B|C")
+    if args.move is None:
+        args.move = "B"
     rc = robustness_study(args, robot)
     if rc or not args.refined:
         return rc
