@@ -41,6 +41,7 @@ def test_the_defaults_are_the_tables_and_build_the_planners_settings():
     assert dict(s.values) == {**DEFAULTS, "shaper.goal_bounds": goal_box(ROBOT)}
     assert s.config == ShaperConfig("zv", "all", "refined", "step")
     assert s.refine == RefineSettings(max_evaluations=60, lead_s=0.04, budget_ms=None)
+    assert s.refine == RefineSettings()             # the planner's default budget is the node's
     assert s.h == 1e-3 and s.goal_bounds == tuple(goal_box(ROBOT)) and s.check_modes and not s.rviz_topics
     # the EI family and SI get the tolerance; realtime makes the budget a wall-clock limit too
     ei = ShaperSettings.from_values(ROBOT, {"shaper.family": "ei", "shaper.v_tol": 0.1,
