@@ -64,8 +64,8 @@ class ParamSpec:
             value = float(value) if ok else value
         elif isinstance(d, str):
             ok = isinstance(value, str)
-        else:                                  # a list: of the default's element type
-            ok = isinstance(value, (list, tuple)) and all(
+        else:                                  # a list of numbers (rclpy may give an array)
+            ok = hasattr(value, "__iter__") and not isinstance(value, (str, bytes, dict)) and all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
             value = [float(v) for v in value] if ok else value
         if not ok:

@@ -92,4 +92,8 @@ def test_param_spec_value_takes_an_integer_for_a_float_and_refuses_a_bool_for_an
     assert f.value(3) == 3.0 and isinstance(f.value(3), float)
     with pytest.raises(ParameterError, match="a.i = True: expected a int"):
         ParamSpec("a.i", 1, "i", (0, 10)).value(True)
+    import array
     assert ParamSpec("a.l", [0.0, 1.0], "l").value([1, 2]) == [1.0, 2.0]
+    assert ParamSpec("a.l", [0.0, 1.0], "l").value(array.array("d", [0.5, 2])) == [0.5, 2.0]
+    with pytest.raises(ParameterError, match="a.l = 'ab': expected a list"):
+        ParamSpec("a.l", [0.0, 1.0], "l").value("ab")
