@@ -70,11 +70,10 @@ def run(args: argparse.Namespace) -> int:
     options = {"moves": args.moves, "decay_s": args.decay, "seed": args.seed}
     true = sensor = None
     if args.offline:
-        from pkm_msgs_py.robot import load_params_file
-        from pkm_plant.sensor import load_sensor_settings
+        from bringup_scripts.graph.bringup import read_params_file
 
-        true = load_params_file(args.plant_params)
-        sensor = load_sensor_settings(args.plant_params)
+        plant = read_params_file(args.plant_params, check_names=False)     # one parse: robot and sensors
+        true, sensor = plant.robot, plant.sensor
         plan = cal.excitation_plan(nominal, **options)
         series = cal.run_offline(plan, true, sensor=sensor, progress=progress)
         cal.write_recording(series, record, true, namespace=args.namespace, sensor=sensor)
