@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from bringup_scripts.commands.common import add_robot_args, domain_id, emit, positive, ros_namespace
+from bringup_scripts.commands.common import add_graph_args, add_robot_args, emit, integer, positive
 
 NAME = "calibrate"
 HELP = "excite a live graph (or the offline runner), identify the robot, write a tuned params file"
@@ -17,25 +17,14 @@ PARSER = {
 }
 
 
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 4 <= v <= 1000:
-        raise argparse.ArgumentTypeError(f"{text!r}: the plan needs 4..1000 moves")
-    return v
+#: Moves of a calibration plan.
+_count = integer(4, 1000, "the plan needs 4..1000 moves")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from pkm_msgs_py.topics import DEFAULT_NAMESPACE
-
     p.add_argument("--out", required=True, metavar="TUNED.yaml", help="params file to write (atomically)")
     add_robot_args(p)
-    p.add_argument("--namespace", type=ros_namespace, default=DEFAULT_NAMESPACE,
-                   help="namespace (default /pkm)")
-    p.add_argument("--domain-id", type=domain_id, default=None,
-                   help="ROS_DOMAIN_ID of the graph (default: env)")
+    add_graph_args(p)
     p.add_argument("--offline", action="store_true", help="play the robot with the offline runner (no ROS)")
     p.add_argument("--plant-params", metavar="TRUE.yaml", default=None,
                    help="--offline: params file of the simulated robot (its robot and sensor sections)")
@@ -81,11 +70,10 @@ def run(args: argparse.Namespace) -> int:
     options = {"moves": args.moves, "decay_s": args.decay, "seed": args.seed}
     true = sensor = None
     if args.offline:
-        from pkm_msgs_py.robot import load_params_file
-        from pkm_plant.sensor import load_sensor_settings
+        from bringup_scripts.graph.bringup import read_params_file
 
-        true = load_params_file(args.plant_params)
-        sensor = load_sensor_settings(args.plant_params)
+        plant = read_params_file(args.plant_params, check_names=False)     # one parse: robot and sensors
+        true, sensor = plant.robot, plant.sensor
         plan = cal.excitation_plan(nominal, **options)
         series = cal.run_offline(plan, true, sensor=sensor, progress=progress)
         cal.write_recording(series, record, true, namespace=args.namespace, sensor=sensor)

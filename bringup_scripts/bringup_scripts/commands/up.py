@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bringup_scripts.commands.common import (add_robot_args, domain_id, load_robot, point, positive,
-                                             ros_namespace)
+from bringup_scripts.commands.common import add_graph_args, add_robot_args, point, positive
 
 NAME = "up"
 HELP = "start the ROS 2 node graph (plant, controller, shaper)"
@@ -18,7 +17,7 @@ PARSER = {
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from pkm_msgs_py.topics import DEFAULT_NAMESPACE, EXECUTORS
+    from pkm_msgs_py.topics import EXECUTORS
     from pkm_shaper.names import DESIGNS, FAMILIES, MODE_SETS
 
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
@@ -29,10 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant-params", metavar="FILE", default=None,
                    help="params file of the plant node only: the simulated robot differs from the model "
                         "the controller and shaper use (--params / --preset)")
-    p.add_argument("--namespace", type=ros_namespace, default=DEFAULT_NAMESPACE,
-                   help="namespace (default /pkm)")
-    p.add_argument("--domain-id", type=domain_id, default=None,
-                   help="ROS_DOMAIN_ID of the graph (default: env)")
+    add_graph_args(p)
     p.add_argument("--single-process", action="store_true", help="compose the three nodes on one executor")
     p.add_argument("--executor", choices=EXECUTORS, default=EXECUTORS[0],
                    help="events (rclpy.experimental.EventsExecutor, default: ~4x less overhead per message) "
@@ -77,18 +73,11 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 
 def _params_file(args: argparse.Namespace) -> Path:
-    """The params file of --params or --preset, checked as the nodes will (robot, sensors, names)."""
+    """The params file of --params or --preset, read once and checked as the nodes will (robot,
+    sensors, names): graph.bringup.read_params_file."""
+    from bringup_scripts.graph.bringup import read_params_file
     from pkm_msgs_py.robot import preset_path
-    from pkm_plant.sensor import load_sensor_settings
-    load_robot(args)                          # a bad file fails here, naming the key
-    path = Path(args.params) if args.params else preset_path(args.preset)
-    load_sensor_settings(path)                # and its plant's sensor section
-    from bringup_scripts.graph.bringup import unknown_parameters
-
-    unknown = unknown_parameters(path)
-    if unknown:
-        raise ValueError(f"{path}: {unknown[0]}: not a parameter of any node (unknown: {', '.join(unknown)})")
-    return path
+    return read_params_file(Path(args.params) if args.params else preset_path(args.preset)).path
 
 
 def run(args: argparse.Namespace) -> int:
