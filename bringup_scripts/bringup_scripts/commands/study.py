@@ -46,7 +46,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "shaper family on trajectories A, B and C, plus the unshaped baseline: "
         "overshoot, torque ratio, settling, PRE, PRV, common-time energy, delay.",
     )
-    t.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
+    t.add_argument("--moves", default=None,
+                   help="comma-separated trajectories (default A,B,C; the five-bar's)")
+    t.add_argument("--start", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots: the move's start pose, x, y in m and the platform angle in DEGREES "
+                   "(default: home); the five-bar takes --moves")
+    t.add_argument("--goal", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots: the move's goal pose, as --start (default: home moved by 0.05 m, "
+                   "0.03 m and 8 degrees)")
+    t.add_argument("--duration", type=_positive, default=None, metavar="S",
+                   help="planar robots: simulated seconds of every run (default max(4, 1.1 T_c + 2))")
     t.add_argument("--families", default=",".join(SHAPERS), help="comma-separated shaper families")
     t.add_argument("--profiles", default="step", help="comma-separated profiles (step, multistep:N, ramp:T)")
     t.add_argument(
@@ -133,7 +142,13 @@ def run_table(args: argparse.Namespace) -> int:
     from pkm_shaper.shapers import SHAPERS
 
     robot = load_robot(args)
-    moves = tuple(m.strip() for m in args.moves.split(","))
+    if getattr(robot, "kind", "five_bar") == "planar":
+        return run_planar_table(args, robot)
+    for opt in ("start", "goal", "duration"):
+        if getattr(args, opt) is not None:
+            raise ValueError(f"--{opt}: robot {robot.name!r} is the five-bar; its table runs the "
+                             "trajectories of --moves A,B,C")
+    moves = tuple(m.strip() for m in (args.moves or "A,B,C").split(","))
     for m in moves:
         if m not in TRAJECTORIES:
             raise ValueError(f"--moves: {m!r} is not one of {', '.join(TRAJECTORIES)}")
@@ -178,6 +193,61 @@ def run_table(args: argparse.Namespace) -> int:
             f"wrote {args.out}/table.md, table.csv, table.json"
             + ("" if args.no_plots else ", response_*.png")
         )
+    return 0
+
+
+def _positive(text: str) -> float:
+    from bringup_scripts.commands.common import positive
+
+    return positive(text)
+
+
+def pose_option(values: tuple[float, ...] | None, dof: int, name: str,
+                robot: str) -> tuple[float, ...] | None:
+    """A command line's X,Y[,PHI_DEG] as a pose in m and rad; ValueError naming the option when the
+    count does not fit the robot's dof."""
+    if values is None:
+        return None
+    if len(values) != dof:
+        raise ValueError(f"--{name} {','.join(f'{v:g}' for v in values)}: robot {robot!r} has dof {dof}: "
+                         "expected " + ("X,Y (m)" if dof == 2 else "X,Y,PHI_DEG (m, m, degrees)"))
+    return tuple(values[:2]) + ((math.radians(values[2]),) if dof == 3 else ())
+
+
+def run_planar_table(args: argparse.Namespace, robot) -> int:
+    """``pkm study table`` of a planar description: every family x modes x design on one move."""
+    from bringup_scripts.studies.planar_table import label, run_planar_table as planar_table
+    from pkm_plant.integrators import IntegratorSettings
+    from pkm_shaper.shapers import SHAPERS
+
+    if args.moves is not None:
+        raise ValueError(f"--moves {args.moves}: the trajectories A, B, C are the five-bar's; a planar robot "
+                         "takes --start X,Y[,PHI_DEG] --goal X,Y[,PHI_DEG]")
+    start = pose_option(args.start, robot.dof, "start", robot.name)
+    goal = pose_option(args.goal, robot.dof, "goal", robot.name)
+    fams = tuple(f.strip() for f in args.families.split(","))
+    for f in fams:
+        if f not in SHAPERS:
+            raise ValueError(f"--families: {f!r} is not one of {', '.join(SHAPERS)}")
+    profiles = tuple(args.profiles.split(","))
+    settings = IntegratorSettings() if args.reference else None      # the paper's ode3 at 1e-4 s
+    check_budget(args, *table_estimate(1, len(fams), len(profiles), 1e-4 if args.reference else 1e-3))
+    doc = planar_table(robot, Path(args.out), start, goal, fams, profiles=profiles, settings=settings,
+                       duration=args.duration, execution=execution_from(args), plots=not args.no_plots)
+    if args.json:
+        print(json.dumps(doc["summary"], default=str))
+        return 0
+    print(f"{doc['runs']} runs of {robot.name} in {doc['wall_s']:.1f} s ({doc['execution']})")
+    s = doc["summary"]
+    for name in ("mean_zv", "refined_zv"):
+        r = s[name]
+        if r is not None:
+            print(f"  {label(r)}: PRE {r['pre_pct']:.3f} %, delay {r['delay_s']:.3f} s, {r['outcome']}")
+    r = s["best_meeting_target"] if s["target_met"] else s["lowest_pre"]
+    if r is not None:
+        tag = "target met" if s["target_met"] else "target not met; lowest PRE"
+        print(f"  {tag}: {label(r)} PRE {r['pre_pct']:.3f} %, delay {r['delay_s']:.3f} s")
+    print("wrote " + ", ".join(doc["files"].values()))
     return 0
 
 
