@@ -108,8 +108,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--refined",
         action="store_true",
         help="also: the refined ZV (designed on the nominal model) against mean ZV on "
-        "the perturbed robots of trajectories B and C (200 samples each)",
+        "the perturbed robots of trajectories B and C (200 samples each); a planar robot: on its move "
+        "--start/--goal (--move-runs samples)",
     )
+    r.add_argument("--start", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots, --refined: the move's start pose, x, y in m and the platform "
+                   "angle in DEGREES (default: home)")
+    r.add_argument("--goal", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots, --refined: the goal pose, as --start (default: home moved by 0.05 m, "
+                   "0.03 m and 8 degrees)")
+    r.add_argument("--move-runs", type=int, default=50, metavar="N",
+                   help="planar robots, --refined: perturbed robots the move is simulated on (default 50)")
 
     doc = _docstring("vs_trajectory").strip()
     v = ss.add_parser("vs-trajectory", help=doc.splitlines()[0], description=doc)
@@ -469,12 +478,17 @@ def run_planar_robustness(args: argparse.Namespace, robot) -> int:
     from bringup_scripts.studies.planar_robustness import run_planar_robustness as planar_robustness
     from bringup_scripts.studies.workspace import Progress
 
-    if args.refined:
-        raise ValueError(f"--refined: robot {robot.name!r} is planar; its robustness study covers the modes "
-                         "only (no simulated moves yet)")
     if args.move is not None:
         raise ValueError(f"--move {args.move}: the trajectories A, B, C are the five-bar's; a planar robot "
-                         "takes --pose X,Y[,PHI_DEG]")
+                         "takes --pose X,Y[,PHI_DEG] (its modes) and --refined --start/--goal X,Y[,PHI_DEG] "
+                         "(its simulated move)")
+    if not args.refined:
+        for opt in ("start", "goal"):
+            if getattr(args, opt) is not None:
+                raise ValueError(f"--{opt}: the simulated move of a planar robot's study comes with "
+                                 "--refined")
+    start = pose_option(args.start, robot.dof, "start", robot.name)
+    goal = pose_option(args.goal, robot.dof, "goal", robot.name)
     pose = None
     if args.pose is not None:
         if len(args.pose) != robot.dof:
@@ -507,8 +521,47 @@ def run_planar_robustness(args: argparse.Namespace, robot) -> int:
         print(f"  {fam:4s} nominal multi-mode shaper: V at the perturbed modes median {v['median']:.4f}, "
               f"max {v['max']:.4f}; {st['within_v_tol_pct']:.1f} % of samples within V <= "
               f"{doc['config']['v_tol']:g}")
-    print(f"  not done for a planar robot: {doc['not_done']}")
+    if not args.refined:
+        print(f"  not done without --refined: {doc['not_done']}")
     print("wrote " + ", ".join(doc["files"].values()))
+    if args.refined:
+        return planar_refined(args, robot, start, goal)
+    return 0
+
+
+def planar_refined(args: argparse.Namespace, robot, start, goal) -> int:
+    """``--refined`` of a planar robot: mean and refined ZV designed on the nominal model, run on
+    perturbed robots (bringup_scripts.studies.planar_refine); refined.json, refined.md."""
+    from bringup_scripts.studies.planar_refine import planar_refined_monte_carlo
+    from bringup_scripts.studies.planar_table import default_move
+
+    if start is None and goal is None:
+        start, goal = default_move(robot)
+    elif start is None:
+        start = tuple(robot.home)
+    elif goal is None:
+        raise ValueError("--goal: missing (give --start and --goal, --goal alone, or neither for the "
+                         "default move)")
+    ex = execution_from(args)
+    if ex.threads:      # the refined design and the runs' Python loop hold the GIL: processes
+        from bringup_scripts.studies.engine import Execution
+
+        ex = Execution(workers=cap_workers(args, 2), chunk_size=ex.chunk_size)
+    res = planar_refined_monte_carlo(robot, start, goal, args.move_runs, args.seed, args.perturbation,
+                                     execution=ex)
+    out_dir = Path(args.out)
+    (out_dir / "refined.json").write_text(json.dumps(res, indent=1))
+    fmt = lambda v: "—" if v is None else f"{v:.3f}"  # noqa: E731
+    lines = [f"{robot.name}: {res['n_runs']} robots (±{100 * args.perturbation:g} % on every mass and "
+             f"inertia, seed {args.seed}) in {res['wall_s']:.1f} s",
+             "| design | nominal PRE [%] | median PRE [%] | p90 [%] | max [%] | failed |",
+             "|---|---|---|---|---|---|"]
+    for name in ("refined", "mean_zv"):
+        r = res[name]
+        lines.append(f"| {name} | {fmt(r['nominal_pre_pct'])} | {fmt(r['median_pre_pct'])} | "
+                     f"{fmt(r['p90_pre_pct'])} | {fmt(r['max_pre_pct'])} | {r['failed']} |")
+    (out_dir / "refined.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
     return 0
 
 

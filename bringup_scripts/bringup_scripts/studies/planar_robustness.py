@@ -16,9 +16,9 @@ modes (the product of one shaper per mode, as pkm_shaper.planning's ``--modes al
 (c) per family and mode, the band of frequency ratios within +-30 % of the nominal where V <= v_tol
     (on a grid of 0.001; an edge at 0.7 or 1.3 means the band reaches past the grid).
 
-What it does not do (the five-bar's study does): simulate the perturbed robots' moves (PRE, PRV,
-the residual vibration of the platform after the shaper): that needs ``pkm simulate`` of planar
-robots in the Monte Carlo's batch runner. Files in ``out_dir``: ``robustness.json``,
+The simulated part (PRE of mean and refined ZV, designed on the nominal model, on perturbed
+robots' moves) is :mod:`bringup_scripts.studies.planar_refine` (``pkm study robustness
+--refined``). Files in ``out_dir``: ``robustness.json``,
 ``robustness.md``, ``robustness_samples.csv`` and ``robustness.png``.
 """
 
@@ -194,7 +194,7 @@ def run_planar_robustness(desc: PlanarDescription, out_dir, pose: Sequence[float
         "monte_carlo": {"f_rel_change": {lab: _stats(rel_f[:, i]) for i, lab in enumerate(labels)},
                         "zeta": {lab: _stats(Z[:, i]) for i, lab in enumerate(labels)}},
         "summary": summary, "bands": bands, "files": files,
-        "not_done": "simulated moves of the perturbed robots (PRE, PRV, residual vibration of the platform)",
+        "not_done": "simulated moves of the perturbed robots (PRE of mean and refined ZV: --refined)",
     }
     with open(out_dir / "robustness_samples.csv.tmp", "w", newline="") as fh:
         wr = csv.writer(fh)
@@ -241,7 +241,7 @@ def _markdown(doc: dict, labels) -> str:
         cells = [f"{s['duration_s']:.3f}"] + [f"{v[k]:.4f}" for k in ("median", "p90", "max")]
         lines.append(f"| {fam} | " + " | ".join(cells) + f" | {s['within_v_tol_pct']:.1f} % | "
                      + " | ".join(band) + " |")
-    lines += ["", f"Not done for a planar robot: {doc['not_done']}."]
+    lines += ["", f"Not done here: {doc['not_done']}."]
     return "\n".join(lines) + "\n"
 
 
