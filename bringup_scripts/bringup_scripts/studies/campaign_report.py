@@ -47,6 +47,10 @@ def reproduce_command(row: dict, spec: dict, campaign_dir, plant_file=None) -> s
     spec : the campaign's spec.json (robot source, design model, timing). plant_file: the
     drawn robot's params file (None when the row's robot is the nominal).
     """
+    if spec.get("kind") == "planar":
+        from bringup_scripts.studies.planar_campaign import planar_reproduce_command
+
+        return planar_reproduce_command(row, spec, campaign_dir, plant_file)
     family, modes, design, *profile = row["design"].split("/")
     campaign_dir = Path(campaign_dir)
     src = spec["robot_source"]

@@ -59,6 +59,10 @@ def scenario_rows(ctx: RunContext, sc: dict) -> list[dict]:
     from bringup_scripts.simulation.runner import Scenario, run
     from pkm_plant.integrators import IntegratorSettings
 
+    if getattr(ctx.nominal, "kind", "five_bar") == "planar":
+        from bringup_scripts.studies.planar_campaign import planar_scenario_rows
+
+        return planar_scenario_rows(ctx, sc)
     plant = plant_of(ctx.nominal, sc["params"])
     model = ctx.nominal if ctx.design_model == "nominal" else plant
     inputs = {"scenario": sc["scenario"], "move": sc["move"], "start": sc["start"], "goal": sc["goal"],
@@ -104,7 +108,8 @@ def run_scenarios(ctx: RunContext, scenarios: list[dict]) -> list[list[dict]]:
 
 def spec_summary(spec) -> dict:
     """What the report needs of a spec (SPEC_FILE): labels, robot source, design model, timing."""
-    return {"name": spec.name, "seed": spec.seed, "scenarios": spec.scenarios,
+    planar = {"kind": "planar"} if getattr(spec.nominal, "kind", "five_bar") == "planar" else {}
+    return {"name": spec.name, "seed": spec.seed, "scenarios": spec.scenarios, **planar,
             "robot_source": spec.robot_source,
             "design_model": spec.design_model, "designs": [label for label, _ in spec.designs],
             "parameters": [d.key for d in spec.parameters], "integrator": spec.integrator, "dt": spec.dt,

@@ -398,7 +398,7 @@ class CampaignSpec:
     robot_source: dict            # {"preset": NAME} or {"params": absolute path}
     design_model: str
     parameters: tuple[Distribution, ...]
-    moves: tuple[NamedMove, ...] | RandomMoves
+    moves: Any                    # tuple[NamedMove, ...] | RandomMoves (planar: planar_campaign's)
     designs: tuple[tuple[str, Any], ...]     # (label, ShaperConfig)
     control_rates: tuple[float | None, ...]
     integrator: str
@@ -469,7 +469,12 @@ def parse_spec(doc: Any, base_dir=".") -> CampaignSpec:
     mv = _mapping(doc["moves"], "moves", ("choice", "random"))
     if len(mv) != 1:
         raise SpecError(f"moves: give exactly one of choice, random (got {list(mv) or 'none'})")
-    if "choice" in mv:
+    planar = getattr(nominal, "kind", "five_bar") == "planar"
+    if planar:          # moves in x, y[, phi] (bringup_scripts.studies.planar_campaign)
+        from bringup_scripts.studies.planar_campaign import planar_moves
+
+        moves = planar_moves(mv, nominal)
+    elif "choice" in mv:
         moves: tuple[NamedMove, ...] | RandomMoves = _named_moves(mv["choice"])
         for k, m in enumerate(moves):
             _check_move(nominal, m, f"moves.choice[{k}]")
@@ -477,6 +482,10 @@ def parse_spec(doc: Any, base_dir=".") -> CampaignSpec:
         moves = _random_moves(mv["random"], nominal)
     designs = _designs(doc["designs"])
     tm = {**DEFAULT_TIMING, **_mapping(doc.get("timing", {}) or {}, "timing", TIMING_KEYS)}
+    if planar:
+        from bringup_scripts.studies.planar_campaign import check_planar_spec
+
+        check_planar_spec(design_model, dists, tm)
     rates = _control_rates(tm["control_rate"])
     if tm["integrator"] not in INTEGRATORS:
         raise SpecError(f"timing.integrator = {tm['integrator']!r}: expected one of {', '.join(INTEGRATORS)}")
@@ -516,7 +525,9 @@ def expand(spec: CampaignSpec, first: int = 0, stop: int | None = None) -> list[
                 raise SpecError(f"parameters: scenario {i} draws {str(exc).splitlines()[0]}") from None
         rate = spec.control_rates[int(rng.integers(len(spec.control_rates)))] \
             if len(spec.control_rates) > 1 else spec.control_rates[0]
-        if isinstance(spec.moves, RandomMoves):
+        if getattr(robot, "kind", "five_bar") == "planar":
+            label, start, goal = _planar_move(spec, robot, rng, i)
+        elif isinstance(spec.moves, RandomMoves):
             mv = spec.moves.draw(robot, rng)
             if mv is None:
                 raise SpecError(f"moves.random: scenario {i}: no move of length {list(spec.moves.distance)} "
@@ -532,3 +543,23 @@ def expand(spec: CampaignSpec, first: int = 0, stop: int | None = None) -> list[
         out.append({"scenario": i, "params": values, "control_rate": rate, "move": label,
                     "start": list(start), "goal": list(goal)})
     return out
+
+
+def _planar_move(spec: CampaignSpec, robot, rng: np.random.Generator, i: int) -> tuple[str, list, list]:
+    """(label, start, goal) of scenario i of a planar robot's campaign (poses in m, rad)."""
+    from bringup_scripts.studies.planar_campaign import (MOVE_TRIES, PlanarRandomMoves, draw_planar_move,
+                                                         line_ok)
+    from pkm_plant.planar_model import PlanarModel
+
+    if isinstance(spec.moves, PlanarRandomMoves):
+        mv = draw_planar_move(spec.moves, robot, rng)
+        if mv is None:
+            raise SpecError(f"moves.random: scenario {i}: no move of distance {list(spec.moves.distance)} m "
+                            f"from the box {[list(b) for b in spec.moves.box]} in {MOVE_TRIES} draws stays "
+                            "reachable and clear of the singularities")
+        return "random", mv[0], mv[1]
+    k = int(rng.integers(len(spec.moves))) if len(spec.moves) > 1 else 0
+    m = spec.moves[k]
+    if spec.parameters and not line_ok(PlanarModel(robot), m.start, m.goal, 11):
+        raise SpecError(f"moves.choice[{k}] (scenario {i}): the drawn robot cannot make this move")
+    return m.label, list(m.start), list(m.goal)
