@@ -34,7 +34,8 @@ from pkm_msgs_py.robot import load_preset  # noqa: E402
 from pkm_plant.planar_model import PlanarModel  # noqa: E402
 from pkm_shaper.model_based import RefineSettings  # noqa: E402
 from pkm_shaper.planar_planning import PlanarShapedReference  # noqa: E402
-from pkm_shaper.planar_prediction import PLANAR_PREDICT_DT, refine_planar  # noqa: E402
+from pkm_shaper.planar_planning import refine_planar  # noqa: E402
+from pkm_shaper.planar_prediction import PLANAR_PREDICT_DT  # noqa: E402
 from pkm_shaper.planning import ShaperConfig  # noqa: E402
 
 DEG = math.pi / 180

@@ -12,17 +12,21 @@ description's singularity margins (type-2 sigma ratio ``min_type2_ratio``, type-
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import time
+
 import numpy as np
 from pkm_msgs_py.planar import PlanarDescription
 from pkm_plant.kinematics import KinematicsError
 from pkm_plant.planar_model import PlanarKinematicsError, PlanarModel
 from pkm_plant.singularity import SingularityError
 
+from pkm_shaper.model_based import DesignResult, RefineSettings, refine
 from pkm_shaper.planar_modal import mode_labels, modes_grid, planar_modes
-from pkm_shaper.planar_prediction import refine_planar
 from pkm_shaper.planning import ShapedReference
 
-__all__ = ["PlanarShapedReference", "check_pose_configuration"]
+__all__ = ["PlanarShapedReference", "check_pose_configuration", "refine_planar"]
 
 
 def check_pose_configuration(model: PlanarModel, q, what: str) -> dict:
@@ -37,6 +41,45 @@ def check_pose_configuration(model: PlanarModel, q, what: str) -> dict:
         raise SingularityError(f"{what} is near a type-1 (serial) singularity: min |b_i| "
                                f"{m['B_min_abs_normalised']:.3g} < robot.min_type1 {d.min_type1:g}")
     return m
+
+
+def refine_planar(problem, settings=None):
+    """The ``refined`` design of a planar move: :func:`pkm_shaper.model_based.refine`.
+
+    With sampled PD (``problem.control_rate``) the solve runs in two passes, because a sampled
+    prediction steps once per control period (~10x the cost of a prediction of the continuous
+    loop at pkm_shaper.planar_prediction.PLANAR_PREDICT_DT): first the design of the same problem with the
+    continuous loop (the sampled loop differs from it by O(omega h), 1-2 % of a mode's phase at
+    1 kHz), then that sequence as the seed of the design on the sampled loop, predicted from the
+    measured state with the runner's own step: it is kept as it is when its predicted PRE is
+    under the target (two sampled predictions), else adjusted impulse by impulse on the sampled
+    loop within what is left of the budget. The result reports both passes (``evaluations`` and
+    ``design_ms`` summed, ``pre_seed_pct`` the linear seed's by the continuous loop)."""
+    s = settings or RefineSettings()
+    if problem.control_rate is None:
+        return refine(problem, s)
+    t0 = time.perf_counter()
+    coarse = refine(dataclasses.replace(problem, control_rate=None), s)
+    if coarse.fallback and not coarse.reason.startswith("no_improvement"):
+        return refine(problem, s)                    # the continuous pass failed: the sampled solve alone
+    left = {"max_evaluations": max(2, s.max_evaluations - coarse.evaluations)}
+    if s.budget_ms is not None:
+        left["budget_ms"] = max(1e-3, s.budget_ms - coarse.design_ms)
+    fine = refine(dataclasses.replace(problem, seed=coarse.sequence.shifted(-s.lead_s), factors=None),
+                  dataclasses.replace(s, **left))
+    ms = (time.perf_counter() - t0) * 1e3
+    n = coarse.evaluations + fine.evaluations
+    if fine.status == "fallback" and fine.reason in ("no_improvement", "converged", "evaluations", "time") \
+            and math.isfinite(fine.pre_pct):
+        # the continuous design kept on the sampled loop: its status is the first pass's when the
+        # sampled prediction confirms it is under the target
+        ok = fine.pre_pct <= s.target_pre_pct
+        status = coarse.status if ok else ("partial" if fine.pre_pct < coarse.pre_seed_pct else "fallback")
+        reason = (coarse.reason if ok else "sampled_check") + "; checked on the sampled loop"
+        return DesignResult(fine.sequence, status, reason, n, ms, fine.pre_pct, coarse.pre_seed_pct,
+                            fine.residual_energy_J, coarse.seed)
+    return DesignResult(fine.sequence, fine.status, fine.reason + " (second pass, sampled loop)", n, ms,
+                        fine.pre_pct, coarse.pre_seed_pct, fine.residual_energy_J, coarse.seed)
 
 
 class PlanarShapedReference(ShapedReference):
