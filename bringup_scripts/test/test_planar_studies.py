@@ -163,3 +163,14 @@ def test_planar_studies_errors_in_one_line(tmp_path):
             parse_spec({**base, **doc})
         assert str(exc.value).startswith(want) and "\n" not in str(exc.value)
     assert not (tmp_path / "out").exists()
+
+
+def test_the_docs_planar_campaign_spec_parses():
+    from pathlib import Path
+
+    from bringup_scripts.studies.campaign_spec import load_spec
+    from bringup_scripts.studies.planar_campaign import PlanarRandomMoves
+
+    spec = load_spec(Path(__file__).resolve().parents[2] / "docs" / "campaigns" / "planar.yaml")
+    assert spec.nominal.name == "3rrr" and spec.runs == 40 and isinstance(spec.moves, PlanarRandomMoves)
+    assert spec.moves.rotation == (0.05, 0.2) and spec.design_model == "sampled"
