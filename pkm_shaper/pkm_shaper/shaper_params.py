@@ -63,10 +63,22 @@ SETTINGS = tuple(s.name for s in _TABLE if not s.read_only)
 
 
 def goal_box(robot: RobotDescription) -> list[float]:
-    """[xmin, ymin, xmax, ymax] (m): the bases' box grown by the reach L1 + L2."""
-    reach, b = robot.L1 + robot.L2, robot.bases
-    return [float(b[:, 0].min() - reach), float(b[:, 1].min() - reach),
-            float(b[:, 0].max() + reach), float(b[:, 1].max() + reach)]
+    """[xmin, ymin, xmax, ymax] (m): the bases' box grown by the reach L1 + L2 (a planar
+    description's: its chains' bases grown by the longest chain's lengths, platform attachment
+    and finite P travel)."""
+    if getattr(robot, "kind", "five_bar") == "planar":
+        import math
+
+        def travel(c) -> float:
+            return sum(max(abs(lo), abs(hi)) for lo, hi in c.travel
+                       if math.isfinite(lo) and math.isfinite(hi))
+
+        reach = max(sum(c.lengths) + math.hypot(*c.attach) + travel(c) for c in robot.chains)
+        xs, ys = [c.base[0] for c in robot.chains], [c.base[1] for c in robot.chains]
+    else:
+        reach = robot.L1 + robot.L2
+        xs, ys = robot.bases[:, 0].tolist(), robot.bases[:, 1].tolist()
+    return [float(min(xs) - reach), float(min(ys) - reach), float(max(xs) + reach), float(max(ys) + reach)]
 
 
 def parameters(robot: RobotDescription) -> tuple[P, ...]:

@@ -20,7 +20,7 @@ from bringup_scripts.cpus import usable_cpus
 
 __all__ = ["point_or_pose", "error_line", "point", "coordinate", "MAX_COORDINATE_M",
            "control_rate", "positive", "number", "ros_namespace", "integer", "domain_id", "add_graph_args",
-           "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "shaper_config", "SHAPER_OPTIONS",
+           "add_robot_args", "load_robot", "add_sim_args", "scenario_from", "SHAPER_OPTIONS",
            "shaper_settings", "emit",
            "move_index", "add_recording_robot_args", "robot_or_none", "add_point_args", "process_main",
            "add_budget_args", "check_budget", "cap_workers", "usable_cpus", "note", "DEFAULT_MAX_STEPS",
@@ -296,19 +296,6 @@ def shaper_settings(args: argparse.Namespace, robot):
     except ParameterError as exc:
         opt = next((o for name, o in options.items() if str(exc).startswith(name)), None)
         raise ValueError(f"{opt}: {exc}" if opt else str(exc)) from None
-
-
-def shaper_config(args: argparse.Namespace):
-    """The planning.ShaperConfig of the parsed shaper options, for a description ShaperSettings
-    does not take (a planar robot: its goal box is the five-bar's reach)."""
-    from pkm_shaper.planning import ShaperConfig
-
-    opts = (
-        {"v_tol": args.v_tol} if args.v_tol is not None and args.shaper in ("ei", "ei2", "ei3", "si") else {}
-    )
-    return ShaperConfig(
-        family=args.shaper, modes=args.modes, design=args.design, profile=args.profile, options=opts
-    )
 
 
 # ----------------------------------------------------------------------------- output

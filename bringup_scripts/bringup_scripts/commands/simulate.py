@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 
 from bringup_scripts.commands.common import (STAGES, add_budget_args, add_sim_args, check_budget, emit,
                                              load_robot, point_or_pose, positive, scenario_from,
-                                             shaper_config, shaper_settings)
+                                             shaper_settings)
 
 NAME = "simulate"
 HELP = "simulate one move offline (unshaped or shaped)"
@@ -167,7 +168,6 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
                                                           write_planar_trace)
     from bringup_scripts.simulation.runner import Scenario
     from pkm_plant.planar_model import PlanarModel
-    from pkm_shaper.model_based import RefineSettings
     from pkm_shaper.planar_prediction import PLANAR_PREDICT_DT
 
     _refused(args)
@@ -177,10 +177,10 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
     base: Scenario = scenario_from(args, start[:2], goal[:2])
     sc = PlanarScenario(start=start, goal=goal, duration=base.duration, control_rate=base.control_rate,
                         integrator=base.integrator, trace_rate=base.trace_rate)
-    cfg = shaper_config(args)
-    budget = {k: v for k, v in (("max_evaluations", args.design_evaluations),
-                                ("lead_s", args.design_lead)) if v is not None}
-    out = simulate_planar_move(model, sc, cfg, refine_settings=RefineSettings(dt=PLANAR_PREDICT_DT, **budget))
+    settings = shaper_settings(args, desc)
+    cfg = settings.config
+    refine_settings = dataclasses.replace(settings.refine, dt=PLANAR_PREDICT_DT)
+    out = simulate_planar_move(model, sc, cfg, refine_settings=refine_settings)
     r = out.main
     dof = model.dof
     if args.trace:
