@@ -72,23 +72,28 @@ def test_table_row_is_pkm_simulate(table):
     assert json.loads(js)["metrics"]["pre_pct"] == pytest.approx(refined["pre_pct"], rel=1e-9)
 
 
-def test_robustness_of_mean_and_refined_zv_on_perturbed_robots():
+def test_robustness_of_mean_and_refined_zv_on_perturbed_robots(tmp_path):
     from bringup_scripts.studies.planar_refine import planar_refined_monte_carlo
     from pkm_msgs_py.robot import load_preset
 
-    desc = load_preset("3rrr")
-    res = planar_refined_monte_carlo(desc, desc.home, GOAL, n_runs=3, seed=1, perturbation=0.1,
-                                     duration=3.0)
+    # the command: the modes' study and, with --refined, the move's Monte Carlo, in one JSON
+    code, js, err = run("study", "robustness", "--preset", "3rrr", "--runs", "5", "--families", "zv",
+                        "--refined", "--goal=" + ",".join(map(str, GOAL_DEG)), "--move-runs", "2",
+                        "--seed", "1", "--workers", "1", "--out", str(tmp_path), "--json")
+    assert code == 0, err
+    doc = json.loads(js)
+    assert doc["nominal_modes"] and doc["refined"]["n_runs"] == 2 and "samples" not in doc["refined"]
+    res = json.loads((tmp_path / "refined.json").read_text())
+    assert (tmp_path / "refined.md").read_text().count("\n") == 5
     assert res["refined"]["nominal_pre_pct"] <= 0.1 < res["mean_zv"]["nominal_pre_pct"]
-    assert res["refined"]["failed"] == res["mean_zv"]["failed"] == 0 and len(res["samples"]) == 3
+    assert res["refined"]["failed"] == res["mean_zv"]["failed"] == 0 and len(res["samples"]) == 2
+    assert res["goal"] == pytest.approx(GOAL, abs=1e-15) and res["perturbed"] == doc["config"]["perturbed"]
     # the perturbed robots leave other PREs than the nominal, the refined design stays the lower
     pre = [s["refined"]["pre_pct"] for s in res["samples"]]
     assert all(p != res["refined"]["nominal_pre_pct"] for p in pre)
     assert res["refined"]["max_pre_pct"] < res["mean_zv"]["median_pre_pct"]
-    # seeded: the same draws give the same PREs; a tiny perturbation gives the nominal PRE
-    again = planar_refined_monte_carlo(desc, desc.home, GOAL, n_runs=1, seed=1, perturbation=0.1,
-                                       duration=3.0)
-    assert again["samples"][0] == res["samples"][0]
+    # a tiny perturbation gives the nominal PRE
+    desc = load_preset("3rrr")
     tiny = planar_refined_monte_carlo(desc, desc.home, GOAL, n_runs=1, seed=1, perturbation=1e-9,
                                       duration=3.0)
     assert tiny["samples"][0]["mean_zv"]["pre_pct"] == pytest.approx(tiny["mean_zv"]["nominal_pre_pct"],

@@ -507,7 +507,10 @@ def run_planar_robustness(args: argparse.Namespace, robot) -> int:
 
     doc = planar_robustness(robot, args.out, pose, n_runs=args.runs, seed=args.seed,
                             perturbation=args.perturbation, families=families, progress=progress)
-    if args.json:
+    if args.json:           # one object: the modes' document and, with --refined, "refined"
+        if args.refined:
+            res = planar_refined(args, robot, start, goal, quiet=True)
+            doc["refined"] = {k: v for k, v in res.items() if k != "samples"}
         print(json.dumps(doc))
         return 0
     print(f"{robot.name} at pose {[round(v, 6) for v in doc['pose']]}: {doc['config']['n_runs']} samples in "
@@ -525,13 +528,14 @@ def run_planar_robustness(args: argparse.Namespace, robot) -> int:
         print(f"  not done without --refined: {doc['not_done']}")
     print("wrote " + ", ".join(doc["files"].values()))
     if args.refined:
-        return planar_refined(args, robot, start, goal)
+        planar_refined(args, robot, start, goal)
     return 0
 
 
-def planar_refined(args: argparse.Namespace, robot, start, goal) -> int:
+def planar_refined(args: argparse.Namespace, robot, start, goal, quiet: bool = False) -> dict:
     """``--refined`` of a planar robot: mean and refined ZV designed on the nominal model, run on
-    perturbed robots (bringup_scripts.studies.planar_refine); refined.json, refined.md."""
+    perturbed robots (bringup_scripts.studies.planar_refine); writes refined.json, refined.md,
+    prints the table unless ``quiet``; returns the result."""
     from bringup_scripts.studies.planar_refine import planar_refined_monte_carlo
     from bringup_scripts.studies.planar_table import default_move
 
@@ -561,8 +565,9 @@ def planar_refined(args: argparse.Namespace, robot, start, goal) -> int:
         lines.append(f"| {name} | {fmt(r['nominal_pre_pct'])} | {fmt(r['median_pre_pct'])} | "
                      f"{fmt(r['p90_pre_pct'])} | {fmt(r['max_pre_pct'])} | {r['failed']} |")
     (out_dir / "refined.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0
+    if not quiet:
+        print("\n".join(lines))
+    return res
 
 
 def run_robustness(args: argparse.Namespace) -> int:
