@@ -92,6 +92,7 @@ def test_robustness_of_mean_and_refined_zv_on_perturbed_robots(tmp_path):
     pre = [s["refined"]["pre_pct"] for s in res["samples"]]
     assert all(p != res["refined"]["nominal_pre_pct"] for p in pre)
     assert res["refined"]["max_pre_pct"] < res["mean_zv"]["median_pre_pct"]
+    assert 0 < res["refined"]["max_prv_pct"] == max(s["refined"]["prv_pct"] for s in res["samples"])
     # a tiny perturbation gives the nominal PRE
     desc = load_preset("3rrr")
     tiny = planar_refined_monte_carlo(desc, desc.home, GOAL, n_runs=1, seed=1, perturbation=1e-9,

@@ -558,12 +558,14 @@ def planar_refined(args: argparse.Namespace, robot, start, goal, quiet: bool = F
     fmt = lambda v: "—" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [f"{robot.name}: {res['n_runs']} robots (±{100 * args.perturbation:g} % on every mass and "
              f"inertia, seed {args.seed}) in {res['wall_s']:.1f} s",
-             "| design | nominal PRE [%] | median PRE [%] | p90 [%] | max [%] | failed |",
-             "|---|---|---|---|---|---|"]
+             "| design | nominal PRE [%] | median PRE [%] | p90 [%] | max [%] | PRV median / max [%] "
+             "| failed |",
+             "|---|---|---|---|---|---|---|"]
     for name in ("refined", "mean_zv"):
         r = res[name]
         lines.append(f"| {name} | {fmt(r['nominal_pre_pct'])} | {fmt(r['median_pre_pct'])} | "
-                     f"{fmt(r['p90_pre_pct'])} | {fmt(r['max_pre_pct'])} | {r['failed']} |")
+                     f"{fmt(r['p90_pre_pct'])} | {fmt(r['max_pre_pct'])} | {fmt(r['median_prv_pct'])} / "
+                     f"{fmt(r['max_prv_pct'])} | {r['failed']} |")
     (out_dir / "refined.md").write_text("\n".join(lines) + "\n")
     if not quiet:
         print("\n".join(lines))

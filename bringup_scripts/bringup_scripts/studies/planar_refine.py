@@ -7,8 +7,9 @@ refined ZV (all modes) are designed ONCE on the NOMINAL model for one move (star
 masses and inertias and the platform's are each multiplied by an independent factor
 U(1 - p, 1 + p) (numpy ``default_rng(seed)``, drawn at once, the draws of the modes' Monte Carlo
 of :mod:`bringup_scripts.studies.planar_robustness`). Per robot: the unshaped step and each
-command (:func:`bringup_scripts.simulation.planar_runner.run_planar`), PRE against that robot's
-unshaped step at the command's end t_s, and where the platform ended. On the campaign engine.
+command (:func:`bringup_scripts.simulation.planar_runner.run_planar`), PRE and PRV (of the platform
+position) against that robot's unshaped step at the command's end t_s, and where the platform
+ended. On the campaign engine.
 """
 
 from __future__ import annotations
@@ -58,8 +59,8 @@ def _sample_rows(context: tuple, factors: list) -> list[dict]:
         for name, (signal, t_s, _) in commands.items():
             r = run_planar(m, sc, SignalReference(signal))
             oc = planar_outcome(r)
-            row[name] = {"pre_pct": planar_comparison_metrics(r, un, t_s)["pre_pct"],
-                         "outcome": oc["verdict"]}
+            cm = planar_comparison_metrics(r, un, t_s)
+            row[name] = {"pre_pct": cm["pre_pct"], "prv_pct": cm["prv_pct"], "outcome": oc["verdict"]}
         out.append(row)
     return out
 
@@ -112,8 +113,11 @@ def planar_refined_monte_carlo(desc: PlanarDescription, start, goal, n_runs: int
     for name, (signal, t_s, _) in commands.items():
         nominal = planar_comparison_metrics(run_planar(model, sc, SignalReference(signal)), nominal_unshaped,
                                             t_s)["pre_pct"]
-        pre = [r[name]["pre_pct"] for r in rows if r[name]["outcome"] != "failed"]
-        out[name] = {**_stats(pre), "nominal_pre_pct": nominal, "t_s": t_s,
+        kept = [r[name] for r in rows if r[name]["outcome"] != "failed"]
+        prv = np.asarray([r["prv_pct"] for r in kept if r["prv_pct"] is not None], float)
+        out[name] = {**_stats([r["pre_pct"] for r in kept]), "nominal_pre_pct": nominal, "t_s": t_s,
+                     "median_prv_pct": float(np.median(prv)) if prv.size else None,
+                     "max_prv_pct": float(prv.max()) if prv.size else None,
                      "failed": sum(r[name]["outcome"] == "failed" for r in rows)}
     out["samples"] = rows
     out["wall_s"] = time.perf_counter() - t0
