@@ -110,3 +110,17 @@ def test_bad_planar_arguments_are_one_line(capsys, args, needle):
     assert main(["simulate", *args, "--duration", "0.1"]) == 2
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_sampled_runner_is_the_plants_zero_order_hold():
+    """run_planar at 1 kHz (planar_loop.hold_period per period) against PlanarPlant's own sampled PD
+    (simulate_step): the same held efforts, the same states to round-off."""
+    from bringup_scripts.simulation.planar_runner import run_planar
+    from pkm_plant.planar_plant import simulate_step
+
+    model = PlanarModel(load_preset("3prr"))
+    p0, p1 = (0.0, 0.0, 0.0), (0.03, -0.02, 0.08)
+    r = run_planar(model, PlanarScenario(start=p0, goal=p1, duration=0.5, control_rate=1000.0))
+    ref = simulate_step(model, p0, p1, duration=0.5, control_rate=1000.0)
+    assert r.t.shape == ref.t.shape
+    assert np.max(np.abs(r.x - ref.x)) < 1e-12 and np.max(np.abs(r.efforts[1:] - ref.efforts[1:])) < 1e-9
