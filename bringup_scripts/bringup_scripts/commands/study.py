@@ -46,7 +46,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "shaper family on trajectories A, B and C, plus the unshaped baseline: "
         "overshoot, torque ratio, settling, PRE, PRV, common-time energy, delay.",
     )
-    t.add_argument("--moves", default="A,B,C", help="comma-separated trajectories (default A,B,C)")
+    t.add_argument("--moves", default=None,
+                   help="comma-separated trajectories (default A,B,C; the five-bar's)")
+    t.add_argument("--start", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots: the move's start pose, x, y in m and the platform angle in DEGREES "
+                   "(default: home); the five-bar takes --moves")
+    t.add_argument("--goal", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots: the move's goal pose, as --start (default: home moved by 0.05 m, "
+                   "0.03 m and 8 degrees)")
+    t.add_argument("--duration", type=_positive, default=None, metavar="S",
+                   help="planar robots: simulated seconds of every run (default max(4, 1.1 T_c + 2))")
     t.add_argument("--families", default=",".join(SHAPERS), help="comma-separated shaper families")
     t.add_argument("--profiles", default="step", help="comma-separated profiles (step, multistep:N, ramp:T)")
     t.add_argument(
@@ -99,8 +108,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--refined",
         action="store_true",
         help="also: the refined ZV (designed on the nominal model) against mean ZV on "
-        "the perturbed robots of trajectories B and C (200 samples each)",
+        "the perturbed robots of trajectories B and C (200 samples each); a planar robot: on its move "
+        "--start/--goal (--move-runs samples)",
     )
+    r.add_argument("--start", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots, --refined: the move's start pose, x, y in m and the platform "
+                   "angle in DEGREES (default: home)")
+    r.add_argument("--goal", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+                   help="planar robots, --refined: the goal pose, as --start (default: home moved by 0.05 m, "
+                   "0.03 m and 8 degrees)")
+    r.add_argument("--move-runs", type=int, default=50, metavar="N",
+                   help="planar robots, --refined: perturbed robots the move is simulated on (default 50)")
 
     doc = _docstring("vs_trajectory").strip()
     v = ss.add_parser("vs-trajectory", help=doc.splitlines()[0], description=doc)
@@ -133,7 +151,13 @@ def run_table(args: argparse.Namespace) -> int:
     from pkm_shaper.shapers import SHAPERS
 
     robot = load_robot(args)
-    moves = tuple(m.strip() for m in args.moves.split(","))
+    if getattr(robot, "kind", "five_bar") == "planar":
+        return run_planar_table(args, robot)
+    for opt in ("start", "goal", "duration"):
+        if getattr(args, opt) is not None:
+            raise ValueError(f"--{opt}: robot {robot.name!r} is the five-bar; its table runs the "
+                             "trajectories of --moves A,B,C")
+    moves = tuple(m.strip() for m in (args.moves or "A,B,C").split(","))
     for m in moves:
         if m not in TRAJECTORIES:
             raise ValueError(f"--moves: {m!r} is not one of {', '.join(TRAJECTORIES)}")
@@ -178,6 +202,61 @@ def run_table(args: argparse.Namespace) -> int:
             f"wrote {args.out}/table.md, table.csv, table.json"
             + ("" if args.no_plots else ", response_*.png")
         )
+    return 0
+
+
+def _positive(text: str) -> float:
+    from bringup_scripts.commands.common import positive
+
+    return positive(text)
+
+
+def pose_option(values: tuple[float, ...] | None, dof: int, name: str,
+                robot: str) -> tuple[float, ...] | None:
+    """A command line's X,Y[,PHI_DEG] as a pose in m and rad; ValueError naming the option when the
+    count does not fit the robot's dof."""
+    if values is None:
+        return None
+    if len(values) != dof:
+        raise ValueError(f"--{name} {','.join(f'{v:g}' for v in values)}: robot {robot!r} has dof {dof}: "
+                         "expected " + ("X,Y (m)" if dof == 2 else "X,Y,PHI_DEG (m, m, degrees)"))
+    return tuple(values[:2]) + ((math.radians(values[2]),) if dof == 3 else ())
+
+
+def run_planar_table(args: argparse.Namespace, robot) -> int:
+    """``pkm study table`` of a planar description: every family x modes x design on one move."""
+    from bringup_scripts.studies.planar_table import label, run_planar_table as planar_table
+    from pkm_plant.integrators import IntegratorSettings
+    from pkm_shaper.shapers import SHAPERS
+
+    if args.moves is not None:
+        raise ValueError(f"--moves {args.moves}: the trajectories A, B, C are the five-bar's; a planar robot "
+                         "takes --start X,Y[,PHI_DEG] --goal X,Y[,PHI_DEG]")
+    start = pose_option(args.start, robot.dof, "start", robot.name)
+    goal = pose_option(args.goal, robot.dof, "goal", robot.name)
+    fams = tuple(f.strip() for f in args.families.split(","))
+    for f in fams:
+        if f not in SHAPERS:
+            raise ValueError(f"--families: {f!r} is not one of {', '.join(SHAPERS)}")
+    profiles = tuple(args.profiles.split(","))
+    settings = IntegratorSettings() if args.reference else None      # the paper's ode3 at 1e-4 s
+    check_budget(args, *table_estimate(1, len(fams), len(profiles), 1e-4 if args.reference else 1e-3))
+    doc = planar_table(robot, Path(args.out), start, goal, fams, profiles=profiles, settings=settings,
+                       duration=args.duration, execution=execution_from(args), plots=not args.no_plots)
+    if args.json:
+        print(json.dumps(doc["summary"], default=str))
+        return 0
+    print(f"{doc['runs']} runs of {robot.name} in {doc['wall_s']:.1f} s ({doc['execution']})")
+    s = doc["summary"]
+    for name in ("mean_zv", "refined_zv"):
+        r = s[name]
+        if r is not None:
+            print(f"  {label(r)}: PRE {r['pre_pct']:.3f} %, delay {r['delay_s']:.3f} s, {r['outcome']}")
+    r = s["best_meeting_target"] if s["target_met"] else s["lowest_pre"]
+    if r is not None:
+        tag = "target met" if s["target_met"] else "target not met; lowest PRE"
+        print(f"  {tag}: {label(r)} PRE {r['pre_pct']:.3f} %, delay {r['delay_s']:.3f} s")
+    print("wrote " + ", ".join(doc["files"].values()))
     return 0
 
 
@@ -399,12 +478,17 @@ def run_planar_robustness(args: argparse.Namespace, robot) -> int:
     from bringup_scripts.studies.planar_robustness import run_planar_robustness as planar_robustness
     from bringup_scripts.studies.workspace import Progress
 
-    if args.refined:
-        raise ValueError(f"--refined: robot {robot.name!r} is planar; its robustness study covers the modes "
-                         "only (no simulated moves yet)")
     if args.move is not None:
         raise ValueError(f"--move {args.move}: the trajectories A, B, C are the five-bar's; a planar robot "
-                         "takes --pose X,Y[,PHI_DEG]")
+                         "takes --pose X,Y[,PHI_DEG] (its modes) and --refined --start/--goal X,Y[,PHI_DEG] "
+                         "(its simulated move)")
+    if not args.refined:
+        for opt in ("start", "goal"):
+            if getattr(args, opt) is not None:
+                raise ValueError(f"--{opt}: the simulated move of a planar robot's study comes with "
+                                 "--refined")
+    start = pose_option(args.start, robot.dof, "start", robot.name)
+    goal = pose_option(args.goal, robot.dof, "goal", robot.name)
     pose = None
     if args.pose is not None:
         if len(args.pose) != robot.dof:
@@ -423,7 +507,10 @@ def run_planar_robustness(args: argparse.Namespace, robot) -> int:
 
     doc = planar_robustness(robot, args.out, pose, n_runs=args.runs, seed=args.seed,
                             perturbation=args.perturbation, families=families, progress=progress)
-    if args.json:
+    if args.json:           # one object: the modes' document and, with --refined, "refined"
+        if args.refined:
+            res = planar_refined(args, robot, start, goal, quiet=True)
+            doc["refined"] = {k: v for k, v in res.items() if k != "samples"}
         print(json.dumps(doc))
         return 0
     print(f"{robot.name} at pose {[round(v, 6) for v in doc['pose']]}: {doc['config']['n_runs']} samples in "
@@ -437,9 +524,52 @@ def run_planar_robustness(args: argparse.Namespace, robot) -> int:
         print(f"  {fam:4s} nominal multi-mode shaper: V at the perturbed modes median {v['median']:.4f}, "
               f"max {v['max']:.4f}; {st['within_v_tol_pct']:.1f} % of samples within V <= "
               f"{doc['config']['v_tol']:g}")
-    print(f"  not done for a planar robot: {doc['not_done']}")
+    if not args.refined:
+        print(f"  not done without --refined: {doc['not_done']}")
     print("wrote " + ", ".join(doc["files"].values()))
+    if args.refined:
+        planar_refined(args, robot, start, goal)
     return 0
+
+
+def planar_refined(args: argparse.Namespace, robot, start, goal, quiet: bool = False) -> dict:
+    """``--refined`` of a planar robot: mean and refined ZV designed on the nominal model, run on
+    perturbed robots (bringup_scripts.studies.planar_refine); writes refined.json, refined.md,
+    prints the table unless ``quiet``; returns the result."""
+    from bringup_scripts.studies.planar_refine import planar_refined_monte_carlo
+    from bringup_scripts.studies.planar_table import default_move
+
+    if start is None and goal is None:
+        start, goal = default_move(robot)
+    elif start is None:
+        start = tuple(robot.home)
+    elif goal is None:
+        raise ValueError("--goal: missing (give --start and --goal, --goal alone, or neither for the "
+                         "default move)")
+    ex = execution_from(args)
+    if ex.threads:      # the refined design and the runs' Python loop hold the GIL: processes
+        from bringup_scripts.studies.engine import Execution
+
+        ex = Execution(workers=cap_workers(args, 2), chunk_size=ex.chunk_size)
+    res = planar_refined_monte_carlo(robot, start, goal, args.move_runs, args.seed, args.perturbation,
+                                     execution=ex)
+    out_dir = Path(args.out)
+    (out_dir / "refined.json").write_text(json.dumps(res, indent=1))
+    fmt = lambda v: "—" if v is None else f"{v:.3f}"  # noqa: E731
+    lines = [f"{robot.name}: {res['n_runs']} robots (±{100 * args.perturbation:g} % on every mass and "
+             f"inertia, seed {args.seed}) in {res['wall_s']:.1f} s",
+             "| design | nominal PRE [%] | median PRE [%] | p90 [%] | max [%] | PRV median / max [%] "
+             "| failed |",
+             "|---|---|---|---|---|---|---|"]
+    for name in ("refined", "mean_zv"):
+        r = res[name]
+        lines.append(f"| {name} | {fmt(r['nominal_pre_pct'])} | {fmt(r['median_pre_pct'])} | "
+                     f"{fmt(r['p90_pre_pct'])} | {fmt(r['max_pre_pct'])} | {fmt(r['median_prv_pct'])} / "
+                     f"{fmt(r['max_prv_pct'])} | {r['failed']} |")
+    (out_dir / "refined.md").write_text("\n".join(lines) + "\n")
+    if not quiet:
+        print("\n".join(lines))
+    return res
 
 
 def run_robustness(args: argparse.Namespace) -> int:
