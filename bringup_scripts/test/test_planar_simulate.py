@@ -124,3 +124,17 @@ def test_sampled_runner_is_the_plants_zero_order_hold():
     ref = simulate_step(model, p0, p1, duration=0.5, control_rate=1000.0)
     assert r.t.shape == ref.t.shape
     assert np.max(np.abs(r.x - ref.x)) < 1e-12 and np.max(np.abs(r.efforts[1:] - ref.efforts[1:])) < 1e-9
+
+
+@pytest.mark.parametrize("args, panels", [
+    (["--preset", "3rrr", "--start=0,0,0", "--goal=0.03,0.02,5", "--shaper", "zv", "--modes", "all"], 2),
+    (["--start", "0.6,1.1", "--goal", "0.65,1.12"], 1),                       # the five-bar, unshaped only
+])
+def test_mechanism_figure_draws_one_panel_per_run(tmp_path, capsys, args, panels):
+    import matplotlib.image as mpimg
+
+    png = tmp_path / "mechanism.png"
+    assert main(["simulate", *args, "--duration", "1.0", "--mechanism", str(png)]) == 0
+    assert f"wrote {png}" in capsys.readouterr().out
+    h, w = mpimg.imread(png).shape[:2]
+    assert (w / h > 1.5) if panels == 2 else (w / h < 1.2)                 # the panels side by side

@@ -35,8 +35,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trace-rate", type=positive, default=1000.0, metavar="HZ",
                    help="sample rate of the trace in Hz (default 1000)")
     p.add_argument("--plot", metavar="FILE.png", help="write a PNG of angles, path, torques, energy")
+    p.add_argument("--mechanism", metavar="FILE.png",
+                   help="write a PNG that draws the mechanism (links, joints, platform, the path) at a few "
+                   "instants of the move, one panel per run (unshaped, shaped)")
     p.add_argument("--record", metavar="DIR", help="also write the run as a rosbag2/MCAP recording")
     add_budget_args(p)
+
+
+def _write_mechanism(file: str, desc, unshaped, shaped, shaped_label: str, title: str) -> None:
+    """--mechanism: the unshaped run and the shaped one, each drawn at a few instants."""
+    from bringup_scripts.studies.robot_figure import save_move_mechanisms
+
+    def series(r):
+        if hasattr(r, "pose"):                      # a planar run: the model's coordinates
+            return r.t, r.q, r.pose
+        return r.t, r.q, r.ee                       # the five-bar: [θ1, φ1, θ2, φ2] and E
+
+    runs = {"unshaped": series(unshaped)}
+    if shaped is not None:
+        runs[shaped_label] = series(shaped)
+    save_move_mechanisms(file, desc, runs, title=title)
 
 
 def estimate_steps(args: argparse.Namespace) -> tuple[float, str]:
@@ -86,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
         if out.shaped is not None:
             runs[f"{cfg.family} ({cfg.modes}, {cfg.design})"] = out.shaped
         plot_run(runs, args.plot, title=f"{args.start} → {args.goal}, preset {robot.name}")
+    if args.mechanism:
+        _write_mechanism(args.mechanism, robot, out.unshaped, out.shaped,
+                         f"{cfg.family} ({cfg.modes}, {cfg.design})",
+                         f"{args.start} → {args.goal}, preset {robot.name}")
     if getattr(args, "record", None):
         from bringup_scripts.simulation.offline_recording import record_run
 
@@ -120,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
             f"  {pre}   unshaped overshoot {fmt(m['unshaped']['overshoot_pct'], 2)} %, "
             f"settling {fmt(m['unshaped']['settling_time_s'])} s",
         ]
-    for f in (args.trace, args.plot, getattr(args, "record", None)):
+    for f in (args.trace, args.plot, args.mechanism, getattr(args, "record", None)):
         if f:
             lines.append(f"  wrote {f}")
     emit(args, out.result, "\n".join(lines))
@@ -193,6 +215,10 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
             runs[f"{cfg.family} ({cfg.modes}, {cfg.design})"] = out.shaped
         title = f"{_pose_text(start, dof)} → {_pose_text(goal, dof)}, {desc.name}"
         plot_planar_run(runs, args.plot, title=title)
+    if args.mechanism:
+        _write_mechanism(args.mechanism, desc, out.unshaped, out.shaped,
+                         f"{cfg.family} ({cfg.modes}, {cfg.design})",
+                         f"{_pose_text(start, dof)} → {_pose_text(goal, dof)}, {desc.name}")
     m = out.result["metrics"]
     units = "/".join("N m" if k == "R" else "N" for k in desc.actuated_kinds)
     names = ", ".join(desc.actuated_names)
@@ -223,7 +249,7 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
             f"  {pre}   unshaped overshoot {fmt(m['unshaped']['overshoot_pct'], 2)} %, "
             f"settling {fmt(m['unshaped']['settling_time_s'])} s",
         ]
-    for f in (args.trace, args.plot):
+    for f in (args.trace, args.plot, args.mechanism):
         if f:
             lines.append(f"  wrote {f}")
     emit(args, out.result, "\n".join(lines))

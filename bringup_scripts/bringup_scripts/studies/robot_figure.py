@@ -182,6 +182,33 @@ def save_mechanism_snapshots(file, desc, t, q, path=None, instants: int | Sequen
     return save(mechanism_snapshots(desc, t, q, path, instants, title=title), file)
 
 
+def save_move_mechanisms(file, desc, runs: dict, instants: int = 5, title: str | None = None) -> Path:
+    """One :func:`mechanism_snapshots` panel per run, side by side on the same axes limits
+    (``runs``: label -> (t, q, path), e.g. the unshaped and the shaped move); a PNG (or any
+    matplotlib format by the suffix)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bringup_scripts.plots import save
+
+    if not runs:
+        raise ValueError("no run to draw")
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.8 * len(runs), 4.9), squeeze=False)
+    for ax, (label, (t, q, path)) in zip(axes[0], runs.items()):
+        mechanism_snapshots(desc, t, q, path, instants, ax=ax, title=label)
+    lims = [ax.get_xlim() + ax.get_ylim() for ax in axes[0]]
+    x0, x1 = min(v[0] for v in lims), max(v[1] for v in lims)
+    y0, y1 = min(v[2] for v in lims), max(v[3] for v in lims)
+    for ax in axes[0]:
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return save(fig, file)
+
+
 def step_figure(name: str, file) -> Path:
     """docs' figure of preset ``name``: :func:`mechanism_snapshots` of its unshaped step
     :data:`STEP_MOVES` (ode5 at 10 ms, within 1e-6 of the reference; 100 Hz samples)."""
