@@ -138,3 +138,17 @@ def test_mechanism_figure_draws_one_panel_per_run(tmp_path, capsys, args, panels
     assert f"wrote {png}" in capsys.readouterr().out
     h, w = mpimg.imread(png).shape[:2]
     assert (w / h > 1.5) if panels == 2 else (w / h < 1.2)                 # the panels side by side
+
+
+def test_scheduled_multi_mode_design_from_a_symmetric_pose_keeps_its_plan(capsys):
+    """At the 3-RRR's symmetric home the two translation modes coincide and the three-mode ZV
+    merges into 6 impulses; further on they split into 8. The scheduled design must not take
+    impulse i of a re-design with another structure (it left 10 % of the energy so)."""
+    def pre(design):
+        assert main(["simulate", "--preset", "3rrr", "--start=0,0,0", "--goal=-0.08,-0.04,10",
+                     "--shaper", "zv",
+                     "--modes", "all", "--design", design, "--duration", "2", "--json"]) == 0
+        return json.loads(capsys.readouterr().out)["metrics"]["pre_pct"]
+
+    scheduled, initial = pre("scheduled"), pre("initial")
+    assert scheduled < 0.2 and scheduled == pytest.approx(initial, rel=0.05)

@@ -570,6 +570,11 @@ class ShapedReference:
                 else:
                     seq, poles = self._design(self._q_of(x))
                     mv.poles.append(poles)
+                    if len(seq) != len(mv.seq):
+                        # a multi-mode sequence whose impulses merged or split since the start
+                        # (near-degenerate modes, e.g. a symmetric 3-RRR's two translations):
+                        # impulse i of the new design is not the i-th planned, keep the plan
+                        seq = mv.seq
                 a = (1.0 - float(np.sum(mv.placed_a))) if mv.scheduled_n == 1 else float(seq.amplitudes[i])
                 mv.placed_t.append(mv.next_t)
                 mv.placed_a.append(a)
