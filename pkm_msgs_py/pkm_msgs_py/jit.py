@@ -27,7 +27,8 @@ __all__ = ["njit", "fixed_tuple", "interpreted", "Kernel", "CACHE_DIR", "KERNEL_
 
 # Every module with @njit(cache=True) functions (their sources form the cache key).
 KERNEL_MODULES = ("pkm_plant.dynamics", "pkm_plant.integrators", "pkm_plant.closed_loop",
-                  "pkm_plant.planar_dynamics", "pkm_plant.planar_loop", "pkm_shaper.planar_modal",
+                  "pkm_plant.planar_dynamics", "pkm_plant.planar_stepping", "pkm_plant.planar_loop",
+                  "pkm_shaper.planar_modal",
                   "pkm_shaper.planar_prediction", "pkm_controller.pd",
                   "pkm_shaper.modal",
                   "pkm_shaper.prediction", "pkm_msgs_py.control_law",

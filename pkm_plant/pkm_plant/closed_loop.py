@@ -26,6 +26,7 @@ gets the same closed loop about its own step with :func:`for_model`.
 
 from __future__ import annotations
 
+import itertools
 import types
 
 from pkm_msgs_py.control_law import saturated_pd
@@ -38,6 +39,7 @@ __all__ = ["hold_period", "servo_segment", "interval_stops", "ClosedLoop", "for_
 # in x = [q, qd] (rates at _N + _A1, _N + _A2), four coordinates.
 _step = itg.integrate_stops
 _A1, _A2, _N = 0, 2, 4
+_COPIES = itertools.count()
 
 
 def _hold_period(x, t_k, stops, record, r1, r2, rd1, rd2, gains, dt, method, p, c, s, out_x, out_aux, events,
@@ -115,6 +117,9 @@ def for_model(step, actuated: tuple[int, int] = (0, 2), n_coords: int = 4) -> Cl
     for name, fn in (("hold_period", _hold_period), ("servo_segment", _servo_segment)):
         g = dict(fn.__globals__, _step=step, _A1=a1, _A2=a2, _N=int(n_coords))
         copy = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+        # a name of its own: the compiled copy must not share its symbol with the cached
+        # five-bar kernel that a later process loads from disk beside it
+        copy.__qualname__ = f"{fn.__qualname__}_for_{getattr(step, '__name__', 'step')}_{next(_COPIES)}"
         fns[name] = njit(nogil=True, cache=False)(copy)
     return ClosedLoop(**fns)
 

@@ -3,7 +3,7 @@
 The planar sibling of :mod:`pkm_plant.closed_loop` (which is the five-bar's, two actuators in
 its own integrator's control vector): the offline runner (``bringup_scripts.simulation.
 planar_runner``) and the shaper's model-based prediction (``pkm_shaper.planar_prediction``)
-advance the same closed loop, :func:`pkm_plant.planar_dynamics.integrate_work` (the generic
+advance the same closed loop, :func:`pkm_plant.planar_stepping.integrate_work` (the generic
 model's fixed-step integration and projection) driven by the saturated PD law on the actuated
 joint values (``_efforts`` there: tau = sat(kp (r - w) + kd (r_dot - w_dot)) per actuator, the
 law of pkm_msgs_py.control_law), in its two timings:
@@ -15,7 +15,7 @@ law of pkm_msgs_py.control_law), in its two timings:
 
 Both take a control vector ``c`` built once (:func:`pkm_plant.planar_plant.make_control`: the
 gains and effort limits of every actuator) and set its mode and reference; ``wk``, ``loop``
-are :func:`pkm_plant.planar_dynamics.make_loop_work`'s, allocated once by the caller. Compiled
+are :func:`pkm_plant.planar_stepping.make_loop_work`'s, allocated once by the caller. Compiled
 once (numba, cached on disk).
 """
 
@@ -25,6 +25,7 @@ import numpy as np
 from pkm_msgs_py.jit import njit
 
 from pkm_plant import planar_dynamics as pdyn
+from pkm_plant import planar_stepping as pstep
 
 __all__ = ["set_reference", "servo_segment", "hold_period"]
 
@@ -46,11 +47,11 @@ def set_reference(c, mode, t_ref, r, v):
 def servo_segment(x, t, stops, record, t_ref, r, v, c, mdl, dt, method, alpha, beta, iters, out_x, out_aux,
                   state, wk, loop):
     """The continuous loop from t through ``stops`` (recording after the flagged ones into
-    out_x / out_aux, pdyn.integrate_work's) about r(t') = r + v (t' - t_ref). Returns its
+    out_x / out_aux, pstep.integrate_work's) about r(t') = r + v (t' - t_ref). Returns its
     (status, t)."""
     set_reference(c, pdyn.MODE_PD, t_ref, r, v)
     no_sample = np.zeros(stops.shape[0], dtype=np.bool_)
-    return pdyn.integrate_work(x, t, stops, record, no_sample, dt, method, mdl, c, alpha, beta, iters, out_x,
+    return pstep.integrate_work(x, t, stops, record, no_sample, dt, method, mdl, c, alpha, beta, iters, out_x,
                                out_aux, state, wk, loop)
 
 
@@ -58,9 +59,9 @@ def servo_segment(x, t, stops, record, t_ref, r, v, c, mdl, dt, method, alpha, b
 def hold_period(x, t_k, stops, record, r, rd, c, mdl, dt, method, alpha, beta, iters, out_x, out_aux, state,
                 wk, loop):
     """One control period under zero-order hold from t_k through ``stops`` (its last the next
-    sample): the PD torque at x (t_k) about (r, rd), held. Returns pdyn.integrate_work's
+    sample): the PD torque at x (t_k) about (r, rd), held. Returns pstep.integrate_work's
     (status, t)."""
     set_reference(c, pdyn.MODE_SAMPLED, t_k, r, rd)
     no_sample = np.zeros(stops.shape[0], dtype=np.bool_)
-    return pdyn.integrate_work(x, t_k, stops, record, no_sample, dt, method, mdl, c, alpha, beta, iters,
+    return pstep.integrate_work(x, t_k, stops, record, no_sample, dt, method, mdl, c, alpha, beta, iters,
                                out_x, out_aux, state, wk, loop)

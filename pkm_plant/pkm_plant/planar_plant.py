@@ -17,6 +17,7 @@ import numpy as np
 from pkm_msgs_py.planar import PlanarDescription
 
 from pkm_plant import planar_dynamics as pdyn
+from pkm_plant import planar_stepping as pstep
 from pkm_plant.integrators import METHODS, IntegratorError, IntegratorSettings
 from pkm_plant.plant import PlantFault
 from pkm_plant.planar_model import PlanarModel
@@ -26,7 +27,7 @@ __all__ = ["PlanarPlant", "StepResult", "make_control", "simulate_step"]
 
 def make_control(model: PlanarModel, *, mode: str = "pd", ref=None, ref_slope=None, ref_time: float = 0.0,
                  effort=None, kp=None, kd=None) -> np.ndarray:
-    """Control vector of :func:`pkm_plant.planar_dynamics.integrate`.
+    """Control vector of :func:`pkm_plant.planar_stepping.integrate`.
 
     mode ``pd`` (continuous PD at every stage about r(t) = ref + ref_slope (t - ref_time), in
     actuated joint values), ``sampled`` (the same PD evaluated at the sample stops and held),
@@ -108,7 +109,7 @@ class PlanarPlant:
         out_aux = np.empty((nrec, pdyn.N_AUX))
         self._state[:] = (0.0, self.max_drift, 0.0, 0.0)
         s = self.settings
-        status, _ = pdyn.integrate(self.x, self.t, stops, rflag, sflag, s.dt, METHODS[s.method],
+        status, _ = pstep.integrate(self.x, self.t, stops, rflag, sflag, s.dt, METHODS[s.method],
                                    self.model.mdl, control, s.alpha, s.beta, s.projection_iterations,
                                    out_x, out_aux, self._state)
         self.max_drift = float(self._state[1])

@@ -28,6 +28,7 @@ from bringup_scripts.simulation.planar_metrics import planar_comparison_metrics,
 from bringup_scripts.simulation.runner import RunnerError, Scenario, SignalReference, output_times
 from pkm_msgs_py.planar import PlanarDescription
 from pkm_plant import planar_dynamics as pdyn
+from pkm_plant import planar_stepping as pstep
 from pkm_plant import planar_loop
 from pkm_plant.closed_loop import interval_stops
 from pkm_plant.integrators import METHODS
@@ -129,7 +130,7 @@ def run_planar(robot: PlanarModel | PlanarDescription, scenario: Scenario, refer
     t_all[0] = 0.0
     x_all[0] = x
     c = make_control(m, mode="pd")
-    wk, loop = pdyn.make_loop_work(m.mdl, m.n)
+    wk, loop = pstep.make_loop_work(m.mdl, m.n)
     stops = np.empty(t_out.size + 2)
     flags = np.zeros(t_out.size + 2, dtype=np.bool_)
     state = np.array([0.0, 0.0, 1.0, 0.0])          # [-, max drift, rows written, t_fail]

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from bringup_scripts.studies.engine import EngineError, read_manifest, read_rows
-from bringup_scripts.studies.campaign_runs import NOMINAL_FILE, SPEC_FILE
+from bringup_scripts.studies.campaign_common import NOMINAL_FILE, SPEC_FILE
 
 __all__ = ["campaign_report", "reproduce_command", "write_params_file", "pre_stats", "markdown", "SPEC_FILE",
            "NOMINAL_FILE"]
@@ -159,7 +159,7 @@ def campaign_report(campaign_dir, out_dir=None, worst: int = 5, plots: bool = Tr
     Returns the JSON document (also report.json): per design the PRE statistics and the
     worst runs with their reproducing commands; how complete the campaign is.
     """
-    from bringup_scripts.studies.campaign_runs import plant_of
+    from bringup_scripts.studies.campaign_common import plant_of
     from bringup_scripts.files import write_text_atomic
     from pkm_msgs_py.robot import load_params_file, load_preset
 

@@ -14,15 +14,14 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from pkm_msgs_py.robot import RobotDescription, from_flat
+from bringup_scripts.studies.campaign_common import NOMINAL_FILE, SPEC_FILE, plant_of
+from pkm_msgs_py.robot import RobotDescription
 
 __all__ = ["RunContext", "context_of", "plant_of", "run_scenarios", "scenario_rows",
            "run_campaign", "spec_summary", "estimate_steps", "METRICS", "SPEC_FILE", "NOMINAL_FILE"]
 
 #: Files `pkm campaign run` writes beside the engine's manifest: what the report needs to
 #: label the rows and rebuild each one's `pkm simulate` command, and the nominal robot.
-SPEC_FILE = "spec.json"
-NOMINAL_FILE = "nominal.yaml"
 
 #: Metrics of a row (from ``pkm simulate --json``'s metrics), besides its inputs.
 METRICS = ("pre_pct", "prv_pct", "t_s", "settling_time_s", "settling_time_reduction_pct", "overshoot_pct",
@@ -44,13 +43,6 @@ class RunContext:
 def context_of(spec) -> RunContext:
     """The RunContext of a :class:`bringup_scripts.studies.campaign_spec.CampaignSpec`."""
     return RunContext(spec.nominal, spec.designs, spec.design_model, spec.integrator, spec.dt, spec.duration)
-
-
-def plant_of(nominal: RobotDescription, params: dict) -> RobotDescription:
-    """The drawn robot: the nominal with the scenario's parameter values."""
-    if not params:
-        return nominal
-    return from_flat({**nominal.to_flat(), **params}, name=f"{nominal.name}-drawn")
 
 
 def scenario_rows(ctx: RunContext, sc: dict) -> list[dict]:

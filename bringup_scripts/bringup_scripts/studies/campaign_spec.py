@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from bringup_scripts.studies.campaign_common import SpecError
 from bringup_scripts.studies.engine import fingerprint_of, item_rng
 from pkm_msgs_py.robot import (RobotDescription, RobotDescriptionError, from_flat, load_params_file,
                                load_preset)
@@ -69,10 +70,6 @@ MOVE_BATCHES = 1200
 #: Keys whose change moves the workspace (a named move is then checked on every drawn robot).
 GEOMETRY_KEYS = ("robot.base1", "robot.base2", "robot.L1", "robot.L2", "robot.working_mode",
                  "limits.min_parallel_sin", "limits.min_serial_sin", "limits.min_jacobian_ratio")
-
-
-class SpecError(ValueError):
-    """A campaign spec is malformed; the message names the key."""
 
 
 # ----------------------------------------------------------------------------- small parsers

@@ -58,7 +58,7 @@ class PlanarRandomMoves:
 
 
 def _error():
-    from bringup_scripts.studies.campaign_spec import SpecError
+    from bringup_scripts.studies.campaign_common import SpecError
 
     return SpecError
 
@@ -195,7 +195,7 @@ def check_planar_spec(design_model: str, parameters, timing: dict) -> None:
 def planar_scenario_rows(ctx, sc: dict) -> list[dict]:
     """The rows of one scenario of a planar campaign (campaign_runs.scenario_rows's keys)."""
     from bringup_scripts.simulation.planar_runner import PlanarScenario, simulate_planar_move
-    from bringup_scripts.studies.campaign_runs import plant_of
+    from bringup_scripts.studies.campaign_common import plant_of
     from bringup_scripts.studies.planar_table import planar_refine_settings
     from pkm_plant.integrators import IntegratorSettings
     from pkm_plant.planar_model import PlanarModel
@@ -256,7 +256,7 @@ def planar_reproduce_command(row: dict, spec: dict, campaign_dir, plant_file=Non
     import shlex
     from pathlib import Path
 
-    from bringup_scripts.studies.campaign_runs import NOMINAL_FILE
+    from bringup_scripts.studies.campaign_common import NOMINAL_FILE
 
     family, modes, design, *profile = row["design"].split("/")
     src = spec["robot_source"]
