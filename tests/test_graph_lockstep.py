@@ -72,6 +72,7 @@ def _compare(states, started, k_end, start, goal, design):
     return err, out
 
 
+@pytest.mark.slow   # make test: move C refined, the same graph = runner check with the richest design
 def test_lockstep_move_b_mean_zv_matches_offline_runner(tmp_path):
     start, goal = (0.6, 1.15), (0.7, 1.15)
     states, started, k_end, clocks = _graph_move(tmp_path, start, goal, "mean")
@@ -82,6 +83,7 @@ def test_lockstep_move_b_mean_zv_matches_offline_runner(tmp_path):
     assert all(n % 1_000_000 == 0 for n in ns) and ns == sorted(ns)
 
 
+@pytest.mark.slow   # make test: move C refined (above)
 def test_lockstep_move_c_scheduled_zv_matches_offline_runner(tmp_path):
     start, goal = (0.2, 0.6), (0.5, 1.15)
     states, started, k_end, _ = _graph_move(tmp_path, start, goal, "scheduled")

@@ -260,6 +260,7 @@ def _check_bag(bag: Path) -> dict[str, int]:
     return counts
 
 
+@pytest.mark.slow   # make test: the writer's random-moment signals (test_bag_signals) and a clean stop here
 @pytest.mark.timeout(240)
 def test_sigint_and_sigterm_at_random_moments_leave_valid_bags(tmp_path):
     rng = random.Random(20240505)

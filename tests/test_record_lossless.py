@@ -65,6 +65,8 @@ def _pkm_info(g: Graph, bag: Path) -> dict:
 
 
 # ---------------------------------------------------------------------------- lockstep, loaded
+# ~30 s of a loaded lockstep graph (slow); make test: test_record_live holds exactly what was published
+@pytest.mark.slow
 @pytest.mark.parametrize("steps", [pytest.param(1500, id="1500-steps"),
                                    pytest.param(12000, id="12000-steps", marks=pytest.mark.slow)])
 def test_lockstep_recording_under_load_holds_every_step(tmp_path, steps):
@@ -345,6 +347,7 @@ def test_goals_published_once_or_by_pkm_goal_all_arrive_with_a_recorder_subscrib
 
 
 # ---------------------------------------------------------------------------- two graphs, one domain
+@pytest.mark.slow   # two graphs at once (~20 s)
 def test_one_of_two_graphs_in_a_domain_is_recorded_alone_with_no_losses(tmp_path):
     """Two lockstep graphs in one domain (namespaces of their own), one of them recorded with
     /clock: the recording holds that namespace's topics and its nodes' /diagnostics only, and no

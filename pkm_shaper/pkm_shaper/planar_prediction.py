@@ -22,6 +22,7 @@ import numpy as np
 from pkm_msgs_py.jit import njit
 
 from pkm_plant import planar_dynamics as pdyn
+from pkm_plant import planar_stepping as pstep
 from pkm_plant import planar_loop
 from pkm_plant.integrators import METHODS
 
@@ -79,7 +80,7 @@ def predict_planar_kernel(x, t0, t_end, base_t, base_r0, base_v, base_init, imp_
     """
     n2 = x.shape[0]
     nd = delta.shape[0]
-    wk, loop = pdyn.make_loop_work(mdl, n2 // 2)
+    wk, loop = pstep.make_loop_work(mdl, n2 // 2)
     stop = np.empty(1)
     rec = np.zeros(1, dtype=np.bool_)
     ox = np.empty((0, n2))
