@@ -59,6 +59,23 @@ def _e_now(pr):
     return end_effector(ROBOT, np.array(pr.states[-1][1].position))
 
 
+def _at_rest(pr, hold_steps: int = 200):
+    """Wait until the robot has been still (every joint rate < 1e-3 rad/s) for ``hold_steps``
+    steps: a goal ends ``done`` in its band, with the residual vibration still dying out."""
+    still_since = [None]
+
+    def still():
+        if not pr.states:
+            return False
+        k, m = last_step(pr.states), pr.states[-1][1]
+        if np.abs(np.array(m.velocity)).max() >= 1e-3:
+            still_since[0] = None
+            return False
+        still_since[0] = k if still_since[0] is None else still_since[0]
+        return k - still_since[0] >= hold_steps
+    wait_for(still, 120, what="the robot at rest")
+
+
 def _settled(pr, trail_of_last):
     wait_for(lambda: any(a["state"] in TERMINAL for a in trail_of_last()), 120, what="the last goal to end")
 
@@ -71,8 +88,7 @@ def graph(tmp_path_factory):
         yield g, pr
 
 
-@pytest.mark.parametrize("qos", [DEFAULT_QOS, pytest.param(TRANSIENT_LOCAL, marks=pytest.mark.slow)],
-                         ids=["default_qos", "transient_local"])
+@pytest.mark.parametrize("qos", [DEFAULT_QOS, TRANSIENT_LOCAL], ids=["default_qos", "transient_local"])
 def test_a_b_a_with_zero_stamps_three_answers_three_moves_no_qos_warning(graph, qos):
     g, pr = graph
     pub = pr.publisher(tp.GOAL, PointStamped, qos)
@@ -96,7 +112,7 @@ def test_a_b_a_with_zero_stamps_three_answers_three_moves_no_qos_warning(graph, 
     assert "incompatible QoS" not in g.logs()
 
 
-@pytest.mark.parametrize("qos", [KEEP_ALL, pytest.param(KEEP_ALL_TL, marks=pytest.mark.slow)],
+@pytest.mark.parametrize("qos", [KEEP_ALL, KEEP_ALL_TL],
                          ids=["keep_all_volatile", "keep_all_transient_local"])
 def test_2000_goals_over_three_points_get_2000_answers(graph, qos):
     g, pr = graph
@@ -155,6 +171,7 @@ def test_an_alternating_burst_of_100_goals_in_1_s_every_answer_true(graph):
 
 def test_a_goal_where_the_robot_rests_is_done_already_there_no_move(graph):
     g, pr = graph
+    _at_rest(pr)                                     # the module's earlier goals ended in their band
     e = _e_now(pr)
     res = _pkm(g, "goal", f"{e[0]:.6f}", f"{e[1]:.6f}", "--wait", "--json", "--namespace", g.ns)
     assert res.returncode == 0, res.stdout + res.stderr
@@ -173,6 +190,7 @@ def test_stop_mid_move_ends_at_rest_and_cancels_the_goals(graph):
     cli = pr.node.create_client(Trigger, f"{g.ns}/{tp.STOP_SERVICE}")
     wait_for(cli.service_is_ready, 20, what="the stop service")
     _set_param(pr, f"{g.ns}/shaper", "shaper.profile", "ramp:2")    # a move of 2 s: the stop lands in it
+    _at_rest(pr)
     e0 = _e_now(pr)
     before = _last_id(pr)
     goal = e0 + [-0.15, 0.0]
