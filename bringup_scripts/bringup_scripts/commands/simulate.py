@@ -127,9 +127,18 @@ def run(args: argparse.Namespace) -> int:
             "  singularity crossings: "
             + ", ".join(f"{e['kind']} at {e['t']:.4f} s" for e in m["singularity_crossings"])
         )
-    oc = out.outcome
+    return _finish(args, out, cfg, lines,
+                   (args.trace, args.plot, args.mechanism, getattr(args, "record", None)))
+
+
+def _finish(args: argparse.Namespace, out, cfg, lines: list[str], files) -> int:
+    """The outcome and shaper lines after a move's own (five-bar or planar), the files written,
+    then the text or JSON; exit status 1 for a failed move."""
+    from bringup_scripts.formatting import fmt
+
+    m, oc = out.result["metrics"], out.outcome
     verdict = {"ok": "ok", "not_settled": "not settled", "failed": "FAILED"}[oc["verdict"]]
-    lines.append(f"  outcome            {verdict}: {oc['why']}")
+    lines = [*lines, f"  outcome            {verdict}: {oc['why']}"]
     if out.shaped is not None:
         sh = out.result["shaper"]
         # a PRE is a success only where the move ended on its goal: a failed one prints none
@@ -142,9 +151,7 @@ def run(args: argparse.Namespace) -> int:
             f"  {pre}   unshaped overshoot {fmt(m['unshaped']['overshoot_pct'], 2)} %, "
             f"settling {fmt(m['unshaped']['settling_time_s'])} s",
         ]
-    for f in (args.trace, args.plot, args.mechanism, getattr(args, "record", None)):
-        if f:
-            lines.append(f"  wrote {f}")
+    lines += [f"  wrote {f}" for f in files if f]
     emit(args, out.result, "\n".join(lines))
     if oc["failed"] and args.json:       # the text says it on its outcome line
         print(f"pkm simulate: the move failed: {oc['why']}", file=sys.stderr)
@@ -235,24 +242,4 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
         f"  max |C(q)|         {m['max_constraint_residual_m']:.2e} m",
         f"  min type-2 ratio   {m['min_type2_ratio']:.3f} (sigma ratio of A along the run)",
     ]
-    oc = out.outcome
-    verdict = {"ok": "ok", "not_settled": "not settled", "failed": "FAILED"}[oc["verdict"]]
-    lines.append(f"  outcome            {verdict}: {oc['why']}")
-    if out.shaped is not None:
-        sh = out.result["shaper"]
-        pre = (f"PRE — (failed: {oc['why']})" if oc["failed"] else
-               f"PRE {m['pre_pct']:.3f} %   PRV {fmt(m['prv_pct'], 2)} %"
-               + (" (not settled)" if oc["verdict"] == "not_settled" else ""))
-        lines += [
-            f"  shaper {cfg.family}/{cfg.modes}/{cfg.design}/{cfg.profile}: {len(sh['times_s'])} impulses, "
-            f"duration {m['shaper_duration_s']:.4f} s",
-            f"  {pre}   unshaped overshoot {fmt(m['unshaped']['overshoot_pct'], 2)} %, "
-            f"settling {fmt(m['unshaped']['settling_time_s'])} s",
-        ]
-    for f in (args.trace, args.plot, args.mechanism):
-        if f:
-            lines.append(f"  wrote {f}")
-    emit(args, out.result, "\n".join(lines))
-    if oc["failed"] and args.json:
-        print(f"pkm simulate: the move failed: {oc['why']}", file=sys.stderr)
-    return 1 if oc["failed"] else 0
+    return _finish(args, out, cfg, lines, (args.trace, args.plot, args.mechanism))

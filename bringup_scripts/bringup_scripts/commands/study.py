@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 
 from bringup_scripts.commands.common import (add_budget_args, add_engine_args, add_robot_args, cap_workers,
-                                             check_budget, execution_from, load_robot)
+                                             check_budget, execution_from, load_robot, point_or_pose)
 
 NAME = "study"
 HELP = "the paper's studies: table, map, robustness, vs-trajectory"
@@ -48,10 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     t.add_argument("--moves", default=None,
                    help="comma-separated trajectories (default A,B,C; the five-bar's)")
-    t.add_argument("--start", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+    t.add_argument("--start", type=point_or_pose, default=None, metavar="X,Y[,PHI_DEG]",
                    help="planar robots: the move's start pose, x, y in m and the platform angle in DEGREES "
                    "(default: home); the five-bar takes --moves")
-    t.add_argument("--goal", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+    t.add_argument("--goal", type=point_or_pose, default=None, metavar="X,Y[,PHI_DEG]",
                    help="planar robots: the move's goal pose, as --start (default: home moved by 0.05 m, "
                    "0.03 m and 8 degrees)")
     t.add_argument("--duration", type=_positive, default=None, metavar="S",
@@ -101,7 +101,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_robot_args(r)
     add_robustness_arguments(r)
     r.set_defaults(move=None)          # B for the five-bar; a planar robot takes --pose instead
-    r.add_argument("--pose", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+    r.add_argument("--pose", type=point_or_pose, default=None, metavar="X,Y[,PHI_DEG]",
                    help="planar robots: the pose whose modes are studied, x, y in m and the platform angle "
                    "in DEGREES (default: the home pose); the five-bar takes --move")
     r.add_argument(
@@ -111,10 +111,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the perturbed robots of trajectories B and C (200 samples each); a planar robot: on its move "
         "--start/--goal (--move-runs samples)",
     )
-    r.add_argument("--start", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+    r.add_argument("--start", type=point_or_pose, default=None, metavar="X,Y[,PHI_DEG]",
                    help="planar robots, --refined: the move's start pose, x, y in m and the platform "
                    "angle in DEGREES (default: home)")
-    r.add_argument("--goal", type=_pose, default=None, metavar="X,Y[,PHI_DEG]",
+    r.add_argument("--goal", type=point_or_pose, default=None, metavar="X,Y[,PHI_DEG]",
                    help="planar robots, --refined: the goal pose, as --start (default: home moved by 0.05 m, "
                    "0.03 m and 8 degrees)")
     r.add_argument("--move-runs", type=int, default=50, metavar="N",
@@ -457,20 +457,6 @@ def robustness_study(args: argparse.Namespace, robot) -> int:
               f"{fmt(s['rv_m']['max'], 3, 1e3)} mm")
     print("wrote " + ", ".join(doc["files"].values()))
     return 0
-
-
-def _pose(text: str) -> tuple[float, ...]:
-    parts = text.replace(" ", "").split(",")
-    try:
-        if len(parts) not in (2, 3):
-            raise ValueError
-        v = tuple(float(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a pose X,Y or X,Y,PHI_DEG (m, m, degrees)") \
-            from None
-    if not all(math.isfinite(x) for x in v):
-        raise argparse.ArgumentTypeError(f"{text!r}: coordinates must be finite")
-    return v
 
 
 def run_planar_robustness(args: argparse.Namespace, robot) -> int:
