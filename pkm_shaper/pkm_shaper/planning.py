@@ -640,6 +640,16 @@ class ShapedReference:
                     poles.append(d["poles"])
         return {"times_s": ts, "amplitudes": amps, "poles": poles}
 
+    def summary(self) -> dict:
+        """What shaped a run: family, modes, design, profile, :meth:`impulses` and the last
+        refinement (a run's ``shaper`` record, offline and in the recordings)."""
+        c = self.config
+        out = {"family": c.family, "modes": c.modes, "design": c.design, "profile": c.profile,
+               **self.impulses()}
+        if self.designs:
+            out["refinement"] = self.designs[-1]
+        return out
+
 
 # ----------------------------------------------------------------------------- the designs
 def _plan_initial(ref: ShapedReference, t, inc, q_a, q_b, p_a, p_b, x_measured, ramp_s) -> _Move:

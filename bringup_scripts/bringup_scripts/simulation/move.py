@@ -78,12 +78,8 @@ def simulate_move(robot: RobotDescription, scenario: Scenario, config: ShaperCon
                           refine_settings=refine_settings)
     ref.queue_goal(scenario.goal_time, scenario.goal)
     shaped = run(plant_robot, scenario, ref, sensor=plant_sensor)
-    imp = ref.impulses()
     t_s = ref.last_impulse_time()
-    shaped.shaper = {"family": config.family, "modes": config.modes, "design": config.design,
-                     "profile": config.profile, **imp}
-    if ref.designs:
-        shaped.shaper["refinement"] = ref.designs[-1]
+    shaped.shaper = ref.summary()
     doc["shaper"] = shaped.shaper
     doc["final"] = _final(shaped)
     m = move_metrics(shaped)

@@ -261,12 +261,8 @@ def simulate_planar_move(robot: PlanarModel | PlanarDescription, scenario: Scena
                                 refine_settings=refine_settings)
     ref.queue_goal(scenario.goal_time, scenario.goal)
     shaped = run_planar(m, scenario, ref)
-    imp = ref.impulses()
     t_s = ref.last_impulse_time()
-    shaped.shaper = {"family": config.family, "modes": config.modes, "design": config.design,
-                     "profile": config.profile, **imp}
-    if ref.designs:
-        shaped.shaper["refinement"] = ref.designs[-1]
+    shaped.shaper = ref.summary()
     doc["shaper"] = shaped.shaper
     doc["final"] = _final(shaped)
     met = planar_move_metrics(shaped)
