@@ -190,7 +190,10 @@ def test_realtime_recorder_stalled_for_a_second_reports_its_losses_per_topic(tmp
     assert sum(losses["missing"][t] for t in streams) > 0, losses
     text = subprocess.run([PKM, "info", str(bag)], env=g.env, capture_output=True, text=True,
                           timeout=120, cwd=ROOT).stdout
-    assert f"{js}: {losses['lost'][js]} lost" in text, text
+    # pkm info lists each topic that lost messages with its count, and no line for one that lost
+    # none (a loaded machine can leave joint_states at 0 once the plant's skips are taken off)
+    for t, n in losses["lost"].items():
+        assert (f"{t}: {n} lost" in text) == (n > 0), (t, n, text)
 
 
 # ---------------------------------------------------------------------------- goals
