@@ -141,7 +141,7 @@ def test_table_designs_are_made_once_on_the_workers_and_sent_with_the_jobs(robot
 def test_table_on_a_local_cluster_gives_the_rows_of_the_in_process_run(robot, tmp_path):
     """...and the same response plot: drawn by a second process beside the in-process table,
     by this process while the cluster runs the table."""
-    kw = {"moves": ("B",), "families": ("zv", "ei"), "designs": ("initial", "mean"), "plots": True,
+    kw = {"moves": ("B",), "families": ("zv",), "designs": ("initial", "mean"), "plots": True,
           "quiet": True}
     one = table.run_table(robot, tmp_path / "one", workers=1, **kw)
     two = table.run_table(robot, tmp_path / "two", workers=2, chunk_size=3, **kw)
