@@ -29,8 +29,8 @@ from pkm_msgs_py.planar import PlanarDescription, five_bar_as_planar
 from pkm_msgs_py.robot import PLANAR_PRESETS, load_preset
 from pkm_plant.planar_model import PlanarModel
 
-__all__ = ["draw_robot", "mechanism_snapshots", "save_robot_figure", "save_mechanism_snapshots",
-           "snapshot_times", "STEP_MOVES", "main"]
+__all__ = ["draw_robot", "joint_marks", "mechanism_snapshots", "save_robot_figure",
+           "save_mechanism_snapshots", "snapshot_times", "STEP_MOVES", "main"]
 
 #: The unshaped steps of the docs' figures (x, y in m, phi in rad): the independent reference's
 #: "large" moves (0.14 m, 14 deg), whose sign of the rotation keeps the overshoot away from a
@@ -45,6 +45,23 @@ STEP_MOVES = {
 def _planar(desc) -> PlanarDescription:
     """``desc`` as a PlanarDescription (the five-bar converted)."""
     return desc if getattr(desc, "kind", "five_bar") == "planar" else five_bar_as_planar(desc)
+
+
+def joint_marks(chain, pts) -> list[tuple[np.ndarray, str]]:
+    """(location, "R" | "P") of each joint of a chain drawn as the polyline ``pts``
+    (PlanarModel.drawing: each joint's location, a P joint's slid origin after it)."""
+    marks = []
+    i = 0
+    for j in chain.joints[:len(pts)]:
+        if i >= len(pts):
+            break
+        if j == "P":
+            marks.append((pts[min(i + 1, len(pts) - 1)], "P"))
+            i += 2
+        else:
+            marks.append((pts[i], "R"))
+            i += 1
+    return marks
 
 
 def draw_robot(ax, desc, q=None, title: str | None = None, *, model: PlanarModel | None = None,
@@ -64,18 +81,7 @@ def draw_robot(ax, desc, q=None, title: str | None = None, *, model: PlanarModel
             rail = np.array([np.array(c.base) - 0.15 * u, pts[1] + 0.15 * u])
             ax.plot(rail[:, 0], rail[:, 1], color="0.6", lw=1, ls="--", alpha=alpha)
         ax.plot(pts[:, 0], pts[:, 1], "-", color=color, lw=2.5, solid_capstyle="round", alpha=alpha)
-        marks = []                       # pts: each joint's location, a P joint's slid origin after it
-        i = 0
-        for j in c.joints[:len(pts)]:
-            if i >= len(pts):
-                break
-            if j == "P":
-                marks.append((pts[min(i + 1, len(pts) - 1)], "P"))
-                i += 2
-            else:
-                marks.append((pts[i], "R"))
-                i += 1
-        for (p, j) in marks:
+        for (p, j) in joint_marks(c, pts):
             ax.plot(*p, marker="s" if j == "P" else "o", ms=7, mfc="white", mec="k", zorder=3, alpha=alpha)
         ax.plot(*pts[0], marker="^", ms=10, color="k", zorder=2)
         if label:
