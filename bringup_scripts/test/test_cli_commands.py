@@ -41,8 +41,8 @@ def test_pkm_help_lists_every_subcommand_in_order():
     names = [m.NAME for m in cli.COMMANDS]
     assert _help_commands(p.stdout) == names
     assert names == ["simulate", "poles", "study", "campaign", "up", "goal", "stop", "recover", "record",
-                     "replay", "report", "compare", "info", "salvage", "identify", "calibrate", "urdf",
-                     "demo"]
+                     "replay", "report", "compare", "animate", "info", "salvage", "identify", "calibrate",
+                     "urdf", "demo"]
     for m in cli.COMMANDS:
         assert m.HELP in " ".join(p.stdout.split()), m.NAME
 

@@ -29,7 +29,7 @@ from pkm_msgs_py.planar import PlanarDescription, five_bar_as_planar
 from pkm_msgs_py.robot import PLANAR_PRESETS, load_preset
 from pkm_plant.planar_model import PlanarModel
 
-__all__ = ["draw_robot", "joint_marks", "mechanism_snapshots", "save_robot_figure",
+__all__ = ["as_planar", "draw_robot", "joint_marks", "mechanism_snapshots", "save_robot_figure",
            "save_mechanism_snapshots", "snapshot_times", "STEP_MOVES", "main"]
 
 #: The unshaped steps of the docs' figures (x, y in m, phi in rad): the independent reference's
@@ -42,7 +42,7 @@ STEP_MOVES = {
 }
 
 
-def _planar(desc) -> PlanarDescription:
+def as_planar(desc) -> PlanarDescription:
     """``desc`` as a PlanarDescription (the five-bar converted)."""
     return desc if getattr(desc, "kind", "five_bar") == "planar" else five_bar_as_planar(desc)
 
@@ -71,7 +71,7 @@ def draw_robot(ax, desc, q=None, title: str | None = None, *, model: PlanarModel
     ``model``: the PlanarModel of ``desc`` if already built; ``color`` / ``platform_color`` /
     ``alpha`` the links' and platform's colours (a snapshot of a move fades); ``label``: name
     the chains, set the title, labels and aspect."""
-    desc = _planar(desc)
+    desc = as_planar(desc)
     m = model or PlanarModel(desc)
     q = m.ik(desc.home) if q is None else np.asarray(q, float)
     chains, plat = m.drawing(q)
@@ -133,7 +133,7 @@ def mechanism_snapshots(desc, t, q, path=None, instants: int | Sequence[float] =
     at the nearest sample); ax: draw on this axes instead of a new figure."""
     import matplotlib.pyplot as plt
 
-    desc = _planar(desc)
+    desc = as_planar(desc)
     m = PlanarModel(desc)
     t = np.asarray(t, float)
     q = np.asarray(q, float)
