@@ -88,7 +88,7 @@ def run_demo(
             _say(f"[demo] the ROS graph is not available ({exc}); running offline")
             offline = True
     t_all = time.perf_counter()
-    rows, plots = [], []
+    rows, plots, animations = [], [], []
     for i, name in enumerate(moves):
         start, goal = TRAJECTORIES[name]
         runs = {}
@@ -154,6 +154,8 @@ def run_demo(
                 title=f"Trajectory {name}: {start} → {goal}, unshaped vs mean ZV vs {family}/all/{design}",
             )
         )
+        animations.append(_animation(runs, robot, out_dir / f"demo_{name}.gif",
+                                     f"Trajectory {name}: unshaped, mean ZV, {family}/all/{design}"))
     reports = _reports(out_dir, rows)
     table = _table(rows)
     (out_dir / "summary.md").write_text("# pkm demo\n\n" + table + "\n")
@@ -165,6 +167,9 @@ def run_demo(
     _say("  summary.md, summary.json      the table above")
     for p in plots:
         _say(f"  {p.name:30s}angles, path, torques, energy")
+    for p in animations:
+        if p is not None:
+            _say(f"  {p.name:30s}the mechanism moving (pkm animate)")
     if any(r["recording"] for r in rows):
         _say(
             "  recordings/<move>_<kind>/     rosbag2 MCAP (open in Foxglove; "
@@ -172,7 +177,21 @@ def run_demo(
         )
     for r in reports:
         _say(f"  {r}")
-    return {"rows": rows, "plots": [str(p) for p in plots], "wall_s": wall, "offline": offline}
+    return {"rows": rows, "plots": [str(p) for p in plots], "wall_s": wall, "offline": offline,
+            "animations": [str(p) for p in animations if p is not None]}
+
+
+def _animation(runs: dict, robot, out: Path, title: str) -> Path | None:
+    """The move's runs drawn moving side by side (bringup_scripts.studies.animation); None, said,
+    when it cannot be drawn (the table and plots stand without it)."""
+    from bringup_scripts.studies.animation import AnimationError, animate, run_from_result
+
+    try:
+        return animate([run_from_result(r, label, robot) for label, r in runs.items()], out, fps=15.0,
+                       title=title)
+    except (AnimationError, ValueError) as exc:
+        _say(f"[demo] no animation of {out.stem}: {exc}")
+        return None
 
 
 def _reports(out_dir: Path, rows) -> list[str]:
