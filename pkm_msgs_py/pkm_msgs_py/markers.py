@@ -43,6 +43,7 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from pkm_msgs_py.planar import PlanarDescription
 from pkm_msgs_py.robot import RobotDescription
 from pkm_msgs_py.topics import JOINT_NAMES, STREAM_QOS, WORLD_FRAME
 
@@ -56,6 +57,8 @@ __all__ = [
     "goal_marker",
     "mechanism_markers",
     "robot_urdf",
+    "planar_mechanism_points",
+    "planar_mechanism_markers",
 ]
 
 #: Topic of the mechanism markers (relative, like every graph topic: /pkm/markers).
@@ -228,6 +231,113 @@ def mechanism_markers(
         out.markers.append(text)
     else:
         out.markers.append(_delete("warning", 5, stamp, frame))
+    return out
+
+
+# ---------------------------------------------------------------------------- any planar robot
+_PLANAR_RGBA = ((0.12, 0.47, 0.71, 1.0), (1.0, 0.50, 0.05, 1.0), (0.58, 0.40, 0.74, 1.0),
+                (0.55, 0.34, 0.29, 1.0), (0.89, 0.47, 0.76, 1.0), (0.74, 0.74, 0.13, 1.0))
+
+
+def planar_mechanism_points(desc: PlanarDescription, joints) -> dict:
+    """Where every body of a planar robot is, from its joint values (chain kinematics).
+
+    Parameters
+    ----------
+    desc : PlanarDescription
+        The robot (bases, base angles, lengths, attachments).
+    joints : array_like, shape (n_joints,)
+        Every joint's value chain by chain (``desc.joint_names``): a revolute's angle against
+        the body before it (the first against ``base_angle``), rad; a prismatic joint's travel, m.
+
+    Returns
+    -------
+    dict
+        ``chains``: per chain a (k, 2) polyline in m: the base, each joint (a prismatic joint
+        also its slid point), the platform joint last; ``platform_joints`` (n_chains, 2): each
+        chain's platform joint; ``pose`` (3,): the platform's x, y (m) and phi (rad; 0 for dof 2),
+        its frame placed from chain 1 (``attach``).
+
+    Body k is carried by joint k: a revolute turns it, a prismatic joint slides it along the
+    rail (the previous body's x axis) without turning it; the next joint sits ``lengths[k]``
+    along the body's x axis (pkm_msgs_py.planar). The same positions as pkm_plant's model
+    (this package cannot import it; a test checks that both agree).
+    """
+    w = np.asarray(joints, dtype=float)
+    if w.shape != (desc.n_joints,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"joints = {np.asarray(joints).tolist()}: expected {desc.n_joints} finite joint "
+                         f"values ({', '.join(desc.joint_names)})")
+    chains, tips = [], []
+    phi = 0.0
+    j0 = 0
+    for ci, c in enumerate(desc.chains):
+        p = np.array(c.base, dtype=float)
+        ang = float(c.base_angle)
+        line = [p.copy()]
+        n_bodies = len(c.joints) - (1 if desc.dof == 3 else 0)
+        for k in range(n_bodies):
+            v = float(w[j0 + k])
+            if c.joints[k] == "R":
+                ang += v
+            else:
+                p = p + v * np.array([math.cos(ang), math.sin(ang)])
+                line.append(p.copy())
+            p = p + c.lengths[k] * np.array([math.cos(ang), math.sin(ang)])
+            line.append(p.copy())
+        if desc.dof == 3 and ci == 0:
+            phi = ang + float(w[j0 + len(c.joints) - 1])
+        chains.append(np.array(line))
+        tips.append(p)
+        j0 += len(c.joints)
+    tips_a = np.array(tips)
+    if desc.dof == 3:
+        ax, ay = desc.chains[0].attach
+        cp, sp = math.cos(phi), math.sin(phi)
+        origin = tips_a[0] - np.array([cp * ax - sp * ay, sp * ax + cp * ay])
+    else:
+        origin = tips_a[0]
+    return {"chains": chains, "platform_joints": tips_a, "pose": np.array([origin[0], origin[1], phi])}
+
+
+def planar_mechanism_markers(desc: PlanarDescription, joints, stamp: Time, goal=None,
+                             frame: str = WORLD_FRAME) -> MarkerArray:
+    """A planar robot at its joint values as a MarkerArray (fixed namespaces and ids, so each
+    message replaces the previous one): ``links`` 0 (LINE_LIST, a colour per chain, the
+    distal bodies lighter), ``joints`` 1 (SPHERE_LIST: bases dark, the other joints light),
+    ``platform`` 2 (SPHERE at the platform's origin) and, for dof 3, ``platform`` 3 (LINE_STRIP:
+    the platform's outline through its joints, closed), ``goal`` 4 as :func:`goal_marker`
+    (``goal``: (x, y[, phi]) — the marker shows x, y —, False deletes it, None leaves it out).
+    ValueError for joint values that do not fit the description (count, finite)."""
+    pts = planar_mechanism_points(desc, joints)
+    out = MarkerArray()
+    links = _marker("links", 0, Marker.LINE_LIST, stamp, frame)
+    links.scale.x = _LINK_WIDTH
+    links.color = _rgba(*_PLANAR_RGBA[0])
+    jm = _marker("joints", 1, Marker.SPHERE_LIST, stamp, frame)
+    jm.scale.x = jm.scale.y = jm.scale.z = _JOINT_DIAMETER
+    jm.color = _rgba(0.2, 0.2, 0.2)
+    for ci, line in enumerate(pts["chains"]):
+        shade = _PLANAR_RGBA[ci % len(_PLANAR_RGBA)]
+        light = tuple(0.55 * c + 0.45 for c in shade[:3]) + (1.0,)
+        for k in range(len(line) - 1):
+            rgba = shade if k == 0 else light
+            links.points += [_point(line[k]), _point(line[k + 1])]
+            links.colors += [_rgba(*rgba), _rgba(*rgba)]
+        for k, p in enumerate(line[:-1] if desc.dof == 2 else line):
+            jm.points.append(_point(p))
+            jm.colors.append(_rgba(*((0.15, 0.15, 0.15, 1.0) if k == 0 else (0.6, 0.6, 0.6, 1.0))))
+    out.markers += [links, jm]
+    out.markers.append(_sphere("platform", 2, pts["pose"][:2], _PLATFORM_DIAMETER, (0.17, 0.63, 0.17, 1.0),
+                               stamp, frame))
+    if desc.dof == 3:
+        outline = _marker("platform", 3, Marker.LINE_STRIP, stamp, frame)
+        outline.scale.x = _LINK_WIDTH
+        outline.color = _rgba(0.17, 0.63, 0.17, 1.0)
+        pj = pts["platform_joints"]
+        outline.points = [_point(p) for p in [*pj, pj[0]]]
+        out.markers.append(outline)
+    if goal is not None:
+        out.markers.append(goal_marker(None if goal is False else np.asarray(goal, float)[:2], stamp, frame))
     return out
 
 

@@ -56,6 +56,9 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(doc, default=json_default))
         return 0
     mv = doc["move"]
+    if doc.get("kind") == "planar":
+        print("\n".join(_planar_lines(doc, args.no_plots) + loss_lines(doc["losses"])))
+        return 0
     lines = [
         f"{doc['recording']}: {doc['source']} recording, move {mv['number']} of {mv['count']}, "
         f"({mv['start'][0]:.4g}, {mv['start'][1]:.4g}) → ({mv['goal'][0]:.4g}, {mv['goal'][1]:.4g}) m, "
@@ -78,3 +81,35 @@ def run(args: argparse.Namespace) -> int:
     )
     print("\n".join(lines))
     return 0
+
+
+def _planar_lines(doc: dict, no_plots: bool) -> list[str]:
+    """The text of a planar robot's report (its platform pose, the actuated joints by name)."""
+    import math
+
+    from bringup_scripts.formatting import fmt
+
+    m, mv, dof = doc["metrics"], doc["move"], doc["dof"]
+
+    def pose(p):
+        return f"({p[0]:.4g}, {p[1]:.4g}" + (f", {math.degrees(p[2]):.4g}°)" if dof == 3 else ") m")
+
+    ts = f"{fmt(m['settling_time_s'])} s"
+    if dof == 3:
+        ts += f" (φ {fmt(m.get('settling_time_phi_s'))} s)"
+    lines = [
+        f"{doc['recording']}: {doc['source']} recording of {doc['robot']} (planar, dof {dof}), move "
+        f"{mv['number']} of {mv['count']}, {pose(mv['start'])} → {pose(mv['goal'])}, {mv['samples']} samples",
+        f"  overshoot          {fmt(m['overshoot_pct'], 2)} % ({', '.join(doc['actuated'])})",
+        f"  settling time (2%) {ts}",
+        f"  peak effort        {fmt(m['peak_effort'])}",
+        f"  outcome            {m['outcome']['verdict']}: {m['outcome']['why']}",
+    ]
+    if "pre_pct" in m:
+        lines.append(f"  PRE {fmt(m['pre_pct'])} %   PRV {fmt(m['prv_pct'], 2)} %   "
+                     f"t_s {fmt(m['t_s'], 4)} s   effort ratio {fmt(m['peak_effort_ratio'])}")
+    else:
+        lines.append(f"  PRE/PRV: no unshaped baseline: {doc['baseline_missing']}")
+    lines.append(f"  wrote {doc['out']}/report.md, report.json" + ("" if no_plots else
+                                                                    f" and {len(doc['plots'])} PNG plot(s)"))
+    return lines

@@ -173,8 +173,6 @@ def _refused(args: argparse.Namespace) -> None:
     if args.plant_params:
         raise ValueError("--plant-params: a planar robot is simulated with its own description (--params); "
                          "a separate plant file is the five-bar's only")
-    if getattr(args, "record", None):
-        raise ValueError("--record: recording a planar robot comes with the graph's planar support")
     if args.integrator == "adaptive":
         raise ValueError("--integrator adaptive: the planar plant has the fixed-step methods "
                          "(ode3, rk4, ode5)")
@@ -226,6 +224,10 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
         _write_mechanism(args.mechanism, desc, out.unshaped, out.shaped,
                          f"{cfg.family} ({cfg.modes}, {cfg.design})",
                          f"{_pose_text(start, dof)} → {_pose_text(goal, dof)}, {desc.name}")
+    if getattr(args, "record", None):
+        from bringup_scripts.simulation.planar_recording import record_planar_run
+
+        record_planar_run(out, args.record)
     m = out.result["metrics"]
     units = "/".join("N m" if k == "R" else "N" for k in desc.actuated_kinds)
     names = ", ".join(desc.actuated_names)
@@ -242,4 +244,5 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
         f"  max |C(q)|         {m['max_constraint_residual_m']:.2e} m",
         f"  min type-2 ratio   {m['min_type2_ratio']:.3f} (sigma ratio of A along the run)",
     ]
-    return _finish(args, out, cfg, lines, (args.trace, args.plot, args.mechanism))
+    return _finish(args, out, cfg, lines,
+                   (args.trace, args.plot, args.mechanism, getattr(args, "record", None)))

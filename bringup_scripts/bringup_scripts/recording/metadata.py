@@ -275,8 +275,10 @@ CUSTOM_KEYS: Mapping[str, str] = types.MappingProxyType({
     "losses": "per stream topic the stamps' gaps, as recording.losses reads them",
     "left_out": "the topics the recorder was asked for and did not record, with why",
     "scenario": "the offline run's start, goal, duration, control and trace rates, integrator",
-    "robot": "the simulated robot: its preset name and flat parameters",
+    "robot": "the simulated robot (the shaper's model): its preset name and flat parameters "
+             "(a planar robot's also kind: planar)",
     "sensor": "the simulated joint sensors' flat settings (pkm_plant.sensor)",
+    "plant": "the robot the plant simulated when it was not the model's (--plant-params): as robot",
     "shaper": "the design and its impulses",
     "t_s": "the end of the shaped command (s; None unshaped)",
     "max_drift": "the plant's largest internal constraint drift (m)",

@@ -196,8 +196,13 @@ def load_recording(path, namespace: str | None = None) -> Recording:
         return _series(got)
 
     js = series("joint_states")
-    if js is None or js.data["position"].ndim != 2 or js.data["position"].shape[1] != 4:
-        raise ReportError(f"{path}: {name('joint_states')} has no messages with four joint positions")
+    robot = custom.get("robot")
+    planar = isinstance(robot, dict) and isinstance(robot.get("params"), dict) and \
+        robot["params"].get("robot.kind") == "planar"
+    if js is None or js.data["position"].ndim != 2 or (not planar and js.data["position"].shape[1] != 4):
+        # a planar robot's joint count is checked against its description (reports.planar_report)
+        raise ReportError(f"{path}: {name('joint_states')} has no messages with "
+                          + ("joint positions" if planar else "four joint positions"))
     return Recording(
         path=Path(path),
         namespace=ns,
@@ -218,12 +223,17 @@ def load_recording(path, namespace: str | None = None) -> Recording:
 
 # ----------------------------------------------------------------------------- the robot
 def robot_of(rec: Recording, override=None):
-    """The robot of a recording: ``override`` if given, else custom_data's, else the paper preset."""
+    """The robot of a recording: ``override`` if given, else custom_data's (a five-bar's
+    RobotDescription or a planar robot's PlanarDescription), else the paper preset."""
+    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
     from pkm_msgs_py.robot import from_flat, load_preset
 
     if override is not None:
         return override
     desc = rec.custom.get("robot")
+    planar = planar_robot_of_custom(desc)
+    if planar is not None:
+        return planar
     if isinstance(desc, dict) and isinstance(desc.get("params"), dict):
         return from_flat(desc["params"], name=str(desc.get("preset", "recording")))
     return load_preset("paper")

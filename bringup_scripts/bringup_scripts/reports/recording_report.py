@@ -78,6 +78,11 @@ def write_report(
     rob = robot_of(rec, robot)
     base = load_recording(baseline, namespace) if baseline is not None else None
     base_robot = robot_of(base, robot) if base is not None else None
+    if _planar(rob) or _planar(base_robot):
+        from bringup_scripts.reports.planar_report import write_planar_report
+
+        _same_kind(path, rob, baseline, base_robot)
+        return write_planar_report(rec, rob, path, out, base, base_robot, move, plots)
     m, run, base_run = recording_metrics(rec, rob, move, base, base_robot)
     ms = moves(rec)
     idx = pick_move(ms, move, rec.path)[0]
@@ -132,6 +137,11 @@ def compare_recordings(a, b, robot=None, move: int | None = 0, namespace: str | 
     """
     rec_a, rec_b = load_recording(a, namespace), load_recording(b, namespace)
     rob_a, rob_b = robot_of(rec_a, robot), robot_of(rec_b, robot)
+    if _planar(rob_a) or _planar(rob_b):
+        from bringup_scripts.reports.planar_report import compare_planar
+
+        _same_kind(a, rob_a, b, rob_b)
+        return compare_planar(rec_a, rob_a, rec_b, rob_b, move)
     m_a, run_a, _ = recording_metrics(rec_a, rob_a, move)
     m_b, run_b, _ = recording_metrics(rec_b, rob_b, move)
     lo, hi = max(run_a.t[0], run_b.t[0]), min(run_a.t[-1], run_b.t[-1])
@@ -165,8 +175,22 @@ def compare_recordings(a, b, robot=None, move: int | None = 0, namespace: str | 
     }
 
 
+def _planar(robot) -> bool:
+    return getattr(robot, "kind", None) == "planar"
+
+
+def _same_kind(a, rob_a, b, rob_b) -> None:
+    if b is not None and _planar(rob_a) != _planar(rob_b):
+        kinds = ["a planar robot" if _planar(r) else "the five-bar" for r in (rob_a, rob_b)]
+        raise ReportError(f"{a} is a recording of {kinds[0]}, {b} of {kinds[1]}: not the same robot")
+
+
 def compare_markdown(doc: dict) -> str:
     """Markdown of :func:`compare_recordings`: the differences, then the metrics side by side."""
+    if doc.get("kind") == "planar":
+        from bringup_scripts.reports.planar_report import compare_planar_markdown
+
+        return compare_planar_markdown(doc)
     dq = doc["max_joint_difference_rad"]
     c = doc["common"]
     lines = [

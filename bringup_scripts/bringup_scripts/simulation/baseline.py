@@ -12,7 +12,7 @@ from bringup_scripts.simulation.metrics import move_metrics
 
 
 # ----------------------------------------------------------------------------- baselines
-def baseline_digest(run, t_s: float) -> dict:
+def baseline_digest(run, t_s: float, metrics: dict | None = None) -> dict:
     """The samples of an unshaped run that ``comparison_metrics`` reads for the unshaped side.
 
     ``comparison_metrics(shaped, digest_run(d), t_s)`` equals
@@ -26,7 +26,7 @@ def baseline_digest(run, t_s: float) -> dict:
     -------
     dict
         JSON-ready: ``t_s``, ``start``, ``goal``, ``t``, ``energy``, ``ee``, ``tau``,
-        ``metrics`` (``move_metrics`` of the run).
+        ``metrics`` (``metrics``, default ``move_metrics`` of the run).
     """
     t = np.asarray(run.t, float)
     n = len(t)
@@ -52,8 +52,16 @@ def baseline_digest(run, t_s: float) -> dict:
         "energy": np.asarray(run.energy)[idx].tolist(),
         "ee": np.asarray(run.ee)[idx].tolist(),
         "tau": np.asarray(run.tau)[idx].tolist(),
-        "metrics": move_metrics(run),
+        "metrics": move_metrics(run) if metrics is None else metrics,
     }
+
+
+def planar_baseline_digest(run, t_s: float) -> dict:
+    """:func:`baseline_digest` of a planar run (a PlanarRunResult): ``ee`` the platform position,
+    ``tau`` the actuator efforts (one column per chain), ``metrics`` planar_move_metrics."""
+    from bringup_scripts.simulation.planar_metrics import _view, planar_move_metrics
+
+    return baseline_digest(_view(run), t_s, metrics=planar_move_metrics(run))
 
 
 def digest_run(digest: dict) -> SimpleNamespace:
@@ -62,7 +70,7 @@ def digest_run(digest: dict) -> SimpleNamespace:
         t=np.asarray(digest["t"], float),
         energy=np.asarray(digest["energy"], float),
         ee=np.asarray(digest["ee"], float).reshape(-1, 2),
-        tau=np.asarray(digest["tau"], float).reshape(-1, 2),
+        tau=np.asarray(digest["tau"], float).reshape(len(digest["t"]), -1),
         start=np.asarray(digest["start"], float),
         goal=np.asarray(digest["goal"], float),
     )

@@ -159,8 +159,11 @@ def _status_events(outcome, run, h: float, t_end: float) -> tuple[list, list]:
     text = f"({goal[0]:.4g}, {goal[1]:.4g})"
     goal_stamp = _ns(t_goal)
     # the goal protocol's keys (goal_id, x, y, frame_id, stamp), and the older ones (id, goal,
-    # goal_stamp_ns) that earlier readers take
+    # goal_stamp_ns) that earlier readers take; a planar robot's pose also its phi (rad)
     same = {"goal_id": 1, "x": goal[0], "y": goal[1], "frame_id": "world", "stamp": goal_stamp}
+    if len(goal) == 3:
+        same["phi"] = goal[2]
+        text = f"({goal[0]:.4g}, {goal[1]:.4g}, {math.degrees(goal[2]):.4g} deg)"
     gstat = [
         (
             t_goal,
