@@ -88,6 +88,26 @@ def run(args: argparse.Namespace) -> int:
         if key in custom:
             text = str(custom[key])
             lines.append(f"  {key}: {text if len(text) < 200 else text[:197] + '...'}")
+    robot = _planar_robot_line(custom)
+    if robot:
+        at = next((i for i, line in enumerate(lines) if line.startswith("  pkm.")), len(lines))
+        lines.insert(at, robot)
     lines += loss_lines(doc["losses"])
     print("\n".join(lines))
     return status
+
+
+def _planar_robot_line(custom) -> str | None:
+    """``  robot: 3rrr (planar, dof 3; joints ..; actuated ..)`` for a planar robot's recording."""
+    from bringup_scripts.recording.metadata import from_custom_data
+    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
+
+    try:
+        desc = planar_robot_of_custom(from_custom_data(custom).get("robot"))
+    except ValueError as exc:
+        return f"  robot: planar, but its description does not load: {exc}"
+    if desc is None:
+        return None
+    return (f"  robot: {desc.name} (planar, dof {desc.dof}, {len(desc.chains)} chains "
+            f"{'/'.join(c.kinds for c in desc.chains)}; joints {', '.join(desc.joint_names)}; "
+            f"actuated {', '.join(desc.actuated_names)})")

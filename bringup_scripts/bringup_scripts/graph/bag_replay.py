@@ -154,8 +154,8 @@ def robot_topics(out_topics: Sequence[str], namespace: str) -> list[str]:
 
     ns = namespace.rstrip("/")
     goals = (tp.GOAL, getattr(tp, "GOAL_POSE", "goal_pose"))     # what users send (PointStamped, PoseStamped)
-    own = {rel if rel.startswith("/") else f"{ns}/{rel}" for rel in (*tp.TOPICS, mk.MARKERS)
-           if rel not in goals}
+    outputs = (*tp.TOPICS, mk.MARKERS, "platform_pose")    # platform_pose: a planar robot's plant
+    own = {rel if rel.startswith("/") else f"{ns}/{rel}" for rel in outputs if rel not in goals}
     own.discard(tp.DIAGNOSTICS)          # every node's diagnostics: nobody acts on them
     first = {f"{ns}/{t}": i for i, t in enumerate(_ROBOT_INPUTS)}
     return sorted((t for t in out_topics if t in own), key=lambda t: (first.get(t, len(first)), t))
@@ -340,20 +340,26 @@ class Player:
 
     def _goals(self, path, types: dict[str, str], start: float) -> str:
         """The goals to re-send (recording.goals: the shaper's accepted answers, else the goal messages),
-        from ``start`` s on, as PointStamped bytes on the namespace's goal topic; its name."""
+        from ``start`` s on, as PointStamped bytes on the namespace's goal topic, or, when the
+        answers carry a platform angle (a planar robot), PoseStamped on goal_pose; its name."""
+        from dataclasses import replace
+
         from rclpy.serialization import serialize_message
 
         from bringup_scripts.recording.goals import goal_message, recorded_goals
         from bringup_scripts.recording.reader import BagMessage
 
-        topic, type_name = f"{self.source_ns}/goal", "geometry_msgs/msg/PointStamped"
-        if types.get(topic, type_name) != type_name:
-            raise BagError(f"{path}: {topic} is a {types[topic]}, not {type_name}")
         from_ns = self.reader.start_ns + int(round(start * 1e9))
         goals = [g for g in recorded_goals(self.reader, self.source_ns) if g.log_ns >= from_ns]
+        topic, type_name = f"{self.source_ns}/goal", "geometry_msgs/msg/PointStamped"
         if not goals:
             raise BagError(f"{path}: no goal to replay after {start:g} s (no accepted answer on "
                            f"{topic}/status, no message on {topic})")
+        if any(g.phi is not None for g in goals):      # a planar robot's poses: goal_pose
+            topic, type_name = f"{self.source_ns}/goal_pose", "geometry_msgs/msg/PoseStamped"
+            goals = [g if g.phi is not None else replace(g, phi=0.0) for g in goals]
+        if types.get(topic, type_name) != type_name:
+            raise BagError(f"{path}: {topic} is a {types[topic]}, not {type_name}")
         self.goal_items = [BagMessage(topic, type_name, g.log_ns, serialize_message(goal_message(g)))
                            for g in goals]
         types[topic] = type_name
@@ -487,7 +493,8 @@ class Player:
 
             self.node = node
             for topic in self.topics:
-                status = self.out_name[topic] + "/status"
+                # goal and goal_pose are both answered on goal/status
+                status = self.out_name[topic].removesuffix("_pose") + "/status"
                 self.status_topics[topic] = status
                 node.create_subscription(DiagnosticStatus, status, self._on_goal_status, tp.EVENTS_QOS)
 

@@ -32,6 +32,8 @@ class Answer:
     stamp_ns: int | None
     frame_id: str
     reason: str | None
+    phi: float | None = None
+    """A planar robot's goal angle (rad; the answer's ``phi``), None for a point goal."""
 
 
 @dataclass(frozen=True)
@@ -45,6 +47,8 @@ class RecordedGoal:
     goal_id: int | None
     source: str
     """``"goal/status"`` (an accepted answer) or ``"goal"`` (a goal message)."""
+    phi: float | None = None
+    """The goal's platform angle (rad) when the answer carried one (a planar robot's pose)."""
 
 
 def _int(v: Any) -> int | None:
@@ -89,7 +93,7 @@ def answer_of(values: dict[str, Any]) -> Answer | None:
     frame = values.get("frame_id")
     reason = values.get("reason")
     return Answer(state, gid, point, stamp, frame if isinstance(frame, str) else "world",
-                  reason if isinstance(reason, str) else None)
+                  reason if isinstance(reason, str) else None, _float(values.get("phi")))
 
 
 def recorded_goals(reader, namespace: str) -> list[RecordedGoal]:
@@ -110,7 +114,7 @@ def recorded_goals(reader, namespace: str) -> list[RecordedGoal]:
             if a is None or a.state != "accepted" or a.point is None:
                 continue
             out.append(RecordedGoal(int(log_ns), a.point, a.stamp_ns or 0, a.frame_id, a.goal_id,
-                                    "goal/status"))
+                                    "goal/status", a.phi))
     if out:
         return sorted(out, key=lambda g: g.log_ns)
     if goal_topic in topics:
@@ -121,7 +125,13 @@ def recorded_goals(reader, namespace: str) -> list[RecordedGoal]:
 
 
 def goal_message(goal: RecordedGoal):
-    """The geometry_msgs/PointStamped that sends ``goal`` again (its stamp, frame and point)."""
+    """The message that sends ``goal`` again (its stamp, frame and point): a
+    geometry_msgs/PointStamped, or for a goal with an angle (``phi``) a PoseStamped whose
+    orientation is the yaw phi."""
     from pkm_msgs_py.convert import ns_stamp, point_msg
 
+    if goal.phi is not None:
+        from bringup_scripts.simulation.planar_recording import pose_msg
+
+        return pose_msg(ns_stamp(int(goal.stamp_ns)), (*goal.point, goal.phi), goal.frame_id)
     return point_msg(ns_stamp(int(goal.stamp_ns)), goal.point, goal.frame_id)

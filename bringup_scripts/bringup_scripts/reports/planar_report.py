@@ -70,6 +70,37 @@ def coordinates_of_joints(m, w: np.ndarray, wd: np.ndarray) -> tuple[np.ndarray,
     return q, qd
 
 
+def _pose_and_residual(m, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The platform pose (N, 3) and the loop closures' largest |C| (N,) at every row of q: the
+    model's points (PlanarModel.pose, .constraint) evaluated for all rows at once."""
+    from pkm_plant import planar_dynamics as pdyn
+
+    terms = m.mdl[pdyn.MDL_TERMS]
+    a = terms[:, 0].astype(np.int64)
+    s = terms[:, 5].astype(np.int64)
+    cd, sd, c0, c1 = terms[:, 1], terms[:, 2], terms[:, 3], terms[:, 4]
+    rot = a >= 0
+    th = np.where(rot[None, :], q[:, np.maximum(a, 0)], 0.0)
+    c, sn = np.cos(th), np.sin(th)
+    ex = np.where(rot[None, :], c * cd - sn * sd, cd)
+    ey = np.where(rot[None, :], sn * cd + c * sd, sd)
+    ln = np.where(c1[None, :] != 0.0, c0 + c1 * q[:, s], c0)
+
+    def point(k: int) -> np.ndarray:
+        t0, t1 = (int(v) for v in m.mdl[pdyn.MDL_POINTS][k])
+        bx, by = m.mdl[pdyn.MDL_PBASE][k]
+        return np.column_stack([bx + (ln[:, t0:t1] * ex[:, t0:t1]).sum(axis=1),
+                                by + (ln[:, t0:t1] * ey[:, t0:t1]).sum(axis=1)])
+
+    pose = np.zeros((len(q), 3))
+    pose[:, :2] = point(m.platform_point)
+    if m.phi_index >= 0:
+        pose[:, 2] = q[:, m.phi_index]
+    cons = [point(int(k)) for k in m.mdl[pdyn.MDL_CONS]]
+    residual = np.max(np.abs(np.hstack(cons)), axis=1) if cons else np.zeros(len(q))
+    return pose, residual
+
+
 def planar_recorded_run(rec: Recording, desc: PlanarDescription, move: int | None = 0):
     """One move of a planar recording as a PlanarRunResult (times relative to the move's start).
 
@@ -103,8 +134,7 @@ def planar_recorded_run(rec: Recording, desc: PlanarDescription, move: int | Non
     eff = _on(rec.effort_command, ns, "effort", dof)
     if np.all(np.isnan(eff)):
         eff = js.data["effort"][sel][:, m.act] if js.data["effort"].shape == pos.shape else eff
-    pose = np.array([m.pose(qi) for qi in q])
-    residual = np.array([float(np.max(np.abs(m.constraint(qi)[0]))) for qi in q])
+    pose, residual = _pose_and_residual(m, q)
     qa = w[:, m.act]
     start = pose[0].copy()
     gx, gy = mv["goal"][:2]
@@ -116,7 +146,7 @@ def planar_recorded_run(rec: Recording, desc: PlanarDescription, move: int | Non
     kin = np.array([0.5 * qdi @ m.mass_matrix(qi) @ qdi for qi, qdi in zip(q, qd)])
     energy = kin + 0.5 * ((qa_goal[None, :] - qa) ** 2 * m.kp[None, :]).sum(axis=1)
     step = max(1, int(round(0.01 / max(float(np.median(np.diff(t))), 1e-9))))
-    ratios = [m.measures(q[i])["A_sigma_ratio"] for i in [*range(0, len(t), step), len(t) - 1]]
+    ratios = m.measures_many(q[[*range(0, len(t), step), len(t) - 1]])["A_sigma_ratio"]
     goal3 = m.pose(q_goal)
     if dof == 3:
         goal3[2] = gphi
