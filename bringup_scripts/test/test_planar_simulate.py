@@ -102,8 +102,8 @@ def test_refined_design_leaves_under_a_tenth_of_a_percent(refined, key):
 @pytest.mark.parametrize("args,needle", [
     (["--params", str(DATA / "3rrr.yaml"), "--start=0,0,0", "--goal=0.05,0.02"], "this robot has dof 3"),
     (["--start=0.6,1.15,5", "--goal=0.7,1.15"], "the five-bar's point E takes X,Y"),
-    (["--params", str(DATA / "3rrr.yaml"), "--start=0,0,0", "--goal=0.05,0,5", "--record", "x"],
-     "recording a planar robot comes with the graph's planar support"),
+    (["--params", str(DATA / "3rrr.yaml"), "--start=0,0,0", "--goal=0.05,0,5", "--integrator", "adaptive"],
+     "the planar plant has the fixed-step methods"),
     (["--params", str(DATA / "3rrr.yaml"), "--start=0,0,0", "--goal=3,0,5"], "out of reach of chain"),
 ])
 def test_bad_planar_arguments_are_one_line(capsys, args, needle):
