@@ -100,3 +100,41 @@ def test_sensor_section_of_a_plant_params_file(tmp_path):
     assert load_sensor_settings(f) == SensorSettings(2e-5, 2.4e-5, 4)
     f.write_text("/**:\n  ros__parameters:\n    robot:\n      mp: 0.7\n")
     assert load_sensor_settings(f) == SensorSettings()
+
+
+# ----------------------------------------------------------------------------- any joint count
+def test_nine_joints_draw_nine_normals_a_sample_in_the_seeded_stream():
+    """A 3-RRR's nine joints: the noise is the seeded stream read nine at a time (across the
+    1024-blocks), the same readings as drawing it whole."""
+    z = np.random.default_rng(5).standard_normal(9 * 300).reshape(300, 9)
+    m = SensorModel(SensorSettings(position_noise_std=2e-5, seed=5), n_joints=9)
+    q = np.linspace(-1.0, 1.0, 9)
+    got = np.array([m.measure(k * 1e-3, q, np.ones(9))[0] for k in range(300)])
+    np.testing.assert_array_equal(got, q[None, :] + 2e-5 * z)
+
+
+def test_one_value_per_joint_and_a_slider_in_metres():
+    """Per joint settings (a 3-PRR's chain: slider in m, revolutes in rad): each joint on its own
+    grid, the velocity a backward difference where quantised, the drive's own where not."""
+    res = (1e-6, 2e-5, 0.0) * 3
+    m = SensorModel(SensorSettings(encoder_resolution=res), n_joints=9)
+    q0, qd = np.full(9, 0.1234567), np.full(9, 0.5)
+    a, da = m.measure(0.0, q0, qd)
+    b, db = m.measure(1e-3, q0 + 1e-3 * qd, qd)
+    r = np.array(res)
+    on = r > 0
+    np.testing.assert_array_equal(a[on], r[on] * np.round(q0[on] / r[on]))
+    np.testing.assert_array_equal(a[~on], q0[~on])
+    np.testing.assert_array_equal(db[on], (b[on] - a[on]) / 1e-3)
+    np.testing.assert_array_equal(db[~on], qd[~on])
+    assert np.all(da[on] == 0.0)
+
+
+def test_a_list_of_the_wrong_length_is_named():
+    with pytest.raises(SensorError, match=r"sensor.position_noise_std = \[1e-05, 1e-05\]: expected 9 values"):
+        SensorModel(SensorSettings(position_noise_std=[1e-5, 1e-5]), n_joints=9)
+    with pytest.raises(SensorError, match=r"sensor.encoder_resolution = \[1e-05, -1.0\]: expected finite"):
+        SensorSettings(encoder_resolution=[1e-5, -1.0])
+    s = SensorSettings.from_flat({"sensor.position_noise_std": [1e-5] * 9, "sensor.seed": 2})
+    assert s.position_noise_std == (1e-5,) * 9 and s.enabled
+    assert s.to_flat()["sensor.position_noise_std"] == [1e-5] * 9
