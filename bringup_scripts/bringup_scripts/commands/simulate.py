@@ -169,19 +169,31 @@ def pose_from_args(values: tuple[float, ...], dof: int, name: str) -> tuple[floa
     return tuple(values[:2]) + ((math.radians(values[2]),) if dof == 3 else ())
 
 
-def _refused(args: argparse.Namespace) -> None:
-    if args.plant_params:
-        raise ValueError("--plant-params: a planar robot is simulated with its own description (--params); "
-                         "a separate plant file is the five-bar's only")
+def _planar_plant_and_sensor(args: argparse.Namespace, desc):
+    """The robot the plant simulates (--plant-params, a planar file of the same joints; default the
+    model) and its joint sensors (sensor.* of the plant's file, one value or one per joint);
+    one-line ValueErrors for the adaptive integrator, a five-bar plant file, sensors without a
+    control rate."""
+    from pkm_msgs_py.robot import load_params_file
+    from pkm_plant.sensor import load_sensor_settings
+
     if args.integrator == "adaptive":
         raise ValueError("--integrator adaptive: the planar plant has the fixed-step methods "
                          "(ode3, rk4, ode5)")
-    if args.params:
-        from pkm_plant.sensor import load_sensor_settings
-
-        sensor = load_sensor_settings(args.params)
-        if sensor is not None and sensor.enabled:
-            raise ValueError(f"{args.params}: sensor.* effects are the five-bar's only in pkm simulate")
+    plant = None
+    if args.plant_params:
+        plant = load_params_file(args.plant_params)
+        if getattr(plant, "kind", None) != "planar":
+            raise ValueError(f"--plant-params {args.plant_params}: a five-bar's file; the model "
+                             f"{desc.name} is a planar robot (robot.kind: planar)")
+    plant_file = args.plant_params or args.params          # the plant's joint sensors: its file's sensor.*
+    sensor = load_sensor_settings(plant_file) if plant_file else None
+    if sensor is not None and sensor.enabled:
+        sensor.per_joint(desc.n_joints)                    # one value, or one per joint: named if not
+        if args.control_rate is None:
+            raise ValueError(f"{plant_file}: sensor noise/quantisation act on the state a sampled controller "
+                             "reads; continuous PD reads the true state: add --control-rate HZ")
+    return plant, sensor
 
 
 def _pose_text(p, dof: int) -> str:
@@ -197,7 +209,7 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
     from pkm_plant.planar_model import PlanarModel
     from pkm_shaper.planar_prediction import PLANAR_PREDICT_DT
 
-    _refused(args)
+    plant, sensor = _planar_plant_and_sensor(args, desc)
     model = PlanarModel(desc)
     start = pose_from_args(args.start, model.dof, "start")
     goal = pose_from_args(args.goal, model.dof, "goal")
@@ -207,7 +219,7 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
     settings = shaper_settings(args, desc)
     cfg = settings.config
     refine_settings = dataclasses.replace(settings.refine, dt=PLANAR_PREDICT_DT)
-    out = simulate_planar_move(model, sc, cfg, refine_settings=refine_settings)
+    out = simulate_planar_move(model, sc, cfg, refine_settings=refine_settings, plant=plant, sensor=sensor)
     r = out.main
     dof = model.dof
     if args.trace:
@@ -227,7 +239,8 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
     if getattr(args, "record", None):
         from bringup_scripts.simulation.planar_recording import record_planar_run
 
-        record_planar_run(out, args.record)
+        record_planar_run(out, args.record, robot=desc,
+                          sensor_flat=sensor.to_flat() if sensor is not None and sensor.enabled else None)
     m = out.result["metrics"]
     units = "/".join("N m" if k == "R" else "N" for k in desc.actuated_kinds)
     names = ", ".join(desc.actuated_names)

@@ -266,8 +266,9 @@ CUSTOM_PREFIX = "pkm."
 #: Every ``custom_data`` entry a recording here may carry (key without the prefix): what it
 #: holds. Live recordings: source, namespace, recorder, losses, left_out; offline runs
 #: (``pkm simulate --record``): source, namespace, scenario, robot, shaper, t_s, max_drift,
-#: metrics, baseline; calibration recordings: source, namespace, calibration, scenario, robot,
-#: sensor; a recovered or salvaged one also recovered_from.
+#: metrics, baseline (a planar robot's also sensor and model where they apply); calibration
+#: recordings: source, namespace, calibration, scenario, robot, sensor; a recovered or
+#: salvaged one also recovered_from.
 CUSTOM_KEYS: Mapping[str, str] = types.MappingProxyType({
     "source": '"live" or "offline"',
     "namespace": "the graph's namespace (/pkm), '' for none",
@@ -275,10 +276,10 @@ CUSTOM_KEYS: Mapping[str, str] = types.MappingProxyType({
     "losses": "per stream topic the stamps' gaps, as recording.losses reads them",
     "left_out": "the topics the recorder was asked for and did not record, with why",
     "scenario": "the offline run's start, goal, duration, control and trace rates, integrator",
-    "robot": "the simulated robot (the shaper's model): its preset name and flat parameters "
-             "(a planar robot's also kind: planar)",
+    "robot": "the simulated robot: its preset name and flat parameters (a planar robot's also "
+             "kind: planar)",
     "sensor": "the simulated joint sensors' flat settings (pkm_plant.sensor)",
-    "plant": "the robot the plant simulated when it was not the model's (--plant-params): as robot",
+    "model": "the shaper's model when the plant simulated another robot (--plant-params): as robot",
     "shaper": "the design and its impulses",
     "t_s": "the end of the shaped command (s; None unshaped)",
     "max_drift": "the plant's largest internal constraint drift (m)",

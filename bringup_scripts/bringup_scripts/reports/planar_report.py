@@ -53,23 +53,6 @@ def _goal_phi(rec: Recording, goal_id, fallback: float) -> float:
     return fallback
 
 
-def coordinates_of_joints(m, w: np.ndarray, wd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The model's coordinates q, qd (N, n) from every joint's value and rate (N, n_joints).
-
-    Each coordinate is solved from the joint that defines it (w = T q + w0 on those rows, a
-    triangular system), so a revolute joint recorded 2 pi off only turns its coordinates by
-    2 pi; the platform angle is then taken into (-pi, pi] at the first sample (the offline
-    runner's start convention)."""
-    offset = np.cumsum([0] + [len(c.joints) for c in m.desc.chains])
-    rows = [int(offset[c.chain] + c.joint) for c in m.coords]
-    A = m.T[rows]
-    q = np.linalg.solve(A, (w[:, rows] - m.w0[rows][None, :]).T).T
-    qd = np.linalg.solve(A, wd[:, rows].T).T
-    if m.phi_index >= 0:
-        q[:, m.phi_index] -= 2 * np.pi * np.round(q[0, m.phi_index] / (2 * np.pi))
-    return q, qd
-
-
 def _pose_and_residual(m, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The platform pose (N, 3) and the loop closures' largest |C| (N,) at every row of q: the
     model's points (PlanarModel.pose, .constraint) evaluated for all rows at once."""
@@ -106,7 +89,7 @@ def planar_recorded_run(rec: Recording, desc: PlanarDescription, move: int | Non
 
     Raises ReportError when the recording's joint_states do not carry the description's joints
     (names, count)."""
-    from bringup_scripts.simulation.planar_runner import PlanarRunResult
+    from bringup_scripts.simulation.planar_runner import PlanarRunResult, coordinates_of_joints
     from bringup_scripts.simulation.runner import Scenario
     from pkm_plant.planar_model import PlanarModel
 
@@ -127,7 +110,7 @@ def planar_recorded_run(rec: Recording, desc: PlanarDescription, move: int | Non
     t = js.t[sel] - t0
     w = pos[sel]
     wd = js.data["velocity"][sel] if js.data["velocity"].shape == pos.shape else np.zeros_like(w)
-    q, qd = coordinates_of_joints(m, w, wd)
+    q, qd = coordinates_of_joints(m, w, wd, wrap_phi=True)
     dof = m.dof
     ref = _on(rec.reference, ns, "position", dof)
     ref_dot = _on(rec.reference, ns, "velocity", dof)

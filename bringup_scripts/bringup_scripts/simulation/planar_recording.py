@@ -22,9 +22,10 @@ nor ``singularity`` (the planar runner tracks the type-2 measure, not crossing e
 
 ``custom_data``: as the five-bar's (``source`` offline, ``namespace``, ``scenario``, ``shaper``,
 ``t_s``, ``max_drift``, ``metrics``, ``baseline``), ``robot`` = ``{"preset": name, "kind":
-"planar", "params": PlanarDescription.to_flat()}`` (:func:`planar_robot_of_custom` reads it
-back: the same description), ``sensor`` with the sensor settings where they act, and
-``plant`` (the true description) when the plant ran another one (``--plant-params``).
+"planar", "params": PlanarDescription.to_flat()}``, the robot the plant simulated, as the
+five-bar's offline recordings carry it (:func:`planar_robot_of_custom` reads it back: the same
+description), ``sensor`` with the sensor settings where they act, and ``model`` (the shaper's
+description, in the same form) when the plant ran another one (``--plant-params``).
 """
 
 from __future__ import annotations
@@ -125,8 +126,8 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
     sensor_flat : mapping, optional
         The joint sensors' flat settings (custom_data ``sensor``) when they acted.
     robot : PlanarDescription, optional
-        The model's description (the shaper's, custom_data ``robot``) when the plant ran another
-        one (``--plant-params``; the run's model, custom_data ``plant``); default the run's.
+        The model's description (the shaper's; custom_data ``model`` when it is not the one the
+        plant ran, the run's, which is custom_data ``robot``).
 
     Returns
     -------
@@ -148,23 +149,22 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
     run = outcome.main
     m = run.model
     desc = m.desc
-    plant = desc if robot is not None and robot != desc else None
+    model = robot if robot is not None and robot != desc else None
     sc = run.scenario
     ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
     t_s = float(outcome.reference.last_impulse_time()) if outcome.reference is not None else None
-    robot_desc = robot if robot is not None else desc
     custom: dict[str, Any] = {
         "source": "offline",
         "namespace": ns,
         "scenario": _scenario_doc(sc),
-        "robot": planar_robot_doc(robot_desc),
+        "robot": planar_robot_doc(desc),
         "shaper": outcome.result["shaper"],
         "t_s": t_s,
         "max_drift": float(run.max_drift),
         "metrics": outcome.result["metrics"],
     }
-    if plant is not None:
-        custom["plant"] = planar_robot_doc(plant)
+    if model is not None:
+        custom["model"] = planar_robot_doc(model)
     if sensor_flat:
         custom["sensor"] = dict(sensor_flat)
     if outcome.shaped is not None:
@@ -186,7 +186,9 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
     names, act_names = desc.joint_names, desc.actuated_names
     act = m.act
     wd = run.qd @ m.T.T                         # every joint's rate
-    measured = getattr(run, "measured", None)   # {ns: (joint values, rates)} of a sensor run
+    measured = {}                               # the sensors' readings at the control instants
+    if run.measured_t is not None:
+        measured = {_ns(t): (w, v) for t, w, v in zip(run.measured_t, run.measured_w, run.measured_wd)}
     msgs: list[tuple[int, int, str, object]] = []
 
     def add(t_ns: int, rel: str, msg) -> None:
@@ -198,7 +200,7 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
         k_ns = _ns(t)
         stamp = cv.ns_stamp(k_ns)
         pos, vel = run.joints[i], wd[i]
-        if measured is not None and k_ns in measured:
+        if k_ns in measured:
             pos, vel = measured[k_ns]
         add(k_ns, "joint_states", _joint_msg(stamp, names, pos, vel, effort_full[i]))
         add(k_ns, "end_effector", cv.point_msg(stamp, run.pose[i, :2]))
