@@ -162,10 +162,12 @@ def run_planar(robot: PlanarModel | PlanarDescription, scenario: Scenario, refer
     seen: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     def read(t_k: float, xk: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(the state as read at t_k, joint readings, rates) through the sensors."""
-        w, wd = meter.measure(t_k, m.joint_values(xk[:m.n]), m.T @ xk[m.n:])
+        """(the state as read at t_k, joint readings, rates) through the sensors, which read the
+        joints as they are reported (``joints``: the encoder's grid is the published values')."""
+        w_pub, wd = meter.measure(t_k, m.joint_values(xk[:m.n]) - shift, m.T @ xk[m.n:])
         if not seen or seen[-1][0] != t_k:
-            seen.append((t_k, w - shift, wd))
+            seen.append((t_k, w_pub, wd))
+        w = w_pub + shift
         q, qd = coordinates_of_joints(m, w[None, :], wd[None, :])
         return np.concatenate([q[0], qd[0]]), w, wd
 
@@ -225,6 +227,8 @@ def run_planar(robot: PlanarModel | PlanarDescription, scenario: Scenario, refer
             ref_dot[row0:row1] = v[None, :]
         i_out = i_out_next
         t = t_end
+    if meter is not None:
+        read(t, x)          # the reading at the end, which joint_states would carry
     rows = int(state[2])
     t_all, x_all, aux, ref, ref_dot = t_all[:rows], x_all[:rows], aux[:rows], ref[:rows], ref_dot[:rows]
     # row 0: the state at rest at t = 0 and the efforts the law answers it with
