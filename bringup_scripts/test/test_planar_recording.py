@@ -6,6 +6,7 @@ markers put every chain's platform joint where the platform pose says."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -246,3 +247,27 @@ def test_markers_put_each_platform_joint_where_the_pose_says(preset):
     assert len(by["links", 0].points) == 2 * sum(len(x) - 1 for x in pts["chains"])
     with pytest.raises(ValueError, match="expected 9 finite joint values"):
         planar_mechanism_points(desc, w[:-1])
+
+
+def test_a_recording_without_the_description_takes_it_from_params(runs, tmp_path):
+    """A recording whose metadata does not name the robot (a live one's): refused as not the
+    five-bar's without --params, reported with the 3-RRR given."""
+    import shutil
+
+    import yaml
+
+    from bringup_scripts.reports.recording import ReportError
+    from bringup_scripts.reports.recording_report import write_report
+
+    d = Path(shutil.copytree(runs["unshaped_bag"], tmp_path / "bare"))
+    meta = yaml.safe_load((d / "metadata.yaml").read_text())
+    custom = meta["rosbag2_bagfile_information"]["custom_data"]
+    for key in ("pkm.robot", "pkm.source", "pkm.metrics", "pkm.scenario"):
+        custom.pop(key)
+    (d / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(ReportError, match="has no messages with four joint positions"):
+        write_report(d, tmp_path / "r0", plots=False)
+    doc = write_report(d, tmp_path / "r1", robot=load_preset("3rrr"), plots=True)
+    m = runs["unshaped"].result["metrics"]
+    assert doc["source"] == "live" and doc["metrics"]["overshoot_pct"] == pytest.approx(m["overshoot_pct"])
+    assert [Path(p).name for p in doc["plots"]] == ["platform.png"] and Path(doc["plots"][0]).stat().st_size

@@ -111,7 +111,7 @@ def _detect_namespace(topics: dict[str, str], custom: dict[str, Any]) -> str:
     raise ReportError(f"no joint_states topic (sensor_msgs/msg/JointState) among {sorted(topics)}")
 
 
-def load_recording(path, namespace: str | None = None) -> Recording:
+def load_recording(path, namespace: str | None = None, any_joints: bool = False) -> Recording:
     """Read the graph's topics of a recording (any rosbag2 MCAP with them).
 
     Parameters
@@ -121,6 +121,10 @@ def load_recording(path, namespace: str | None = None) -> Recording:
     namespace : str, optional
         The graph's namespace in the recording (default: from custom_data, else the
         namespace of its joint_states topic).
+    any_joints : bool
+        Take joint_states of any joint count (the report's robot is a planar one given with
+        ``--params``, which checks its own count: reports.planar_report); else four (the
+        five-bar's) unless custom_data's robot is a planar one.
 
     Raises
     ------
@@ -199,10 +203,10 @@ def load_recording(path, namespace: str | None = None) -> Recording:
     robot = custom.get("robot")
     planar = isinstance(robot, dict) and isinstance(robot.get("params"), dict) and \
         robot["params"].get("robot.kind") == "planar"
-    if js is None or js.data["position"].ndim != 2 or (not planar and js.data["position"].shape[1] != 4):
-        # a planar robot's joint count is checked against its description (reports.planar_report)
+    four = not (planar or any_joints)   # a planar robot's count: checked against its description
+    if js is None or js.data["position"].ndim != 2 or (four and js.data["position"].shape[1] != 4):
         raise ReportError(f"{path}: {name('joint_states')} has no messages with "
-                          + ("joint positions" if planar else "four joint positions"))
+                          + ("four joint positions" if four else "joint positions"))
     return Recording(
         path=Path(path),
         namespace=ns,

@@ -74,9 +74,9 @@ def write_report(
     dict
         The report document (also in report.json).
     """
-    rec = load_recording(path, namespace)
+    rec = load_recording(path, namespace, _planar(robot))
     rob = robot_of(rec, robot)
-    base = load_recording(baseline, namespace) if baseline is not None else None
+    base = load_recording(baseline, namespace, _planar(robot)) if baseline is not None else None
     base_robot = robot_of(base, robot) if base is not None else None
     if _planar(rob) or _planar(base_robot):
         from bringup_scripts.reports.planar_report import write_planar_report
@@ -135,7 +135,7 @@ def compare_recordings(a, b, robot=None, move: int | None = 0, namespace: str | 
     relative to each move's start). Returns a JSON-ready dict with the largest
     differences (joint angles in rad, E in m, torques in N m) and both metric sets.
     """
-    rec_a, rec_b = load_recording(a, namespace), load_recording(b, namespace)
+    rec_a, rec_b = load_recording(a, namespace, _planar(robot)), load_recording(b, namespace, _planar(robot))
     rob_a, rob_b = robot_of(rec_a, robot), robot_of(rec_b, robot)
     if _planar(rob_a) or _planar(rob_b):
         from bringup_scripts.reports.planar_report import compare_planar
