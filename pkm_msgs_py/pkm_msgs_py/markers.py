@@ -1,4 +1,9 @@
-"""Seeing the robot: RViz/Foxglove markers of the five-bar and a URDF of its two chains.
+"""Seeing the robot: RViz/Foxglove markers of the five-bar and of any planar robot, and a URDF
+of the five-bar's two chains.
+
+Any planar robot (``robot.kind: planar``): :func:`planar_mechanism_markers` draws it from its
+description and its joint values (as on joint_states, chain by chain); the body positions are
+the chains' kinematics, :func:`planar_mechanism_points` (links, joints, the platform).
 
 :func:`mechanism_markers` turns a configuration q = [theta1, phi1, theta2, phi2] (absolute
 angles, rad) into a ``visualization_msgs/MarkerArray`` in the ``world`` frame (z = 0):
