@@ -112,3 +112,23 @@ def test_streams_with_several_publishers_are_not_counted_and_left_out_messages_a
     losses = json.loads(custom["pkm.losses"])
     assert JS not in losses["gaps"] and losses["not_counted"][JS]["publishers"] == 2
     assert json.loads(custom["pkm.left_out"]) == {"/diagnostics": 1}
+
+
+def test_a_live_recording_carries_the_graphs_robot_when_given(tmp_path):
+    """open_writer(robot=robot_doc(desc)): the readers take a planar robot (or the five-bar) from
+    a live recording; without it, no robot entry (as before)."""
+    from bringup_scripts.recording.metadata import custom_of
+    from bringup_scripts.recording.recorder_core import open_writer, robot_doc
+    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
+    from pkm_msgs_py.robot import from_flat, load_preset
+
+    for name in ("3rpr", "paper"):
+        desc = load_preset(name)
+        open_writer(tmp_path / name, NS, robot=robot_doc(desc)).finish()
+        custom = custom_of(BagReader(tmp_path / name).metadata)
+        assert custom["source"] == "live"
+        back = planar_robot_of_custom(custom["robot"]) if name != "paper" else \
+            from_flat(custom["robot"]["params"], name=custom["robot"]["preset"])
+        assert back == desc
+    open_writer(tmp_path / "none", NS).finish()
+    assert "robot" not in custom_of(BagReader(tmp_path / "none").metadata)

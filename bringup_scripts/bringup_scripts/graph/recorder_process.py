@@ -25,7 +25,7 @@ from pathlib import Path
 from bringup_scripts.formatting import plural
 from bringup_scripts.graph.process_session import ProcessSession
 from bringup_scripts.recording.msgdefs import BagError
-from bringup_scripts.recording.recorder_core import READY, open_writer
+from bringup_scripts.recording.recorder_core import READY, open_writer, robot_doc
 
 __all__ = ["RecorderHandle", "start_recorder", "record", "main"]
 
@@ -89,6 +89,7 @@ def start_recorder(
     env=None,
     compression: str | None = None,
     ready_timeout: float = 20.0,
+    robot=None,
 ) -> RecorderHandle:
     """Start recording the graph into ``directory``; the handle's ``stop()`` finishes the bag.
 
@@ -108,6 +109,9 @@ def start_recorder(
         :func:`main`) instead; returns once it has subscribed (within ``ready_timeout`` s).
     env : dict, optional
         Environment of the child (ROS_DOMAIN_ID etc.; default: this process's).
+    robot : RobotDescription or PlanarDescription, optional
+        The graph's robot, written into custom_data (``robot``) so that the readers take it from
+        the recording (a planar robot's joints, its description).
 
     Returns
     -------
@@ -124,7 +128,7 @@ def start_recorder(
             raise ValueError("start_recorder(process=False) needs the executor that spins the graph")
         from bringup_scripts.graph.recorder_node import RecorderNode
 
-        writer = open_writer(directory, namespace, compression)
+        writer = open_writer(directory, namespace, compression, robot=robot_doc(robot))
         try:
             node = RecorderNode(writer, namespace=namespace, topics=topics, all_topics=all_topics,
                                 clock=clock, context=context)
@@ -136,7 +140,7 @@ def start_recorder(
     if directory.exists() and (not directory.is_dir() or any(directory.iterdir())):
         raise BagError(f"{directory}: bag directory exists and is not empty; refusing to overwrite it")
     settings = dict(directory=str(directory), namespace=namespace, topics=list(topics or []) or None,
-                    all_topics=all_topics, clock=clock, compression=compression)
+                    all_topics=all_topics, clock=clock, compression=compression, robot=robot_doc(robot))
     argv = [sys.executable, "-m", "bringup_scripts.graph.recorder_process", json.dumps(settings)]
     from bringup_scripts.processes import die_with_parent
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
@@ -157,11 +161,12 @@ def start_recorder(
 
 def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool = False, clock: bool = False,
            duration: float | None = None, compression: str | None = None, executor: str = "events",
-           quiet: bool = False) -> int:
+           quiet: bool = False, robot: dict | None = None) -> int:
     """``pkm record``: record until SIGINT/SIGTERM (or ``duration`` s); the writer is finished in
     ``finally``. ``executor`` "events" or "single" (log/publish times from the middleware's
     receive/source timestamps). Prints the ready line, the counts (unless ``quiet``) and a
-    summary; returns the exit status (1: a write error stopped it, its line on stderr)."""
+    summary; returns the exit status (1: a write error stopped it, its line on stderr). ``robot``:
+    custom_data's robot entry (recording.recorder_core.robot_doc), None: none."""
     kind, session = executor, ProcessSession()
     writer = node = executor = None
     counts: dict[str, int] = {}
@@ -169,7 +174,7 @@ def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool 
     try:
         if duration is not None and not duration > 0:
             raise ValueError(f"duration = {duration}: expected a number of seconds > 0")
-        writer = open_writer(directory, namespace, compression)
+        writer = open_writer(directory, namespace, compression, robot=robot)
         context = session.ros_context()
         from bringup_scripts.graph.recorder_node import RecorderNode
 

@@ -75,16 +75,34 @@ KEEP_ALL_TOPICS = ("goal", "goal_pose", "goal/status")
 GOAL_TOPICS = ("goal", "goal_pose")
 
 
+def robot_doc(robot) -> dict | None:
+    """custom_data ``robot`` of a robot description: ``{"preset", "params"}`` (the five-bar's, as
+    offline recordings carry it), a planar robot's also ``"kind": "planar"``; None for None."""
+    if robot is None:
+        return None
+    if getattr(robot, "kind", None) == "planar":
+        from bringup_scripts.simulation.planar_recording import planar_robot_doc
+
+        return planar_robot_doc(robot)
+    return {"preset": robot.name, "params": robot.to_flat()}
+
+
 def open_writer(
     directory, namespace: str = "/pkm", compression: str | None = None, open_file=None,
+    robot: dict | None = None,
 ) -> BagWriter:
-    """A BagWriter for a live recording (custom_data: source live, namespace, recorder); BagError
-    if DIR is used. ``open_file``: see :class:`BagWriter` (tests inject a full disk)."""
-    data = to_custom_data({
+    """A BagWriter for a live recording (custom_data: source live, namespace, recorder and, given
+    ``robot`` (:func:`robot_doc`), the graph's robot, so that a report or an identification reads
+    it from the recording); BagError if DIR is used. ``open_file``: see :class:`BagWriter` (tests
+    inject a full disk)."""
+    entries = {
         "source": "live",
         "namespace": resolve_name("", namespace).rstrip("/"),
         "recorder": {"host": os.uname().nodename, "pid": os.getpid(), "started_ns": time.time_ns()},
-    })
+    }
+    if robot is not None:
+        entries["robot"] = robot
+    data = to_custom_data(entries)
     return BagWriter(directory, compression=compression, custom_data=data, open_file=open_file)
 
 
