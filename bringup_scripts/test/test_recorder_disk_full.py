@@ -121,8 +121,8 @@ def test_pkm_record_exits_1_with_one_line_on_a_full_disk(tmp_path, monkeypatch, 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     real_open = recorder.open_writer
 
-    def small_disk(directory, namespace="/pkm", compression=None):
-        return real_open(directory, namespace, compression, open_file=lambda p: DiskFull(p, 120_000))
+    def small_disk(directory, namespace="/pkm", compression=None, **kw):
+        return real_open(directory, namespace, compression, open_file=lambda p: DiskFull(p, 120_000), **kw)
     monkeypatch.setattr(recorder, "open_writer", small_disk)
     stop = threading.Event()
     with Probe(domain, ns) as pr:
