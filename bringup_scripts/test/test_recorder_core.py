@@ -132,3 +132,14 @@ def test_a_live_recording_carries_the_graphs_robot_when_given(tmp_path):
         assert back == desc
     open_writer(tmp_path / "none", NS).finish()
     assert "robot" not in custom_of(BagReader(tmp_path / "none").metadata)
+
+
+def test_a_planar_graph_also_records_the_platform_pose_and_multipliers():
+    from bringup_scripts.graph.bag_replay import robot_topics
+    from bringup_scripts.recording.recorder_core import default_topics
+
+    five, planar = default_topics("/x"), default_topics("/x", planar=True)
+    assert set(planar) - set(five) == {"/x/platform_pose", "/x/constraint_multipliers"}
+    assert planar["/x/platform_pose"][0] == "geometry_msgs/msg/PoseStamped"
+    assert "/x/platform_pose" in robot_topics(["/x/platform_pose", "/x/goal_pose"], "/x")
+    assert "/x/goal_pose" not in robot_topics(["/x/platform_pose", "/x/goal_pose"], "/x")

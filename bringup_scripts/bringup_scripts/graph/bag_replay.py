@@ -154,7 +154,9 @@ def robot_topics(out_topics: Sequence[str], namespace: str) -> list[str]:
 
     ns = namespace.rstrip("/")
     goals = (tp.GOAL, getattr(tp, "GOAL_POSE", "goal_pose"))     # what users send (PointStamped, PoseStamped)
-    outputs = (*tp.TOPICS, mk.MARKERS, "platform_pose")    # platform_pose: a planar robot's plant
+    from bringup_scripts.recording.recorder_core import planar_topics
+
+    outputs = (*tp.TOPICS, mk.MARKERS, *planar_topics())    # a planar robot's plant: platform_pose ...
     own = {rel if rel.startswith("/") else f"{ns}/{rel}" for rel in outputs if rel not in goals}
     own.discard(tp.DIAGNOSTICS)          # every node's diagnostics: nobody acts on them
     first = {f"{ns}/{t}": i for i, t in enumerate(_ROBOT_INPUTS)}

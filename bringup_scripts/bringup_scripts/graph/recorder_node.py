@@ -27,10 +27,11 @@ class RecorderNode(Node):
     receive time; ack, losses and discovery on steady timers. ``close()`` finishes the bag."""
 
     def __init__(self, writer, *, namespace="/pkm", topics=None, all_topics=False, clock=False,
-                 message_info=False, context=None, name=None, log_failure=True):
+                 message_info=False, context=None, name=None, log_failure=True, planar=False):
         super().__init__(name or f"pkm_recorder_{os.getpid()}", context=context,
                          start_parameter_services=False)
-        self.core = RecorderCore(writer, namespace, topics, all_topics, self._log, log_failure, clock)
+        self.core = RecorderCore(writer, namespace, topics, all_topics, self._log, log_failure, clock,
+                                 planar=planar)
         self.writer, self.message_info, self.namespace, self.discoveries = writer, message_info, namespace, 0
         self.subs: dict[str, object] = {}
         self.resubscribe: set[str] = set()

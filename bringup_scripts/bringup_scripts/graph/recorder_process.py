@@ -111,7 +111,8 @@ def start_recorder(
         Environment of the child (ROS_DOMAIN_ID etc.; default: this process's).
     robot : RobotDescription or PlanarDescription, optional
         The graph's robot, written into custom_data (``robot``) so that the readers take it from
-        the recording (a planar robot's joints, its description).
+        the recording (a planar robot's joints, its description); a planar one's graph also has
+        ``platform_pose`` and ``constraint_multipliers`` to record (recorder_core.planar_topics).
 
     Returns
     -------
@@ -131,7 +132,7 @@ def start_recorder(
         writer = open_writer(directory, namespace, compression, robot=robot_doc(robot))
         try:
             node = RecorderNode(writer, namespace=namespace, topics=topics, all_topics=all_topics,
-                                clock=clock, context=context)
+                                clock=clock, context=context, planar=getattr(robot, "kind", None) == "planar")
         except BaseException:
             writer.finish()
             raise
@@ -179,7 +180,8 @@ def record(directory, *, namespace: str = "/pkm", topics=None, all_topics: bool 
         from bringup_scripts.graph.recorder_node import RecorderNode
 
         node = RecorderNode(writer, namespace=namespace, topics=topics, all_topics=all_topics, clock=clock,
-                            message_info=kind == "single", context=context, log_failure=False)
+                            message_info=kind == "single", context=context, log_failure=False,
+                            planar=(robot or {}).get("kind") == "planar")
         if kind == "events":
             from rclpy.experimental import EventsExecutor
 

@@ -15,7 +15,7 @@ from bringup_scripts.recording.msgdefs import BagError
 
 
 __all__ = ["DEPTH", "READY", "ENERGY", "KEEP_ALL_TOPICS", "GOAL_TOPICS", "resolve_name", "in_namespace",
-           "extra_topics", "default_topics", "open_writer", "RecorderCore"]
+           "extra_topics", "default_topics", "open_writer", "RecorderCore", "planar_topics", "robot_doc"]
 
 #: History depth of every recorder subscription: the recorder must never be the reader
 #: whose queue overflows while it writes a chunk or the machine is busy (10000 = 1.4 s of a
@@ -42,7 +42,18 @@ def extra_topics() -> dict[str, tuple[str, object]]:
     return {mk.MARKERS: (mk.MARKERS_TYPE, mk.MARKERS_QOS), ENERGY: ("std_msgs/msg/Float64", tp.STREAM_QOS)}
 
 
-def default_topics(namespace: str = "/pkm", clock: bool = False) -> dict[str, tuple[str, object]]:
+def planar_topics() -> dict[str, tuple[str, object]]:
+    """What a planar robot's plant publishes besides the interface table: ``platform_pose``
+    (PoseStamped) and ``constraint_multipliers`` (Float64MultiArray) (topics.PLANAR_TOPICS)."""
+    from pkm_msgs_py import topics as tp
+
+    return dict(getattr(tp, "PLANAR_TOPICS", None) or {
+        "platform_pose": ("geometry_msgs/msg/PoseStamped", tp.STREAM_QOS),
+        "constraint_multipliers": ("std_msgs/msg/Float64MultiArray", tp.STREAM_QOS)})
+
+
+def default_topics(namespace: str = "/pkm", clock: bool = False,
+                   planar: bool = False) -> dict[str, tuple[str, object]]:
     """Absolute name -> (type, QoS) of the live graph's topics in ``namespace``: the interface
     table and markers, ``/diagnostics`` (filtered to the namespace's nodes by the recorder) and,
     with ``clock``, ``/clock``. Not ``energy``: no node publishes it (offline recordings carry
@@ -50,10 +61,11 @@ def default_topics(namespace: str = "/pkm", clock: bool = False) -> dict[str, tu
     (``goal``, ``goal_pose``): the shaper's answers on ``goal/status`` carry every goal it took
     (id, point, frame, stamp), and a second reader of ``goal`` is a subscriber that
     ``ros2 topic pub --once`` may match, and publish to, before the shaper. Name them in
-    ``topics`` (or record ``--all``) to keep the raw goal messages as well."""
+    ``topics`` (or record ``--all``) to keep the raw goal messages as well. ``planar``: a planar
+    robot's graph, also :func:`planar_topics`."""
     from pkm_msgs_py import topics as tp
 
-    table = dict(tp.TOPICS, **extra_topics())
+    table = dict(tp.TOPICS, **extra_topics(), **(planar_topics() if planar else {}))
     table.pop(ENERGY)
     for goal_topic in GOAL_TOPICS:
         table.pop(goal_topic, None)
@@ -118,7 +130,7 @@ class RecorderCore:
     """
 
     def __init__(self, writer: BagWriter, namespace: str = "/pkm", topics=None, all_topics: bool = False,
-                 log=None, log_failure: bool = True, clock: bool = False):
+                 log=None, log_failure: bool = True, clock: bool = False, planar: bool = False):
         import queue
 
         from pkm_msgs_py import protocol as pr
@@ -128,11 +140,11 @@ class RecorderCore:
         self.log = log or (lambda level, text: None)
         self.log_failure = log_failure
         if topics:
-            known = default_topics(namespace, clock=True)   # a /clock named in topics: the table's QoS
+            known = default_topics(namespace, clock=True, planar=True)   # a /clock named: the table's QoS
             resolved = [resolve_name(t, namespace) for t in topics]
             self.wanted = {t: known.get(t) for t in resolved}
         else:
-            self.wanted = default_topics(namespace, clock=clock)
+            self.wanted = default_topics(namespace, clock=clock, planar=planar)
         self.shared: dict[str, dict] = {}    # stream topic -> {publishers, nodes}: several at once
         self.keep_all = {resolve_name(t, namespace) for t in KEEP_ALL_TOPICS}
         self.goal_topics = [resolve_name(t, namespace) for t in KEEP_ALL_TOPICS]
