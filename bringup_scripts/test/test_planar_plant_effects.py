@@ -48,10 +48,11 @@ def test_the_pd_law_reads_the_sensors_call_for_call(prr):
     k = np.searchsorted(r.t, r.measured_t)
     assert np.array_equal(r.t[k], r.measured_t)
     meter = SensorModel(settings, n_joints=9)
-    again = [meter.measure(t, r.joints[i], prr.T @ r.qd[i]) for t, i in zip(r.measured_t, k)]
+    w_true = prr.joint_values(r.q)
+    again = [meter.measure(t, w_true[i], prr.T @ r.qd[i]) for t, i in zip(r.measured_t, k)]
     np.testing.assert_array_equal(np.array([a for a, _ in again]), r.measured_w)
     np.testing.assert_array_equal(np.array([b for _, b in again]), r.measured_wd)
-    err = r.measured_w - r.joints[k]
+    err = r.measured_w - w_true[k]
     assert 0.5 * 2e-5 < err.std() and np.abs(err).max() < 6 * 2e-5 + max(res)
     # period j from t_j: the PD of t_j's readings about its reference, held; a row at t_j+1 carries
     # the period's reference and effort (the sampled runs' rows, the plain path's too)

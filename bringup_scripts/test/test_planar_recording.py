@@ -57,7 +57,7 @@ def test_the_recording_carries_the_description_and_every_joint(runs):
     pos = np.array([m.position for _, m in js])
     vel = np.array([m.velocity for _, m in js])
     eff = np.array([m.effort for _, m in js])
-    np.testing.assert_array_equal(pos, run.joints)
+    np.testing.assert_array_equal(pos, runs["model"].joint_values(run.q))     # w = T q + w0, as the graph
     np.testing.assert_allclose(vel, run.qd @ runs["model"].T.T, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(eff[:, runs["model"].act], run.efforts)
     assert not np.any(np.delete(eff, runs["model"].act, axis=1))
@@ -191,7 +191,8 @@ def test_replay_publishes_every_joint_and_the_goal_pose(runs):
     assert stats.total == 2 * n
     js = [deserialize_message(b, JointState) for b in got[::2]]
     assert list(js[0].name) == runs["model"].desc.joint_names
-    np.testing.assert_array_equal(np.array([m.position for m in js]), runs["shaped"].main.joints)
+    np.testing.assert_array_equal(np.array([m.position for m in js]),
+                                  runs["model"].joint_values(runs["shaped"].main.q))
     g = Player(runs["shaped_bag"], goals_only=True)
     assert g.topics == ["/pkm/goal_pose"] and g.first_ns == 0
     from geometry_msgs.msg import PoseStamped

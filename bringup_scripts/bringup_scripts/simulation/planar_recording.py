@@ -6,7 +6,8 @@ Foxglove and ``ros2 bag`` read it like the five-bar's.
 Topics (under the namespace, default ``/pkm``), at every sample of the run:
 
 * ``joint_states``: every joint chain by chain (names ``PlanarDescription.joint_names``, e.g.
-  ``c1_0R``), position = the joint's value (relative angle rad, travel m), velocity its rate,
+  ``c1_0R``), position = the joint's value w = T q + w0 (relative angle rad, travel m; the
+  model's values, not wrapped, those of the reference and of the graph's plant), velocity its rate,
   effort the actuator's on the actuated joints and 0 elsewhere; with the plant's joint sensors
   (pkm_plant.sensor, ``sensor.*``) the readings at the control instants;
 * ``reference`` and ``effort_command``: the actuated joints (``actuated_names``);
@@ -196,10 +197,11 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
 
     effort_full = np.zeros((len(run.t), desc.n_joints))
     effort_full[:, act] = run.efforts
+    w_all = m.joint_values(run.q)               # joint_states' values (the trace's are wrapped)
     for i, t in enumerate(run.t):
         k_ns = _ns(t)
         stamp = cv.ns_stamp(k_ns)
-        pos, vel = run.joints[i], wd[i]
+        pos, vel = w_all[i], wd[i]
         if k_ns in measured:
             pos, vel = measured[k_ns]
         add(k_ns, "joint_states", _joint_msg(stamp, names, pos, vel, effort_full[i]))
@@ -225,7 +227,7 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
         for i, t in enumerate(run.t):
             if t >= last + period - 1e-9 or i == len(run.t) - 1:
                 last = t
-                add(_ns(t), "markers", mk.planar_mechanism_markers(desc, run.joints[i], cv.ns_stamp(_ns(t)),
+                add(_ns(t), "markers", mk.planar_mechanism_markers(desc, w_all[i], cv.ns_stamp(_ns(t)),
                                                                    goal=goal))
     msgs.sort(key=lambda x: (x[0], x[1]))
     table = dict(tp.TOPICS, **extra_topics())

@@ -89,7 +89,7 @@ class PlanarRunResult:
     # sampled timing with joint sensors (pkm_plant.sensor): what the controller and shaper read
     # at each control instant t_k, every joint in the run's ``joints`` convention
     measured_t: np.ndarray | None = None     # (K,) s
-    measured_w: np.ndarray | None = None     # (K, nj) joint readings (rad or m)
+    measured_w: np.ndarray | None = None     # (K, nj) joint readings (rad or m) of w = T q + w0
     measured_wd: np.ndarray | None = None    # (K, nj) their rates
 
     @property
@@ -157,17 +157,16 @@ def run_planar(robot: PlanarModel | PlanarDescription, scenario: Scenario, refer
             aux, state, wk, loop)
     t, i_out = 0.0, 0
     revolute = np.array([j == "R" for c in m.desc.chains for j in c.joints])
-    # revolute joints are reported from [-pi, pi) at t = 0 on, continuous (see ``joints`` below)
+    # the trace's joints: revolute ones from [-pi, pi) at t = 0 on, continuous (``joints`` below)
     shift = np.where(revolute, 2 * np.pi * np.floor((m.joint_values(q_start) + np.pi) / (2 * np.pi)), 0.0)
     seen: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     def read(t_k: float, xk: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(the state as read at t_k, joint readings, rates) through the sensors, which read the
-        joints as they are reported (``joints``: the encoder's grid is the published values')."""
-        w_pub, wd = meter.measure(t_k, m.joint_values(xk[:m.n]) - shift, m.T @ xk[m.n:])
+        joint values as joint_states carries them (w = T q + w0, the model's, not wrapped)."""
+        w, wd = meter.measure(t_k, m.joint_values(xk[:m.n]), m.T @ xk[m.n:])
         if not seen or seen[-1][0] != t_k:
-            seen.append((t_k, w_pub, wd))
-        w = w_pub + shift
+            seen.append((t_k, w, wd))
         q, qd = coordinates_of_joints(m, w[None, :], wd[None, :])
         return np.concatenate([q[0], qd[0]]), w, wd
 
@@ -352,8 +351,7 @@ def simulate_planar_move(robot: PlanarModel | PlanarDescription, scenario: Scena
     # the shaper holds the start as first read (with the plant's sensors: its first reading)
     q_hold = unshaped.q_start
     if unshaped.measured_w is not None:
-        raw = unshaped.measured_w[:1] + (p.joint_values(unshaped.q_start) - unshaped.joints[0])[None, :]
-        q_hold = coordinates_of_joints(p, raw, unshaped.measured_wd[:1])[0][0]
+        q_hold = coordinates_of_joints(p, unshaped.measured_w[:1], unshaped.measured_wd[:1])[0][0]
     ref = PlanarShapedReference(m, config, q_hold, control_rate=scenario.control_rate,
                                 refine_settings=refine_settings)
     ref.queue_goal(scenario.goal_time, scenario.goal)
