@@ -126,3 +126,14 @@ def test_simulate_refuses_sensors_without_a_control_rate(tmp_path, capsys):
     assert main([*move, "--control-rate", "1000"]) == 2
     err = capsys.readouterr().err
     assert "sensor.position_noise_std = [1e-05, 1e-05, 1e-05, 1e-05]: expected 9 values" in err
+
+
+def test_a_plant_file_of_the_other_kind_is_one_line(capsys):
+    three, paper = str(preset_path("3rrr")), str(preset_path("paper"))
+    assert main(["simulate", "--start=0.6,1.15", "--goal=0.7,1.15", "--plant-params", three,
+                 "--duration", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "a planar robot's file (robot.kind: planar); the model paper is the five-bar" in err
+    assert main(["simulate", "--preset", "3rrr", "--start=0,0,0", "--goal=0.01,0,1", "--plant-params", paper,
+                 "--duration", "0.1"]) == 2
+    assert "a five-bar's file; the model 3rrr is a planar robot" in capsys.readouterr().err

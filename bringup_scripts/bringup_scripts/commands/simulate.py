@@ -84,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--{name} {','.join(f'{v:g}' for v in getattr(args, name))}: the five-bar's "
                              "point E takes X,Y (m); X,Y,PHI is a planar robot's pose (robot.kind: planar)")
     plant = load_params_file(args.plant_params) if args.plant_params else robot
+    if getattr(plant, "kind", "five_bar") == "planar":
+        raise ValueError(f"--plant-params {args.plant_params}: a planar robot's file (robot.kind: planar); "
+                         f"the model {robot.name} is the five-bar")
     plant_file = args.plant_params or args.params          # the plant's joint sensors: its file's sensor.*
     sensor = load_sensor_settings(plant_file) if plant_file else None
     sc = scenario_from(args, args.start, args.goal)
