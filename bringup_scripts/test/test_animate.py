@@ -77,10 +77,14 @@ def test_bad_runs_and_formats_are_refused_in_one_line_and_write_nothing(rrr_trac
 
 
 def test_a_five_bar_recording_is_drawn_from_its_joint_states(tmp_path):
-    rec = tmp_path / "rec"
+    rec, gif = tmp_path / "rec", tmp_path / "sim.gif"
     p = subprocess.run([*PKM, "simulate", "--start", "0.6,1.15", "--goal", "0.65,1.15", "--duration", "0.6",
-                        "--record", str(rec)], capture_output=True, text=True, timeout=120)
+                        "--shaper", "zv", "--design", "mean", "--record", str(rec), "--animate", str(gif)],
+                       capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
+    assert f"wrote {gif}" in p.stdout
+    sim = Image.open(gif)                                 # pkm simulate --animate: unshaped | shaped
+    assert sim.format == "GIF" and sim.size[0] > 1.3 * sim.size[1] and sim.n_frames >= 10
     run = an.load_run(rec)
     assert run.goal == pytest.approx((0.65, 1.15))
     assert run.path[-1] == pytest.approx((0.65, 1.15), abs=0.01)

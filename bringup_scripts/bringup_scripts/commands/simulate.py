@@ -39,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write a PNG that draws the mechanism (links, joints, platform, the path) at a few "
                    "instants of the move, one panel per run (unshaped, shaped)")
     p.add_argument("--record", metavar="DIR", help="also write the run as a rosbag2/MCAP recording")
+    p.add_argument("--animate", metavar="FILE.gif",
+                   help="write an animation of the mechanism moving (.gif; .mp4 where ffmpeg is installed): "
+                   "the unshaped and the shaped run side by side with the residual energy (pkm animate)")
     add_budget_args(p)
 
 
@@ -55,6 +58,26 @@ def _write_mechanism(file: str, desc, unshaped, shaped, shaped_label: str, title
     if shaped is not None:
         runs[shaped_label] = series(shaped)
     save_move_mechanisms(file, desc, runs, title=title)
+
+
+def _write_animation(file: str, desc, unshaped, shaped, shaped_label: str, title: str) -> None:
+    """--animate: the unshaped run and the shaped one moving side by side."""
+    from bringup_scripts.studies.animation import animate, run_from_result
+
+    runs = [run_from_result(unshaped, "unshaped", desc)]
+    if shaped is not None:
+        runs.append(run_from_result(shaped, shaped_label, desc))
+    animate(runs, file, title=title)
+
+
+def _check_animation(args: argparse.Namespace) -> None:
+    """--animate's format, before the run (an MP4 without ffmpeg is refused at once)."""
+    if getattr(args, "animate", None):
+        from pathlib import Path
+
+        from bringup_scripts.studies.animation import check_format
+
+        check_format(Path(args.animate))
 
 
 def estimate_steps(args: argparse.Namespace) -> tuple[float, str]:
@@ -76,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     from pkm_plant.sensor import load_sensor_settings
 
     check_budget(args, *estimate_steps(args))
+    _check_animation(args)
     robot = load_robot(args)
     if getattr(robot, "kind", "five_bar") == "planar":
         return run_planar_command(args, robot)
@@ -111,6 +135,10 @@ def run(args: argparse.Namespace) -> int:
         _write_mechanism(args.mechanism, robot, out.unshaped, out.shaped,
                          f"{cfg.family} ({cfg.modes}, {cfg.design})",
                          f"{args.start} → {args.goal}, preset {robot.name}")
+    if args.animate:
+        _write_animation(args.animate, robot, out.unshaped, out.shaped,
+                         f"{cfg.family} ({cfg.modes}, {cfg.design})",
+                         f"{args.start} → {args.goal}, preset {robot.name}")
     if getattr(args, "record", None):
         from bringup_scripts.simulation.offline_recording import record_run
 
@@ -131,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
             + ", ".join(f"{e['kind']} at {e['t']:.4f} s" for e in m["singularity_crossings"])
         )
     return _finish(args, out, cfg, lines,
-                   (args.trace, args.plot, args.mechanism, getattr(args, "record", None)))
+                   (args.trace, args.plot, args.mechanism, args.animate, getattr(args, "record", None)))
 
 
 def _finish(args: argparse.Namespace, out, cfg, lines: list[str], files) -> int:
@@ -239,6 +267,10 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
         _write_mechanism(args.mechanism, desc, out.unshaped, out.shaped,
                          f"{cfg.family} ({cfg.modes}, {cfg.design})",
                          f"{_pose_text(start, dof)} → {_pose_text(goal, dof)}, {desc.name}")
+    if args.animate:
+        _write_animation(args.animate, desc, out.unshaped, out.shaped,
+                         f"{cfg.family} ({cfg.modes}, {cfg.design})",
+                         f"{_pose_text(start, dof)} → {_pose_text(goal, dof)}, {desc.name}")
     if getattr(args, "record", None):
         from bringup_scripts.simulation.planar_recording import record_planar_run
 
@@ -261,4 +293,4 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
         f"  min type-2 ratio   {m['min_type2_ratio']:.3f} (sigma ratio of A along the run)",
     ]
     return _finish(args, out, cfg, lines,
-                   (args.trace, args.plot, args.mechanism, getattr(args, "record", None)))
+                   (args.trace, args.plot, args.mechanism, args.animate, getattr(args, "record", None)))

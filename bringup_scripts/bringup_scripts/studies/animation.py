@@ -76,24 +76,10 @@ def _coords_of_joints(robot, joints: np.ndarray) -> np.ndarray:
     """The model's coordinates from every joint's value (the five-bar's joint_states already are)."""
     if not _is_planar(robot):
         return joints
-    m = PlanarModel(robot)
-    w = np.array(joints, float)
-    revolute = np.array([j == "R" for c in robot.chains for j in c.joints])
-    w[:, revolute] = np.unwrap(w[:, revolute], axis=0)     # relative angles, continuous in time
+    from bringup_scripts.simulation.planar_runner import coordinates_of_joints
 
-    def wrap(d):
-        d = np.array(d, float)
-        d[..., revolute] = (d[..., revolute] + np.pi) % (2 * np.pi) - np.pi
-        return d
-
-    pinv = np.linalg.pinv(m.T)
-    try:    # the first configuration: forward kinematics of its actuated joints, near home
-        q0 = m.fk(w[0, m.act], m.ik(robot.home))
-    except ValueError as exc:
-        raise AnimationError(f"joint values {w[0].tolist()}: no configuration of {robot.name!r} "
-                             f"has them ({exc})") from None
-    q0 = q0 + pinv @ wrap(w[0] - m.joint_values(q0))
-    return q0 + (w - w[0]) @ pinv.T
+    joints = np.asarray(joints, float)
+    return coordinates_of_joints(PlanarModel(robot), joints, np.zeros_like(joints), wrap_phi=True)[0]
 
 
 def run_from_result(result, label: str, robot=None) -> AnimatedRun:
@@ -174,31 +160,18 @@ def _goal_of_reference(robot, data, col, q_last) -> np.ndarray | None:
 
 def run_from_recording(path, robot=None, label: str | None = None, move: int | None = 0,
                        namespace: str | None = None) -> AnimatedRun:
-    """An AnimatedRun of one move of a recording (a five-bar's as ``pkm report`` reads it, with
-    its residual energy; a planar robot's joint_states from the move's start to the next move)."""
-    from bringup_scripts.reports.moves import moves, pick_move, recorded_run
+    """An AnimatedRun of one move of a recording, as ``pkm report`` reads it (the five-bar's
+    reports.moves.recorded_run, a planar robot's reports.planar_report.planar_recorded_run: the
+    joints, the platform pose, the residual energy and the goal)."""
+    from bringup_scripts.reports.moves import recorded_run
+    from bringup_scripts.reports.planar_report import planar_recorded_run
     from bringup_scripts.reports.recording import load_recording, robot_of
 
     path = Path(path)
-    label = label or path.name
     rec = load_recording(path, namespace)
     robot = robot_of(rec, robot)
-    if not _is_planar(robot):
-        run = recorded_run(rec, robot, move)
-        return run_from_result(run, label, robot)
-    idx, mv, t_end = pick_move(moves(rec), move, rec.path)
-    js = rec.joint_states
-    t0_ns = round(mv["t0"] * 1e9)
-    sel = (js.ns >= t0_ns) & (js.ns < (math.inf if math.isinf(t_end) else round(t_end * 1e9)))
-    if sel.sum() < 2:
-        raise AnimationError(f"{path}: move {idx + 1} has {int(sel.sum())} joint_states samples; "
-                             "need two or more")
-    t = (js.ns[sel] - t0_ns) / 1e9
-    q = _coords_of_joints(robot, np.asarray(js.data["position"][sel], float))
-    m = PlanarModel(robot)
-    pose = np.array([m.pose(r) for r in q])[:, :3 if m.dof == 3 else 2]
-    goal = np.asarray(mv["goal"], float) if mv.get("goal") is not None else None
-    return AnimatedRun(label, robot, t, q, pose, None, goal)
+    run = (planar_recorded_run if _is_planar(robot) else recorded_run)(rec, robot, move)
+    return run_from_result(run, label or path.name, robot)
 
 
 def load_run(path, robot=None, label: str | None = None, move: int | None = 0) -> AnimatedRun:
