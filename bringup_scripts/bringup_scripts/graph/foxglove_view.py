@@ -1,0 +1,549 @@
+"""``pkm view``: a running graph served live to Foxglove through the Foxglove SDK's WebSocket
+server (no foxglove_bridge).
+
+Two halves:
+
+* :class:`ViewModel` (no ROS node, no server): turns what the graph publishes (joint values,
+  references, efforts, goal answers, the shaper's status) into the payloads of the channels
+  below — the scene as plain data (:func:`scene_entities`: lines and spheres with colours), the
+  plot channels as JSON objects — decimated: the scene at most :data:`SCENE_HZ`, each plot
+  channel at most :data:`PLOT_HZ` in graph time. Unit-tested (bringup_scripts/test/test_foxglove_scene.py).
+* :class:`ViewNode` + :func:`serve`: an rclpy node in the graph's namespace that feeds the
+  model and logs its payloads to the SDK's channels (``foxglove.start_server``).
+
+Channels (``NS`` = the graph's namespace, ``/pkm`` by default):
+
+===================  ===========================  ==============================================
+topic                schema / encoding            what
+===================  ===========================  ==============================================
+``NS/scene``         foxglove.SceneUpdate (pb)    links (lines), joints (spheres), the platform,
+                                                  the goal, the path of E / the platform so far
+``NS/plot/joints``   JSON                         every joint's position, velocity, effort
+``NS/plot/reference`` JSON                        the actuated joints' reference r, r_dot
+``NS/plot/effort``   JSON                         the controller's effort command
+``NS/plot/energy``   JSON                         residual energy (five-bar; see below)
+``NS/plot/modes``    JSON                         the shaper's modes (f_hz, zeta), its design
+``NS/goals``         foxglove.Log (pb)            every goal answer, one line each
+===================  ===========================  ==============================================
+
+The energy is E = 1/2 qd^T M(q) qd + 1/2 sum Kp (r - theta)^2 with r the current reference
+(the runner's ``energy_series`` with the reference for the goal): once the shaped command has
+ended, r is the goal and E is the residual energy the shaper minimises.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections import deque
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SCENE_HZ", "PLOT_HZ", "PATH_POINTS", "CHANNELS", "ViewModel", "scene_entities",
+           "channel_topics", "scene_update", "log_message", "decode_protobuf", "scene_lines",
+           "ViewNode", "serve", "DEFAULT_HOST", "DEFAULT_PORT", "BACKLOG"]
+
+SCENE_HZ = 30.0
+PLOT_HZ = 100.0
+#: The path so far keeps at most this many points (one per >= 1 mm of travel).
+PATH_POINTS = 2000
+PATH_STEP_M = 1e-3
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+#: Outgoing messages the SDK's server buffers per client (its ``message_backlog_size``): when a
+#: client does not read, the oldest data message is dropped; nothing waits on the client.
+BACKLOG = 256
+
+#: channel key -> topic relative to the namespace
+CHANNELS = {"scene": "scene", "joints": "plot/joints", "reference": "plot/reference",
+            "effort": "plot/effort", "energy": "plot/energy", "modes": "plot/modes", "goals": "goals"}
+
+_CHAIN_RGBA = ((0.12, 0.47, 0.71, 1.0), (1.0, 0.50, 0.05, 1.0), (0.58, 0.40, 0.74, 1.0),
+               (0.55, 0.34, 0.29, 1.0), (0.89, 0.47, 0.76, 1.0), (0.74, 0.74, 0.13, 1.0))
+_LINK_M, _JOINT_M, _PLATFORM_M, _GOAL_M = 0.02, 0.045, 0.07, 0.06
+_PATH_RGBA = (0.17, 0.63, 0.17, 0.8)
+_GOAL_RGBA = (0.9, 0.1, 0.1, 0.45)
+
+
+def channel_topics(namespace: str) -> dict[str, str]:
+    """The channels' topics in ``namespace`` (``/pkm`` -> ``/pkm/scene`` ...)."""
+    ns = namespace.rstrip("/")
+    return {k: f"{ns}/{v}" for k, v in CHANNELS.items()}
+
+
+def _light(rgba) -> tuple:
+    return tuple(0.55 * c + 0.45 for c in rgba[:3]) + (1.0,)
+
+
+def margin_colour(measure: float, margin: float) -> tuple[float, float, float, float] | None:
+    """The links' colour for a singularity measure: None (the chains' own colours) from
+    WARN_FACTOR x margin up, orange down to the margin, red below (as the markers' warning)."""
+    from pkm_msgs_py.markers import WARN_FACTOR, warning_colour
+    return None if measure >= WARN_FACTOR * margin else warning_colour(measure, margin)
+
+
+def scene_entities(robot, joints, goal=None, path=()) -> dict[str, Any]:
+    """The mechanism at its joint values as plain data, one entity per part.
+
+    ``robot``: the five-bar's RobotDescription (joints = [theta1, phi1, theta2, phi2]) or a
+    PlanarDescription (its joint values chain by chain). Returns ``{"entities": [{"id", "lines":
+    [{"points": (n, 2) array, "colours": [rgba per segment], "thickness"}], "spheres": [{"p",
+    "d", "rgba"}]}], "measure": the singularity measure or None, "margin": its limit or None,
+    "platform": (x, y)}``. The five-bar's measure is |sin(phi1 - phi2)| against
+    ``min_parallel_sin``; links turn orange then red as it nears the margin.
+    """
+    from pkm_msgs_py.markers import mechanism_points, planar_mechanism_points
+    from pkm_msgs_py.planar import PlanarDescription
+
+    measure = margin = None
+    links, spheres = [], []
+    if isinstance(robot, PlanarDescription):
+        pts = planar_mechanism_points(robot, joints)
+        for ci, line in enumerate(pts["chains"]):
+            shade = _CHAIN_RGBA[ci % len(_CHAIN_RGBA)]
+            cols = [shade if k == 0 else _light(shade) for k in range(len(line) - 1)]
+            links.append({"points": np.asarray(line), "colours": cols, "thickness": _LINK_M})
+            for k, p in enumerate(line[:-1] if robot.dof == 2 else line):
+                spheres.append({"p": p, "d": _JOINT_M,
+                                "rgba": (0.15, 0.15, 0.15, 1.0) if k == 0 else (0.6, 0.6, 0.6, 1.0)})
+        platform = pts["pose"][:2]
+        plat = [{"p": platform, "d": _PLATFORM_M, "rgba": (0.17, 0.63, 0.17, 1.0)}]
+        plat_lines = []
+        if robot.dof == 3:
+            pj = pts["platform_joints"]
+            plat_lines = [{"points": np.vstack([pj, pj[:1]]), "colours": [(0.17, 0.63, 0.17, 1.0)] * len(pj),
+                           "thickness": _LINK_M}]
+    else:
+        q = np.asarray(joints, float)
+        pts = mechanism_points(robot, q)
+        measure, margin = abs(math.sin(q[1] - q[3])), float(robot.min_parallel_sin)
+        warn = margin_colour(measure, margin)
+        for j in range(2):
+            shade = _CHAIN_RGBA[j]
+            line = np.array([pts["bases"][j], pts["elbows"][j], pts["tips"][j]])
+            cols = [warn or shade, warn or _light(shade)]
+            links.append({"points": line, "colours": cols, "thickness": _LINK_M})
+            spheres.append({"p": pts["bases"][j], "d": _JOINT_M, "rgba": (0.15, 0.15, 0.15, 1.0)})
+            spheres.append({"p": pts["elbows"][j], "d": _JOINT_M, "rgba": (0.6, 0.6, 0.6, 1.0)})
+        platform = pts["tips"][0]
+        plat = [{"p": platform, "d": _PLATFORM_M, "rgba": (0.17, 0.63, 0.17, 1.0)},
+                {"p": pts["tips"][1], "d": 0.5 * _JOINT_M, "rgba": _CHAIN_RGBA[1]}]
+        plat_lines = []
+    entities = [{"id": "links", "lines": links, "spheres": []},
+                {"id": "joints", "lines": [], "spheres": spheres},
+                {"id": "platform", "lines": plat_lines, "spheres": plat}]
+    path = np.asarray(path, float).reshape(-1, 2)
+    entities.append({"id": "path", "spheres": [], "lines": [] if len(path) < 2 else [
+        {"points": path, "colours": [_PATH_RGBA] * (len(path) - 1), "thickness": 0.5 * _LINK_M}]})
+    entities.append({"id": "goal", "lines": [], "spheres": [] if goal is None else [
+        {"p": np.asarray(goal, float)[:2], "d": _GOAL_M, "rgba": _GOAL_RGBA}]})
+    return {"entities": entities, "measure": measure, "margin": margin,
+            "platform": (float(platform[0]), float(platform[1]))}
+
+
+class _Decimator:
+    """True at most once per ``1 / rate`` s of the given (graph) time; a time that goes back
+    (a new graph, sim time reset) starts it again."""
+
+    def __init__(self, rate: float):
+        self.period, self.last = 1.0 / rate, None
+
+    def due(self, t: float) -> bool:
+        if self.last is not None and self.last <= t < self.last + self.period - 1e-9:
+            return False
+        self.last = t
+        return True
+
+
+class ViewModel:
+    """What the view shows, from the graph's messages (plain values in, payloads out).
+
+    Each ``on_*`` returns the JSON payload (a dict) to log now on its plot channel, or None
+    when decimated away; :meth:`scene` returns the scene at most every 1 / SCENE_HZ s of wall
+    time when the state changed since the last one.
+    """
+
+    def __init__(self, robot, clock=time.monotonic):
+        from pkm_msgs_py.planar import PlanarDescription
+        self.robot, self.clock = robot, clock
+        self.planar = isinstance(robot, PlanarDescription)
+        self.joint_names = list(robot.joint_names) if self.planar else ["theta1", "phi1", "theta2", "phi2"]
+        self.joints: np.ndarray | None = None
+        self.velocities: np.ndarray | None = None
+        self.reference: np.ndarray | None = None
+        self.goal: tuple[float, ...] | None = None
+        self.path: deque = deque(maxlen=PATH_POINTS)
+        self._dec = {k: _Decimator(PLOT_HZ) for k in ("joints", "reference", "effort", "energy")}
+        self._scene_t, self._dirty = None, False
+        self._energy = None
+        self.counts = {"joint_states": 0, "scene": 0}
+
+    # ---------------------------------------------------------------- inputs
+    def on_joint_state(self, t: float, names: Sequence[str], position, velocity=(), effort=()):
+        """joint_states at graph time ``t`` (s): updates the scene's state; the joints payload
+        ``{"t", "position": {name: v}, "velocity": {...}, "effort": {...}}`` when due."""
+        self.counts["joint_states"] += 1
+        pos = dict(zip(names, position))
+        try:
+            q = np.array([pos[n] for n in self.joint_names], float)
+        except KeyError as exc:
+            raise ValueError(f"joint_states names {list(names)}: no joint {exc.args[0]!r} of the robot "
+                             f"({', '.join(self.joint_names)})") from None
+        if not np.all(np.isfinite(q)):
+            return None
+        self.joints, self._dirty = q, True
+        vel = dict(zip(names, velocity))
+        self.velocities = np.array([vel.get(n, 0.0) for n in self.joint_names], float)
+        if not self._dec["joints"].due(t):
+            return None
+        return {"t": t, "position": {n: float(v) for n, v in pos.items()},
+                "velocity": {n: float(v) for n, v in vel.items()},
+                "effort": {n: float(v) for n, v in zip(names, effort)}}
+
+    def on_reference(self, t: float, names: Sequence[str], position, velocity=()):
+        self.reference = np.asarray(position, float)
+        if not self._dec["reference"].due(t):
+            return None
+        return {"t": t, "r": {n: float(v) for n, v in zip(names, position)},
+                "r_dot": {n: float(v) for n, v in zip(names, velocity)}}
+
+    def on_effort(self, t: float, names: Sequence[str], effort):
+        if not self._dec["effort"].due(t):
+            return None
+        return {"t": t, "tau": {n: float(v) for n, v in zip(names, effort)}}
+
+    def energy(self, t: float):
+        """The energy payload ``{"t", "energy_J", "kinetic_J"}`` when due (five-bar, a state and a
+        reference seen), else None."""
+        if self.planar or self.joints is None or self.reference is None or not self._dec["energy"].due(t):
+            return None
+        if self._energy is None:
+            from pkm_plant.dynamics import kinetic_energy
+            self._energy = (kinetic_energy, self.robot.params_array(), np.asarray(self.robot.kp, float))
+        kin, p, kp = self._energy
+        kinetic = float(kin(self.joints, self.velocities, p))
+        e = self.reference[:2] - self.joints[[0, 2]]
+        return {"t": t, "energy_J": kinetic + 0.5 * float((kp * e * e).sum()), "kinetic_J": kinetic}
+
+    def on_goal_status(self, values: Mapping[str, Any]) -> dict:
+        """A goal answer: the Log payload ``{"level": info|warning|error, "message"}``; an
+        accepted goal becomes the scene's goal and starts a new path."""
+        state = str(values.get("state", "?"))
+        gid = values.get("goal_id", values.get("id"))
+        x, y = values.get("x"), values.get("y")
+        if state == "accepted" and x is not None and y is not None:
+            self.goal, self._dirty = (float(x), float(y)), True
+            self.path.clear()
+        where = f" ({float(x):.4g}, {float(y):.4g})" if x is not None and y is not None else ""
+        reason = values.get("reason")
+        level = {"rejected": "warning", "failed": "error", "superseded": "warning",
+                 "cancelled": "warning"}.get(state, "info")
+        return {"level": level, "message": f"goal {gid}{where} {state}" + (f": {reason}" if reason else "")}
+
+    def on_shaper_status(self, values: Mapping[str, Any]) -> dict:
+        """The shaper's status: ``{"modes": [{"label", "f_hz", "zeta"}], "f_hz": {label: v},
+        "zeta": {...}, "design": {...}}`` (a Plot panel plots ``.f_hz.low`` ...)."""
+        modes = []
+        for i, m in enumerate(values.get("poles") or []):
+            if isinstance(m, Mapping) and "f_hz" in m:
+                modes.append({"label": str(m.get("label", i)), "f_hz": float(m["f_hz"]),
+                              "zeta": float(m.get("zeta", float("nan")))})
+        out = {"modes": modes, "f_hz": {m["label"]: m["f_hz"] for m in modes},
+               "zeta": {m["label"]: m["zeta"] for m in modes}, "moving": bool(values.get("moving", False))}
+        design = values.get("last_design")
+        if isinstance(design, Mapping):
+            out["design"] = {k: design.get(k) for k in ("status", "pre_pct", "residual_energy_J", "design_ms")}
+        return out
+
+    # ---------------------------------------------------------------- the scene
+    def scene(self) -> dict | None:
+        """The scene when one is due (wall clock, <= SCENE_HZ) and the state changed; else None."""
+        if self.joints is None or not self._dirty:
+            return None
+        now = self.clock()
+        if self._scene_t is not None and now - self._scene_t < 1.0 / SCENE_HZ - 1e-6:
+            return None
+        self._scene_t, self._dirty = now, False
+        out = scene_entities(self.robot, self.joints, self.goal, ())
+        p = np.asarray(out["platform"])
+        if not self.path or np.hypot(*(p - self.path[-1])) >= PATH_STEP_M:
+            self.path.append(p)
+        if len(self.path) >= 2:
+            path_entity = scene_entities(self.robot, self.joints, None, np.array(self.path))["entities"][3]
+            out["entities"][3] = path_entity
+        self.counts["scene"] += 1
+        return out
+
+
+# ------------------------------------------------------------------- Foxglove messages
+def _colour(m, rgba):
+    return m.Color(r=float(rgba[0]), g=float(rgba[1]), b=float(rgba[2]), a=float(rgba[3]))
+
+
+def _p3(m, p):
+    return m.Point3(x=float(p[0]), y=float(p[1]), z=0.0)
+
+
+def _timestamp(m, t_ns: int):
+    return m.Timestamp(sec=int(t_ns // 1_000_000_000), nsec=int(t_ns % 1_000_000_000))
+
+
+def scene_update(scene: Mapping[str, Any], t_ns: int, frame: str = "world"):
+    """A foxglove.SceneUpdate of :func:`scene_entities`' data: lines as LINE_LIST (a colour per
+    vertex), spheres as SpherePrimitive."""
+    from foxglove import messages as m
+
+    ts = _timestamp(m, t_ns)
+    ents = []
+    for e in scene["entities"]:
+        lines = []
+        for ln in e["lines"]:
+            pts = np.asarray(ln["points"], float)
+            seg_pts, cols = [], []
+            for k in range(len(pts) - 1):
+                seg_pts += [_p3(m, pts[k]), _p3(m, pts[k + 1])]
+                c = _colour(m, ln["colours"][k])
+                cols += [c, c]
+            lines.append(m.LinePrimitive(type=m.LinePrimitiveLineType.LineList, thickness=float(ln["thickness"]),
+                                         points=seg_pts, colors=cols, color=cols[0] if cols else None))
+        spheres = [m.SpherePrimitive(pose=m.Pose(position=m.Vector3(x=float(s["p"][0]), y=float(s["p"][1]), z=0.0),
+                                                 orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+                                     size=m.Vector3(x=s["d"], y=s["d"], z=s["d"]), color=_colour(m, s["rgba"]))
+                   for s in e["spheres"]]
+        ents.append(m.SceneEntity(timestamp=ts, frame_id=frame, id=e["id"], lines=lines, spheres=spheres))
+    return m.SceneUpdate(entities=ents)
+
+
+def log_message(entry: Mapping[str, str], t_ns: int, name: str):
+    """A foxglove.Log of :meth:`ViewModel.on_goal_status`' payload."""
+    from foxglove import messages as m
+    level = {"info": m.LogLevel.Info, "warning": m.LogLevel.Warning, "error": m.LogLevel.Error}[entry["level"]]
+    return m.Log(timestamp=_timestamp(m, t_ns), level=level, message=entry["message"], name=name)
+
+
+# ------------------------------------------------------------------- reading a scene back
+def _varint(buf: bytes, i: int) -> tuple[int, int]:
+    v = shift = 0
+    while True:
+        b = buf[i]
+        i += 1
+        v |= (b & 0x7F) << shift
+        if not b & 0x80:
+            return v, i
+        shift += 7
+
+
+def decode_protobuf(buf: bytes) -> dict[int, list]:
+    """Protobuf wire format to ``{field number: [values]}`` (varints as int, fixed64 as float,
+    length-delimited as bytes); enough to read a SceneUpdate back without its .proto."""
+    out: dict[int, list] = {}
+    i = 0
+    while i < len(buf):
+        key, i = _varint(buf, i)
+        field, wire = key >> 3, key & 7
+        if wire == 0:
+            v, i = _varint(buf, i)
+        elif wire == 1:
+            v, i = struct.unpack_from("<d", buf, i)[0], i + 8
+        elif wire == 2:
+            n, i = _varint(buf, i)
+            v, i = bytes(buf[i:i + n]), i + n
+        elif wire == 5:
+            v, i = struct.unpack_from("<f", buf, i)[0], i + 4
+        else:
+            raise ValueError(f"protobuf wire type {wire} at byte {i}: not a message")
+        out.setdefault(field, []).append(v)
+    return out
+
+
+# foxglove.SceneUpdate.entities = 2; SceneEntity.id = 3, .spheres = 9, .lines = 11;
+# LinePrimitive.points = 5; Point3 x, y = 1, 2; SpherePrimitive.pose = 1; Pose.position = 1.
+def scene_lines(payload: bytes) -> dict[str, list[np.ndarray]]:
+    """Entity id -> the (n, 2) vertices of each of its lines, from an encoded SceneUpdate."""
+    out: dict[str, list[np.ndarray]] = {}
+    for ent in decode_protobuf(payload).get(2, []):
+        e = decode_protobuf(ent)
+        eid = e.get(3, [b""])[0].decode()
+        lines = []
+        for ln in e.get(11, []):
+            pts = [decode_protobuf(p) for p in decode_protobuf(ln).get(5, [])]
+            lines.append(np.array([[p.get(1, [0.0])[0], p.get(2, [0.0])[0]] for p in pts]).reshape(-1, 2))
+        out[eid] = lines
+    return out
+
+
+# ------------------------------------------------------------------- the node and the server
+def _t(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+class ViewNode:
+    """The rclpy node (made in ``context``) that feeds a :class:`ViewModel` and logs to the channels.
+
+    Streams are read best-effort with a short history: the view never holds back a writer, and
+    what it misses under load is only a frame or a plot sample."""
+
+    def __init__(self, context, namespace: str, robot, channels: Mapping[str, Any]):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticStatus
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        from pkm_msgs_py import convert as cv
+        from pkm_msgs_py import topics as tp
+
+        self.cv, self.model, self.ch = cv, ViewModel(robot), channels
+        self.namespace = namespace
+        self.node = rclpy.create_node("pkm_view", namespace=namespace, context=context)
+        lossy = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        sub = self.node.create_subscription
+        sub(JointState, tp.JOINT_STATES, self._joints, lossy)
+        sub(JointState, tp.REFERENCE, self._reference, lossy)
+        sub(JointState, tp.EFFORT_COMMAND, self._effort, lossy)
+        sub(DiagnosticStatus, tp.GOAL_STATUS, self._goal, tp.GOAL_STATUS_QOS)
+        sub(DiagnosticStatus, tp.SHAPER_STATUS, self._shaper, tp.LATCHED_QOS)
+        self.node.create_timer(1.0 / SCENE_HZ, self._scene)
+        self.errors: list[str] = []
+
+    def _log(self, key: str, payload, t_ns: int | None = None) -> None:
+        if payload is not None:
+            self.ch[key].log(payload, log_time=t_ns if t_ns is not None else time.time_ns())
+
+    def _joints(self, msg) -> None:
+        t = _t(msg.header.stamp)
+        try:
+            self._log("joints", self.model.on_joint_state(t, msg.name, msg.position, msg.velocity, msg.effort))
+        except ValueError as exc:
+            if not self.errors:
+                self.node.get_logger().error(str(exc))
+            self.errors.append(str(exc))
+            return
+        self._log("energy", self.model.energy(t))
+
+    def _reference(self, msg) -> None:
+        self._log("reference", self.model.on_reference(_t(msg.header.stamp), msg.name, msg.position, msg.velocity))
+
+    def _effort(self, msg) -> None:
+        self._log("effort", self.model.on_effort(_t(msg.header.stamp), msg.name, msg.effort))
+
+    def _goal(self, msg) -> None:
+        entry = self.model.on_goal_status(self.cv.status_values(msg))
+        now = time.time_ns()
+        self.ch["goals"].log(log_message(entry, now, f"{self.namespace.rstrip('/')}/goal"), log_time=now)
+
+    def _shaper(self, msg) -> None:
+        self._log("modes", self.model.on_shaper_status(self.cv.status_values(msg)))
+
+    def _scene(self) -> None:
+        scene = self.model.scene()
+        if scene is not None:
+            now = time.time_ns()
+            self.ch["scene"].log(scene_update(scene, now), log_time=now)
+
+
+def open_channels(namespace: str, context=None) -> dict[str, Any]:
+    """The SDK channels of :data:`CHANNELS` (JSON for the plots; SceneUpdate, Log)."""
+    import foxglove
+    from foxglove.channels import LogChannel, SceneUpdateChannel
+    topics = channel_topics(namespace)
+    out: dict[str, Any] = {"scene": SceneUpdateChannel(topics["scene"], context=context),
+                           "goals": LogChannel(topics["goals"], context=context)}
+    for key in ("joints", "reference", "effort", "energy", "modes"):
+        out[key] = foxglove.Channel(topics[key], message_encoding="json", context=context)
+    return out
+
+
+def robot_from_graph(context, namespace: str, timeout_s: float, node_names=("plant", "shaper")):
+    """The robot description the running graph's plant (else shaper) declares (its ``robot.*``,
+    ``control.*`` and ``limits.*`` parameters), read through its parameter services within
+    ``timeout_s`` s; None if no node answers."""
+    import rclpy
+    from rcl_interfaces.srv import GetParameters, ListParameters
+    from rclpy.parameter import parameter_value_to_python
+
+    from pkm_msgs_py.robot import from_flat
+
+    node = rclpy.create_node("pkm_view_params", namespace=namespace, context=context)
+    ex = __import__("pkm_msgs_py.topics", fromlist=["make_executor"]).make_executor("single", context=context)
+    ex.add_node(node)
+    deadline = time.monotonic() + timeout_s
+    try:
+        for name in node_names:
+            base = f"{namespace.rstrip('/')}/{name}"
+            lister = node.create_client(ListParameters, f"{base}/list_parameters")
+            getter = node.create_client(GetParameters, f"{base}/get_parameters")
+            while not (lister.service_is_ready() and getter.service_is_ready()):
+                if time.monotonic() > deadline:
+                    break
+                ex.spin_once(timeout_sec=0.05)
+            else:
+                req = ListParameters.Request(prefixes=["robot", "control", "limits"], depth=0)
+                listed = _call(ex, lister, req, deadline)
+                if listed is None:
+                    continue
+                names = list(listed.result.names)
+                got = _call(ex, getter, GetParameters.Request(names=names), deadline)
+                if got is None:
+                    continue
+                flat = {n: parameter_value_to_python(v) for n, v in zip(names, got.values)}
+                flat = {k: (list(v) if isinstance(v, (list, tuple, np.ndarray)) else v) for k, v in flat.items()}
+                return from_flat(flat, name=f"{base} parameters")
+        return None
+    finally:
+        node.destroy_node()
+
+
+def _call(ex, client, request, deadline):
+    fut = client.call_async(request)
+    while not fut.done():
+        if time.monotonic() > deadline:
+            return None
+        ex.spin_once(timeout_sec=0.05)
+    return fut.result()
+
+
+def serve(namespace: str, robot, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+          robot_timeout_s: float = 5.0, out=print) -> int:
+    """Attach to the graph in ``namespace`` and serve it on ws://host:port until SIGINT/SIGTERM.
+    ``robot`` None: read it from the running graph (else the paper preset). Exit status 0."""
+    import foxglove
+
+    from bringup_scripts.graph.process_session import ProcessSession
+    from pkm_msgs_py import topics as tp
+    from pkm_msgs_py.robot import load_preset
+
+    session = ProcessSession()
+    view = None
+    server = None
+    try:
+        context = session.ros_context()
+        source = "the command line"
+        if robot is None:
+            robot = robot_from_graph(context, namespace, robot_timeout_s)
+            source = f"{namespace.rstrip('/')}/plant's parameters"
+            if robot is None:
+                robot, source = load_preset("paper"), "the paper preset (no plant answered)"
+        if session.requests:
+            return 0
+        server = foxglove.start_server(name=f"pkm view {namespace}", host=host, port=port,
+                                       message_backlog_size=BACKLOG)
+        channels = open_channels(namespace)
+        view = ViewNode(context, namespace, robot, channels)
+        ex = tp.make_executor("events", context=context)
+        ex.add_node(view.node)
+        out(f"pkm view: {namespace} on ws://{host}:{server.port} (robot from {source}); "
+            f"channels {', '.join(channel_topics(namespace).values())}", flush=True)
+        while not session.requests and context.ok():
+            ex.spin_once(timeout_sec=0.1)
+        out(f"pkm view: stopped ({session.stopped_by or 'context shut down'}); "
+            f"{view.model.counts['joint_states']} joint states, {view.model.counts['scene']} scenes", flush=True)
+        return 0
+    finally:
+        if server is not None:
+            server.stop()
+        session.shut_down(view.node if view is not None else None)
+        session.restore()
+
