@@ -20,14 +20,15 @@ from types import ModuleType
 
 from bringup_scripts.commands import (animate, calibrate, campaign, compare, demo, goal, identify, info,
                                       poles, record, recover, replay, report, salvage, simulate, stop,
-                                      study, up, urdf)
+                                      study, up, urdf, view)
 from bringup_scripts.commands.common import error_line
 
 __all__ = ["main", "build_parser", "parse_args", "COMMANDS"]
 
 #: The subcommands, in the order ``pkm --help`` lists them.
-COMMANDS: tuple[ModuleType, ...] = (simulate, poles, study, campaign, up, goal, stop, recover, record, replay,
-                                    report, compare, animate, info, salvage, identify, calibrate, urdf, demo)
+COMMANDS: tuple[ModuleType, ...] = (simulate, poles, study, campaign, up, goal, view, stop, recover, record,
+                                    replay, report, compare, animate, info, salvage, identify, calibrate,
+                                    urdf, demo)
 
 EPILOG = """examples:
   pkm simulate --start 0.6,1.15 --goal 0.7,1.15 --plot b.png

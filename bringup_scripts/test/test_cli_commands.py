@@ -40,9 +40,9 @@ def test_pkm_help_lists_every_subcommand_in_order():
     assert p.returncode == 0, p.stderr
     names = [m.NAME for m in cli.COMMANDS]
     assert _help_commands(p.stdout) == names
-    assert names == ["simulate", "poles", "study", "campaign", "up", "goal", "stop", "recover", "record",
-                     "replay", "report", "compare", "animate", "info", "salvage", "identify", "calibrate",
-                     "urdf", "demo"]
+    assert names == ["simulate", "poles", "study", "campaign", "up", "goal", "view", "stop", "recover",
+                     "record", "replay", "report", "compare", "animate", "info", "salvage", "identify",
+                     "calibrate", "urdf", "demo"]
     for m in cli.COMMANDS:
         assert m.HELP in " ".join(p.stdout.split()), m.NAME
 

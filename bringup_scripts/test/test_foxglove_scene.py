@@ -135,12 +135,13 @@ def test_goal_answers_become_log_lines_and_bad_joint_names_one_line():
 
 def test_shaper_modes_are_plottable_by_label():
     vm = fv.ViewModel(PAPER)
-    doc = vm.on_shaper_status({"moving": True, "poles": [{"label": "low", "f_hz": 2.5, "zeta": 0.05},
-                                                          {"label": "high", "f_hz": 7.1, "zeta": 0.02}],
+    # as the shaper's status carries them: (label, f_hz, zeta[, f_min, f_max]) per mode
+    doc = vm.on_shaper_status({"moving": True, "poles": [["low", 2.5, 0.05], ["high", 7.1, 0.02, 7.0, 7.3]],
                                "last_design": {"status": "final", "pre_pct": 1.2, "residual_energy_J": 1e-4}})
     assert doc["f_hz"] == {"low": 2.5, "high": 7.1} and doc["zeta"]["high"] == 0.02
     assert doc["moving"] and doc["design"]["pre_pct"] == 1.2
     assert vm.on_shaper_status({})["modes"] == []
+    assert vm.on_shaper_status({"poles": [["given", None, None]]})["modes"] == []    # a given shaper
 
 
 def test_scene_update_encodes_the_points_it_is_given():

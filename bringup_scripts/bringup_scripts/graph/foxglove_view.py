@@ -244,18 +244,23 @@ class ViewModel:
         return {"level": level, "message": f"goal {gid}{where} {state}" + (f": {reason}" if reason else "")}
 
     def on_shaper_status(self, values: Mapping[str, Any]) -> dict:
-        """The shaper's status: ``{"modes": [{"label", "f_hz", "zeta"}], "f_hz": {label: v},
-        "zeta": {...}, "design": {...}}`` (a Plot panel plots ``.f_hz.low`` ...)."""
+        """The shaper's status (its ``poles``: the last move's modes, ``[label, f_hz, zeta, ...]``
+        each): ``{"modes": [{"label", "f_hz", "zeta"}], "f_hz": {label: v}, "zeta": {...},
+        "moving", "design": {...}}`` (a Plot panel plots ``.f_hz.low`` ...)."""
         modes = []
         for i, m in enumerate(values.get("poles") or []):
-            if isinstance(m, Mapping) and "f_hz" in m:
-                modes.append({"label": str(m.get("label", i)), "f_hz": float(m["f_hz"]),
-                              "zeta": float(m.get("zeta", float("nan")))})
+            # the last move's poles: [label, f_hz, zeta, ...] each (a swept design adds its f range)
+            if isinstance(m, Mapping):
+                m = [m.get("label", i), m.get("f_hz"), m.get("zeta")]
+            if (isinstance(m, (list, tuple)) and len(m) >= 3 and isinstance(m[1], (int, float))
+                    and isinstance(m[2], (int, float))):
+                modes.append({"label": str(m[0]), "f_hz": float(m[1]), "zeta": float(m[2])})
         out = {"modes": modes, "f_hz": {m["label"]: m["f_hz"] for m in modes},
                "zeta": {m["label"]: m["zeta"] for m in modes}, "moving": bool(values.get("moving", False))}
         design = values.get("last_design")
         if isinstance(design, Mapping):
-            out["design"] = {k: design.get(k) for k in ("status", "pre_pct", "residual_energy_J", "design_ms")}
+            keys = ("status", "pre_pct", "residual_energy_J", "design_ms")
+            out["design"] = {k: design.get(k) for k in keys}
         return out
 
     # ---------------------------------------------------------------- the scene
@@ -263,10 +268,13 @@ class ViewModel:
         """The scene when one is due (wall clock, <= SCENE_HZ) and the state changed; else None."""
         if self.joints is None or not self._dirty:
             return None
-        now = self.clock()
-        if self._scene_t is not None and now - self._scene_t < 1.0 / SCENE_HZ - 1e-6:
+        now, period = self.clock(), 1.0 / SCENE_HZ
+        # a schedule, not a minimum gap: a 30 Hz timer's tick that comes a little early still
+        # counts, and on average no more than SCENE_HZ scenes a second go out
+        if self._scene_t is not None and now < self._scene_t - 0.2 * period:
             return None
-        self._scene_t, self._dirty = now, False
+        self._scene_t = period + (now if self._scene_t is None else max(self._scene_t, now - 0.2 * period))
+        self._dirty = False
         out = scene_entities(self.robot, self.joints, self.goal, ())
         p = np.asarray(out["platform"])
         if not self.path or np.hypot(*(p - self.path[-1])) >= PATH_STEP_M:
@@ -307,12 +315,13 @@ def scene_update(scene: Mapping[str, Any], t_ns: int, frame: str = "world"):
                 seg_pts += [_p3(m, pts[k]), _p3(m, pts[k + 1])]
                 c = _colour(m, ln["colours"][k])
                 cols += [c, c]
-            lines.append(m.LinePrimitive(type=m.LinePrimitiveLineType.LineList, thickness=float(ln["thickness"]),
-                                         points=seg_pts, colors=cols, color=cols[0] if cols else None))
-        spheres = [m.SpherePrimitive(pose=m.Pose(position=m.Vector3(x=float(s["p"][0]), y=float(s["p"][1]), z=0.0),
-                                                 orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
-                                     size=m.Vector3(x=s["d"], y=s["d"], z=s["d"]), color=_colour(m, s["rgba"]))
-                   for s in e["spheres"]]
+            lines.append(m.LinePrimitive(type=m.LinePrimitiveLineType.LineList,
+                                         thickness=float(ln["thickness"]), points=seg_pts, colors=cols,
+                                         color=cols[0] if cols else None))
+        spheres = [m.SpherePrimitive(
+            pose=m.Pose(position=m.Vector3(x=float(s["p"][0]), y=float(s["p"][1]), z=0.0),
+                        orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+            size=m.Vector3(x=s["d"], y=s["d"], z=s["d"]), color=_colour(m, s["rgba"])) for s in e["spheres"]]
         ents.append(m.SceneEntity(timestamp=ts, frame_id=frame, id=e["id"], lines=lines, spheres=spheres))
     return m.SceneUpdate(entities=ents)
 
@@ -320,7 +329,8 @@ def scene_update(scene: Mapping[str, Any], t_ns: int, frame: str = "world"):
 def log_message(entry: Mapping[str, str], t_ns: int, name: str):
     """A foxglove.Log of :meth:`ViewModel.on_goal_status`' payload."""
     from foxglove import messages as m
-    level = {"info": m.LogLevel.Info, "warning": m.LogLevel.Warning, "error": m.LogLevel.Error}[entry["level"]]
+    levels = {"info": m.LogLevel.Info, "warning": m.LogLevel.Warning, "error": m.LogLevel.Error}
+    level = levels[entry["level"]]
     return m.Log(timestamp=_timestamp(m, t_ns), level=level, message=entry["message"], name=name)
 
 
@@ -398,7 +408,8 @@ class ViewNode:
         self.cv, self.model, self.ch = cv, ViewModel(robot), channels
         self.namespace = namespace
         self.node = rclpy.create_node("pkm_view", namespace=namespace, context=context)
-        lossy = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        lossy = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                           reliability=ReliabilityPolicy.BEST_EFFORT)
         sub = self.node.create_subscription
         sub(JointState, tp.JOINT_STATES, self._joints, lossy)
         sub(JointState, tp.REFERENCE, self._reference, lossy)
@@ -415,7 +426,8 @@ class ViewNode:
     def _joints(self, msg) -> None:
         t = _t(msg.header.stamp)
         try:
-            self._log("joints", self.model.on_joint_state(t, msg.name, msg.position, msg.velocity, msg.effort))
+            payload = self.model.on_joint_state(t, msg.name, msg.position, msg.velocity, msg.effort)
+            self._log("joints", payload)
         except ValueError as exc:
             if not self.errors:
                 self.node.get_logger().error(str(exc))
@@ -424,7 +436,8 @@ class ViewNode:
         self._log("energy", self.model.energy(t))
 
     def _reference(self, msg) -> None:
-        self._log("reference", self.model.on_reference(_t(msg.header.stamp), msg.name, msg.position, msg.velocity))
+        t = _t(msg.header.stamp)
+        self._log("reference", self.model.on_reference(t, msg.name, msg.position, msg.velocity))
 
     def _effort(self, msg) -> None:
         self._log("effort", self.model.on_effort(_t(msg.header.stamp), msg.name, msg.effort))
@@ -489,7 +502,8 @@ def robot_from_graph(context, namespace: str, timeout_s: float, node_names=("pla
                 if got is None:
                     continue
                 flat = {n: parameter_value_to_python(v) for n, v in zip(names, got.values)}
-                flat = {k: (list(v) if isinstance(v, (list, tuple, np.ndarray)) else v) for k, v in flat.items()}
+                flat = {k: (list(v) if isinstance(v, (list, tuple, np.ndarray)) else v)
+                        for k, v in flat.items()}
                 return from_flat(flat, name=f"{base} parameters")
         return None
     finally:
@@ -538,8 +552,9 @@ def serve(namespace: str, robot, host: str = DEFAULT_HOST, port: int = DEFAULT_P
             f"channels {', '.join(channel_topics(namespace).values())}", flush=True)
         while not session.requests and context.ok():
             ex.spin_once(timeout_sec=0.1)
+        counts = view.model.counts
         out(f"pkm view: stopped ({session.stopped_by or 'context shut down'}); "
-            f"{view.model.counts['joint_states']} joint states, {view.model.counts['scene']} scenes", flush=True)
+            f"{counts['joint_states']} joint states, {counts['scene']} scenes", flush=True)
         return 0
     finally:
         if server is not None:
