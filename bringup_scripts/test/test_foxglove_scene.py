@@ -90,6 +90,7 @@ def test_energy_is_kinetic_plus_the_gains_potential_against_the_reference():
     q = q_at(0.7, 1.15)
     vm.on_joint_state(0.0, NAMES, q, [0.0] * 4)
     assert vm.energy(0.0) is None                   # no reference yet
+    vm.on_joint_state(0.0, NAMES, q + np.nan, [0.0] * 4)     # a non-finite sample is not drawn
     vm.on_reference(0.0, ["theta1", "theta2"], q[[0, 2]] + [0.01, -0.02])
     e = vm.energy(0.0)
     kp = np.asarray(PAPER.kp, float)
@@ -113,11 +114,21 @@ def test_scene_rate_is_bounded_and_the_path_grows_with_the_platform():
             scenes.append(s)
     assert 8 <= len(scenes) <= 10                    # <= 30 Hz of wall time
     assert vm.scene() is None                        # nothing new: no scene
+    ids = [{e["id"] for e in s["entities"]} for s in scenes]
+    assert ids[0] == {"links", "joints", "platform", "path", "goal"}
+    assert all("goal" not in i for i in ids[1:])     # sent again when it changes or after FULL_EVERY_S
     last = {e["id"]: e for e in scenes[-1]["entities"]}
-    path = last["path"]["lines"][0]["points"]
+    path = last["path"]["lines"][0]["points"]        # E moved 5 cm: one point per 2 mm
     assert len(path) == len(scenes) and path[0][0] == pytest.approx(0.7, abs=1e-6)
-    assert np.all(np.diff(path[:, 0]) > 0)
-    np.testing.assert_allclose(last["goal"]["spheres"][0]["p"], (0.75, 1.15))
+    assert np.all(np.diff(path[:, 0]) >= fv.PATH_STEP_M - 1e-9)
+    np.testing.assert_allclose(scenes[0]["entities"][4]["spheres"][0]["p"], (0.75, 1.15))
+    for k in range(2):                               # at rest: no new path point, no path entity
+        clock.t += 0.1
+        vm.on_joint_state(0.4 + 0.1 * k, NAMES, q_at(0.7 + 0.05 * 299 / 300, 1.15))
+        assert {e["id"] for e in vm.scene()["entities"]} == {"links", "joints", "platform"}
+    clock.t += fv.FULL_EVERY_S
+    vm.on_joint_state(1.5, NAMES, q_at(0.7 + 0.05 * 299 / 300, 1.15))
+    assert {e["id"] for e in vm.scene()["entities"]} == set(ids[0])
     vm.on_goal_status({"state": "accepted", "goal_id": 2, "x": 0.7, "y": 1.15})
     assert len(vm.path) == 0                         # a new goal starts a new path
 
@@ -131,6 +142,9 @@ def test_goal_answers_become_log_lines_and_bad_joint_names_one_line():
     assert vm.on_goal_status({"state": "failed", "goal_id": 5})["level"] == "error"
     with pytest.raises(ValueError, match="no joint 'phi2'"):
         vm.on_joint_state(0.0, ["theta1", "phi1", "theta2"], [0.0, 0.0, 0.0])
+    vm.on_joint_state(0.001, ["theta1", "phi1", "theta2"], [0.0, 0.0, 0.0])   # kept, not converted yet
+    with pytest.raises(ValueError, match="no joint 'phi2'"):
+        vm.scene()
 
 
 def test_shaper_modes_are_plottable_by_label():

@@ -42,15 +42,17 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SCENE_HZ", "PLOT_HZ", "PATH_POINTS", "CHANNELS", "ViewModel", "scene_entities",
-           "channel_topics", "scene_update", "log_message", "decode_protobuf", "scene_lines",
-           "ViewNode", "serve", "DEFAULT_HOST", "DEFAULT_PORT", "BACKLOG"]
+__all__ = ["SCENE_HZ", "PLOT_HZ", "PATH_POINTS", "PATH_STEP_M", "FULL_EVERY_S", "CHANNELS", "ViewModel",
+           "scene_entities", "channel_topics", "scene_update", "log_message", "decode_protobuf",
+           "scene_lines", "ViewNode", "serve", "DEFAULT_HOST", "DEFAULT_PORT", "BACKLOG"]
 
 SCENE_HZ = 30.0
 PLOT_HZ = 100.0
-#: The path so far keeps at most this many points (one per >= 1 mm of travel).
-PATH_POINTS = 2000
-PATH_STEP_M = 1e-3
+#: The path so far keeps at most this many points (one per >= 2 mm of travel).
+PATH_POINTS = 500
+PATH_STEP_M = 2e-3
+#: Every entity (the path, the goal too) is in a scene at least this often.
+FULL_EVERY_S = 1.0
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 #: Outgoing messages the SDK's server buffers per client (its ``message_backlog_size``): when a
@@ -135,13 +137,17 @@ def scene_entities(robot, joints, goal=None, path=()) -> dict[str, Any]:
     entities = [{"id": "links", "lines": links, "spheres": []},
                 {"id": "joints", "lines": [], "spheres": spheres},
                 {"id": "platform", "lines": plat_lines, "spheres": plat}]
-    path = np.asarray(path, float).reshape(-1, 2)
-    entities.append({"id": "path", "spheres": [], "lines": [] if len(path) < 2 else [
-        {"points": path, "colours": [_PATH_RGBA] * (len(path) - 1), "thickness": 0.5 * _LINK_M}]})
+    entities.append(_path_entity(path))
     entities.append({"id": "goal", "lines": [], "spheres": [] if goal is None else [
         {"p": np.asarray(goal, float)[:2], "d": _GOAL_M, "rgba": _GOAL_RGBA}]})
     return {"entities": entities, "measure": measure, "margin": margin,
             "platform": (float(platform[0]), float(platform[1]))}
+
+
+def _path_entity(path) -> dict:
+    path = np.asarray(path, float).reshape(-1, 2)
+    return {"id": "path", "spheres": [], "lines": [] if len(path) < 2 else [
+        {"points": path, "colours": [_PATH_RGBA] * (len(path) - 1), "thickness": 0.5 * _LINK_M}]}
 
 
 class _Decimator:
@@ -173,19 +179,35 @@ class ViewModel:
         self.joint_names = list(robot.joint_names) if self.planar else ["theta1", "phi1", "theta2", "phi2"]
         self.joints: np.ndarray | None = None
         self.velocities: np.ndarray | None = None
-        self.reference: np.ndarray | None = None
+        self._latest = self._ref_latest = None
         self.goal: tuple[float, ...] | None = None
         self.path: deque = deque(maxlen=PATH_POINTS)
         self._dec = {k: _Decimator(PLOT_HZ) for k in ("joints", "reference", "effort", "energy")}
-        self._scene_t, self._dirty = None, False
+        self._scene_t, self._full_t, self._dirty, self._goal_changed = None, None, False, False
         self._energy = None
         self.counts = {"joint_states": 0, "scene": 0}
 
     # ---------------------------------------------------------------- inputs
     def on_joint_state(self, t: float, names: Sequence[str], position, velocity=(), effort=()):
-        """joint_states at graph time ``t`` (s): updates the scene's state; the joints payload
-        ``{"t", "position": {name: v}, "velocity": {...}, "effort": {...}}`` when due."""
+        """joint_states at graph time ``t`` (s): the newest state for the scene; the joints payload
+        ``{"t", "position": {name: v}, "velocity": {...}, "effort": {...}}`` when due. Only a
+        sample that is due (or drawn) is converted: at 1 kHz most are only kept as they come."""
         self.counts["joint_states"] += 1
+        self._latest, self._dirty = (names, position, velocity), True
+        if not self._dec["joints"].due(t):
+            return None
+        self._take_state()
+        return {"t": t, "position": {n: float(v) for n, v in zip(names, position)},
+                "velocity": {n: float(v) for n, v in zip(names, velocity)},
+                "effort": {n: float(v) for n, v in zip(names, effort)}}
+
+    def _take_state(self) -> None:
+        """The newest joint_states sample as ``joints`` / ``velocities`` (one with a non-finite
+        value is skipped); ValueError for names that are not the robot's."""
+        if self._latest is None:
+            return
+        names, position, velocity = self._latest
+        self._latest = None
         pos = dict(zip(names, position))
         try:
             q = np.array([pos[n] for n in self.joint_names], float)
@@ -193,18 +215,13 @@ class ViewModel:
             raise ValueError(f"joint_states names {list(names)}: no joint {exc.args[0]!r} of the robot "
                              f"({', '.join(self.joint_names)})") from None
         if not np.all(np.isfinite(q)):
-            return None
-        self.joints, self._dirty = q, True
+            return
         vel = dict(zip(names, velocity))
+        self.joints = q
         self.velocities = np.array([vel.get(n, 0.0) for n in self.joint_names], float)
-        if not self._dec["joints"].due(t):
-            return None
-        return {"t": t, "position": {n: float(v) for n, v in pos.items()},
-                "velocity": {n: float(v) for n, v in vel.items()},
-                "effort": {n: float(v) for n, v in zip(names, effort)}}
 
     def on_reference(self, t: float, names: Sequence[str], position, velocity=()):
-        self.reference = np.asarray(position, float)
+        self._ref_latest = position
         if not self._dec["reference"].due(t):
             return None
         return {"t": t, "r": {n: float(v) for n, v in zip(names, position)},
@@ -218,14 +235,17 @@ class ViewModel:
     def energy(self, t: float):
         """The energy payload ``{"t", "energy_J", "kinetic_J"}`` when due (five-bar, a state and a
         reference seen), else None."""
-        if self.planar or self.joints is None or self.reference is None or not self._dec["energy"].due(t):
+        if self.planar or self._ref_latest is None or not self._dec["energy"].due(t):
+            return None
+        self._take_state()
+        if self.joints is None:
             return None
         if self._energy is None:
             from pkm_plant.dynamics import kinetic_energy
             self._energy = (kinetic_energy, self.robot.params_array(), np.asarray(self.robot.kp, float))
         kin, p, kp = self._energy
         kinetic = float(kin(self.joints, self.velocities, p))
-        e = self.reference[:2] - self.joints[[0, 2]]
+        e = np.asarray(self._ref_latest, float)[:2] - self.joints[[0, 2]]
         return {"t": t, "energy_J": kinetic + 0.5 * float((kp * e * e).sum()), "kinetic_J": kinetic}
 
     def on_goal_status(self, values: Mapping[str, Any]) -> dict:
@@ -235,7 +255,7 @@ class ViewModel:
         gid = values.get("goal_id", values.get("id"))
         x, y = values.get("x"), values.get("y")
         if state == "accepted" and x is not None and y is not None:
-            self.goal, self._dirty = (float(x), float(y)), True
+            self.goal, self._dirty, self._goal_changed = (float(x), float(y)), True, True
             self.path.clear()
         where = f" ({float(x):.4g}, {float(y):.4g})" if x is not None and y is not None else ""
         reason = values.get("reason")
@@ -266,7 +286,7 @@ class ViewModel:
     # ---------------------------------------------------------------- the scene
     def scene(self) -> dict | None:
         """The scene when one is due (wall clock, <= SCENE_HZ) and the state changed; else None."""
-        if self.joints is None or not self._dirty:
+        if not self._dirty:
             return None
         now, period = self.clock(), 1.0 / SCENE_HZ
         # a schedule, not a minimum gap: a 30 Hz timer's tick that comes a little early still
@@ -275,13 +295,24 @@ class ViewModel:
             return None
         self._scene_t = period + (now if self._scene_t is None else max(self._scene_t, now - 0.2 * period))
         self._dirty = False
+        self._take_state()
+        if self.joints is None:
+            return None
         out = scene_entities(self.robot, self.joints, self.goal, ())
         p = np.asarray(out["platform"])
-        if not self.path or np.hypot(*(p - self.path[-1])) >= PATH_STEP_M:
+        grew = not self.path or np.hypot(*(p - self.path[-1])) >= PATH_STEP_M
+        if grew:
             self.path.append(p)
-        if len(self.path) >= 2:
-            path_entity = scene_entities(self.robot, self.joints, None, np.array(self.path))["entities"][3]
-            out["entities"][3] = path_entity
+        # the path and the goal only when they change, and all of it every FULL_EVERY_S (for a
+        # client that subscribes later): an entity left out of a SceneUpdate stays as it was
+        full = self._full_t is None or now - self._full_t >= FULL_EVERY_S
+        if full:
+            self._full_t = now
+        keep = {"links", "joints", "platform"} | ({"path"} if grew or full else set()) | (
+            {"goal"} if full or self._goal_changed else set())
+        self._goal_changed = False
+        out["entities"] = [_path_entity(np.array(self.path)) if e["id"] == "path" else e
+                           for e in out["entities"] if e["id"] in keep]
         self.counts["scene"] += 1
         return out
 
@@ -300,8 +331,8 @@ def _timestamp(m, t_ns: int):
 
 
 def scene_update(scene: Mapping[str, Any], t_ns: int, frame: str = "world"):
-    """A foxglove.SceneUpdate of :func:`scene_entities`' data: lines as LINE_LIST (a colour per
-    vertex), spheres as SpherePrimitive."""
+    """A foxglove.SceneUpdate of :func:`scene_entities`' data: a line of one colour as a
+    LINE_STRIP, one of several as a LINE_LIST (a colour per vertex); spheres as SpherePrimitive."""
     from foxglove import messages as m
 
     ts = _timestamp(m, t_ns)
@@ -310,6 +341,12 @@ def scene_update(scene: Mapping[str, Any], t_ns: int, frame: str = "world"):
         lines = []
         for ln in e["lines"]:
             pts = np.asarray(ln["points"], float)
+            if len(set(ln["colours"])) <= 1:            # one colour (the path): a strip, one colour
+                colour = _colour(m, ln["colours"][0]) if ln["colours"] else None
+                lines.append(m.LinePrimitive(type=m.LinePrimitiveLineType.LineStrip, color=colour,
+                                             thickness=float(ln["thickness"]),
+                                             points=[_p3(m, p) for p in pts]))
+                continue
             seg_pts, cols = [], []
             for k in range(len(pts) - 1):
                 seg_pts += [_p3(m, pts[k]), _p3(m, pts[k + 1])]
@@ -317,7 +354,7 @@ def scene_update(scene: Mapping[str, Any], t_ns: int, frame: str = "world"):
                 cols += [c, c]
             lines.append(m.LinePrimitive(type=m.LinePrimitiveLineType.LineList,
                                          thickness=float(ln["thickness"]), points=seg_pts, colors=cols,
-                                         color=cols[0] if cols else None))
+                                         color=cols[0]))
         spheres = [m.SpherePrimitive(
             pose=m.Pose(position=m.Vector3(x=float(s["p"][0]), y=float(s["p"][1]), z=0.0),
                         orientation=m.Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
@@ -427,13 +464,17 @@ class ViewNode:
         t = _t(msg.header.stamp)
         try:
             payload = self.model.on_joint_state(t, msg.name, msg.position, msg.velocity, msg.effort)
-            self._log("joints", payload)
+            if payload is not None:
+                self._log("joints", payload)
+                self._log("energy", self.model.energy(t))
         except ValueError as exc:
-            if not self.errors:
-                self.node.get_logger().error(str(exc))
-            self.errors.append(str(exc))
-            return
-        self._log("energy", self.model.energy(t))
+            self._error(exc)
+
+    def _error(self, exc: Exception) -> None:
+        """A message the view cannot draw (joint names not the robot's): logged once, counted."""
+        if not self.errors:
+            self.node.get_logger().error(f"{exc} (is the view's robot the graph's? --params/--preset)")
+        self.errors.append(str(exc))
 
     def _reference(self, msg) -> None:
         t = _t(msg.header.stamp)
@@ -451,7 +492,11 @@ class ViewNode:
         self._log("modes", self.model.on_shaper_status(self.cv.status_values(msg)))
 
     def _scene(self) -> None:
-        scene = self.model.scene()
+        try:
+            scene = self.model.scene()
+        except ValueError as exc:
+            self._error(exc)
+            return
         if scene is not None:
             now = time.time_ns()
             self.ch["scene"].log(scene_update(scene, now), log_time=now)
