@@ -180,3 +180,28 @@ def test_decode_protobuf_reads_varints_doubles_and_nested_bytes():
     assert fv.decode_protobuf(msg) == {1: [150], 2: [1.25], 3: [b"hi"]}
     with pytest.raises(ValueError, match="wire type 7"):
         fv.decode_protobuf(bytes([0x0f]))
+
+
+def test_the_live_layout_plots_fields_the_channels_carry():
+    import json
+    from pathlib import Path
+    layout = json.loads((Path(__file__).resolve().parents[2] / "docs" / "foxglove_live.json").read_text())
+    config = layout["configById"]
+    topics = fv.channel_topics("/pkm")
+    assert set(config["3D!live"]["topics"]) == {topics["scene"]}
+    assert config["Log!goals"]["topicToRender"] == topics["goals"]
+    vm = fv.ViewModel(PAPER)
+    q = q_at(0.7, 1.15)
+    payloads = {topics["joints"]: vm.on_joint_state(0.0, NAMES, q, [0.0] * 4, [0.0] * 4),
+                topics["reference"]: vm.on_reference(0.0, ["theta1", "theta2"], q[[0, 2]], [0, 0]),
+                topics["effort"]: vm.on_effort(0.0, ["theta1", "theta2"], [0.1, 0.2]),
+                topics["energy"]: vm.energy(0.0),
+                topics["modes"]: vm.on_shaper_status({"poles": [["low", 2.5, 0.05], ["high", 7.1, 0.02]]})}
+    paths = [p["value"] for k, panel in config.items() if k.startswith("Plot!") for p in panel["paths"]]
+    assert len(paths) >= 10
+    for path in paths:
+        topic, *fields = path.split(".")
+        value = payloads[topic]
+        for f in fields:
+            value = value[f]
+        assert isinstance(value, float), path
