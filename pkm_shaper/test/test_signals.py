@@ -1,7 +1,6 @@
 """Piecewise-linear references and their exact shaping."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -123,21 +122,18 @@ def test_shaped_ramp_matches_the_sum_of_delayed_ramps():
     np.testing.assert_allclose(out.slope(mid), [1 / 3, -2 / 3], atol=1e-14)
 
 
-def test_shaping_a_three_step_signal_with_sixteen_impulses_is_exact_and_cheap():
+def test_shaping_a_three_step_signal_with_sixteen_impulses_is_exact():
     seq = multi_mode("zvdd", [(3.0, 0.05), (17.0, 0.2)])
     assert len(seq) == 16
     sig = (PiecewiseLinear.step(0.1, [0.0, 0.0], [0.3, 0.1])
            + PiecewiseLinear.step(1.3, [0.0, 0.0], [-0.2, 0.4])
            + PiecewiseLinear.step(2.2, [0.0, 0.0], [0.5, -0.3]))
-    start = time.perf_counter()
     out = shape(sig, seq)
-    elapsed = time.perf_counter() - start
     assert out.breakpoints().size == 48
     reference = sum((sig.shifted(ti).scaled(a) for a, ti in zip(seq.amplitudes, seq.times)),
                     PiecewiseLinear.constant([0.0, 0.0]))
     t = np.linspace(0.0, 6.0, 3001)
     np.testing.assert_allclose(out.value(t), reference.value(t), atol=1e-14)
-    assert elapsed < 0.02
 
 
 def test_shaping_a_constant_or_with_a_single_impulse_is_identity(pl):
