@@ -37,9 +37,13 @@ $(STAMP): $(STAMP_DEPS) | $(PY)
 	    $(addprefix -e ./,$(PACKAGES))
 	touch $@
 
-# Fast suite: everything not marked slow (this is CI).
+# Fast suite: everything not marked slow (this is CI), in two passes: the tests that neither
+# start node graphs nor measure timing on $(TEST_WORKERS) workers (pytest-xdist), then the
+# `serial` ones (conftest.py: tests/, the ros-marked, timing-sensitive files) alone.
+TEST_WORKERS ?= 2
 test: venv
-	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not slow and not serial" -n $(TEST_WORKERS) $(PYTEST_ARGS)
+	$(PY) -m pytest -m "not slow and serial" $(PYTEST_ARGS)
 
 # Everything, studies and benchmarks included.
 test-all: venv

@@ -15,3 +15,23 @@ for _var in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'):
     os.environ.setdefault(_var, '1')
 # Domain ids 1..100: inside the range every RMW accepts, 0 (everyone's default) left out.
 os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+
+# ---------------------------------------------------------------------------- serial tests
+#: Test files that run alone in `make test`'s second pass (the first runs the rest on two
+#: workers): everything in tests/ (node graphs, the colcon build, the MuJoCo references), the
+#: `ros`-marked tests, and these files of the package tests, which start nodes or processes and
+#: measure timing or signals (a busy neighbour would make them slow or flaky).
+SERIAL_FILES = frozenset({
+    "test_logs_replay_schedule.py", "test_process_session.py", "test_bag_signals.py",
+    "test_recorder_disk_full.py", "test_recorder_core.py", "test_shaper_params.py",
+})
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    for item in items:
+        path = item.path
+        if (path.parent.name == "tests" or path.name in SERIAL_FILES
+                or item.get_closest_marker("ros") is not None):
+            item.add_marker(pytest.mark.serial)

@@ -518,6 +518,9 @@ def test_a_design_cache_snapshot_seeds_another_process_with_the_same_designs(mon
 
     from pkm_shaper import shapers as sh
 
+    sh._si_normalised.cache_clear()           # the snapshot holds only what this test makes (a design
+    sh._ei_normalised.cache_clear()           # another test made in this process would be in it)
+    sh._EI_PATHS.clear()
     made = {("si", z): si(3.0, z) for z in (0.03, 0.11)}
     made.update({(k, z): sh.design(k, 3.0, z) for k in ("ei", "ei2", "ei3") for z in (0.05, 0.13)})
     snapshot = pickle.loads(pickle.dumps(sh.design_cache()))        # as a Dask worker receives it
