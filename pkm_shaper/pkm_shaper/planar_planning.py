@@ -26,7 +26,7 @@ from pkm_shaper.model_based import DesignResult, RefineSettings, refine
 from pkm_shaper.planar_modal import mode_labels, modes_grid, planar_modes
 from pkm_shaper.planning import ShapedReference
 
-__all__ = ["PlanarShapedReference", "check_pose_configuration", "refine_planar"]
+__all__ = ["PlanarShapedReference", "check_pose_configuration", "det_a", "planar_modes_of", "refine_planar"]
 
 
 def check_pose_configuration(model: PlanarModel, q, what: str) -> dict:
@@ -126,4 +126,80 @@ class PlanarShapedReference(ShapedReference):
         return "goal (" + ", ".join(f"{v:.4g}" for v in p) + ")"
 
     def rebase(self, q_measured) -> None:
-        raise NotImplementedError("rebase (a recovery of the graph's shaper) is the five-bar's only")
+        """Continue from the measured branch (a recovery): the next goals are solved in the
+        measured working modes, from the configuration the actuated targets give in the
+        measured assembly mode (the reference is kept)."""
+        q = np.asarray(q_measured, float)[:self.model.n]
+        self.working_mode = planar_modes_of(self.model, q)[1:]
+        try:
+            self.q_goal = self.model.fk(self._act(self.q_goal), q)
+        except PlanarKinematicsError:
+            self.q_goal = q.copy()
+        self.point_goal = self._point(self.q_goal)
+
+
+def planar_modes_of(model: PlanarModel, q) -> tuple[int, ...]:
+    """(assembly mode, working mode of each chain) of configuration q, signs +-1: the sign of
+    det A (the type-2 matrix; :meth:`PlanarModel.fk` keeps it) and the sign each chain's inverse
+    kinematics takes (an RR chain: sign(sin(v0 - v1)) of its two absolute body angles; a PR
+    chain: -sign(cos(v1 - base_angle)); an RP chain: the sign of its travel from the base along
+    the line to the platform joint, v1 + L0 + L1)."""
+    q = np.asarray(q, float)[:model.n]
+    out = [1 if det_a(model, q) >= 0 else -1]
+    for ci, c in enumerate(model.desc.chains):
+        i0, i1 = model.chain_coords[ci][:2]
+        kind = c.joints[0] + c.joints[1]
+        if kind == "RR":
+            v = math.sin(q[i0] - q[i1])
+        elif kind == "PR":
+            v = -math.cos(q[i1] - c.base_angle)
+        else:
+            v = q[i1] + c.lengths[0] + c.lengths[1]
+        out.append(1 if v >= 0 else -1)
+    return tuple(out)
+
+
+def det_a(model: PlanarModel, q) -> float:
+    """det A of :meth:`PlanarModel.measures` (its sign is the assembly mode) in scalar arithmetic
+    from the chains' geometry (~50x faster: the shaper checks the modes at every state). Row i
+    is n_i = (Jp_y, -Jp_x) / |Jp| (Jp: the platform joint's velocity per unit rate of the
+    chain's passive joint) and, for dof 3, r_i x n_i (r_i the platform joint about the platform
+    origin)."""
+    d = model.desc
+    rows = []
+    phi = float(q[model.phi_index]) if model.dof == 3 else 0.0
+    cph, sph = math.cos(phi), math.sin(phi)
+    for ci, c in enumerate(d.chains):
+        i0, i1 = model.chain_coords[ci][:2]
+        a, b = float(q[i0]), float(q[i1])
+        bx, by = c.base
+        kind = c.joints[0] + c.joints[1]
+        L0, L1 = c.lengths
+        if kind == "RR":
+            ex, ey = bx + L0 * math.cos(a), by + L0 * math.sin(a)
+            cx, cy = ex + L1 * math.cos(b), ey + L1 * math.sin(b)
+            px, py = (ex, ey) if c.actuated == 0 else (bx, by)     # the passive joint's centre
+            jx, jy = -(cy - py), cx - px
+        elif kind == "PR":
+            ux, uy = math.cos(c.base_angle), math.sin(c.base_angle)
+            sx, sy = bx + (a + L0) * ux, by + (a + L0) * uy
+            cx, cy = sx + L1 * math.cos(b), sy + L1 * math.sin(b)
+            jx, jy = (-(cy - sy), cx - sx) if c.actuated == 0 else (ux, uy)
+        else:                                                      # RP
+            ux, uy = math.cos(a), math.sin(a)
+            r = L0 + L1 + b
+            cx, cy = bx + r * ux, by + r * uy
+            jx, jy = (ux, uy) if c.actuated == 0 else (-(cy - by), cx - bx)
+        nrm = math.hypot(jx, jy)
+        nx, ny = jy / nrm, -jx / nrm
+        if model.dof == 3:
+            rx = cph * c.attach[0] - sph * c.attach[1]
+            ry = sph * c.attach[0] + cph * c.attach[1]
+            rows.append((nx, ny, rx * ny - ry * nx))
+        else:
+            rows.append((nx, ny))
+    if model.dof == 2:
+        (a1, a2), (b1, b2) = rows
+        return a1 * b2 - a2 * b1
+    (a1, a2, a3), (b1, b2, b3), (c1, c2, c3) = rows
+    return a1 * (b2 * c3 - b3 * c2) - a2 * (b1 * c3 - b3 * c1) + a3 * (b1 * c2 - b2 * c1)

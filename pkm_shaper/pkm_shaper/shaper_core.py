@@ -13,8 +13,15 @@ t_k = k h, and returns the goal events the node publishes on goal/status:
   ``failed`` (with the reason) if it has not within ``shaper.move_timeout`` after the
   command's end, or if the measured assembly or working mode changed during the move.
 
-Modes: the core tracks the assembly mode (sign of sin(phi1 - phi2)) and the working mode
-(sign of sin(theta_j - phi_j) per chain) of the measured state against the expected ones:
+Robots: the five-bar (a RobotDescription) or any planar description (``robot.kind: planar``,
+:mod:`pkm_shaper.goal_kinematics`): the measured state is every joint of the description, goals
+are (x, y), or (x, y, phi) for a robot of dof 3 (an (x, y) goal keeps the orientation commanded
+last, at first the measured one; done and already-there then also need the orientation within
+the band divided by the platform radius), the reference is the actuated joints' values.
+
+Modes: the core tracks the assembly mode (five-bar: sign of sin(phi1 - phi2); planar: sign of
+det A) and the working mode (sign of sin(theta_j - phi_j) per chain; planar: the branch each
+chain's inverse kinematics takes) of the measured state against the expected ones:
 those of the first state it saw (or of the state a plant restarted in), then of each goal
 reached. A robot at rest in other modes (it coasted through a singularity, or came back in
 another branch; a crossing at speed during a move is not a fault) puts the shaper in fault
@@ -39,10 +46,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pkm_msgs_py.planar import PlanarDescription
 from pkm_msgs_py.protocol import TokenBucket
 from pkm_msgs_py.robot import RobotDescription
-from pkm_plant.health import modes_of
-from pkm_plant.kinematics import KinematicsError, end_effector, forward_kinematics, inverse_kinematics
+from pkm_plant.kinematics import KinematicsError
+from pkm_shaper.goal_kinematics import kinematics_for, wrap_angle
 from pkm_shaper.planning import GoalRejected, ShapedReference, run_now
 from pkm_shaper.shaper_params import ShaperSettings, describe
 
@@ -69,7 +77,7 @@ class GoalEvent:
 
     @property
     def text(self) -> str:
-        t = f"goal {self.gid} ({self.point[0]:.4g}, {self.point[1]:.4g}) {self.state}"
+        t = f"goal {self.gid} {pose_text(self.point)} {self.state}"
         return t + (f": {self.values['reason']}: {self.values['why']}" if "why" in self.values else "")
 
     @property
@@ -81,10 +89,24 @@ class GoalEvent:
     def answer(self) -> dict:
         """The key/values of its goal/status message: the interface (goal_id, state, x, y,
         frame_id, stamp, reason), the same under the names older readers use (id, goal,
-        goal_stamp_ns), then the state's own values."""
+        goal_stamp_ns), then the state's own values. A goal with an orientation has ``phi``
+        (rad) too, and ``goal`` is [x, y, phi]."""
         x, y = (float(v) for v in self.point[:2])
-        return dict(goal_id=self.gid, state=self.state, x=x, y=y, frame_id=self.frame_id, stamp=self.stamp_ns,
-                    id=self.gid, goal=[x, y], goal_stamp_ns=self.stamp_ns, **self.values)
+        pose = {"phi": float(self.point[2])} if len(self.point) > 2 else {}
+        return dict(goal_id=self.gid, state=self.state, x=x, y=y, **pose, frame_id=self.frame_id,
+                    stamp=self.stamp_ns, id=self.gid, goal=[float(v) for v in self.point],
+                    goal_stamp_ns=self.stamp_ns, **self.values)
+
+
+def pose_text(p) -> str:
+    """(x, y) or (x, y, phi rad) of a goal, 4 significant digits."""
+    xy = f"({p[0]:.4g}, {p[1]:.4g}"
+    return xy + (f", {p[2]:.4g} rad)" if len(p) > 2 else ")")
+
+
+def _at(p) -> str:
+    """Where E (a platform) is: ``(x, y) m`` or ``(x, y) m, phi a rad``, 4 decimals."""
+    return f"({p[0]:.4f}, {p[1]:.4f}) m" + (f", phi {p[2]:.4f} rad" if len(p) > 2 else "")
 
 
 @dataclass
@@ -102,8 +124,13 @@ class _Goal:
 class ShaperCore:
     """Goals, the shaped reference and the goal events of one shaper (no ROS)."""
 
-    def __init__(self, robot: RobotDescription, settings: ShaperSettings, submit=None, clock=time.monotonic):
+    def __init__(self, robot: RobotDescription | PlanarDescription, settings: ShaperSettings, submit=None,
+                 clock=time.monotonic):
         self.robot, self.settings, self.clock = robot, settings, clock
+        self.kin = kinematics_for(robot)
+        self.phi_cmd: float | None = None      # dof 3: the orientation commanded last (None: the measured)
+        self.xm = None                          # the measured joint vector [w, w_dot] of step k
+        self._modes_at: tuple | None = None     # (q_goal bytes, every mode there) for the status
         self.h = settings.h
         self.tolerance, self.settle_s = settings.goal_tolerance, settings.settle_time
         self.timeout_s = settings.move_timeout
@@ -140,8 +167,9 @@ class ShaperCore:
 
     # ------------------------------------------------------------------ the planner
     def new_reference(self, q) -> ShapedReference:
-        return ShapedReference(self.robot, self.config, q, control_rate=1.0 / self.h,
-                               refine_settings=self.refine_settings, submit=self._submit)
+        """The robot's shaped reference (ShapedReference, PlanarShapedReference) resting at q."""
+        return self.kin.reference(self.config, q, control_rate=1.0 / self.h,
+                                  refine_settings=self.refine_settings, submit=self._submit)
 
     def _submit(self, fn, *args):
         """Run a design on the node's worker (or here); remember when its goal arrived."""
@@ -158,10 +186,10 @@ class ShaperCore:
     def warm_up(self) -> None:
         """Plan and sample one small move (and its design, and a prediction) now, so that the
         first goal does not wait for the compiled kernels to load."""
-        x = np.concatenate([inverse_kinematics(self.robot, self.robot.home), np.zeros(4)])
-        ref = self.new_reference(x[:4])
+        x = self.kin.home_state()
+        ref = self.new_reference(x[:self.kin.n])
         try:
-            goal = np.asarray(self.robot.home) + (0.01, 0.0)
+            goal = self.kin.home + np.eye(self.kin.pose_size)[0] * 0.01
             ref.predict_goal(0.0, goal, x)
             ref.queue_goal(0.0, goal)
             for k in range(0, 2000, 5):
@@ -177,8 +205,13 @@ class ShaperCore:
         ``accepted`` then ``done`` with reason ``already_there`` for a goal where the robot
         rests). ``error`` = (reason, why) of a message that is not a goal (frame, nan). Before
         the first joint_states a goal is held and decided at that state (or rejected
-        ``not_ready`` by :meth:`expire`): [] then, the answer comes later."""
-        g = _Goal(self.next_id, [float(v) for v in point][:2], int(stamp_ns), frame_id, self.clock(), note)
+        ``not_ready`` by :meth:`expire`): [] then, the answer comes later.
+
+        ``point``: (x, y), or (x, y, phi) (rad) for a robot of dof 3 (a robot without an
+        orientation takes the first two); an (x, y) goal on a dof-3 robot keeps the orientation
+        commanded last (at first the measured one), its answers say so in ``note``."""
+        size = self.kin.pose_size
+        g = _Goal(self.next_id, [float(v) for v in point][:size], int(stamp_ns), frame_id, self.clock(), note)
         self.next_id += 1
         try:
             if error is not None:
@@ -202,43 +235,84 @@ class ShaperCore:
         events = self.receive(point, stamp_ns)
         return events[0] if events else None
 
+    def _phi_now(self) -> float:
+        """The orientation an (x, y) goal keeps: the one commanded last, else where the
+        reference rests (the measured platform angle of the first state)."""
+        if self.phi_cmd is not None:
+            return self.phi_cmd
+        return float(self.kin.pose(self.ref.q_goal)[2])
+
+    def _complete(self, g: _Goal) -> np.ndarray:
+        """The goal's pose: an (x, y) goal on a dof-3 robot takes the orientation kept (noted)."""
+        if self.kin.pose_size == 3 and len(g.point) == 2 and all(math.isfinite(v) for v in g.point):
+            g.point.append(self._phi_now())
+            g.note = (f"orientation kept: phi = {g.point[2]:.6g} rad, the last commanded"
+                      + (f"; {g.note}" if g.note else ""))
+        return np.asarray(g.point, float)
+
+    def _errors(self, p) -> tuple[float, float]:
+        """(|E - p| m, |phi - p_phi| rad wrapped; 0 without an orientation) of the measured state."""
+        e = self.kin.pose(self.x[:self.kin.n])
+        d_phi = abs(wrap_angle(e[2] - p[2])) if len(p) > 2 else 0.0
+        return float(np.linalg.norm(e[:2] - np.asarray(p[:2], float))), d_phi
+
     def _decide(self, g: _Goal) -> list[GoalEvent]:
         """Accept or reject a goal against the measured state (modes, reach, singularities, the
         model's prediction of the move); a goal where the robot rests is done at once."""
-        p = np.asarray(g.point, float)
+        p = self._complete(g)
         try:
             if self.fault is not None:
                 raise GoalRejected(self.fault_reason, f"{self.fault}; goals are refused until the robot "
                                    "is back in its expected modes (pkm recover, docs/faults.md)")
             q = self.ref.validate_goal(p)
-            if self.modes_expected is not None and modes_of(q)[0] != self.modes_expected[0]:
-                raise GoalRejected("assembly_mode", f"goal ({p[0]:.4g}, {p[1]:.4g}) is in the other assembly "
+            if self.modes_expected is not None and self.kin.modes(q)[0] != self.modes_expected[0]:
+                raise GoalRejected("assembly_mode", f"goal {pose_text(p)} is in the other assembly "
                                    "mode: the move would cross a parallel singularity")
             there = self._already_there(p)
             if there is not None:
+                self._commanded(p)
+                err, d_phi = there
+                turn = (f" and {math.degrees(d_phi):.3f} deg" if len(p) > 2 else "")
                 return [self._event(0, "accepted", g, q_goal=q),
-                        self._event(0, "done", g, t_done=self.k * self.h, error_m=round(there, 9),
+                        self._event(0, "done", g, t_done=self.k * self.h, error_m=round(err, 9),
+                                    **({"error_rad": round(d_phi, 9)} if len(p) > 2 else {}),
                                     reason="already_there",
-                                    why=f"E rests {there * 1e3:.2f} mm from the goal, "
-                                    f"inside the goal band ({self.tolerance * 1e3:.2f} mm): no move")]
+                                    why=f"E rests {err * 1e3:.2f} mm{turn} from the goal, "
+                                    f"inside the goal band ({self.tolerance * 1e3:.2f} mm"
+                                    + (f", {math.degrees(self._angle_band(self.tolerance)):.3f} deg"
+                                       if len(p) > 2 else "") + "): no move")]
             if self.settings.check_modes:
                 self._predict_modes(p)
             q = self.ref.queue_goal((self.k + 1) * self.h, p)
         except GoalRejected as exc:
             return [self._rejected(g, exc.reason, str(exc))]
+        self._commanded(p)
         self.queued.append(g)
         return [self._event(0, "accepted", g, q_goal=q)]
 
-    def _speed(self) -> float:
-        return float(np.abs(self.x[4:]).max()) if self.x is not None else math.inf
+    def _commanded(self, p) -> None:
+        if len(p) > 2:
+            self.phi_cmd = float(p[2])
 
-    def _already_there(self, p) -> float | None:
-        """E's distance to p if the robot rests (no move, every joint slower than REST_SPEED)
-        within shaper.goal_tolerance of it, else None."""
+    def _angle_band(self, band_m: float) -> float:
+        """The orientation band (rad) of a position band: band / platform radius."""
+        return band_m / self.kin.radius
+
+    def _speed(self) -> float:
+        """max |joint velocity| of the measured joints (rad/s, m/s of a P joint)."""
+        if self.xm is None:
+            return math.inf
+        return float(np.abs(self.xm[self.kin.n_joints:]).max())
+
+    def _already_there(self, p) -> tuple[float, float] | None:
+        """(position, orientation error) if the robot rests (no move, every joint slower than
+        REST_SPEED) within shaper.goal_tolerance of p (and the orientation within
+        goal_tolerance / platform radius), else None."""
         if self.x is None or self.queued or self.active or self.ref.moving or self._speed() > REST_SPEED:
             return None
-        err = float(np.linalg.norm(end_effector(self.robot, self.x[:4]) - p))
-        return err if err <= self.tolerance else None
+        err, d_phi = self._errors(p)
+        ok = err <= self.tolerance and d_phi <= self._angle_band(self.tolerance)
+        return (err, d_phi) if ok else None
 
     def _predict_modes(self, p) -> None:
         """GoalRejected ``mode_change`` when the model predicts that the move ends (1.5 s after
@@ -249,14 +323,15 @@ class ShaperCore:
             states = self.ref.predict_goal((self.k + 1) * self.h, p, self.x)
         except ArithmeticError:
             return                        # the model cannot tell: the measured modes will
-        want, ends = self.modes_expected, [modes_of(s[:4]) for s in states]
+        n = self.kin.n
+        want, ends = self.modes_expected, [self.kin.modes(s[:n]) for s in states]
         if all(m != want for m in ends):
-            e, m = end_effector(self.robot, states[-1][:4]), ends[-1]
-            raise GoalRejected("mode_change", f"the model predicts that the move to ({p[0]:.4g}, {p[1]:.4g}) "
-                               f"ends at E = ({e[0]:.3f}, {e[1]:.3f}) m in assembly mode {m[0]:+d}, "
-                               "working mode "
-                               f"({m[1]:+d}, {m[2]:+d}); the robot is in {want[0]:+d}, ({want[1]:+d}, "
-                               f"{want[2]:+d}): the move would cross a singularity and not come back")
+            e, m = self.kin.pose(states[-1][:n]), ends[-1]
+            at = f"({e[0]:.3f}, {e[1]:.3f}) m" + (f", phi {e[2]:.3f} rad" if len(e) > 2 else "")
+            raise GoalRejected("mode_change", f"the model predicts that the move to {pose_text(p)} "
+                               f"ends at E = {at} in {self.kin.mode_text(m)}; the robot is in "
+                               f"{self.kin.mode_text(want)}: the move would cross a singularity "
+                               "and not come back")
 
     def expire(self) -> list[GoalEvent]:
         """Held goals still without a first joint_states after NOT_READY_S: rejected ``not_ready``."""
@@ -290,9 +365,9 @@ class ShaperCore:
         if self.ref is None or self.x is None:
             return True, "nothing to stop: no joint_states yet", []
         goals = [g for g in list(self.queued) + self.active if g.gid != STOP_ID]
-        e = end_effector(self.robot, self.x[:4])
+        e = self.kin.pose(self.x[:self.kin.n])
         if not goals and not self.ref.moving:
-            return True, f"nothing to stop: no move in progress; E at ({e[0]:.4f}, {e[1]:.4f}) m", []
+            return True, f"nothing to stop: no move in progress; E at {_at(e)}", []
         events = [self._event(0, "cancelled", g, reason="stopped", why="stop requested") for g in goals]
         self.ref.drop_queued()
         self.queued, self.active, self.awaiting, self.settle = deque(), [], deque(), {}
@@ -300,7 +375,7 @@ class ShaperCore:
         if self.safe_stop is not None:
             self.rest_on_return = True
             return True, (f"the plant is applying its safe stop ({self.safe_stop}) and brings the robot to "
-                          f"rest itself (E now at ({e[0]:.4f}, {e[1]:.4f}) m); nothing planned against it; "
+                          f"rest itself (E now at {_at(e)}); nothing planned against it; "
                           f"goals cancelled: {ids}; the reference holds where the robot is once the plant "
                           "takes commands again"), events
         p = self._stop_point()
@@ -310,18 +385,19 @@ class ShaperCore:
         except GoalRejected:
             p = e
             self.ref.queue_goal(t, p)
-        self.queued.append(_Goal(STOP_ID, [float(p[0]), float(p[1])], 0, WORLD_FRAME, self.clock()))
+        self.queued.append(_Goal(STOP_ID, [float(v) for v in p], 0, WORLD_FRAME, self.clock()))
+        self._commanded(p)
         return True, (f"stopping: goals cancelled: {ids}; a shaped stop designed from the state measured now "
-                      f"brings the robot to rest at ({p[0]:.4f}, {p[1]:.4f}) m (E now at ({e[0]:.4f}, "
-                      f"{e[1]:.4f}) m)"), events
+                      f"brings the robot to rest at {_at(p)} (E now at {_at(e)})"), events
 
     def _stop_point(self) -> np.ndarray:
-        """E where the reference's actuated angles put it, in the measured assembly mode."""
+        """The pose where the reference's actuated values put the robot, in the measured
+        assembly mode (E of the five-bar; the platform's pose of a planar robot)."""
+        q = self.x[:self.kin.n]
         try:
-            q = forward_kinematics(self.robot, float(self.r[0]), float(self.r[1]), modes_of(self.x[:4])[0])
-            return end_effector(self.robot, q)
+            return self.kin.pose_of_actuated(self.r, q)
         except (KinematicsError, TypeError, IndexError):
-            return end_effector(self.robot, self.x[:4])
+            return self.kin.pose(q)
 
     def recover(self) -> tuple[bool, str]:
         """Take the measured modes as the expected ones (the ``recover`` service), at rest only;
@@ -334,24 +410,31 @@ class ShaperCore:
                            f"{', a move in progress' if self.active or self.ref.moving else ''}): "
                            "recover takes "
                            "the measured modes at rest only; stop (pkm stop) or wait, then recover")
-        m, want = modes_of(self.x[:4]), self.modes_expected
-        e = end_effector(self.robot, self.x[:4])
+        n = self.kin.n
+        m, want = self.kin.modes(self.x[:n]), self.modes_expected
+        e = self.kin.pose(self.x[:n])
         if m == want and self.fault is None:
             return True, ("nothing to recover: the measured modes are the expected ones "
-                          f"(assembly {m[0]:+d}, "
-                          f"working ({m[1]:+d}, {m[2]:+d})); E at ({e[0]:.4f}, {e[1]:.4f}) m")
+                          f"({self.kin.mode_text(m)}); E at {_at(e)}")
         self.modes_expected, self.fault = m, None
-        self.ref.rebase(self.x[:4])
-        return True, (f"took the measured modes as the expected ones: assembly {m[0]:+d}, "
-                      f"working ({m[1]:+d}, "
-                      f"{m[2]:+d}) (were {want[0]:+d}, ({want[1]:+d}, {want[2]:+d})), at rest with E at "
-                      f"({e[0]:.4f}, {e[1]:.4f}) m; goals reachable from there are accepted")
+        self.ref.rebase(self.x[:n])
+        self.phi_cmd = None                  # an (x, y) goal keeps the orientation measured now
+        return True, (f"took the measured modes as the expected ones: {self.kin.mode_text(m)} "
+                      f"(were {self.kin.mode_text(want)}), at rest with E at "
+                      f"{_at(e)}; goals reachable from there are accepted")
 
     # ------------------------------------------------------------------ the reference
     def step(self, k: int, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[GoalEvent], bool]:
         """The reference (r, r_dot) for state k, the goal events it caused, and whether the
         status changed (a new plan, new poles, a design, a move ended). Raises GoalRejected
-        (scheduled design at a measured singular state: the caller holds the reference)."""
+        (scheduled design at a measured singular state: the caller holds the reference).
+
+        x: the measured joint vector [positions, velocities] of every joint of the description
+        (the five-bar's four angles; a planar robot's joints chain by chain); ValueError if it
+        is not that long."""
+        xm = np.asarray(x, float)
+        x = self.kin.coordinates(xm)
+        n = self.kin.n
         events: list[GoalEvent] = []
         restart = self.ref is not None and k < self.k
         if restart:                           # the plant restarted: what was asked for is gone
@@ -360,13 +443,14 @@ class ShaperCore:
                        if g.gid != STOP_ID]
         back = self.rest_on_return and self.safe_stop is None
         if self.ref is None or restart or back:
-            self.ref, self.queued, self.active = self.new_reference(x[:4]), deque(), []
+            self.ref, self.queued, self.active = self.new_reference(x[:n]), deque(), []
             self.awaiting = deque()
             self.designs, self.n_designs, self.rest_on_return = deque(), 0, False
+            self.phi_cmd = None
             if not back:
-                self.modes_expected = modes_of(x[:4])
+                self.modes_expected = self.kin.modes(x[:n])
             early, self.early = self.early, []
-            self.x = np.asarray(x, float)
+            self.x, self.xm = x, xm
             for g in early:                   # held for this state
                 events += self._decide(g)
         if self.pending is not None and not self.ref.moving and not self.queued:
@@ -375,18 +459,18 @@ class ShaperCore:
             self.pending = None
         if len(self.queued) > 1:              # goals that came together: the last one overtakes the others
             last = self.queued[-1]
-            why = f"goal {last.gid} ({last.point[0]:.4g}, {last.point[1]:.4g}) replaced it"
+            why = f"goal {last.gid} {pose_text(last.point)} replaced it"
             events += [self._event(0, "superseded", g, reason="superseded", by=last.gid, why=why)
                        for g in list(self.queued)[:-1] if g.gid != STOP_ID and last.gid != STOP_ID]
             self.ref.keep_last_queued()
             self.queued = deque([last])
         n, shown = len(self.ref.history), self._shown()
         r, rd = self.ref.sample(k * self.h, x)
-        self.k, self.x, self.r = k, np.asarray(x, float), r
+        self.k, self.x, self.xm, self.r = k, x, xm, r
         for plan in self.ref.history[n:]:
             g = self.queued.popleft()
             events += [self._event(0, "superseded", old, reason="superseded", by=g.gid,
-                                   why=f"goal {g.gid} ({g.point[0]:.4g}, {g.point[1]:.4g}) replaced it")
+                                   why=f"goal {g.gid} {pose_text(g.point)} replaced it")
                        for old in self.active if old.gid != STOP_ID and g.gid != STOP_ID]
             if g.gid == STOP_ID:
                 events += [self._event(0, "cancelled", old, reason="stopped", why="stop requested")
@@ -395,8 +479,7 @@ class ShaperCore:
             m0 = plan["moves"][0] if plan["moves"] else {}
             if "pending" in m0 or "design" in m0:
                 self.awaiting.append(g)
-            e0 = end_effector(self.robot, x[:4])
-            self.lengths = {g.gid: float(np.linalg.norm(np.asarray(g.point) - e0))}
+            self.lengths = {g.gid: self._distance(g.point)}
             if g.gid != STOP_ID:
                 events.append(self._event(0, "started", g, t_start=plan["t0"], step=k,
                                           wait_s=self.clock() - g.t_recv, plan=plan))
@@ -416,19 +499,26 @@ class ShaperCore:
             changed = changed or not self.active
         return r, rd, events, changed
 
+    def _distance(self, p) -> float:
+        """The measured pose's distance to p: |E - p| (m), with the orientation's error times
+        the platform radius for a pose with an orientation (the homogenised move length)."""
+        err, d_phi = self._errors(p)
+        return float(math.hypot(err, d_phi * self.kin.radius))
+
     def _check_modes(self, x) -> str | None:
         """None while the measured modes are the expected ones (or the robot is crossing at
         speed during a move), else what changed; the fault, once raised, lasts until back."""
-        m, want = modes_of(x[:4]), self.modes_expected
+        m, want = self.kin.modes(x[:self.kin.n]), self.modes_expected
         if m == want:
             return None
-        if self.fault is None and self.active and float(np.abs(x[4:]).max()) > REST_SPEED:
+        if self.fault is None and self.active and self._speed() > REST_SPEED:
             return None                        # a transient crossing while a move runs
         if m[0] != want[0]:
             self.fault_reason = "assembly_mode"
-            return f"assembly mode changed: sign(sin(phi1 - phi2)) = {m[0]:+d}, expected {want[0]:+d}"
+            return f"assembly mode changed: {self.kin.assembly_text(m)}, expected {want[0]:+d}"
         self.fault_reason = "working_mode"
-        return f"working mode changed: ({m[1]:+d}, {m[2]:+d}), expected {want[1:]}"
+        return ("working mode changed: (" + ", ".join(f"{v:+d}" for v in m[1:]) + "), expected "
+                f"{tuple(want[1:])}")
 
     def _settling(self, k: int, x) -> list[GoalEvent]:
         """The latest goal ends: done once E has stayed in its band for settle_time, failed
@@ -436,19 +526,23 @@ class ShaperCore:
         t = k * self.h
         g = self.active[-1]
         band = max(self.tolerance, 0.02 * self.lengths.get(g.gid, 0.0))
-        err = float(np.linalg.norm(end_effector(self.robot, x[:4]) - np.asarray(g.point, float)))
-        if err <= band:
+        err, d_phi = self._errors(g.point)
+        turn = len(g.point) > 2
+        if err <= band and d_phi <= self._angle_band(band):
             self.settle.setdefault(g.gid, t)
             if t - self.settle[g.gid] < self.settle_s - 1e-12:
                 return []
-            out = [self._event(0, "done", g, t_done=t, error_m=round(err, 9))]
-            self.modes_expected = modes_of(x[:4])          # the robot at rest on its goal
+            out = [self._event(0, "done", g, t_done=t, error_m=round(err, 9),
+                               **({"error_rad": round(d_phi, 9)} if turn else {}))]
+            self.modes_expected = self.kin.modes(x[:self.kin.n])    # the robot at rest on its goal
         else:
             self.settle.pop(g.gid, None)
             if t - self.ref.last_impulse_time() <= self.timeout_s:
                 return []
-            why = (f"E is {err * 1e3:.2f} mm from the goal {self.timeout_s:g} s after the command ended "
-                   f"(band {band * 1e3:.2f} mm)")
+            why = (f"E is {err * 1e3:.2f} mm" + (f" and {math.degrees(d_phi):.3f} deg" if turn else "")
+                   + f" from the goal {self.timeout_s:g} s after the command ended "
+                   f"(band {band * 1e3:.2f} mm"
+                   + (f", {math.degrees(self._angle_band(band)):.3f} deg" if turn else "") + ")")
             out = [self._event(2, "failed", g, t_failed=t, reason="not_settled", why=why)]
         self.active, self.settle = [], {}
         return [] if g.gid == STOP_ID else out
@@ -491,8 +585,26 @@ class ShaperCore:
                   "goals": self.stats,
                   "design_budget": {"max_evaluations": rs.max_evaluations, "lead_s": rs.lead_s,
                                     "budget_ms": rs.budget_ms}}
+        values["goal_modes"] = self._goal_modes()
+        if self.phi_cmd is not None:
+            values["phi_commanded"] = self.phi_cmd
         if self.last_design is not None:
             values["last_design"] = {k: self.last_design.get(k) for k in (
                 "status", "reason", "evaluations", "design_ms", "solve_ms", "pre_pct", "pre_seed_pct",
                 "residual_energy_J", "t0")}
         return values
+
+    def _goal_modes(self) -> list[dict]:
+        """Every mode of the robot where the reference rests (its last goal), by frequency:
+        [{label, f_hz, zeta}] (the five-bar's two, a 3-RRR's three); [] near a singularity."""
+        if self.ref is None:
+            return []
+        key = self.ref.q_goal.tobytes()
+        if self._modes_at is None or self._modes_at[0] != key:
+            try:
+                ms = [{"label": m.label, "f_hz": float(m.f_hz), "zeta": float(m.zeta)}
+                      for m in self.ref._modes(self.ref.q_goal)]
+            except (ArithmeticError, ValueError):
+                ms = []
+            self._modes_at = (key, sorted(ms, key=lambda m: m["f_hz"]))
+        return self._modes_at[1]
