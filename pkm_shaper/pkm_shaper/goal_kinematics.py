@@ -77,6 +77,11 @@ class FiveBarKinematics:
     def mode_text(self, m) -> str:
         return f"assembly mode {m[0]:+d}, working mode ({m[1]:+d}, {m[2]:+d})"
 
+    @staticmethod
+    def other_assembly(m, want) -> bool:
+        """Modes m in the other assembly mode than want."""
+        return m[0] != want[0]
+
     def assembly_text(self, m) -> str:
         return f"sign(sin(phi1 - phi2)) = {m[0]:+d}"
 
@@ -113,7 +118,8 @@ class PlanarKinematics:
     def coordinates(self, x) -> np.ndarray:
         """[q, q_dot] (2n,) of a measured joint vector [w, w_dot] (2 n_joints,): the coordinates
         from the joints that introduce them (a 2 pi on a relative angle is 2 pi on an absolute
-        one: the kinematics do not see it, the actuated values stay the measured ones)."""
+        one: the kinematics do not see it, the actuated values stay the measured ones; the
+        platform angle is taken in [-pi, pi))."""
         x = np.asarray(x, float)
         nj = self.n_joints
         if x.shape != (2 * nj,):
@@ -121,7 +127,10 @@ class PlanarKinematics:
                              f"(expected {2 * nj}: positions and velocities of "
                              f"{', '.join(self.desc.joint_names)})")
         w, wd = x[:nj], x[nj:]
-        return np.concatenate([self.T_inv @ (w[self.rows] - self.w0), self.T_inv @ wd[self.rows]])
+        q = self.T_inv @ (w[self.rows] - self.w0)
+        if self.dof == 3:                      # the platform angle in [-pi, pi): no joint is it
+            q[self.model.phi_index] = wrap_angle(q[self.model.phi_index])
+        return np.concatenate([q, self.T_inv @ wd[self.rows]])
 
     def joints(self, xq) -> np.ndarray:
         """The joint vector [w, w_dot] of a state [q, q_dot] (what joint_states carries)."""
@@ -161,6 +170,12 @@ class PlanarKinematics:
 
     def assembly_text(self, m) -> str:
         return f"sign(det A) = {m[0]:+d}"
+
+    @staticmethod
+    def other_assembly(m, want) -> bool:
+        """Modes m in the other assembly mode than want: det A's sign compares within the same
+        working modes only (a chain's other branch turns its row of A over)."""
+        return tuple(m[1:]) == tuple(want[1:]) and m[0] != want[0]
 
 
 def kinematics_for(robot) -> FiveBarKinematics | PlanarKinematics:

@@ -24,6 +24,7 @@ from pkm_plant.singularity import SingularityError
 
 from pkm_shaper.model_based import DesignResult, RefineSettings, refine
 from pkm_shaper.planar_modal import mode_labels, modes_grid, planar_modes
+from pkm_shaper.planar_prediction import PLANAR_PREDICT_DT
 from pkm_shaper.planning import ShapedReference
 
 __all__ = ["PlanarShapedReference", "check_pose_configuration", "det_a", "planar_modes_of", "refine_planar"]
@@ -86,6 +87,7 @@ class PlanarShapedReference(ShapedReference):
     """ShapedReference of a planar model; ``robot`` a PlanarModel (or its description)."""
 
     _refine = staticmethod(refine_planar)
+    predict_dt = PLANAR_PREDICT_DT    # the mode check's prediction: the refined design's continuous step
 
     def __init__(self, robot: PlanarModel | PlanarDescription, config, q_initial, t0: float = 0.0, **kw):
         model = robot if isinstance(robot, PlanarModel) else PlanarModel(robot)

@@ -212,6 +212,7 @@ class ShapedReference:
     n_actuated = 2                 # channels of the reference
     _refine = staticmethod(refine)  # the model-based design's solve (problem, settings) -> DesignResult
     point_size = 2                 # numbers of a goal
+    predict_dt = PREDICT_DT        # s: the step of predict_goal's prediction
     mode_labels = MODE_LABELS
 
     def _act(self, q) -> np.ndarray:
@@ -482,7 +483,7 @@ class ShapedReference:
         """The model's states over the last ``window_s`` of ``settle_s`` after the command ends
         (11 rows, the last at its end) if the goal ``point`` were applied
         at t from the measured state: the closed loop (continuous
-        PD, PREDICT_DT steps) predicted with the model-based design's kernel. A linear design stands
+        PD, ``predict_dt`` steps) predicted with the model-based design's kernel. A linear design stands
         for the refined and scheduled ones (their seed: the same family at the move's mid-point).
         ArithmeticError when the prediction diverges; GoalRejected for a bad goal."""
         from dataclasses import replace
@@ -502,7 +503,7 @@ class ShapedReference:
                                 np.zeros(self.n_actuated), self._act(probe.q_goal),
                                 ImpulseSequence(np.ones(1), np.zeros(1)), None)
         rec = np.linspace(t_end - window_s, t_end, 11)
-        settings = RefineSettings(dt=PREDICT_DT, method=self.refine_settings.method)
+        settings = RefineSettings(dt=self.predict_dt, method=self.refine_settings.method)
         _, out = predictor_for(problem, settings).run(np.zeros(1), np.zeros(1), t_end, smooth=False,
                                                       rec_t=rec)
         return out

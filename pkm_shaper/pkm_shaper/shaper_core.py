@@ -54,12 +54,35 @@ from pkm_shaper.goal_kinematics import kinematics_for, wrap_angle
 from pkm_shaper.planning import GoalRejected, ShapedReference, run_now
 from pkm_shaper.shaper_params import ShaperSettings, describe
 
-__all__ = ["ShaperCore", "GoalEvent"]
+__all__ = ["ShaperCore", "GoalEvent", "pose_from_quaternion", "pose_text"]
 
 REST_SPEED = 0.05    # rad/s: below this on every joint the robot is at rest (mode checks)
 NOT_READY_S = 5.0    # s a goal that came before the first joint_states waits for it
 WORLD_FRAME = "world"   # pkm_msgs_py.topics.WORLD_FRAME (the core imports no ROS)
 STOP_ID = 0          # the id of a stop's own move (goal ids count from 1); its events are not answers
+
+
+QUATERNION_TOL = 1e-3   # |norm - 1| and |(qx, qy)| of a goal_pose orientation taken as a yaw
+
+
+def pose_from_quaternion(qx: float, qy: float, qz: float, qw: float) -> float:
+    """The yaw (rad, in [-pi, pi)) of a goal_pose orientation: a unit quaternion of a rotation
+    about z. GoalRejected ``orientation`` when it is not a unit quaternion (|norm - 1| >
+    QUATERNION_TOL: an orientation left all zeros too) or not a rotation about z (|(qx, qy)| >
+    QUATERNION_TOL: a planar platform turns about z only), ``nan`` when it is not finite."""
+    v = (float(qx), float(qy), float(qz), float(qw))
+    text = "(" + ", ".join(f"{c:.6g}" for c in v) + ")"
+    if not all(math.isfinite(c) for c in v):
+        raise GoalRejected("nan", f"goal orientation (x, y, z, w) = {text} is not finite")
+    norm = math.sqrt(sum(c * c for c in v))
+    if abs(norm - 1.0) > QUATERNION_TOL:
+        raise GoalRejected("orientation", f"goal orientation (x, y, z, w) = {text} is not a unit quaternion "
+                           f"(norm {norm:.6g})")
+    if math.hypot(v[0], v[1]) > QUATERNION_TOL:
+        raise GoalRejected("orientation", f"goal orientation (x, y, z, w) = {text} is not a rotation about z "
+                           f"(|(x, y)| = {math.hypot(v[0], v[1]):.3g} > {QUATERNION_TOL:g}): the platform "
+                           "turns in the plane only")
+    return wrap_angle(2.0 * math.atan2(v[2], v[3]))
 
 
 @dataclass
@@ -176,6 +199,7 @@ class ShaperCore:
         t_recv = self.queued[0].t_recv if self.queued else self.clock()
         if self._submit_fn is None:
             fut = run_now(fn, *args)
+            fut.t_done = self.clock()                 # on the core's clock, as t_recv
         else:
             fut = self._submit_fn(fn, *args)          # a concurrent.futures.Future: when it is done
             fut.add_done_callback(lambda f: setattr(f, "t_done", self.clock()))
@@ -265,7 +289,8 @@ class ShaperCore:
                 raise GoalRejected(self.fault_reason, f"{self.fault}; goals are refused until the robot "
                                    "is back in its expected modes (pkm recover, docs/faults.md)")
             q = self.ref.validate_goal(p)
-            if self.modes_expected is not None and self.kin.modes(q)[0] != self.modes_expected[0]:
+            want = self.modes_expected
+            if want is not None and self.kin.other_assembly(self.kin.modes(q), want):
                 raise GoalRejected("assembly_mode", f"goal {pose_text(p)} is in the other assembly "
                                    "mode: the move would cross a parallel singularity")
             there = self._already_there(p)
@@ -513,7 +538,7 @@ class ShaperCore:
             return None
         if self.fault is None and self.active and self._speed() > REST_SPEED:
             return None                        # a transient crossing while a move runs
-        if m[0] != want[0]:
+        if self.kin.other_assembly(m, want):
             self.fault_reason = "assembly_mode"
             return f"assembly mode changed: {self.kin.assembly_text(m)}, expected {want[0]:+d}"
         self.fault_reason = "working_mode"
