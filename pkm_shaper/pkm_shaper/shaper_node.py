@@ -1,7 +1,14 @@
 """The shaper node: a thin rclpy shell around :class:`pkm_shaper.shaper_core.ShaperCore`
 (ROS-free, unit tested). Every goal message gets an id and its answers on goal/status; each
 joint_states message k is answered with the reference for t_k = k h; the Trigger services
-``stop`` and ``recover`` call the core's; the refined design runs on a worker thread."""
+``stop`` and ``recover`` call the core's; the refined design runs on a worker thread.
+
+The robot is the description of the params file (the five-bar or any ``robot.kind: planar``):
+joint_states carries every joint of it (a planar robot's chain by chain, named as
+:attr:`pkm_msgs_py.planar.PlanarDescription.joint_names`), the reference its actuated joints.
+A ``goal_pose`` (PoseStamped) on a robot of dof 3 is (x, y, yaw of the quaternion): a
+quaternion that is not a unit rotation about z is refused with the reason ``orientation``; a
+``goal`` (PointStamped), or a goal_pose on a robot without an orientation, is (x, y)."""
 
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -18,7 +25,7 @@ from std_srvs.srv import Trigger
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import topics as tp
 from pkm_shaper.planning import GoalRejected
-from pkm_shaper.shaper_core import ShaperCore
+from pkm_shaper.shaper_core import ShaperCore, pose_from_quaternion
 from pkm_shaper.shaper_params import SETTINGS, ShaperSettings, describe, parameters
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
@@ -31,11 +38,12 @@ class ShaperNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("shaper", **kwargs)
-        robot = cv.robot_from_parameters(cv.declare_parameters(self, cv.ROBOT_PARAMS))
+        robot = _declare_robot(self)
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="design")
         settings = ShaperSettings.from_values(robot, cv.declare_parameters(self, parameters(robot)))
         self.core = ShaperCore(robot, settings, submit=self.pool.submit)
         self.core.warm_up()
+        self.joints = JointLayout(robot)
         self.cache, self.k, self.candidate = None, -1, None
         self.reject_log, self.drop_log = cv.DropLog(self.get_logger()), cv.DropLog(self.get_logger())
         self.pub_ref = self.create_publisher(JointState, tp.REFERENCE, tp.STREAM_QOS)
@@ -74,11 +82,18 @@ class ShaperNode(Node):
 
     def on_goal(self, msg):
         stamp, frame = cv.stamp_ns(msg.header.stamp), msg.header.frame_id
-        note = cv.POSE_NOTE if isinstance(msg, PoseStamped) else None
+        pose = isinstance(msg, PoseStamped)
+        turns = pose and self.core.kin.pose_size == 3          # a goal_pose's yaw is the platform's
+        note = cv.POSE_NOTE if pose and not turns else None
+        point = list(cv.goal_position(msg)[:2])
         try:
-            events = self.core.receive(cv.goal_from_msg(msg), stamp, frame, note)
-        except cv.MessageError as exc:
-            events = self.core.receive(cv.goal_position(msg), stamp, frame, note, (exc.reason, str(exc)))
+            point = list(cv.goal_from_msg(msg))
+            if turns:
+                o = msg.pose.orientation
+                point.append(pose_from_quaternion(o.x, o.y, o.z, o.w))
+            events = self.core.receive(point, stamp, frame, note)
+        except (cv.MessageError, GoalRejected) as exc:
+            events = self.core.receive(point, stamp, frame, note, (exc.reason, str(exc)))
         list(map(self.publish_event, events))
 
     def on_plant(self, msg):                 # a stop during the realtime plant's safe stop is not fought
@@ -93,7 +108,7 @@ class ShaperNode(Node):
 
     def on_state(self, msg):
         try:
-            k, x = cv.step_index(msg.header.stamp, self.core.h), cv.state_from_msg(msg)
+            k, x = cv.step_index(msg.header.stamp, self.core.h), self.joints.state(msg)
         except cv.MessageError as exc:
             self.core.stats["dropped"] = self.core.stats.get("dropped", 0) + 1
             return self.drop_log(f"dropped a message: {exc}")
@@ -107,7 +122,7 @@ class ShaperNode(Node):
         except GoalRejected as exc:           # scheduled design at a measured singular state
             self.get_logger().error(f"step {k}: {exc}; holding the reference", throttle_duration_sec=1.0)
             return
-        self.k, self.cache = k, cv.reference_msg(msg.header.stamp, r, rd, self.cache)
+        self.k, self.cache = k, self.joints.reference(msg.header.stamp, r, rd, self.cache)
         self.pub_ref.publish(self.cache)
         list(map(self.publish_event, events))
         if changed:
@@ -136,6 +151,54 @@ class ShaperNode(Node):
     def destroy_node(self):
         self.pool.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
+
+
+def _declare_robot(node):
+    """The robot of the node's parameters: the five-bar's or any description's."""
+    declare = getattr(cv, "declare_robot", None)
+    if declare is not None:
+        return declare(node)
+    return cv.robot_from_parameters(cv.declare_parameters(node, cv.ROBOT_PARAMS))
+
+
+class JointLayout:
+    """The joint_states the shaper reads and the reference it writes for its robot: the
+    five-bar's (pkm_msgs_py.convert) or a planar description's (every joint by name, chain by
+    chain; the actuated joints). A joint_states of another robot is a MessageError naming the
+    names it has and the robot's."""
+
+    def __init__(self, robot):
+        self.planar = getattr(robot, "kind", "five_bar") == "planar"
+        if self.planar:
+            self.robot_name = robot.name
+            self.names, self.actuated = list(robot.joint_names), list(robot.actuated_names)
+
+    def state(self, msg: JointState):
+        """[positions, velocities] of every joint (MessageError if it is not this robot's)."""
+        if not self.planar:
+            return cv.state_from_msg(msg)
+        import math
+
+        import numpy as np
+        n = len(self.names)
+        if list(msg.name) != self.names:
+            raise cv.MessageError(f"joint_states: joint names {list(msg.name)} are not those of robot "
+                                  f"{self.robot_name}: expected {self.names}")
+        for what, v in (("position", msg.position), ("velocity", msg.velocity)):
+            if len(v) != n or not all(math.isfinite(c) for c in v):
+                raise cv.MessageError(f"joint_states: {what} {list(v)} is not {n} finite numbers")
+        return np.concatenate([np.asarray(msg.position, float), np.asarray(msg.velocity, float)])
+
+    def reference(self, stamp, r, r_dot, out: JointState | None = None) -> JointState:
+        """reference: the actuated joints' values (rad or m) and rates, stamped as the state."""
+        if not self.planar:
+            return cv.reference_msg(stamp, r, r_dot, out)
+        if out is None:
+            out = JointState(name=list(self.actuated))
+            out.header.frame_id = tp.WORLD_FRAME
+        out.header.stamp = stamp
+        out.position, out.velocity = [float(v) for v in r], [float(v) for v in r_dot]
+        return out
 
 
 def main(args=None):

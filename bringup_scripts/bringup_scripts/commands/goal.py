@@ -1,4 +1,5 @@
-"""``pkm goal X Y``: send a goal to a running graph; the run is graph.goal_client.send_goal."""
+"""``pkm goal X Y [--phi DEG]``: send a goal to a running graph; the run is
+graph.goal_client.send_goal."""
 
 from __future__ import annotations
 
@@ -6,19 +7,36 @@ import argparse
 import contextlib
 import io
 import json
+import math
 import sys
 
 from bringup_scripts.commands.common import (add_graph_args, add_point_args, add_robot_args, emit, error_line,
                                              load_robot, positive)
 
+
+def degrees(text: str) -> float:
+    """A platform angle in degrees (finite, |a| <= 360)."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and abs(v) <= 360.0):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a platform angle in degrees, |DEG| <= 360")
+    return v
+
 NAME = "goal"
 HELP = "send a goal to a running graph"
-PARSER = {"description": "Publish one goal for E, print the shaper's answer; with --wait block until the "
-          "move has settled and print its metrics."}
+PARSER = {"description": "Publish one goal for E (the platform), print the shaper's answer; with --wait "
+          "block until the move has settled and print its metrics. With --phi the goal is a goal_pose "
+          "(the platform's orientation, for a robot of dof 3); without, a point goal, and a dof-3 robot "
+          "keeps the orientation commanded last (its answer's phi says which)."}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_point_args(p, "the goal")
+    p.add_argument("--phi", type=degrees, default=None, metavar="DEG",
+                   help="the platform's orientation at the goal, in DEGREES (a goal_pose; in the message "
+                   "and the answers it is in rad); default: keep the orientation commanded last")
     p.add_argument("--wait", action="store_true", help="wait until the move settles, print its metrics")
     p.add_argument("--timeout", type=positive, default=60.0, metavar="S",
                    help="give up after S s (default 60)")
@@ -68,8 +86,10 @@ class _Captured(io.StringIO):
 def _send(args: argparse.Namespace) -> int:
     from bringup_scripts.graph.goal_client import send_goal
 
-    return send_goal(args.x, args.y, frame=args.frame, namespace=args.namespace, domain_id=args.domain_id,
-                     robot=load_robot(args) if args.wait else None, timeout=args.timeout, settle=args.settle,
+    phi = math.radians(args.phi) if args.phi is not None else None
+    return send_goal(args.x, args.y, phi=phi, frame=args.frame, namespace=args.namespace,
+                     domain_id=args.domain_id, robot=load_robot(args) if args.wait else None,
+                     timeout=args.timeout, settle=args.settle,
                      emit=lambda doc, text: emit(args, doc, text), json_out=args.json)
 
 
@@ -100,5 +120,6 @@ def run(args: argparse.Namespace) -> int:
             doc["error"] = f"rejected: {doc['reason']}: {doc.get('why', '')}".rstrip(": ")
         else:
             doc["error"] = f"failed (exit status {rc})"
-    print(json.dumps({"goal": [args.x, args.y], "ok": False, **doc}))
+    goal = [args.x, args.y] + ([math.radians(args.phi)] if args.phi is not None else [])
+    print(json.dumps({"goal": goal, "ok": False, **doc}))
     return rc

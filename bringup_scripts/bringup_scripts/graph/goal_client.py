@@ -1,6 +1,12 @@
 """`pkm goal`: a goal client on a running graph (send a goal, follow its answers on goal/status,
 measure the move from the joint states), the report of a move, and the shaper's Trigger services
-(`pkm stop` / `pkm recover`)."""
+(`pkm stop` / `pkm recover`).
+
+A goal with an orientation (``phi``, rad) is a ``goal_pose`` (PoseStamped, the quaternion of a
+rotation about z); without, a ``goal`` (PointStamped): a robot of dof 3 then keeps the
+orientation commanded last, and the accepted answer's ``goal`` (x, y, phi) is what the move is
+measured against. A planar robot's move is measured from its joint_states (every joint, chain
+by chain) with the planar metrics (pkm_shaper.goal_kinematics, simulation.planar_metrics)."""
 
 from __future__ import annotations
 
@@ -20,11 +26,11 @@ from bringup_scripts.formatting import fmt
 class GoalClient:
     """Publishes goals into a graph and records its answers (and, for --wait, its states)."""
 
-    def __init__(self, namespace: str, domain_id: int | None, record_states: bool):
+    def __init__(self, namespace: str, domain_id: int | None, record_states: bool, pose: bool = False):
         self.t_created = time.monotonic()
         import rclpy
         from diagnostic_msgs.msg import DiagnosticStatus
-        from geometry_msgs.msg import PointStamped
+        from geometry_msgs.msg import PointStamped, PoseStamped
         from rclpy.context import Context
         from rclpy.qos import QoSProfile
         from rclpy.signals import SignalHandlerOptions
@@ -47,7 +53,9 @@ class GoalClient:
         if record_states:
             deep = QoSProfile(depth=10000, reliability=tp.STREAM_QOS.reliability)
             self.node.create_subscription(JointState, tp.JOINT_STATES, self.states.append, deep)
-        self.pub = self.node.create_publisher(PointStamped, tp.GOAL, tp.GOAL_QOS)
+        self.pose = pose                # goals on goal_pose (with an orientation), else on goal
+        self.pub = (self.node.create_publisher(PoseStamped, tp.GOAL_POSE, tp.GOAL_QOS) if pose else
+                    self.node.create_publisher(PointStamped, tp.GOAL, tp.GOAL_QOS))
         self._since = None
 
     SHAPER = "shaper"           # the shaper node's name (pkm_shaper.shaper_node)
@@ -98,7 +106,8 @@ class GoalClient:
     def send(self, p, frame: str, stamp: int | None = None) -> int:
         stamp = time.time_ns() if stamp is None else stamp
         self.sent = True
-        self.pub.publish(self.cv.point_msg(self.cv.ns_stamp(stamp), p, frame))
+        self.pub.publish(pose_msg(self.cv.ns_stamp(stamp), p, frame) if self.pose else
+                         self.cv.point_msg(self.cv.ns_stamp(stamp), p, frame))
         return stamp
 
     def answer(self, stamp: int, state: str, gid: int | None = None):
@@ -126,17 +135,56 @@ class GoalClient:
         self.ctx.try_shutdown()
 
 
-def states_arrays(states, h: float):
+def pose_msg(stamp, p, frame: str = "world"):
+    """A goal_pose: PoseStamped at (x, y), turned by phi = p[2] (rad) about z."""
+    from geometry_msgs.msg import PoseStamped
+
     from pkm_msgs_py import convert as cv
+    msg = PoseStamped(header=cv.header(stamp, frame))
+    msg.pose.position.x, msg.pose.position.y = float(p[0]), float(p[1])
+    phi = float(p[2]) if len(p) > 2 else 0.0
+    msg.pose.orientation.z, msg.pose.orientation.w = math.sin(phi / 2), math.cos(phi / 2)
+    return msg
+
+
+def _planar(robot) -> bool:
+    return getattr(robot, "kind", "five_bar") == "planar"
+
+
+def _joint_reader(robot):
+    """msg -> the measured joint vector [positions, velocities] and the actuated efforts of a
+    joint_states message of the robot (ValueError if it is not)."""
+    from pkm_msgs_py import convert as cv
+    if not _planar(robot):
+        def five(m):
+            return cv.state_from_msg(m), (np.asarray(m.effort, float)[[0, 2]] if len(m.effort) == 4
+                                          else np.zeros(2))
+        return five
+    from pkm_shaper.shaper_node import JointLayout
+    layout = JointLayout(robot)
+    names = layout.names
+    act = [names.index(a) for a in layout.actuated]
+
+    def planar(m):
+        x = layout.state(m)
+        e = np.asarray(m.effort, float)
+        return x, (e[act] if len(e) == len(names) else np.zeros(len(act)))
+    return planar
+
+
+def states_arrays(states, h: float, robot=None):
+    from pkm_msgs_py import convert as cv
+    read = _joint_reader(robot)
     ks, x, eff = [], [], []
     for m in states:
         try:
-            k, xx = cv.step_index(m.header.stamp, h), cv.state_from_msg(m)
+            k = cv.step_index(m.header.stamp, h)
+            xx, ee = read(m)
         except ValueError:
             continue
         ks.append(k)
         x.append(xx)
-        eff.append(np.asarray(m.effort, float)[[0, 2]] if len(m.effort) == 4 else np.zeros(2))
+        eff.append(ee)
     ks = np.asarray(ks)
     keep = np.concatenate([np.diff(ks) > 0, [True]]) if len(ks) else np.zeros(0, bool)   # last of duplicates
     return ks[keep], np.asarray(x)[keep], np.asarray(eff)[keep]
@@ -162,8 +210,81 @@ def graph_run_result(robot, ks, x, eff, k_start: int, h: float, goal, config=Non
                                                       control_rate=1.0 / h), shaper=config)
 
 
+def planar_graph_run(robot, ks, x, eff, k_start: int, h: float, goal):
+    """A planar_runner.PlanarRunResult of a graph recording (x: joint vectors) from step k_start
+    on (t = 0 at the move start)."""
+    from bringup_scripts.simulation.planar_runner import PlanarRunResult, PlanarScenario
+    from pkm_shaper.goal_kinematics import PlanarKinematics
+    kin = PlanarKinematics(robot)
+    m = kin.model
+    sel = ks >= k_start
+    ks, x, eff = ks[sel], x[sel], eff[sel]
+    X = np.array([kin.coordinates(v) for v in x])
+    q, qd = X[:, :m.n], X[:, m.n:]
+    pose = np.array([m.pose(qq) for qq in q])
+    pose[:, 2] = np.unwrap(pose[:, 2])
+    goal = np.asarray(goal, float)
+    q_goal = m.ik(goal, near=q[0])
+    qa, qa1 = m.actuated(q), m.actuated(q_goal)
+    kinetic = np.array([0.5 * v @ m.mass_matrix(qq) @ v for qq, v in zip(q, qd)])
+    energy = kinetic + 0.5 * ((qa1[None, :] - qa) ** 2 * m.kp[None, :]).sum(axis=1)
+    t = (ks - k_start) * h
+    pad = lambda p: np.concatenate([p, np.zeros(3 - len(p))])  # noqa: E731
+    every = max(1, int(round(0.01 / h)))
+    ratios = [m.measures(q[i])["A_sigma_ratio"] for i in [*range(0, len(q), every), len(q) - 1]]
+    residual = np.array([float(np.max(np.abs(m.constraint(qq)[0]))) for qq in q[::every]])
+    sc = PlanarScenario(tuple(pose[0, :m.dof]), tuple(goal), max(float(t[-1]), 1e-3), control_rate=1.0 / h)
+    nan = np.full((len(t), m.dof), np.nan)
+    return PlanarRunResult(t=t, x=X, pose=pose, joints=x[:, :kin.n_joints], qa=qa, efforts=eff, ref=nan,
+                           ref_dot=nan, residual=np.repeat(residual, every)[:len(t)], energy=energy,
+                           q_start=q[0].copy(), q_goal=q_goal, qa_start=qa[0].copy(), qa_goal=qa1,
+                           start=pad(pose[0, :m.dof]), goal=pad(goal), max_drift=float(residual.max()),
+                           min_type2_ratio=float(min(ratios)), model=m, scenario=sc)
+
+
+def planar_move_report(robot, ks, x, eff, started: dict, goal, h: float, shaper: dict | None) -> dict:
+    """:func:`move_report` of a planar robot: the planar metrics of the graph's move, PRE against
+    the offline unshaped move, the offline shaped move beside it (max |dq|, angles wrapped)."""
+    from bringup_scripts.simulation.planar_metrics import planar_comparison_metrics, planar_move_metrics
+    from bringup_scripts.simulation.planar_runner import PlanarScenario, simulate_planar_move
+    from pkm_shaper.planning import ShaperConfig
+    k0 = int(started["step"])
+    run = planar_graph_run(robot, ks, x, eff, k0, h, goal)
+    dof = run.model.dof
+    cfg = ShaperConfig(**{k: shaper[k] for k in ("family", "modes", "design", "profile", "options")}) \
+        if shaper else ShaperConfig("none")
+    doc = {"goal": list(goal), "start": run.start[:dof].tolist(), "t_start": started["t_start"],
+           "duration_s": float(run.t[-1]), "shaper": shaper and {k: shaper[k] for k in
+                                                                  ("family", "modes", "design", "profile")}}
+    met = planar_move_metrics(run)
+    at_rest = float(np.abs(x[ks == k0][0, len(x[0]) // 2:]).max()) if np.any(ks == k0) else math.inf
+    sc = PlanarScenario(tuple(run.start[:dof]), tuple(goal), duration=max(float(run.t[-1]), 2 * h),
+                        control_rate=1.0 / h)
+    try:
+        off = simulate_planar_move(run.model, sc, cfg)
+    except ValueError as exc:
+        doc["offline"] = f"not computed: {exc}"
+    else:
+        t_s = off.reference.last_impulse_time() if off.reference is not None else 0.0
+        if cfg.shaped:
+            met.update(planar_comparison_metrics(run, off.unshaped, t_s))
+        rows = np.rint(run.t / h).astype(int)
+        ok = rows < len(off.main.t)
+        d = off.main.q[rows[ok]] - run.q[ok]
+        d = np.where(run.model.is_angle[None, :], (d + np.pi) % (2 * np.pi) - np.pi, d)
+        doc["offline"] = {"max_abs_dq_rad": float(np.abs(d).max()) if ok.any() else None,
+                          "graph_was_at_rest": at_rest < 1e-9, "samples_compared": int(ok.sum()),
+                          "metrics": off.result["metrics"]}
+    doc["metrics"] = {"overshoot_pct": met["overshoot_pct"], "settling_time_s": met["settling_time_s"],
+                      "peak_torque": met["peak_effort"], **met}
+    doc["task_space"] = {**met["outcome"], "final": run.pose[-1, :dof].tolist()}
+    return doc
+
+
 def move_report(robot, ks, x, eff, started: dict, goal, h: float, shaper: dict | None) -> dict:
     """Metrics of a graph move, its unshaped baseline and the offline prediction (same calls)."""
+    if _planar(robot):
+        return planar_move_report(robot, ks, x, eff, started, goal, h, shaper)
     from bringup_scripts.simulation.metrics import comparison_metrics, move_metrics
     from bringup_scripts.simulation.move import simulate_move
     from pkm_shaper.planning import ShaperConfig
@@ -198,10 +319,11 @@ def move_report(robot, ks, x, eff, started: dict, goal, h: float, shaper: dict |
 RESEND_S = 5.0      # no answer at all this long after a goal was sent: it is sent again (same stamp)
 
 
-def send_goal(x: float, y: float, *, frame: str = "world", namespace: str = "/pkm",
+def send_goal(x: float, y: float, *, phi: float | None = None, frame: str = "world", namespace: str = "/pkm",
               domain_id: int | None = None, robot=None, timeout: float = 30.0, settle: float = 0.5,
               emit=None, json_out: bool = False) -> int:
-    """``pkm goal``: send the goal (x, y) in ``frame`` to the graph's shaper and follow its answers.
+    """``pkm goal``: send the goal (x, y) in ``frame`` to the graph's shaper and follow its answers;
+    with ``phi`` (rad) the goal is a goal_pose (x, y, phi).
 
     With ``robot`` (the model: ``pkm goal --wait``) wait for the move to end and settle (the
     2 % band held ``settle`` s) and report it; without, return once the goal is accepted or
@@ -213,10 +335,10 @@ def send_goal(x: float, y: float, *, frame: str = "world", namespace: str = "/pk
     emit = emit or (lambda doc, text: print(json.dumps(doc) if json_out else text))
     wait = robot is not None
     tp.stop_on_signals()
-    gc = GoalClient(namespace, domain_id, wait)
+    gc = GoalClient(namespace, domain_id, wait, pose=phi is not None)
     deadline = time.monotonic() + timeout
-    goal = (float(x), float(y))        # x is the states' array further down
-    where = f"goal ({x:g}, {y:g})"
+    goal = (float(x), float(y)) + ((float(phi),) if phi is not None else ())   # x: the states further down
+    where = f"goal ({x:g}, {y:g}" + (f", {math.degrees(phi):g} deg)" if phi is not None else ")")
     try:
         gc.spin_until(gc.shaper_matched, deadline, gc.waiting_for)
         if wait:
@@ -238,6 +360,8 @@ def send_goal(x: float, y: float, *, frame: str = "world", namespace: str = "/pk
             emit(r, f"{where} rejected: {r['reason']}: {r.get('why', '')}")
             return 1
         gid = a.get("goal_id", a.get("id"))
+        if wait and _planar(robot):
+            goal = tuple(float(v) for v in a["goal"])[:robot.dof]     # the orientation kept, if not given
         if not wait:
             emit(a, f"{where} accepted (id {gid})")
             return 0
@@ -260,7 +384,7 @@ def send_goal(x: float, y: float, *, frame: str = "world", namespace: str = "/pk
         h = 1.0 / float((gc.shaper or {}).get("control_rate", 1000.0))
         settled = _settled(robot, gc.states, goal, started, h, settle)
         gc.spin_until(settled, deadline, f"settling (2 % band held {settle:g} s)")
-        ks, x, eff = states_arrays(list(gc.states), h)
+        ks, x, eff = states_arrays(list(gc.states), h, robot)
         shaper = started.get("plan") and {**{k: started["plan"][k] for k in ("family", "modes", "design",
                                                                                "profile")},
                                           "options": (gc.shaper or {}).get("options", {})}
@@ -271,7 +395,8 @@ def send_goal(x: float, y: float, *, frame: str = "world", namespace: str = "/pk
             doc["design_ms"] = designed.get("design_ms")
             doc["design"] = {k: designed["design"].get(k) for k in
                              ("status", "reason", "evaluations", "pre_pct", "pre_seed_pct", "solve_ms")}
-        doc["task_space"] = task_space_check(robot, ks, x, int(started["step"]), goal)
+        if "task_space" not in doc:
+            doc["task_space"] = task_space_check(robot, ks, x, int(started["step"]), goal)
         ok = doc["task_space"]["ok"]
         if not ok:
             doc["error"] = f"failed: {doc['task_space']['why']}"
@@ -300,12 +425,25 @@ def task_space_check(robot, ks, x, k_start: int, goal) -> dict:
     return {**out, "final": end_effector(robot, q1).tolist()}
 
 
+def _pose_reader(robot):
+    """joint_states message -> E (x, y), or the platform's pose (x, y[, phi]) of a planar robot."""
+    if not _planar(robot):
+        from pkm_plant.kinematics import end_effector
+        return lambda m: end_effector(robot, np.asarray(m.position, float))
+    from pkm_shaper.goal_kinematics import PlanarKinematics
+    kin, read = PlanarKinematics(robot), _joint_reader(robot)
+    return lambda m: kin.pose(kin.coordinates(read(m)[0]))
+
+
 def _settled(robot, states, goal, started, h, hold):
+    """Settled: E within 2 % of the move of the goal (an orientation within 2 % of its turn, at
+    least 1 mrad) for ``hold`` s of graph time."""
     from pkm_msgs_py import convert as cv
-    from pkm_plant.kinematics import end_effector
+    pose_of = _pose_reader(robot)
     k0 = int(started["step"])
     start = None
     band = [None]
+    goal = np.asarray(goal, float)
 
     def check():
         nonlocal start
@@ -313,33 +451,41 @@ def _settled(robot, states, goal, started, h, hold):
             return False
         m = states[-1]
         k = cv.step_index(m.header.stamp, h)
-        p = end_effector(robot, np.asarray(m.position, float))
+        try:
+            p = pose_of(m)
+        except ValueError:
+            return False
         if start is None:
             first = next((s for s in states if cv.step_index(s.header.stamp, h) >= k0), None)
             if first is None:
                 return False
-            start = end_effector(robot, np.asarray(first.position, float))
-            band[0] = (0.02 * float(np.linalg.norm(np.asarray(goal) - start)), None)
-        tol, since = band[0]
-        if np.linalg.norm(p - np.asarray(goal)) > max(tol, 1e-9):
-            band[0] = (tol, None)
+            start = pose_of(first)
+            turn = max(1e-3, 0.02 * abs(goal[2] - start[2])) if len(goal) > 2 else math.inf
+            band[0] = (0.02 * float(np.linalg.norm(goal[:2] - start[:2])), None, turn)
+        tol, since, turn = band[0]
+        off_phi = abs((p[2] - goal[2] + math.pi) % (2 * math.pi) - math.pi) if len(goal) > 2 else 0.0
+        if np.linalg.norm(p[:2] - goal[:2]) > max(tol, 1e-9) or off_phi > turn:
+            band[0] = (tol, None, turn)
             return False
-        band[0] = (tol, since if since is not None else k)
+        band[0] = (tol, since if since is not None else k, turn)
         return (k - band[0][1]) * h >= hold
     return check
 
 
 def _report_text(doc) -> str:
     m = doc["metrics"]
-    lines = [f"move {tuple(round(v, 4) for v in doc['start'])} -> {tuple(doc['goal'])} started at t = "
-             f"{doc['t_start']:.3f} s, recorded {doc['duration_s']:.3f} s",
-             f"  overshoot θ1, θ2   {fmt(m['overshoot_pct'], 2)} %",
+    lines = [f"move {tuple(round(v, 4) for v in doc['start'])} -> {tuple(round(v, 6) for v in doc['goal'])} "
+             f"started at t = {doc['t_start']:.3f} s, recorded {doc['duration_s']:.3f} s",
+             f"  overshoot {'actuated' if len(doc['goal']) > 2 else 'θ1, θ2  '} "
+             f"{fmt(m['overshoot_pct'], 2)} %",
              f"  settling time (2%) {fmt(m['settling_time_s'])} s",
              f"  peak torque        {fmt(m['peak_torque'])} N m",
              f"  final error        {m['final_error_m']:.2e} m"]
     ts = doc.get("task_space")
     if ts is not None:
-        lines.append(f"  task space         E at ({ts['final'][0]:.4f}, {ts['final'][1]:.4f}) m, "
+        at = f"({ts['final'][0]:.4f}, {ts['final'][1]:.4f}) m" + (
+            f", {math.degrees(ts['final'][2]):.3f} deg" if len(ts["final"]) > 2 else "")
+        lines.append(f"  task space         E at {at}, "
                      f"{ts['final_error_m']:.2e} m from the goal (band {ts['band_m']:.1e} m), "
                      + ("on its goal" if ts["ok"] else f"FAILED: {ts['why']}"))
     if "pre_pct" in m:
