@@ -23,7 +23,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped, Vector3Stamped
+from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
@@ -32,14 +32,16 @@ from pkm_msgs_py.json_values import json_value
 from pkm_msgs_py.param_spec import ParamSpec
 from pkm_msgs_py.protocol import Percentiles
 from pkm_msgs_py.robot import RobotDescription, RobotDescriptionError, from_flat
-from pkm_msgs_py.topics import ACTUATED_JOINTS, JOINT_NAMES, WORLD_FRAME
+from pkm_msgs_py.robot_params import FIVE_BAR_LAYOUT, JointLayout, declare_robot, layout_of
+from pkm_msgs_py.topics import WORLD_FRAME
 
 __all__ = ["MessageError", "ParameterError", "DropLog", "Percentiles", "ParamSpec", "stamp_ns", "ns_stamp",
            "step_stamp",
            "step_index", "joint_state_msg", "state_from_msg", "reference_msg", "reference_from_msg",
            "effort_msg", "effort_from_msg", "point_msg", "vector_msg", "goal_from_msg", "status_msg",
            "status_values", "json_value", "diagnostics", "header", "declare_parameters", "ROBOT_PARAMS",
-           "robot_from_parameters",
+           "robot_from_parameters", "declare_robot", "JointLayout", "FIVE_BAR_LAYOUT", "layout_of",
+           "pose_msg", "array_msg",
            "OK", "WARN", "ERROR", "STALE"]
 
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
@@ -115,47 +117,52 @@ def _joint_msg(stamp: Time, names: list[str], out: JointState | None) -> JointSt
     return out
 
 
-def joint_state_msg(stamp: Time, x, effort, out: JointState | None = None) -> JointState:
-    """joint_states: the four joints, position q, velocity qd (x = [q, qd]), effort (4,)."""
-    m = _joint_msg(stamp, _JOINTS, out)
+def joint_state_msg(stamp: Time, x, effort, out: JointState | None = None,
+                    layout: JointLayout = FIVE_BAR_LAYOUT) -> JointState:
+    """joint_states: every joint of ``layout``, position, velocity (x = [w, w_dot], 2 n) and
+    effort (n,); the five-bar's q = [theta1, phi1, theta2, phi2] by default."""
+    m = _joint_msg(stamp, list(layout.names), out)
     x = np.asarray(x, float)
-    m.position, m.velocity, m.effort = x[:4].tolist(), x[4:8].tolist(), np.asarray(effort, float).tolist()
+    n = layout.n
+    m.position, m.velocity, m.effort = x[:n].tolist(), x[n:2 * n].tolist(), np.asarray(effort, float).tolist()
     return m
 
 
-def state_from_msg(msg: JointState) -> np.ndarray:
-    """x (8,) = [q, qd] of a joint_states message."""
-    _names("joint_states", msg, _JOINTS)
-    return np.concatenate([_finite("joint_states", "position", msg.position, 4),
-                           _finite("joint_states", "velocity", msg.velocity, 4)])
+def state_from_msg(msg: JointState, layout: JointLayout = FIVE_BAR_LAYOUT) -> np.ndarray:
+    """x (2 n,) = [w, w_dot] of a joint_states message (the five-bar's [q, qd] by default)."""
+    _names("joint_states", msg, list(layout.names))
+    n = layout.n
+    return np.concatenate([_finite("joint_states", "position", msg.position, n),
+                           _finite("joint_states", "velocity", msg.velocity, n)])
 
 
-def reference_msg(stamp: Time, r, r_dot, out: JointState | None = None) -> JointState:
-    """reference: theta1, theta2 position r (rad) and velocity r_dot (rad/s)."""
-    m = _joint_msg(stamp, _ACTUATED, out)
+def reference_msg(stamp: Time, r, r_dot, out: JointState | None = None,
+                  layout: JointLayout = FIVE_BAR_LAYOUT) -> JointState:
+    """reference: the actuated joints' position r (rad or m) and velocity r_dot (rad/s or m/s)."""
+    m = _joint_msg(stamp, list(layout.actuated), out)
     m.position, m.velocity = np.asarray(r, float).tolist(), np.asarray(r_dot, float).tolist()
     return m
 
 
-def reference_from_msg(msg: JointState) -> tuple[np.ndarray, np.ndarray]:
-    _names("reference", msg, _ACTUATED)
-    return (_finite("reference", "position", msg.position, 2),
-            _finite("reference", "velocity", msg.velocity, 2))
+def reference_from_msg(msg: JointState,
+                       layout: JointLayout = FIVE_BAR_LAYOUT) -> tuple[np.ndarray, np.ndarray]:
+    _names("reference", msg, list(layout.actuated))
+    n = layout.n_actuated
+    return (_finite("reference", "position", msg.position, n),
+            _finite("reference", "velocity", msg.velocity, n))
 
 
-def effort_msg(stamp: Time, tau, out: JointState | None = None) -> JointState:
-    """effort_command: theta1, theta2 torques (N m), stamped with the state they answer."""
-    m = _joint_msg(stamp, _ACTUATED, out)
+def effort_msg(stamp: Time, tau, out: JointState | None = None,
+               layout: JointLayout = FIVE_BAR_LAYOUT) -> JointState:
+    """effort_command: the actuated joints' efforts (N m or N), stamped with the state they answer."""
+    m = _joint_msg(stamp, list(layout.actuated), out)
     m.effort = np.asarray(tau, float).tolist()
     return m
 
 
-def effort_from_msg(msg: JointState) -> np.ndarray:
-    _names("effort_command", msg, _ACTUATED)
-    return _finite("effort_command", "effort", msg.effort, 2)
-
-
-_JOINTS, _ACTUATED = list(JOINT_NAMES), list(ACTUATED_JOINTS)
+def effort_from_msg(msg: JointState, layout: JointLayout = FIVE_BAR_LAYOUT) -> np.ndarray:
+    _names("effort_command", msg, list(layout.actuated))
+    return _finite("effort_command", "effort", msg.effort, layout.n_actuated)
 
 
 # ---------------------------------------------------------------------------- points
@@ -170,6 +177,22 @@ def vector_msg(stamp: Time, v, frame: str = WORLD_FRAME) -> Vector3Stamped:
     msg = Vector3Stamped(header=header(stamp, frame))
     msg.vector.x, msg.vector.y = float(v[0]), float(v[1])
     return msg
+
+
+def pose_msg(stamp: Time, pose, frame: str = WORLD_FRAME) -> PoseStamped:
+    """platform_pose: position (x, y) and the yaw phi (rad; 0 if ``pose`` has two values) as the
+    quaternion (0, 0, sin(phi / 2), cos(phi / 2))."""
+    msg = PoseStamped(header=header(stamp, frame))
+    msg.pose.position.x, msg.pose.position.y = float(pose[0]), float(pose[1])
+    phi = float(pose[2]) if len(pose) > 2 else 0.0
+    msg.pose.orientation.z, msg.pose.orientation.w = math.sin(phi / 2), math.cos(phi / 2)
+    return msg
+
+
+def array_msg(values):
+    """A std_msgs/Float64MultiArray of ``values`` (the constraint multipliers of a planar robot)."""
+    from std_msgs.msg import Float64MultiArray
+    return Float64MultiArray(data=[float(v) for v in values])
 
 
 #: The note a PoseStamped goal's answers carry: the five-bar sets the position of E only.

@@ -12,6 +12,8 @@ topic                  type                               from -> to            
 ``joint_states``       sensor_msgs/JointState             plant -> all           STREAM
 ``end_effector``       geometry_msgs/PointStamped         plant                  STREAM
 ``constraint_forces``  geometry_msgs/Vector3Stamped       plant                  STREAM
+``platform_pose``      geometry_msgs/PoseStamped          plant (planar)         STREAM
+``constraint_multipliers`` std_msgs/Float64MultiArray     plant (planar)         STREAM
 ``reference``          sensor_msgs/JointState             shaper -> controller   STREAM
 ``effort_command``     sensor_msgs/JointState             controller -> plant    STREAM
 ``singularity``        diagnostic_msgs/DiagnosticStatus   plant                  EVENTS
@@ -27,6 +29,12 @@ Services of the shaper (std_srvs/srv/Trigger): ``stop`` (end the move in progres
 cancel queued goals) and ``recover`` (take the measured modes as the expected ones, at rest).
 With ``shaper.rviz_topics`` the shaper also reads RViz's ``/clicked_point`` and ``/goal_pose``.
 
+A planar robot's plant (``robot.kind: planar``) publishes ``platform_pose`` (x, y and the yaw phi as
+a quaternion about z) beside ``end_effector`` and its loop-closure multipliers (2 (chains - 1)
+values, N) on ``constraint_multipliers`` instead of ``constraint_forces`` (the five-bar's one
+planar vector); both are in :data:`PLANAR_TOPICS`, not in :data:`TOPICS` (a five-bar graph has
+neither).
+
 ``recorder/ack`` is not in :data:`TOPICS` (recorders do not record it): a recorder's
 acknowledgement of the last step it holds, the lockstep plant's back-pressure (docs/graph.md).
 """
@@ -40,7 +48,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 __all__ = ["JOINT_NAMES", "ACTUATED_JOINTS", "WORLD_FRAME", "DEFAULT_NAMESPACE", "GOAL",
            "JOINT_STATES", "END_EFFECTOR", "CONSTRAINT_FORCES", "REFERENCE", "EFFORT_COMMAND",
            "SINGULARITY", "PLANT_STATUS", "SHAPER_STATUS", "GOAL_STATUS", "CLOCK", "DIAGNOSTICS",
-           "RECORDER_ACK", "GOAL_POSE", "RVIZ_GOALS", "STOP_SERVICE", "RECOVER_SERVICE", "STREAM_QOS",
+           "RECORDER_ACK", "GOAL_POSE", "PLATFORM_POSE", "CONSTRAINT_MULTIPLIERS",
+           "PLANAR_TOPICS", "RVIZ_GOALS", "STOP_SERVICE", "RECOVER_SERVICE", "STREAM_QOS",
            "EVENTS_QOS", "GOAL_QOS", "GOAL_STATUS_QOS", "LATCHED_QOS",
            "CLOCK_QOS", "ACK_QOS",
            "TOPICS", "EXECUTORS", "ack_value", "parse_ack", "set_realtime_priority",
@@ -62,6 +71,8 @@ RECOVER_SERVICE = "recover"
 JOINT_STATES = "joint_states"
 END_EFFECTOR = "end_effector"
 CONSTRAINT_FORCES = "constraint_forces"
+PLATFORM_POSE = "platform_pose"
+CONSTRAINT_MULTIPLIERS = "constraint_multipliers"
 REFERENCE = "reference"
 EFFORT_COMMAND = "effort_command"
 SINGULARITY = "singularity"
@@ -124,6 +135,11 @@ TOPICS = {
     GOAL_STATUS: ("diagnostic_msgs/msg/DiagnosticStatus", GOAL_STATUS_QOS),
     CLOCK: ("rosgraph_msgs/msg/Clock", CLOCK_QOS),
     DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", EVENTS_QOS),
+}
+# What a planar robot's plant publishes besides TOPICS (constraint_forces is the five-bar's only).
+PLANAR_TOPICS = {
+    PLATFORM_POSE: ("geometry_msgs/msg/PoseStamped", STREAM_QOS),
+    CONSTRAINT_MULTIPLIERS: ("std_msgs/msg/Float64MultiArray", STREAM_QOS),
 }
 
 

@@ -22,7 +22,25 @@ from pkm_plant.integrators import METHODS, IntegratorError, IntegratorSettings
 from pkm_plant.plant import PlantFault
 from pkm_plant.planar_model import PlanarModel
 
-__all__ = ["PlanarPlant", "StepResult", "make_control", "simulate_step"]
+__all__ = ["PlanarPlant", "StepResult", "make_control", "simulate_step", "joint_state", "state_of_joints"]
+
+
+def joint_state(model: PlanarModel, x) -> np.ndarray:
+    """[w, w_dot] (2 nj) of the state x = [q, qd]: every joint's value w = T q + w0 (rad or m, not
+    wrapped: the values the model's actuated joints and a reference to them are in) and rate,
+    chain by chain: what joint_states carries."""
+    x = np.asarray(x, float)
+    n = model.n
+    return np.concatenate([model.joint_values(x[:n]), x[n:] @ model.T.T])
+
+
+def state_of_joints(model: PlanarModel, xw) -> np.ndarray:
+    """x = [q, qd] (2 n) of the joint values and rates [w, w_dot] (2 nj) of a joint_states
+    message (the least-squares inverse of :func:`joint_state`: exact for a state on the model)."""
+    xw = np.asarray(xw, float)
+    nj = model.T.shape[0]
+    pinv = np.linalg.pinv(model.T)
+    return np.concatenate([pinv @ (xw[:nj] - model.w0), pinv @ xw[nj:]])
 
 
 def make_control(model: PlanarModel, *, mode: str = "pd", ref=None, ref_slope=None, ref_time: float = 0.0,
