@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -59,12 +60,15 @@ class Health:
     _stall_at: float = -math.inf
     _missed: tuple[int, int, float] = (0, 0, -math.inf)      # missed, periods, when
     _window: list = field(default_factory=lambda: [0, 0])     # missed, periods since the last status
+    #: the modes of a configuration: the five-bar's :func:`modes_of` or a planar robot's
+    #: (pkm_plant.planar_plant.PlanarNodeBody.modes: sign of det A, then each chain's b_i)
+    modes_fn: Callable = modes_of
 
     def state(self, q, t: float, qd=None) -> bool:
         """Check the modes of a new state; True when the mode fault changed. A crossing at
         speed (a transient through a singularity, |q_dot| > REST_SPEED) is not yet a fault:
         the robot at rest in other modes is."""
-        m = modes_of(q)
+        m = tuple(self.modes_fn(q))
         fault = self.mode_fault if m != self.modes_configured else None
         moving = qd is not None and float(np.max(np.abs(qd))) > REST_SPEED
         if m != self.modes_configured and self.mode_fault is None and not moving:

@@ -186,3 +186,104 @@ def simulate_step(model: PlanarModel | PlanarDescription, start, goal, duration:
                       efforts=np.vstack([e0, aux[:, pdyn.AUX_TAU:pdyn.AUX_TAU + m.dof]]),
                       residual=np.concatenate([[0.0], aux[:, pdyn.AUX_RESIDUAL]]),
                       qa_start=qa0, qa_goal=qa1, q_goal=q_goal, max_drift=plant.max_drift)
+
+
+class PlanarNodeBody:
+    """A planar robot as the plant node's loop (pkm_plant.plant_loop.PlantLoop) steps it: the
+    :class:`PlanarPlant`, the control vectors of held efforts and of a safe stop, the joint
+    values joint_states carries, and the mode and singularity watch.
+
+    The modes are the signs of det A (the assembly mode; 0 at a type-2 singularity) and of each
+    chain's b_i (its working mode; 0 at a type-1 singularity) of
+    :meth:`pkm_plant.planar_model.PlanarModel.measures`. They cost ~0.1-0.7 ms a configuration,
+    so the loop checks them every ``check_every`` steps (the node: ``plant.publish_every``); a
+    sign change between two checks is a :class:`pkm_plant.plant.SingularityEvent` of kind
+    ``type2`` or ``type1_<chain>`` at the later check's time.
+    """
+
+    def __init__(self, desc: PlanarDescription, settings: IntegratorSettings, x0, check_every: int = 10):
+        self.model = m = PlanarModel(desc)
+        self.plant = PlanarPlant(m, settings, x0)
+        self.n_act = m.dof
+        self.tau_max = m.tau_max
+        self.check_every = max(1, int(check_every))
+        self.events: list = []
+        self._hold = make_control(m, mode="hold")
+        self._signs, self._values = self._measure(self.plant.q)
+        PlanarPlant(m, settings, self.plant.x).advance(1e-3, self._hold)   # compile / load the kernel now
+
+    def _measure(self, q) -> tuple[tuple[int, ...], tuple[float, ...]]:
+        ms = self.model.measures(q)
+        b = ms["B_diag"]
+        signs = (int(np.sign(ms["det_A"])), *(int(np.sign(v)) for v in b))
+        return signs, (ms["A_sigma_ratio"], *(abs(v) for v in b))
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.plant.x
+
+    def modes(self, q=None) -> tuple[int, ...]:
+        """(assembly mode, working mode of each chain) of the configuration q (default: the
+        state's): the signs of det A and of each b_i."""
+        return self._measure(self.plant.q if q is None else q)[0]
+
+    def check(self, t: float) -> None:
+        """The singularity watch at the current state (t its time): events for sign changes."""
+        signs, values = self._measure(self.plant.q)
+        names = ["type2"] + [f"type1_{c.name}" for c in self.model.desc.chains]
+        from pkm_plant.plant import SingularityEvent
+        for i, (a, b) in enumerate(zip(self._signs, signs)):
+            if a != b:
+                self.events.append(SingularityEvent(t, names[i], float(self._values[i])))
+        self._signs, self._values = signs, values
+
+    def hold(self, tau) -> np.ndarray:
+        """Control vector of the efforts tau (dof,) held (limited by tau_max)."""
+        c = self._hold.copy()
+        for a in range(self.n_act):
+            c[pdyn.CTL_ACT + pdyn.CTL_STRIDE * a + 5] = float(tau[a])
+        return c
+
+    def safe_stop(self, policy: str, last_tau, damping: float) -> np.ndarray:
+        """``brake``: e = -damping w_dot on each actuated joint (a PD with kp 0 about the current
+        values); ``zero`` efforts; ``hold`` the last command."""
+        m = self.model
+        if policy == "brake":
+            return make_control(m, mode="pd", ref=m.actuated(self.plant.q), kp=np.zeros(m.dof),
+                                kd=np.full(m.dof, float(damping)))
+        return self.hold(np.zeros(m.dof) if policy == "zero" else last_tau)
+
+    def applied(self, control: np.ndarray, t: float = 0.0) -> np.ndarray:
+        """The efforts ``control`` (held, or a PD about a constant reference) applies at the
+        current state (dof,)."""
+        m = self.model
+        mode = control[pdyn.CTL_MODE]
+        wd = (self.plant.qd @ m.T.T)[m.act]
+        out = np.empty(m.dof)
+        for a in range(m.dof):
+            o = pdyn.CTL_ACT + pdyn.CTL_STRIDE * a
+            e = control[o + 5] if mode == pdyn.MODE_HOLD else control[o] * (control[o + 3] - m.actuated(
+                self.plant.q)[a]) + control[o + 1] * (control[o + 4] - wd[a])
+            out[a] = min(max(e, -control[o + 2]), control[o + 2])
+        return out
+
+    def joint_efforts(self, tau) -> np.ndarray:
+        """Efforts per joint (nj,): tau in the actuated joints' slots, 0 elsewhere."""
+        out = np.zeros(self.model.T.shape[0])
+        out[self.model.act] = tau
+        return out
+
+    def joints(self) -> np.ndarray:
+        """[w, w_dot] of the state (joint_states' positions and velocities)."""
+        return joint_state(self.model, self.plant.x)
+
+    def pose(self) -> np.ndarray:
+        """Platform pose (x, y, phi) (m, rad; phi 0 for dof 2)."""
+        return self.model.pose(self.plant.q)
+
+    def end_effector(self) -> np.ndarray:
+        return self.pose()[:2]
+
+    def constraint_forces(self, tau) -> np.ndarray:
+        """The loop-closure multipliers (2 (chains - 1),) (N) under the efforts tau."""
+        return self.plant.accelerations(tau)[1]

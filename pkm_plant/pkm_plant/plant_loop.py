@@ -1,6 +1,8 @@
 """The plant node's loop without ROS: its settings, stepping, the realtime tick and its status.
 
-:class:`PlantLoop` owns the :class:`~pkm_plant.plant.Plant`, the step counter k (t_k = k h,
+:class:`PlantLoop` owns the robot's body (:class:`FiveBarBody`, the
+:class:`~pkm_plant.plant.Plant` of the five-bar, or :class:`pkm_plant.planar_plant.PlanarNodeBody`
+for ``robot.kind: planar``), the step counter k (t_k = k h,
 as the offline runner), the torques in force, the lockstep protocol's plant side
 (:class:`pkm_msgs_py.protocol.Lockstep`), the realtime timer (:class:`~pkm_msgs_py.protocol.TickClock`)
 and the plant's health (:class:`pkm_plant.health.Health`). The node feeds it effort_commands
@@ -18,6 +20,7 @@ import numpy as np
 from pkm_msgs_py import protocol as pr
 from pkm_msgs_py.errors import ParameterError
 from pkm_msgs_py.robot import RobotDescription
+from pkm_msgs_py.robot_params import FIVE_BAR_LAYOUT, layout_of
 from pkm_plant import integrators as itg
 from pkm_plant.health import ERROR, INFO, WARN, Health, modes_of, safe_stop_control
 from pkm_plant.plant import Plant, PlantFault, SingularityEvent
@@ -25,7 +28,66 @@ from pkm_plant.plant_params import sensor_settings
 from pkm_plant.sensor import SensorModel, SensorSettings
 from pkm_plant.singularity import check_configuration
 
-__all__ = ["PlantConfig", "PlantLoop"]
+__all__ = ["PlantConfig", "PlantLoop", "FiveBarBody", "body_of"]
+
+
+def _planar(robot) -> bool:
+    return getattr(robot, "kind", "five_bar") == "planar"
+
+
+class FiveBarBody:
+    """The five-bar's :class:`~pkm_plant.plant.Plant` as the loop steps it (the interface of
+    :class:`pkm_plant.planar_plant.PlanarNodeBody`): control vectors, joint values, modes."""
+
+    check_every = 1
+
+    def __init__(self, robot: RobotDescription, settings: itg.IntegratorSettings, x0, h: float):
+        self.robot, self.n_act, self.tau_max = robot, 2, np.asarray(robot.tau_max)
+        self.plant = Plant(robot, settings, x0=x0)
+        Plant(robot, settings, x0=x0).step_hold((0.0, 0.0), h)   # load the kernels now
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.plant.x
+
+    @property
+    def events(self) -> list:
+        return self.plant.events
+
+    def modes(self, q=None) -> tuple[int, ...]:
+        return modes_of(self.plant.x[:4] if q is None else q)
+
+    def check(self, t: float) -> None:
+        """Singularity crossings are the integrator's own events here."""
+
+    def hold(self, tau) -> np.ndarray:
+        return itg.make_control(tau=(tau[0], tau[1]), tau_max=self.robot.tau_max)
+
+    def safe_stop(self, policy: str, last_tau, damping: float) -> np.ndarray:
+        return safe_stop_control(policy, self.plant.x, last_tau, damping, self.robot.tau_max)
+
+    def applied(self, control, t: float) -> np.ndarray:
+        return np.asarray(itg.torques(t, self.plant.x, control)[:2])
+
+    def joint_efforts(self, tau) -> tuple[float, ...]:
+        return (tau[0], 0.0, tau[1], 0.0)
+
+    def joints(self) -> np.ndarray:
+        return self.plant.x
+
+    def end_effector(self) -> np.ndarray:
+        return self.plant.end_effector()
+
+    def constraint_forces(self, tau) -> np.ndarray:
+        return self.plant.constraint_forces(tau)
+
+
+def body_of(robot, config: "PlantConfig"):
+    """The loop's body of ``robot``: FiveBarBody or PlanarNodeBody."""
+    if _planar(robot):
+        from pkm_plant.planar_plant import PlanarNodeBody
+        return PlanarNodeBody(robot, config.settings, config.x0, config.publish_every)
+    return FiveBarBody(robot, config.settings, config.x0, config.h)
 
 
 @dataclass(frozen=True)
@@ -48,30 +110,43 @@ class PlantConfig:
     sensor: SensorSettings        # what joint_states reports of the state (pkm_plant.sensor)
 
     @classmethod
-    def from_values(cls, robot: RobotDescription, p: dict) -> PlantConfig:
+    def from_values(cls, robot, p: dict) -> PlantConfig:
         """ParameterError names the parameter and the bad value."""
         h = 1.0 / p["graph.control_rate"]
         try:
             settings = itg.IntegratorSettings(method=p["plant.integrator"], dt=p["plant.dt"])
+            if _planar(robot) and settings.method == "adaptive":
+                raise ValueError("integrator = 'adaptive': a planar robot's plant has the fixed-step methods "
+                                 "(ode3, rk4, ode5)")
         except ValueError as exc:
             raise ParameterError(f"plant.integrator/plant.dt: {exc}") from None
         at = tuple(p["plant.initial_position"])
         try:
-            x0 = Plant.rest_state(robot, at)
-            check_configuration(robot, x0[:4], "the initial position")
+            x0 = _planar_rest(robot, at) if _planar(robot) else Plant.rest_state(robot, at)
+            if not _planar(robot):
+                check_configuration(robot, x0[:4], "the initial position")
         except ValueError as exc:
             raise ParameterError(f"plant.initial_position = {list(at)}: {exc}") from None
+        if _planar(robot) and sensor_settings(p).enabled:
+            raise ParameterError("sensor.*: the joint sensor model is the five-bar's (four joints); a "
+                                 "planar robot's plant reports its joints ideally (set "
+                                 "sensor.position_noise_std and sensor.encoder_resolution to 0)")
         rate = p["plant.markers_rate"]
         return cls(h, p["plant.mode"], settings, x0, at, p["plant.publish_every"], p["plant.command_timeout"],
                    p["plant.on_timeout"], p["plant.brake_damping"], p["plant.lockstep_timeout"],
                    p["plant.recorder_timeout"], max(1, round(1.0 / (rate * h))) if rate > 0 else 0,
                    p["plant.realtime_priority"], sensor_settings(p))
 
-    def describe(self, robot: RobotDescription) -> str:
+    def describe(self, robot) -> str:
         """The start-up line, with the non-ideal effects in force (friction, sensors)."""
-        parts = [f"{self.mode} at {1 / self.h:g} Hz, E at rest at {self.initial_position}, "
-                 f"{self.settings.method} dt={self.settings.dt:g} s"]
-        if robot.has_friction:
+        where = (f"the {robot.name} platform at rest at {self.initial_position}" if _planar(robot)
+                 else f"E at rest at {self.initial_position}")
+        parts = [f"{self.mode} at {1 / self.h:g} Hz, {where}, {self.settings.method} "
+                 f"dt={self.settings.dt:g} s"]
+        if _planar(robot) and robot.has_friction:
+            parts.append(f"friction viscous {list(robot.friction_viscous)}, Coulomb "
+                         f"{list(robot.friction_coulomb)} (per joint, N m (s/rad) or N (s/m))")
+        elif robot.has_friction:
             parts.append(f"friction viscous {list(robot.friction_viscous)} N m s/rad, Coulomb "
                          f"{list(robot.friction_coulomb)} N m")
         if self.sensor.enabled:
@@ -80,19 +155,42 @@ class PlantConfig:
         return "; ".join(parts)
 
 
+def _planar_rest(robot, at) -> np.ndarray:
+    """[q, 0] of a planar robot at rest at ``at`` ((x, y) or (x, y, phi); phi of home if only x, y
+    are given to a dof-3 robot), outside the description's singularity margins."""
+    from pkm_plant.planar_model import PlanarModel
+    m = PlanarModel(robot)
+    pose = tuple(float(v) for v in at)
+    if m.dof == 3 and len(pose) == 2:
+        pose = pose + (float(robot.home[2]),)
+    if len(pose) != m.dof:
+        raise ValueError(f"expected x, y{', phi' if m.dof == 3 else ''} (m{', rad' if m.dof == 3 else ''})")
+    x0 = m.rest_state(pose)
+    ms = m.measures(x0[:m.n])
+    if ms["A_sigma_ratio"] < robot.min_type2_ratio:
+        raise ValueError(f"near a type-2 singularity: sigma ratio {ms['A_sigma_ratio']:.4g} < margin "
+                         f"{robot.min_type2_ratio:g}")
+    if ms["B_min_abs_normalised"] < robot.min_type1:
+        raise ValueError(f"near a type-1 singularity: min |b_i| {ms['B_min_abs_normalised']:.4g} < margin "
+                         f"{robot.min_type1:g}")
+    return x0
+
+
 class PlantLoop:
     """Steps the plant one control period at a time and keeps what plant/status reports."""
 
-    def __init__(self, robot: RobotDescription, config: PlantConfig, now: float = 0.0):
+    def __init__(self, robot, config: PlantConfig, now: float = 0.0):
         self.robot, self.config, self.h = robot, config, config.h
-        self.plant = Plant(robot, config.settings, x0=config.x0)
-        Plant(robot, config.settings, x0=config.x0).step_hold((0.0, 0.0), self.h)   # load the kernels now
+        self.body = body_of(robot, config)
+        self.plant = self.body.plant
+        self.layout = layout_of(robot) if _planar(robot) else FIVE_BAR_LAYOUT
         self.lock = pr.Lockstep(config.lockstep_timeout, recorder_timeout=config.recorder_timeout)
         self.clock, self.latency = pr.TickClock(self.h), pr.LatencyLog()
-        self.health = Health(modes_of(config.x0[:4]), config.command_timeout)
+        self.health = Health(self.body.modes(), config.command_timeout, modes_fn=self.body.modes)
         self.sensor = SensorModel(config.sensor)   # what joint_states reports of the state
-        self.k, self.tau, self.fault, self.skipped = 0, np.zeros(2), None, 0
-        self.tau_cmd, self.cmd_at, self.last_tick = np.zeros(2), None, None
+        n = self.body.n_act
+        self.k, self.tau, self.fault, self.skipped = 0, np.zeros(n), None, 0
+        self.tau_cmd, self.cmd_at, self.last_tick = np.zeros(n), None, None
         self.window = (now, 0)                       # (time, step) of the last status
         self._lines: list[tuple[int, str]] = []
         self._events: list[SingularityEvent] = []
@@ -113,7 +211,8 @@ class PlantLoop:
     def step(self, tau, control=None) -> bool:
         """One control period under torques tau (or a control vector: a safe stop); False when
         the plant has faulted (it is then halted for good)."""
-        c = itg.make_control(tau=(tau[0], tau[1]), tau_max=self.robot.tau_max) if control is None else control
+        body = self.body
+        c = body.hold(tau) if control is None else control
         try:
             self.plant.advance((self.k + 1) * self.h, c)   # t_{k+1} = (k+1) h exactly, as the runner
         except PlantFault as exc:
@@ -123,25 +222,36 @@ class PlantLoop:
             return False
         self.k += 1
         if tau is None:                       # a safe stop: the torques it applies now
-            tau = np.asarray(itg.torques(self.k * self.h, self.plant.x, c)[:2])
-        self.tau = np.clip(tau, -np.asarray(self.robot.tau_max), self.robot.tau_max)
-        if self.health.state(self.plant.x[:4], self.k * self.h, self.plant.x[4:]):
+            tau = body.applied(c, self.k * self.h)
+        self.tau = np.clip(tau, -body.tau_max, body.tau_max)
+        if self.k % body.check_every:
+            return True
+        body.check(self.k * self.h)
+        n = len(self.plant.x) // 2
+        if self.health.state(self.plant.x[:n] if _planar(self.robot) else self.plant.x[:4], self.k * self.h,
+                             self.plant.x[n:]):
             fault = self.health.mode_fault
             self._lines.append((ERROR, f"{fault}: the robot is not where the model thinks; goals are refused "
                                 "until it is back (docs/faults.md)") if fault
                                else (INFO, "back in the configured assembly and working modes"))
             self._status_due = True
-        for ev in self.plant.events[self._n_events:]:
+        for ev in body.events[self._n_events:]:
             self._lines.append((WARN, f"singularity crossing ({ev.kind}) at t = {ev.time:.6f} s, measure "
                                 f"before {ev.value_before:.3g}"))
             self._events.append(ev)
-        self._n_events = len(self.plant.events)
+        self._n_events = len(body.events)
         return True
 
     def reading(self) -> np.ndarray:
         """The joint state as the sensors report it at t_k (pkm_plant.sensor; the state itself
-        when the sensors are ideal)."""
+        when the sensors are ideal): [w, w_dot] of every joint of the layout."""
+        if _planar(self.robot):
+            return self.body.joints()
         return self.sensor.measure_state(self.k * self.h, self.plant.x)
+
+    def joint_efforts(self) -> np.ndarray:
+        """The efforts in force per joint of the layout (the actuated ones' slots)."""
+        return np.asarray(self.body.joint_efforts(self.tau), float)
 
     def sent(self, now: float) -> None:
         """The state of step k has gone out."""
@@ -178,8 +288,8 @@ class PlantLoop:
             self.latency.latency = pr.Percentiles()
         self.skipped += max(due - 1, 0)            # states integrated but never published
         for _ in range(due):
-            stop = None if fresh or self.cmd_at is None else safe_stop_control(
-                cfg.on_timeout, self.plant.x, self.tau_cmd, cfg.brake_damping, self.robot.tau_max)
+            stop = None if fresh or self.cmd_at is None else self.body.safe_stop(
+                cfg.on_timeout, self.tau_cmd, cfg.brake_damping)
             if not self.step(self.tau_cmd if stop is None else None, stop):
                 return False
         return bool(due or self.k == 0)
@@ -198,7 +308,7 @@ class PlantLoop:
                   "stats_since_s": None if c.stats_since is None else now - c.stats_since,
                   "latency_us_p50": lat["p50"], "latency_us_p99": lat["p99"], "jitter_us_p50": jit["p50"],
                   "jitter_us_p99": jit["p99"], "jitter_us_max": jit["max"],
-                  "singularity_events": len(self.plant.events), "dropped": dropped, "fault": self.fault or ""}
+                  "singularity_events": len(self.body.events), "dropped": dropped, "fault": self.fault or ""}
         self.health.close_window(now)
         level, text, health = self.health.level(now)
         values.update(health)

@@ -1,4 +1,5 @@
-"""The plant node: the five-bar, stepped in lockstep with its peers or on a wall-clock timer.
+"""The plant node: the robot of the params file (the five-bar, or any ``robot.kind: planar``
+description), stepped in lockstep with its peers or on a wall-clock timer.
 
 A shell around :class:`pkm_plant.plant_loop.PlantLoop` (ROS-free, unit tested: stepping, the
 realtime tick and safe stop, the status figures, the lockstep protocol's plant side through
@@ -9,11 +10,12 @@ import sys
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped, Vector3Stamped
+from geometry_msgs.msg import PointStamped, PoseStamped, Vector3Stamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from pkm_msgs_py import convert as cv
@@ -27,19 +29,26 @@ STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
 
 class PlantNode(Node):
-    """The five-bar plant: publishes joint_states (and E, λ, /clock, markers), integrates one
-    control period per effort_command (lockstep) or per timer period (realtime)."""
+    """The plant: publishes joint_states (and E, λ, /clock, markers; a planar robot's platform_pose
+    and constraint_multipliers), integrates one control period per effort_command (lockstep) or
+    per timer period (realtime)."""
 
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
-        robot = self.robot = cv.robot_from_parameters(cv.declare_parameters(self, cv.ROBOT_PARAMS))
+        robot = self.robot = cv.declare_robot(self)
+        self.planar = robot.kind == "planar" if hasattr(robot, "kind") else False
         self.cfg = cfg = PlantConfig.from_values(robot, cv.declare_parameters(self, parameters(robot)))
         self.loop, self.msg = PlantLoop(robot, cfg, time.monotonic()), None
+        self.layout = self.loop.layout
         self.drop_log = cv.DropLog(self.get_logger())
         pub = self.create_publisher
         self.pub_state = pub(JointState, tp.JOINT_STATES, tp.STREAM_QOS)
         self.pub_ee = pub(PointStamped, tp.END_EFFECTOR, tp.STREAM_QOS)
-        self.pub_lam = pub(Vector3Stamped, tp.CONSTRAINT_FORCES, tp.STREAM_QOS)
+        if self.planar:
+            self.pub_pose = pub(PoseStamped, tp.PLATFORM_POSE, tp.STREAM_QOS)
+            self.pub_lam = pub(Float64MultiArray, tp.CONSTRAINT_MULTIPLIERS, tp.STREAM_QOS)
+        else:
+            self.pub_lam = pub(Vector3Stamped, tp.CONSTRAINT_FORCES, tp.STREAM_QOS)
         self.pub_clock = pub(ClockMsg, tp.CLOCK, tp.STREAM_QOS)
         self.pub_event = pub(DiagnosticStatus, tp.SINGULARITY, tp.EVENTS_QOS)
         self.pub_status = pub(DiagnosticStatus, tp.PLANT_STATUS, tp.LATCHED_QOS)
@@ -59,15 +68,20 @@ class PlantNode(Node):
     def publish_state(self):
         loop = self.loop
         k, x, tau, stamp = loop.k, loop.plant.x, loop.tau, cv.step_stamp(loop.k, self.cfg.h)
-        self.msg = cv.joint_state_msg(stamp, loop.reading(), (tau[0], 0.0, tau[1], 0.0), self.msg)
+        self.msg = cv.joint_state_msg(stamp, loop.reading(), loop.joint_efforts(), self.msg, self.layout)
         self.pub_state.publish(self.msg)
         loop.sent(time.monotonic())
         if k % self.cfg.publish_every == 0:
-            self.pub_ee.publish(cv.point_msg(stamp, loop.plant.end_effector()))
-            self.pub_lam.publish(cv.vector_msg(stamp, loop.plant.constraint_forces(tau)))
+            body = loop.body
+            self.pub_ee.publish(cv.point_msg(stamp, body.end_effector()))
+            if self.planar:
+                self.pub_pose.publish(cv.pose_msg(stamp, body.pose()))
+                self.pub_lam.publish(cv.array_msg(body.constraint_forces(tau)))
+            else:
+                self.pub_lam.publish(cv.vector_msg(stamp, body.constraint_forces(tau)))
             self.pub_clock.publish(ClockMsg(clock=stamp))
         every = self.cfg.markers_every
-        if every and k % every == 0 and self.pub_markers.get_subscription_count():
+        if every and not self.planar and k % every == 0 and self.pub_markers.get_subscription_count():
             self.pub_markers.publish(mk.mechanism_markers(self.robot, x[:4], stamp))
 
     def flush(self):
@@ -89,7 +103,7 @@ class PlantNode(Node):
 
     def on_effort(self, msg):
         try:
-            k, tau = cv.step_index(msg.header.stamp, self.cfg.h), cv.effort_from_msg(msg)
+            k, tau = cv.step_index(msg.header.stamp, self.cfg.h), cv.effort_from_msg(msg, self.layout)
         except cv.MessageError as exc:
             return self.drop_log(f"dropped a message: {exc}")
         self.loop.command(k, tau, time.monotonic())

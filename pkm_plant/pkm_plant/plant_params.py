@@ -12,7 +12,9 @@ def parameters(robot):
     P = cv.ParamSpec
     return (P("graph.control_rate", 1000.0, "control rate of the graph (Hz)", (1.0, 1e4)),
             P("plant.mode", "lockstep", "stepping", choices=("lockstep", "realtime")),
-            P("plant.initial_position", list(robot.home), "start point of E, at rest [x, y] (m)"),
+            P("plant.initial_position", list(robot.home), "start of E (five-bar) or of the platform, at "
+              "rest: [x, y] (m) or, for a dof-3 planar robot, [x, y, phi] (m, rad; phi of robot.home if "
+              "omitted)"),
             P("plant.integrator", "ode3", "integration method", choices=tuple(itg.METHODS)),
             P("plant.dt", 1e-4, "integrator step (s)", (1e-7, 0.05)),
             P("plant.lockstep_timeout", 1.0, "re-publish a state unanswered for this long (s)",
@@ -23,10 +25,12 @@ def parameters(robot):
               "effort_command: brake (damping), zero (torque) or hold (the last command)",
               choices=("brake", "zero", "hold")),
             P("plant.brake_damping", 2.0, "realtime: damping of the safe-stop brake on each actuated "
-              "joint (N m s/rad)", (0.0, 1e4)),
+              "joint (N m s/rad; N s/m for a prismatic one)", (0.0, 1e4)),
             P("plant.recorder_timeout", 5.0, "lockstep: step on without a recorder that has not "
               "acknowledged for this long (s)", (0.01, 600.0)),
-            P("plant.publish_every", 10, "end_effector, constraint_forces, /clock every N steps",
+            P("plant.publish_every", 10, "end_effector, constraint_forces (platform_pose, "
+              "constraint_multipliers), /clock every N steps; a planar robot's mode and singularity "
+              "watch too",
               (1, 10000)),
             P("plant.realtime_priority", 0, "realtime: SCHED_FIFO priority of the process (0: normal "
               "scheduling)", (0, 99)),
