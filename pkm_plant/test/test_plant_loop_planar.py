@@ -106,4 +106,4 @@ def test_modes_are_watched_and_a_crossing_is_an_event():
     body.check(0.01)
     kinds = [e.kind for e in body.events]       # c1's distal link turned: its b_1 and det A change sign
     assert "type1_c1" in kinds and "type1_c2" not in kinds and "type1_c3" not in kinds
-    assert lp.health.state(flipped, 0.01, np.zeros(m.n)) and "working mode" in lp.health.mode_fault
+    assert lp.health.state(flipped, 0.01, np.zeros(m.n)) and "mode changed" in lp.health.mode_fault
