@@ -35,19 +35,32 @@ _pd_torque_py = getattr(saturated_pd, "py_func", saturated_pd)
 
 @dataclass(frozen=True)
 class PDGains:
-    """Gains and limits of the two actuated joints (N m/rad, N m s/rad, N m)."""
+    """Gains and limits of the actuated joints, one each (N m/rad, N m s/rad, N m for a revolute;
+    N/m, N s/m, N for a prismatic joint): the five-bar's two by default, a planar robot's dof."""
 
-    kp: tuple[float, float] = (50.0, 50.0)
-    kd: tuple[float, float] = (1.0, 1.0)
-    tau_max: tuple[float, float] = (math.inf, math.inf)
+    kp: tuple[float, ...] = (50.0, 50.0)
+    kd: tuple[float, ...] = (1.0, 1.0)
+    tau_max: tuple[float, ...] = (math.inf, math.inf)
 
     def __post_init__(self) -> None:
+        n = len(self.kp)
+        if n < 1:
+            raise ControllerError(f"kp = {self.kp!r}: expected one gain per actuated joint")
+        if not len(self.kd) == len(self.tau_max) == n:
+            raise ControllerError(f"kp = {self.kp!r}, kd = {self.kd!r}, tau_max = {self.tau_max!r}: "
+                                  f"expected one of each per actuated joint (got {n}, {len(self.kd)}, "
+                                  f"{len(self.tau_max)})")
         for name in ("kp", "kd"):
             v = getattr(self, name)
-            if len(v) != 2 or not all(math.isfinite(x) and x >= 0 for x in v):
-                raise ControllerError(f"{name} = {v!r}: expected two finite gains >= 0")
-        if len(self.tau_max) != 2 or not all(x > 0 and not math.isnan(x) for x in self.tau_max):
-            raise ControllerError(f"tau_max = {self.tau_max!r}: expected two limits > 0 (inf: none)")
+            if not all(math.isfinite(x) and x >= 0 for x in v):
+                raise ControllerError(f"{name} = {v!r}: expected {n} finite gains >= 0")
+        if not all(x > 0 and not math.isnan(x) for x in self.tau_max):
+            raise ControllerError(f"tau_max = {self.tau_max!r}: expected {n} limits > 0 (inf: none)")
+
+    @property
+    def n(self) -> int:
+        """The number of actuated joints."""
+        return len(self.kp)
 
     @classmethod
     def from_robot(cls, robot) -> "PDGains":
@@ -55,26 +68,29 @@ class PDGains:
 
 
 class PDController:
-    """The PD law on the two actuated joints, with saturation bookkeeping.
+    """The PD law on the n actuated joints (n = len(gains.kp)), with saturation bookkeeping.
 
-    ``compute`` takes the reference (position, velocity) and the measured actuated
-    angles and rates, returns the torques (2,) and remembers which joints saturated.
+    ``compute`` takes the reference (position, velocity) and the measured actuated joint
+    values and rates (n each), returns the efforts (n,) and remembers which joints saturated.
     """
 
     def __init__(self, gains: PDGains):
         self.gains = gains
-        self.saturated = np.zeros(2, dtype=bool)
+        self.n = gains.n
+        self.saturated = np.zeros(self.n, dtype=bool)
         self.saturation_count = 0
 
     def compute(self, ref, ref_dot, theta, theta_dot) -> np.ndarray:
-        g = self.gains
+        g, n = self.gains, self.n
         vals = (ref, ref_dot, theta, theta_dot)
-        f = [(float(v[0]), float(v[1])) for v in vals]          # plain floats: cheap checks
-        for name, (a, b) in zip(("ref", "ref_dot", "theta", "theta_dot"), f):
-            if not (math.isfinite(a) and math.isfinite(b)):
-                raise ControllerError(f"{name} = {[a, b]}: not finite")
-        tau = np.empty(2)
-        for i in range(2):
+        f = [tuple(float(x) for x in v) for v in vals]          # plain floats: cheap checks
+        for name, v in zip(("ref", "ref_dot", "theta", "theta_dot"), f):
+            if len(v) != n:
+                raise ControllerError(f"{name} = {list(v)}: expected {n} values, one per actuated joint")
+            if not all(math.isfinite(x) for x in v):
+                raise ControllerError(f"{name} = {list(v)}: not finite")
+        tau = np.empty(n)
+        for i in range(n):
             tau[i], self.saturated[i] = _pd_torque_py(g.kp[i], g.kd[i], g.tau_max[i], f[0][i], f[1][i],
                                                       f[2][i], f[3][i])
         if self.saturated.any():

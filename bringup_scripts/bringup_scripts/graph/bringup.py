@@ -47,16 +47,24 @@ def ros_arguments(params_file, namespace: str = "/pkm", overrides: dict | None =
 
 
 def known_parameters(robot=None) -> set[str]:
-    """Every parameter name a node of the graph declares (the robot's and each node's own; the
-    names are every robot's, ``robot`` only gives the defaults)."""
+    """Every parameter name a node of the graph declares (the robot's and each node's own): the
+    five-bar's robot keys, or with a planar ``robot`` its keys (pkm_msgs_py.robot_params: every
+    chain's); the nodes' own names are every robot's, ``robot`` gives their defaults."""
     from pkm_controller.controller_node import PARAMETERS
     from pkm_msgs_py import convert as cv
     from pkm_msgs_py.robot import RobotDescription
+    from pkm_msgs_py.robot_params import KIND_SPEC, planar_parameter_names
     from pkm_plant.plant_params import parameters as plant_parameters
     from pkm_shaper.shaper_params import parameters as shaper_parameters
     robot = robot or RobotDescription()
-    specs = (*cv.ROBOT_PARAMS, *PARAMETERS, *plant_parameters(robot), *shaper_parameters(robot))
-    return {s.name for s in specs} | {"use_sim_time"}
+    if getattr(robot, "kind", "five_bar") == "planar":
+        own = planar_parameter_names([c.name for c in robot.chains])
+        robot_for_defaults = RobotDescription()
+    else:
+        own = {s.name for s in cv.ROBOT_PARAMS} | {KIND_SPEC.name}
+        robot_for_defaults = robot
+    specs = (*PARAMETERS, *plant_parameters(robot_for_defaults), *shaper_parameters(robot_for_defaults))
+    return {s.name for s in specs} | own | {"use_sim_time"}
 
 
 @dataclass(frozen=True)
@@ -110,7 +118,12 @@ def unknown_parameters(params_file) -> list[str]:
                 keys.add(prefix)
         walk("", params)
     ours = SHARED_SECTIONS + ("plant", "sensor", "controller", "shaper")
-    known = known_parameters()
+    if isinstance(params_file, ParamsFile):
+        robot = params_file.robot
+    else:
+        from pkm_msgs_py.robot import flat_params, robot_from_params
+        robot = robot_from_params(flat_params(doc, str(params_file)))
+    known = known_parameters(robot)
     return sorted(k for k in keys if k.split(".", 1)[0] in ours and k not in known)
 
 
