@@ -5,7 +5,9 @@ joint_states message k is answered with the reference for t_k = k h; the Trigger
 
 The robot is the description of the params file (the five-bar or any ``robot.kind: planar``):
 joint_states carries every joint of it (a planar robot's chain by chain, named as
-:attr:`pkm_msgs_py.planar.PlanarDescription.joint_names`), the reference its actuated joints.
+:attr:`pkm_msgs_py.planar.PlanarDescription.joint_names`; ``pkm_msgs_py.convert.layout_of``), the
+reference its actuated joints. A joint_states of another robot is not answered: one line naming
+both joint lists (once), counted as ``mismatched`` in the status (ERROR).
 A ``goal_pose`` (PoseStamped) on a robot of dof 3 is (x, y, yaw of the quaternion): a
 quaternion that is not a unit rotation about z is refused with the reason ``orientation``; a
 ``goal`` (PointStamped), or a goal_pose on a robot without an orientation, is (x, y)."""
@@ -38,12 +40,13 @@ class ShaperNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("shaper", **kwargs)
-        robot = _declare_robot(self)
+        robot = cv.declare_robot(self)
+        self.layout = cv.layout_of(robot)
+        self.mismatched, self.mismatch_line = 0, None
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="design")
         settings = ShaperSettings.from_values(robot, cv.declare_parameters(self, parameters(robot)))
         self.core = ShaperCore(robot, settings, submit=self.pool.submit)
         self.core.warm_up()
-        self.joints = JointLayout(robot)
         self.cache, self.k, self.candidate = None, -1, None
         self.reject_log, self.drop_log = cv.DropLog(self.get_logger()), cv.DropLog(self.get_logger())
         self.pub_ref = self.create_publisher(JointState, tp.REFERENCE, tp.STREAM_QOS)
@@ -107,8 +110,15 @@ class ShaperNode(Node):
         return response
 
     def on_state(self, msg):
+        line = self.layout.mismatch(msg.name)
+        if line is not None:                 # another robot's joint_states: not answered, one line
+            self.mismatched += 1
+            if self.mismatch_line is None:
+                self.mismatch_line = line
+                self.get_logger().error(f"{line}: not answering (another robot's graph or params file?)")
+            return
         try:
-            k, x = cv.step_index(msg.header.stamp, self.core.h), self.joints.state(msg)
+            k, x = cv.step_index(msg.header.stamp, self.core.h), cv.state_from_msg(msg, self.layout)
         except cv.MessageError as exc:
             self.core.stats["dropped"] = self.core.stats.get("dropped", 0) + 1
             return self.drop_log(f"dropped a message: {exc}")
@@ -122,7 +132,7 @@ class ShaperNode(Node):
         except GoalRejected as exc:           # scheduled design at a measured singular state
             self.get_logger().error(f"step {k}: {exc}; holding the reference", throttle_duration_sec=1.0)
             return
-        self.k, self.cache = k, self.joints.reference(msg.header.stamp, r, rd, self.cache)
+        self.k, self.cache = k, cv.reference_msg(msg.header.stamp, r, rd, self.cache, self.layout)
         self.pub_ref.publish(self.cache)
         list(map(self.publish_event, events))
         if changed:
@@ -138,7 +148,12 @@ class ShaperNode(Node):
 
     def status(self):
         name = self.get_fully_qualified_name()
-        return cv.status_msg(name, *self.core.level(), self.core.status(), "pkm_shaper")
+        level, text = self.core.level()
+        values = self.core.status()
+        values["mismatched"] = self.mismatched
+        if self.mismatched:
+            level, text = cv.ERROR, self.mismatch_line
+        return cv.status_msg(name, level, text, values, "pkm_shaper")
 
     def publish_diagnostics(self):
         list(map(self.publish_event, self.core.expire()))   # goals that waited in vain for joint_states
@@ -151,54 +166,6 @@ class ShaperNode(Node):
     def destroy_node(self):
         self.pool.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
-
-
-def _declare_robot(node):
-    """The robot of the node's parameters: the five-bar's or any description's."""
-    declare = getattr(cv, "declare_robot", None)
-    if declare is not None:
-        return declare(node)
-    return cv.robot_from_parameters(cv.declare_parameters(node, cv.ROBOT_PARAMS))
-
-
-class JointLayout:
-    """The joint_states the shaper reads and the reference it writes for its robot: the
-    five-bar's (pkm_msgs_py.convert) or a planar description's (every joint by name, chain by
-    chain; the actuated joints). A joint_states of another robot is a MessageError naming the
-    names it has and the robot's."""
-
-    def __init__(self, robot):
-        self.planar = getattr(robot, "kind", "five_bar") == "planar"
-        if self.planar:
-            self.robot_name = robot.name
-            self.names, self.actuated = list(robot.joint_names), list(robot.actuated_names)
-
-    def state(self, msg: JointState):
-        """[positions, velocities] of every joint (MessageError if it is not this robot's)."""
-        if not self.planar:
-            return cv.state_from_msg(msg)
-        import math
-
-        import numpy as np
-        n = len(self.names)
-        if list(msg.name) != self.names:
-            raise cv.MessageError(f"joint_states: joint names {list(msg.name)} are not those of robot "
-                                  f"{self.robot_name}: expected {self.names}")
-        for what, v in (("position", msg.position), ("velocity", msg.velocity)):
-            if len(v) != n or not all(math.isfinite(c) for c in v):
-                raise cv.MessageError(f"joint_states: {what} {list(v)} is not {n} finite numbers")
-        return np.concatenate([np.asarray(msg.position, float), np.asarray(msg.velocity, float)])
-
-    def reference(self, stamp, r, r_dot, out: JointState | None = None) -> JointState:
-        """reference: the actuated joints' values (rad or m) and rates, stamped as the state."""
-        if not self.planar:
-            return cv.reference_msg(stamp, r, r_dot, out)
-        if out is None:
-            out = JointState(name=list(self.actuated))
-            out.header.frame_id = tp.WORLD_FRAME
-        out.header.stamp = stamp
-        out.position, out.velocity = [float(v) for v in r], [float(v) for v in r_dot]
-        return out
 
 
 def main(args=None):

@@ -155,21 +155,13 @@ def _joint_reader(robot):
     """msg -> the measured joint vector [positions, velocities] and the actuated efforts of a
     joint_states message of the robot (ValueError if it is not)."""
     from pkm_msgs_py import convert as cv
-    if not _planar(robot):
-        def five(m):
-            return cv.state_from_msg(m), (np.asarray(m.effort, float)[[0, 2]] if len(m.effort) == 4
-                                          else np.zeros(2))
-        return five
-    from pkm_shaper.shaper_node import JointLayout
-    layout = JointLayout(robot)
-    names = layout.names
-    act = [names.index(a) for a in layout.actuated]
+    layout = cv.layout_of(robot) if robot is not None else cv.FIVE_BAR_LAYOUT
+    act = list(layout.actuated_index)
 
-    def planar(m):
-        x = layout.state(m)
+    def read(m):
         e = np.asarray(m.effort, float)
-        return x, (e[act] if len(e) == len(names) else np.zeros(len(act)))
-    return planar
+        return cv.state_from_msg(m, layout), (e[act] if len(e) == layout.n else np.zeros(len(act)))
+    return read
 
 
 def states_arrays(states, h: float, robot=None):
