@@ -250,7 +250,7 @@ class Lockstep:
         self.closed = False      # an effort_command has answered a state
         self.waiting = False     # a state timed out (since the last answer)
         self.timeouts = 0
-        self.pending: tuple[float, float] | None = None   # the answer to step k, held back
+        self.pending: tuple[float, ...] | None = None     # the answer to step k, held back
         self.last_sent = 0.0
         self.dropped: list[str] = []                      # recorders just left behind
 
@@ -262,12 +262,12 @@ class Lockstep:
         state (held until :meth:`take`), None if it is stale, early or a duplicate."""
         if not self.started or k != self.k or self.pending is not None:
             return None
-        self.pending = (float(tau[0]), float(tau[1]))
+        self.pending = tuple(float(v) for v in tau)      # every actuator's (two on the five-bar)
         self.closed = True
         resumed, self.waiting = self.waiting, False
         return "resumed" if resumed else "answered"
 
-    def take(self, now: float) -> tuple[float, float] | None:
+    def take(self, now: float) -> tuple[float, ...] | None:
         """The held answer, once the recorders allow step k + 1 (None: not yet, or none)."""
         if self.pending is None:
             return None

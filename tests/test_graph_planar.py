@@ -1,0 +1,139 @@
+"""Planar robots in the node graph: the plant and controller processes of a 3-RRR and a 3-PRR in
+lockstep equal the offline runner (run_planar, PD sampled at the control rate) to 1e-9 (rad, m).
+
+The test's probe is the reference source here (the shaper's place): it answers each joint_states
+of step k with the reference stamped k, the actuated joints' values at the start up to step K0
+and at the goal's inverse kinematics from then on, the offline runner's step at t = K0 h. One
+graph per robot (module-scoped). The 3-RRR graph also runs a controller with the five-bar's
+description, which refuses the 3-RRR's joint_states with one line and never answers.
+"""
+
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pkm_msgs_py.robot import load_preset, preset_path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from rosutil import H, PRESET, Graph, Probe, step, wait_for  # noqa: E402
+
+pytestmark = pytest.mark.ros
+TOL = 1e-9
+K0 = 40                      # the reference steps to the goal at t = K0 h
+
+
+class ReferenceProbe(Probe):
+    """Records joint_states and answers each one with the reference of its step."""
+
+    def __init__(self, graph, robot, start, goal):
+        super().__init__(graph.domain, graph.ns)
+        from sensor_msgs.msg import JointState
+
+        from pkm_msgs_py import convert as cv
+        from pkm_msgs_py import topics as tp
+        from pkm_plant.planar_model import PlanarModel
+        m = PlanarModel(robot)
+        q0 = m.ik(start)
+        self.r0, self.r1 = m.actuated(q0), m.actuated(m.ik(goal, near=q0))
+        self.layout = cv.layout_of(robot)
+        self.states: dict[int, np.ndarray] = {}
+        self.efforts: dict[int, np.ndarray] = {}
+        self.cv, self.lock_ = cv, threading.Lock()
+        self.pub = self.publisher(tp.REFERENCE, JointState, tp.STREAM_QOS)
+        self.node.create_subscription(JointState, self.name(tp.JOINT_STATES), self.on_state, tp.STREAM_QOS)
+        self.node.create_subscription(JointState, self.name(tp.EFFORT_COMMAND), self.on_effort, tp.STREAM_QOS)
+
+    def on_state(self, msg):
+        k = step(msg)
+        with self.lock_:
+            self.states[k] = np.array(list(msg.position) + list(msg.velocity) + list(msg.effort))
+        r = self.r1 if k >= K0 else self.r0
+        msg = self.cv.reference_msg(self.cv.step_stamp(k, H), r, np.zeros(len(r)), layout=self.layout)
+        self.pub.publish(msg)
+
+    def on_effort(self, msg):
+        with self.lock_:
+            self.efforts[step(msg)] = np.array(msg.effort)
+
+
+def _run(tmp_path_factory, preset, start, goal, steps, extra_controller=False):
+    robot = load_preset(preset)
+    tmp = tmp_path_factory.mktemp(preset)
+    params = preset_path(preset)
+    pose = ",".join(str(v) for v in start)
+    with Graph(tmp) as g, ReferenceProbe(g, robot, start, goal) as pr:
+        g.start("plant", "-p", f"plant.initial_position:=[{pose}]", params=params)
+        g.start("controller", params=params)
+        if extra_controller:
+            g.start("controller", "-r", "__node:=controller_five_bar", params=PRESET,
+                    name="controller_five_bar")
+        wait_for(lambda: max(pr.states, default=-1) >= steps, 180.0,
+                 what=f"step {steps} of the {preset} graph")
+        with pr.lock_:
+            states, efforts = dict(pr.states), dict(pr.efforts)
+        alive = {p.name: p.alive() for p in g.procs}
+        logs = {p.name: p.log() for p in g.procs}
+    assert all(alive.values()), (alive, logs)
+    return {"robot": robot, "states": states, "efforts": efforts, "logs": logs, "steps": steps,
+            "start": start, "goal": goal}
+
+
+@pytest.fixture(scope="module")
+def rrr(tmp_path_factory):
+    return _run(tmp_path_factory, "3rrr", (0.0, 0.0, 0.0), (0.04, -0.03, 0.15), 800, extra_controller=True)
+
+
+@pytest.fixture(scope="module")
+def prr(tmp_path_factory):
+    return _run(tmp_path_factory, "3prr", (0.0, 0.0, 0.0), (0.03, 0.02, -0.1), 400)
+
+
+def _compare(run):
+    from bringup_scripts.simulation.planar_runner import PlanarScenario, run_planar
+    from pkm_plant.planar_model import PlanarModel
+    from pkm_plant.planar_plant import joint_state
+    robot, n = run["robot"], run["steps"]
+    m = PlanarModel(robot)
+    sc = PlanarScenario(run["start"], run["goal"], duration=n * H, control_rate=1000.0, goal_time=K0 * H)
+    off = run_planar(robot, sc)
+    ks = np.array(sorted(k for k in run["states"] if k <= n))
+    assert len(ks) >= 0.99 * (n + 1), f"only {len(ks)} of {n + 1} states recorded"
+    np.testing.assert_allclose(off.t[ks], ks * H, atol=1e-12)
+    w_off = np.array([joint_state(m, off.x[k]) for k in ks])
+    w_graph = np.array([run["states"][k] for k in ks])
+    nj = len(robot.joint_names)
+    err = np.abs(w_graph[:, :nj] - w_off[:, :nj]).max()
+    assert err <= TOL, f"graph vs offline: max |dw| = {err:.3e} (rad, m)"
+    assert np.abs(w_off[-1, :nj] - w_off[0, :nj]).max() > 0.01, "the move did not happen"
+    # the efforts in force at step k (the controller's answer to k - 1) in the actuated slots
+    act = [robot.joint_names.index(a) for a in robot.actuated_names]
+    pairs = [(run["states"][k][2 * nj:], run["efforts"][k - 1]) for k in ks[1:] if k - 1 in run["efforts"]]
+    assert len(pairs) >= 0.9 * n
+    for in_state, answer in pairs:
+        np.testing.assert_array_equal(in_state[act], answer)
+        assert not np.delete(in_state, act).any()
+    assert max(np.abs(a).max() for _, a in pairs) > 0
+    print(f"{robot.name}: lockstep graph vs run_planar max |dw| = {err:.2e} over {len(ks)} steps")
+    return err
+
+
+def test_3rrr_lockstep_graph_equals_the_offline_runner(rrr):
+    _compare(rrr)
+    assert "the 3rrr platform at rest" in rrr["logs"]["plant"]
+
+
+def test_3prr_lockstep_graph_equals_the_offline_runner(prr):
+    _compare(prr)
+
+
+def test_a_controller_of_another_robot_refuses_with_one_line(rrr):
+    log = rrr["logs"]["controller_five_bar"]
+    line = ("joint_states has joints ['c1_0R', 'c1_1R', 'c1_2R', 'c2_0R', 'c2_1R', 'c2_2R', 'c3_0R', "
+            "'c3_1R', 'c3_2R'], the description (five_bar) has ['theta1', 'phi1', 'theta2', 'phi2']")
+    assert line in log, log
+    assert log.count("the description (five_bar) has") == 1           # logged once
+    # it never answered: every effort_command is the 3-RRR controller's (three actuators)
+    assert rrr["efforts"] and all(len(e) == 3 for e in rrr["efforts"].values())
