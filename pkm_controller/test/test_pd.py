@@ -139,3 +139,18 @@ def test_gains_from_the_paper_preset():
 
     g = PDGains.from_robot(load_preset("paper"))
     assert g.kp == (50.0, 50.0) and g.kd == (1.0, 1.0) and g.tau_max == (math.inf, math.inf)
+
+
+def test_three_actuators_of_a_planar_robot():
+    """A planar robot's law: one gain per actuated joint, revolute or prismatic, each saturated."""
+    from pkm_msgs_py.robot import load_preset
+    g = PDGains.from_robot(load_preset("3prr"))
+    assert g.n == 3
+    pd = PDController(PDGains((100.0, 200.0, 300.0), (1.0, 2.0, 3.0), (math.inf, 5.0, math.inf)))
+    tau = pd.compute([0.1, 0.1, 0.1], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.5, 0.0])
+    np.testing.assert_allclose(tau, [10.0, 5.0, 33.0])
+    assert pd.saturated.tolist() == [False, True, False] and pd.saturation_count == 1
+    with pytest.raises(ControllerError, match=r"^theta = \[0.0, 0.0\]: expected 3 values"):
+        pd.compute([0.0] * 3, [0.0] * 3, [0.0, 0.0], [0.0] * 3)
+    with pytest.raises(ControllerError, match=r"kp = \(1.0, 1.0, 1.0\), kd = \(1.0, 1.0\)"):
+        PDGains((1.0, 1.0, 1.0), (1.0, 1.0), (1.0, 1.0, 1.0))

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
-from bringup_scripts.commands.common import add_graph_args, add_robot_args, point, positive
+from bringup_scripts.commands.common import add_graph_args, add_robot_args, point_or_pose, positive
 
 NAME = "up"
 HELP = "start the ROS 2 node graph (plant, controller, shaper)"
@@ -40,8 +41,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", default=None, help="step, multistep:N or ramp:T")
     p.add_argument("--control-rate", type=positive, default=None, metavar="HZ",
                    help="graph rate (default 1000)")
-    p.add_argument("--initial-position", type=point, default=None, metavar="X,Y",
-                   help="start of E (default home)")
+    p.add_argument("--initial-position", type=point_or_pose, default=None, metavar="X,Y[,PHI]",
+                   help="start of E, or of a planar robot's platform (m; PHI in degrees, dof-3 robots; "
+                        "default home)")
     p.add_argument("--realtime-priority", type=int, choices=range(0, 100), default=0, metavar="0..99",
                    help="realtime mode: run the plant with SCHED_FIFO at this priority (default 0: normal)")
     p.add_argument("--rviz", action="store_true",
@@ -64,7 +66,8 @@ def _overrides(args: argparse.Namespace) -> dict:
         if getattr(args, opt, None) is not None:
             o[name] = getattr(args, opt)
     if args.initial_position is not None:
-        o["plant.initial_position"] = list(args.initial_position)
+        p = list(args.initial_position)
+        o["plant.initial_position"] = p[:2] + [math.radians(v) for v in p[2:]]     # the node's phi in rad
     if args.realtime_priority:
         o["plant.realtime_priority"] = args.realtime_priority
     if getattr(args, "rviz", False):

@@ -1,8 +1,10 @@
-"""Launch the five-bar graph: plant, controller and shaper in one namespace.
+"""Launch the graph: plant, controller and shaper in one namespace, for the five-bar (default) or
+any robot of a params file (``robot.kind: planar``) or shipped preset.
 
     ros2 launch bringup_scripts pkm.launch.py
     ros2 launch bringup_scripts pkm.launch.py mode:=realtime namespace:=/pkm2 shaper:=zvd
     ros2 launch bringup_scripts pkm.launch.py params_file:=/path/to/robot.yaml use_sim_time:=true
+    ros2 launch bringup_scripts pkm.launch.py preset:=3rrr
 
 Every node gets the same params file (``/**`` sections robot, control, limits and the node
 sections graph, plant, controller, shaper; docs/graph.md) and the overrides below. This is
@@ -32,17 +34,26 @@ def _default_params_file() -> str:
     return str(pkm_msgs_py.robot.preset_path("paper"))
 
 
+def _params_file(preset: str, params_file: str) -> str:
+    """The params file of ``preset`` (paper, 3rrr, 3prr, 3rpr) if one is named, else ``params_file``."""
+    if not preset:
+        return params_file
+    import pkm_msgs_py.robot
+    return str(pkm_msgs_py.robot.preset_path(preset))
+
+
 def _nodes(context):
     get = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
+    params_file = _params_file(get("preset"), get("params_file"))
     overrides = {"plant.mode": get("mode"), "graph.control_rate": float(get("control_rate")),
                  "use_sim_time": get("use_sim_time").lower() == "true"}
     shaper = {k: get(k) for k in ("shaper", "modes", "design", "profile") if get(k)}
     shaper_overrides = {("shaper.family" if k == "shaper" else f"shaper.{k}"): v for k, v in shaper.items()}
     actions = []
     for package, executable in NODES:
-        params = [get("params_file"), overrides]
+        params = [params_file, overrides]
         if executable == "plant":
-            params = [get("plant_params_file") or get("params_file"),
+            params = [get("plant_params_file") or params_file,
                       dict(overrides, use_sim_time=False)]     # the plant publishes /clock itself
         if executable == "shaper":
             params.append(shaper_overrides)
@@ -58,6 +69,8 @@ def generate_launch_description():
         DeclareLaunchArgument("namespace", default_value="/pkm", description="namespace of the graph"),
         DeclareLaunchArgument("params_file", default_value=_default_params_file(),
                               description="ROS 2 params file (robot, control, limits, node sections)"),
+        DeclareLaunchArgument("preset", default_value="",
+                              description="a shipped robot (paper, 3rrr, 3prr, 3rpr) instead of params_file"),
         DeclareLaunchArgument("plant_params_file", default_value="",
                               description="params file of the plant only (a robot the model does not know; "
                                           "default: params_file)"),
