@@ -1,11 +1,15 @@
-"""Planar robots in the node graph: the plant and controller processes of a 3-RRR and a 3-PRR in
-lockstep equal the offline runner (run_planar, PD sampled at the control rate) to 1e-9 (rad, m).
+"""Planar robots in the node graph: lockstep graphs of a 3-RRR and a 3-PRR equal the offline
+runner (PD sampled at the control rate) to 1e-9 (rad, m). One graph per robot (module-scoped).
 
-The test's probe is the reference source here (the shaper's place): it answers each joint_states
-of step k with the reference stamped k, the actuated joints' values at the start up to step K0
-and at the goal's inverse kinematics from then on, the offline runner's step at t = K0 h. One
-graph per robot (module-scoped). The 3-RRR graph also runs a controller with the five-bar's
-description, which refuses the 3-RRR's joint_states with one line and never answers.
+* 3-RRR: plant, controller and shaper (its defaults: ZV on all modes, refined design); a
+  goal_pose (x, y and 8.6 deg) and the recorded joint_states equal simulate_planar_move's
+  shaped run with the goal applied at the step the shaper reports (t_start). The graph also
+  runs a controller with the five-bar's description, which refuses the 3-RRR's joint_states
+  with one line and never answers.
+* 3-PRR: plant and controller only; the test's probe is the reference source (the shaper's
+  place): it answers each joint_states of step k with the reference stamped k, the actuated
+  joints' values at the start up to step K0 and at the goal's inverse kinematics from then
+  on, run_planar's unshaped step at t = K0 h.
 """
 
 import sys
@@ -59,7 +63,57 @@ class ReferenceProbe(Probe):
             self.efforts[step(msg)] = np.array(msg.effort)
 
 
-def _run(tmp_path_factory, preset, start, goal, steps, extra_controller=False):
+def _goal_pose(x, y, phi, stamp_ns):
+    from geometry_msgs.msg import PoseStamped
+
+    from pkm_msgs_py import convert as cv
+    msg = PoseStamped(header=cv.header(cv.ns_stamp(stamp_ns), "world"))
+    msg.pose.position.x, msg.pose.position.y = float(x), float(y)
+    msg.pose.orientation.z, msg.pose.orientation.w = np.sin(phi / 2), np.cos(phi / 2)
+    return msg
+
+
+@pytest.fixture(scope="module")
+def rrr(tmp_path_factory):
+    """The 3-RRR graph with its shaper: one goal_pose, RECORD_S s of joint_states after its start."""
+    import time
+
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import JointState
+
+    from pkm_msgs_py import topics as tp
+    from rosutil import GraphProbe, start_graph
+    robot = load_preset("3rrr")
+    params = preset_path("3rrr")
+    goal = (0.04, -0.03, 0.15)
+    with Graph(tmp_path_factory.mktemp("3rrr")) as g, GraphProbe(g) as pr:
+        start_graph(g, params=params)
+        g.start("controller", "-r", "__node:=controller_five_bar", params=PRESET,
+                name="controller_five_bar")
+        pr.wait_running()
+        effort = pr.record(tp.EFFORT_COMMAND, JointState, tp.STREAM_QOS)
+        pub = pr.publisher(tp.GOAL_POSE, PoseStamped, tp.GOAL_QOS)
+        pr.wait_matched(pub)
+        stamp = time.time_ns()
+        pub.publish(_goal_pose(*goal, stamp))
+        started = pr.answer(stamp, "started", timeout=60)
+        k_end = int(started["step"]) + RRR_STEPS
+        pr.wait_step(k_end)
+        states = {step(m): np.array(list(m.position) + list(m.velocity) + list(m.effort))
+                  for _, m in list(pr.states)}
+        efforts = {step(m): np.array(m.effort) for _, m in list(effort)}
+        alive = {p.name: p.alive() for p in g.procs}
+        logs = {p.name: p.log() for p in g.procs}
+    assert all(alive.values()), (alive, logs)
+    return {"robot": robot, "states": states, "efforts": efforts, "logs": logs, "steps": k_end,
+            "start": tuple(robot.home), "goal": goal, "t_start": started["t_start"],
+            "k0": int(started["step"])}
+
+
+RRR_STEPS = 900          # steps recorded after the goal's start (0.9 s: the shaped move and its end)
+
+
+def _run(tmp_path_factory, preset, start, goal, steps):
     robot = load_preset(preset)
     tmp = tmp_path_factory.mktemp(preset)
     params = preset_path(preset)
@@ -67,9 +121,6 @@ def _run(tmp_path_factory, preset, start, goal, steps, extra_controller=False):
     with Graph(tmp) as g, ReferenceProbe(g, robot, start, goal) as pr:
         g.start("plant", "-p", f"plant.initial_position:=[{pose}]", params=params)
         g.start("controller", params=params)
-        if extra_controller:
-            g.start("controller", "-r", "__node:=controller_five_bar", params=PRESET,
-                    name="controller_five_bar")
         wait_for(lambda: max(pr.states, default=-1) >= steps, 180.0,
                  what=f"step {steps} of the {preset} graph")
         with pr.lock_:
@@ -82,25 +133,27 @@ def _run(tmp_path_factory, preset, start, goal, steps, extra_controller=False):
 
 
 @pytest.fixture(scope="module")
-def rrr(tmp_path_factory):
-    return _run(tmp_path_factory, "3rrr", (0.0, 0.0, 0.0), (0.04, -0.03, 0.15), 800, extra_controller=True)
-
-
-@pytest.fixture(scope="module")
 def prr(tmp_path_factory):
     return _run(tmp_path_factory, "3prr", (0.0, 0.0, 0.0), (0.03, 0.02, -0.1), 400)
 
 
-def _compare(run):
-    from bringup_scripts.simulation.planar_runner import PlanarScenario, run_planar
+def _compare(run, shaped=False):
+    from bringup_scripts.simulation.planar_runner import PlanarScenario, run_planar, simulate_planar_move
     from pkm_plant.planar_model import PlanarModel
     from pkm_plant.planar_plant import joint_state
+    from pkm_shaper.planning import ShaperConfig
     robot, n = run["robot"], run["steps"]
     m = PlanarModel(robot)
-    sc = PlanarScenario(run["start"], run["goal"], duration=n * H, control_rate=1000.0, goal_time=K0 * H)
-    off = run_planar(robot, sc)
-    ks = np.array(sorted(k for k in run["states"] if k <= n))
-    assert len(ks) >= 0.99 * (n + 1), f"only {len(ks)} of {n + 1} states recorded"
+    if shaped:
+        sc = PlanarScenario(run["start"], run["goal"], duration=n * H, control_rate=1000.0,
+                            goal_time=run["t_start"])
+        off = simulate_planar_move(robot, sc, ShaperConfig("zv", "all", "refined")).shaped
+    else:
+        sc = PlanarScenario(run["start"], run["goal"], duration=n * H, control_rate=1000.0, goal_time=K0 * H)
+        off = run_planar(robot, sc)
+    k_first = run.get("k0", 0)
+    ks = np.array(sorted(k for k in run["states"] if k_first <= k <= n))
+    assert len(ks) >= 0.99 * (n + 1 - k_first), f"only {len(ks)} of {n + 1 - k_first} states recorded"
     np.testing.assert_allclose(off.t[ks], ks * H, atol=1e-12)
     w_off = np.array([joint_state(m, off.x[k]) for k in ks])
     w_graph = np.array([run["states"][k] for k in ks])
@@ -111,7 +164,7 @@ def _compare(run):
     # the efforts in force at step k (the controller's answer to k - 1) in the actuated slots
     act = [robot.joint_names.index(a) for a in robot.actuated_names]
     pairs = [(run["states"][k][2 * nj:], run["efforts"][k - 1]) for k in ks[1:] if k - 1 in run["efforts"]]
-    assert len(pairs) >= 0.9 * n
+    assert len(pairs) >= 0.9 * (n - k_first)
     for in_state, answer in pairs:
         np.testing.assert_array_equal(in_state[act], answer)
         assert not np.delete(in_state, act).any()
@@ -120,8 +173,8 @@ def _compare(run):
     return err
 
 
-def test_3rrr_lockstep_graph_equals_the_offline_runner(rrr):
-    _compare(rrr)
+def test_3rrr_goal_pose_through_the_lockstep_graph_equals_the_offline_shaped_move(rrr):
+    _compare(rrr, shaped=True)
     assert "the 3rrr platform at rest" in rrr["logs"]["plant"]
 
 
