@@ -130,6 +130,28 @@ class PlanarPlant:
         status, _ = pstep.integrate(self.x, self.t, stops, rflag, sflag, s.dt, METHODS[s.method],
                                    self.model.mdl, control, s.alpha, s.beta, s.projection_iterations,
                                    out_x, out_aux, self._state)
+        self._finish(status, t_end)
+        k = int(self._state[2])
+        return stops[rflag][:k], out_x[:k], out_aux[:k]
+
+    def advance_to(self, t_end: float, control: np.ndarray) -> None:
+        """:meth:`advance` to ``t_end`` without records or samples (one control period of the
+        plant node), the same integration without its per-call bookkeeping."""
+        if not t_end >= self.t:
+            raise ValueError(f"t_end = {t_end!r} is before the plant time {self.t!r}")
+        if not hasattr(self, "_one"):
+            self._one = (np.empty(1), np.zeros(1, dtype=np.bool_), np.empty((0, 2 * self.model.n)),
+                         np.empty((0, pdyn.N_AUX)))
+        stops, flags, out_x, out_aux = self._one
+        stops[0] = t_end
+        self._state[:] = (0.0, self.max_drift, 0.0, 0.0)
+        s = self.settings
+        status, _ = pstep.integrate(self.x, self.t, stops, flags, flags, s.dt, METHODS[s.method],
+                                   self.model.mdl, control, s.alpha, s.beta, s.projection_iterations,
+                                   out_x, out_aux, self._state)
+        self._finish(status, t_end)
+
+    def _finish(self, status: int, t_end: float) -> None:
         self.max_drift = float(self._state[1])
         if status != pdyn.STATUS_OK:
             self.t = float(self._state[3])
@@ -137,8 +159,6 @@ class PlanarPlant:
                    f"a step drifted off the loop closure by more than {pdyn.CONSTRAINT_LIMIT_M:g} m")
             raise PlantFault(f"plant stopped at t = {self.t:.6f} s: {why}")
         self.t = float(t_end)
-        k = int(self._state[2])
-        return stops[rflag][:k], out_x[:k], out_aux[:k]
 
 
 @dataclass(frozen=True)
@@ -210,6 +230,7 @@ class PlanarNodeBody:
         self.events: list = []
         self._hold = make_control(m, mode="hold")
         self._signs, self._values = self._measure(self.plant.q)
+        self._checked: np.ndarray | None = None
         PlanarPlant(m, settings, self.plant.x).advance(1e-3, self._hold)   # compile / load the kernel now
 
     def _measure(self, q) -> tuple[tuple[int, ...], tuple[float, ...]]:
@@ -224,12 +245,20 @@ class PlanarNodeBody:
 
     def modes(self, q=None) -> tuple[int, ...]:
         """(assembly mode, working mode of each chain) of the configuration q (default: the
-        state's): the signs of det A and of each b_i."""
-        return self._measure(self.plant.q if q is None else q)[0]
+        state's): the signs of det A and of each b_i (those of the last :meth:`check` when q is
+        the configuration it checked)."""
+        q = self.plant.q if q is None else np.asarray(q, float)
+        if self._checked is not None and np.array_equal(q, self._checked):
+            return self._signs
+        return self._measure(q)[0]
+
+    def advance(self, t_end: float, control: np.ndarray) -> None:
+        self.plant.advance_to(t_end, control)
 
     def check(self, t: float) -> None:
         """The singularity watch at the current state (t its time): events for sign changes."""
-        signs, values = self._measure(self.plant.q)
+        self._checked = self.plant.q.copy()
+        signs, values = self._measure(self._checked)
         names = ["type2"] + [f"type1_{c.name}" for c in self.model.desc.chains]
         from pkm_plant.plant import SingularityEvent
         for i, (a, b) in enumerate(zip(self._signs, signs)):

@@ -60,6 +60,9 @@ class FiveBarBody:
     def check(self, t: float) -> None:
         """Singularity crossings are the integrator's own events here."""
 
+    def advance(self, t_end: float, control) -> None:
+        self.plant.advance(t_end, control)
+
     def hold(self, tau) -> np.ndarray:
         return itg.make_control(tau=(tau[0], tau[1]), tau_max=self.robot.tau_max)
 
@@ -214,7 +217,7 @@ class PlantLoop:
         body = self.body
         c = body.hold(tau) if control is None else control
         try:
-            self.plant.advance((self.k + 1) * self.h, c)   # t_{k+1} = (k+1) h exactly, as the runner
+            body.advance((self.k + 1) * self.h, c)   # t_{k+1} = (k+1) h exactly, as the runner
         except PlantFault as exc:
             self.fault = str(exc)
             self._lines.append((ERROR, f"{exc} (step {self.k}); the plant is halted"))
