@@ -3,7 +3,9 @@
 * **Modes.** The assembly mode (sign of sin(phi1 - phi2)) and the working mode (sign of
   sin(theta_j - phi_j) per chain) of the state against those of the initial state: the
   mechanism at rest in another branch (it coasted through a singularity) is an ERROR for as
-  long as it lasts; a crossing at speed is reported as a singularity event only.
+  long as it lasts; a crossing at speed is reported as a singularity event only. A planar
+  robot's modes are the signs of det A and of each chain's b_i (``Health.modes_fn``:
+  pkm_plant.planar_plant.PlanarNodeBody.modes).
 * **Safe stop.** In realtime, no effort_command for ``plant.command_timeout`` engages the
   configured safe stop (``plant.on_timeout``: ``brake``, a damping brake on the actuated
   joints as a drive's dynamic braking, the default; ``zero`` torque; ``hold`` the last
