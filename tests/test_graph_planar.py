@@ -190,3 +190,16 @@ def test_a_controller_of_another_robot_refuses_with_one_line(rrr):
     assert log.count("the description (five_bar) has") == 1           # logged once
     # it never answered: every effort_command is the 3-RRR controller's (three actuators)
     assert rrr["efforts"] and all(len(e) == 3 for e in rrr["efforts"].values())
+
+
+def test_pkm_up_checks_a_planar_params_file_by_its_chain_keys(tmp_path):
+    """`pkm up` reads the file as the nodes will: every chain's keys are parameters, a misspelt one
+    is refused with its name."""
+    from bringup_scripts.graph.bringup import read_params_file
+    for preset in ("3rrr", "3prr", "3rpr"):
+        assert read_params_file(preset_path(preset)).robot.kind == "planar"
+    text = preset_path("3rrr").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("        working_mode: 1\n      c2:", "        working_mod: 1\n      c2:", 1))
+    with pytest.raises(ValueError, match="robot.c1.working_mod"):
+        read_params_file(bad)
