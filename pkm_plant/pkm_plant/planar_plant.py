@@ -235,6 +235,8 @@ class PlanarNodeBody:
 
     def _measure(self, q) -> tuple[tuple[int, ...], tuple[float, ...]]:
         ms = self.model.measures(q)
+        self.last_measures = {"type2_ratio": ms["A_sigma_ratio"], "type1_min": ms["B_min_abs_normalised"],
+                              "det_A": ms["det_A"]}
         b = ms["B_diag"]
         signs = (int(np.sign(ms["det_A"])), *(int(np.sign(v)) for v in b))
         return signs, (ms["A_sigma_ratio"], *(abs(v) for v in b))

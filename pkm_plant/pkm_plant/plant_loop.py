@@ -312,6 +312,8 @@ class PlantLoop:
                   "latency_us_p50": lat["p50"], "latency_us_p99": lat["p99"], "jitter_us_p50": jit["p50"],
                   "jitter_us_p99": jit["p99"], "jitter_us_max": jit["max"],
                   "singularity_events": len(self.body.events), "dropped": dropped, "fault": self.fault or ""}
+        if _planar(self.robot):              # the singularity measures at the last check
+            values["singularity_measures"] = dict(self.body.last_measures)
         self.health.close_window(now)
         level, text, health = self.health.level(now)
         values.update(health)

@@ -91,7 +91,10 @@ def test_realtime_safe_stop_brakes_the_actuated_joints():
     xw = lp.reading()
     wd = xw[9:][list(lp.layout.actuated_index)]
     np.testing.assert_allclose(lp.tau, -2.0 * wd, rtol=1e-9)
-    assert lp.status(now)[2]["safe_stop"] == "brake"
+    st = lp.status(now)[2]
+    assert st["safe_stop"] == "brake"
+    sm = st["singularity_measures"]
+    assert 0.05 < sm["type2_ratio"] <= 1 and sm["type1_min"] > 0
 
 
 def test_modes_are_watched_and_a_crossing_is_an_event():
