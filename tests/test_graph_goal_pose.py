@@ -1,7 +1,8 @@
 """Goals with an orientation through a running lockstep 3-RRR graph: a goal_pose with a quaternion
 that is not a unit rotation about z is refused (reason ``orientation``), ``pkm goal X Y --phi DEG
 --wait --json`` moves the platform 0.05 m and 8 deg with PRE <= 0.1 % (the default refined
-design), and a point goal keeps that orientation (docs/graph.md, "Goals with an orientation")."""
+design), a point goal keeps that orientation (docs/graph.md, "Goals with an orientation"), and
+the shaper does not answer a five-bar's joint_states (one line, ``mismatched`` in its status)."""
 
 import json
 import math
@@ -10,12 +11,14 @@ import sys
 from pathlib import Path
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
+from sensor_msgs.msg import JointState
 
 from pkm_msgs_py import topics as tp
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rosutil import ROOT, Graph, GraphProbe, start_graph  # noqa: E402
+from rosutil import ROOT, Graph, GraphProbe, start_graph, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.ros
 PKM = str(Path(sys.executable).parent / "pkm")
@@ -68,3 +71,15 @@ def test_goal_pose_on_a_3rrr_refused_when_not_planar_and_pkm_goal_phi_moves_with
             a = json.loads(res.stdout)
             assert a["state"] == "accepted" and a["phi"] == pytest.approx(math.radians(8))
             assert "orientation kept" in a["note"]
+
+            status = pr.record(tp.SHAPER_STATUS, DiagnosticStatus, tp.LATCHED_QOS)
+            from pkm_msgs_py import convert as cv
+            five = pr.publisher(tp.JOINT_STATES, JointState, tp.STREAM_QOS)
+            pr.wait_matched(five)
+            five.publish(cv.joint_state_msg(cv.step_stamp(10**6, 1e-3), [0.0] * 8, [0.0] * 4))
+
+            def refused():
+                vals = [(m.level, m.message, cv.status_values(m)) for _, m in list(status)]
+                return next((v for v in vals if v[2].get("mismatched")), None)
+            level, line, _ = wait_for(refused, 30, what="shaper/status with mismatched joint_states")
+            assert level == DiagnosticStatus.ERROR and "theta1" in line and "c1_0R" in line, line
