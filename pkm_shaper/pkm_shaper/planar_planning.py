@@ -146,7 +146,7 @@ def planar_modes_of(model: PlanarModel, q) -> tuple[int, ...]:
     kinematics takes (an RR chain: sign(sin(v0 - v1)) of its two absolute body angles; a PR
     chain: -sign(cos(v1 - base_angle)); an RP chain: the sign of its travel from the base along
     the line to the platform joint, v1 + L0 + L1)."""
-    q = np.asarray(q, float)[:model.n]
+    q = np.asarray(q, float)[:model.n].tolist()          # scalar arithmetic below: floats, not numpy
     out = [1 if det_a(model, q) >= 0 else -1]
     for ci, c in enumerate(model.desc.chains):
         i0, i1 = model.chain_coords[ci][:2]
