@@ -236,3 +236,18 @@ def test_stop_mid_move_ends_at_rest_at_the_pose_it_says():
     np.testing.assert_allclose(run.pose[-1], rest, atol=1e-3)
     assert 0.0 < rest[0] < MOVE[0] and 0.0 < rest[2] < MOVE[2]          # short of the goal
     assert core.phi_cmd == pytest.approx(rest[2], abs=1e-4)
+
+
+def test_a_move_the_model_predicts_to_end_in_the_other_assembly_mode_is_refused():
+    """From home, a 3-RRR goal turned -29 deg is reachable and clear of the singularity margins,
+    but the PD move to it crosses a type-2 singularity and comes to rest in the other assembly
+    mode (the offline run of the same move ends there: phi -0.75 rad, det A < 0)."""
+    core = _core("3rrr", **{"shaper.design": "mean"})
+    core.step(0, core.kin.joints(core.kin.home_state()))
+    [ev] = core.receive((0.008, -0.015, -0.512), 1)
+    assert (ev.state, ev.values["reason"]) == ("rejected", "mode_change"), ev.values
+    want = "in assembly mode -1, working mode (+1, +1, +1); the robot is in assembly mode +1"
+    assert want in ev.values["why"], ev.values["why"]
+    lenient = _core("3rrr", **{"shaper.design": "mean", "shaper.check_modes": False})
+    lenient.step(0, lenient.kin.joints(lenient.kin.home_state()))
+    assert lenient.receive((0.008, -0.015, -0.512), 1)[0].state == "accepted"
