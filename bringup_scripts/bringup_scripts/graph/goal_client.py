@@ -352,8 +352,9 @@ def send_goal(x: float, y: float, *, phi: float | None = None, frame: str = "wor
             emit(r, f"{where} rejected: {r['reason']}: {r.get('why', '')}")
             return 1
         gid = a.get("goal_id", a.get("id"))
-        if wait and _planar(robot):
-            goal = tuple(float(v) for v in a["goal"])[:robot.dof]     # the orientation kept, if not given
+        if wait:            # what the shaper took: the orientation kept, or none (a five-bar ignores phi)
+            dof = robot.dof if _planar(robot) else 2
+            goal = tuple(float(v) for v in a.get("goal", goal))[:dof]
         if not wait:
             emit(a, f"{where} accepted (id {gid})")
             return 0
