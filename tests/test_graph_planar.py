@@ -184,7 +184,7 @@ def test_3prr_lockstep_graph_equals_the_offline_runner(prr):
 
 def test_a_controller_of_another_robot_refuses_with_one_line(rrr):
     log = rrr["logs"]["controller_five_bar"]
-    line = ("joint_states has joints ['c1_0R', 'c1_1R', 'c1_2R', 'c2_0R', 'c2_1R', 'c2_2R', 'c3_0R', "
+    line = ("joint_states: joint names ['c1_0R', 'c1_1R', 'c1_2R', 'c2_0R', 'c2_1R', 'c2_2R', 'c3_0R', "
             "'c3_1R', 'c3_2R'], the description (five_bar) has ['theta1', 'phi1', 'theta2', 'phi2']")
     assert line in log, log
     assert log.count("the description (five_bar) has") == 1           # logged once

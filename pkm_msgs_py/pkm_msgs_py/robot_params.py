@@ -61,7 +61,7 @@ class JointLayout:
         got = list(names)
         if got == list(expected):
             return None
-        return f"{topic} has joints {got}, the description ({self.robot}) has {list(expected)}"
+        return f"{topic}: joint names {got}, the description ({self.robot}) has {list(expected)}"
 
 
 FIVE_BAR_LAYOUT = JointLayout(tuple(JOINT_NAMES), tuple(ACTUATED_JOINTS), "five_bar")

@@ -159,7 +159,7 @@ def test_planar_messages_carry_every_joint_and_the_actuated_ones():
     with pytest.raises(cv.MessageError, match="position has 2 entries, expected 3"):
         cv.reference_from_msg(_short_reference(stamp, lay), lay)
     line = layout_of(load_preset("3rrr")).mismatch(["theta1", "phi1", "theta2", "phi2"])
-    assert line == ("joint_states has joints ['theta1', 'phi1', 'theta2', 'phi2'], the description "
+    assert line == ("joint_states: joint names ['theta1', 'phi1', 'theta2', 'phi2'], the description "
                     "(3rrr) has ['c1_0R', 'c1_1R', 'c1_2R', 'c2_0R', 'c2_1R', 'c2_2R', 'c3_0R', 'c3_1R', "
                     "'c3_2R']")
     assert layout_of(robot).mismatch(lay.names) is None
