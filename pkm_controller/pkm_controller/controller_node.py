@@ -10,13 +10,8 @@ plant re-publishes them until the shaper is there). No joint_states for ``contro
 s is a warning once the plant steps; before its second step (its start-up) only after
 ``state_watch.STARTUP_GRACE_S`` (:class:`pkm_controller.state_watch.StateWatch`). The hold
 decision is :class:`pkm_msgs_py.protocol.ReferenceHold`; the law is
-:class:`pkm_controller.pd.PDController`.
-
-The robot is the params file's (``pkm_msgs_py.convert.declare_robot``: the five-bar or any planar
-description); the law acts on its actuated joints, read by name from joint_states. A
-joint_states (or reference) whose joints are not the description's is another robot's: the node
-does not answer it, logs one line naming both joint lists (once) and counts it in its
-diagnostics (``mismatched``, level ERROR).
+:class:`pkm_controller.pd.PDController` on the actuated joints (by name) of the params file's
+robot (``cv.declare_robot``); another robot's messages are not answered (``cv.MismatchWatch``).
 """
 
 import sys
@@ -52,16 +47,13 @@ class ControllerNode(Node):
         super().__init__("controller", **kwargs)
         robot = cv.declare_robot(self)
         self.layout = lay = cv.layout_of(robot)
-        self.act = list(lay.actuated_index)
-        self.act_rate = [lay.n + i for i in self.act]
-        self.mismatched, self.mismatch_line = 0, None
+        self.mismatch = cv.MismatchWatch(lay, self.get_logger().error)
         p = cv.declare_parameters(self, PARAMETERS)
         self.h, self.timeout = 1.0 / p["graph.control_rate"], p["controller.timeout"]
         self.realtime, self.ref_at = p["plant.mode"] == "realtime", 0.0
         self.pd = PDController(PDGains.from_robot(robot))
         PDController(self.pd.gains).compute(*np.zeros((4, lay.n_actuated)))     # load the law now
-        self.ref = None                   # (k, r, r_dot) of the newest reference
-        self.pending = None               # (k, x, arrival) of a state not answered yet
+        self.ref = self.pending = None    # newest reference (k, r, r_dot); unanswered state (k, x, arrival)
         self.hold = pr.ReferenceHold(self.timeout)
         self.watch = StateWatch(self.timeout)
         self.answered, self.dropped = 0, 0
@@ -73,25 +65,14 @@ class ControllerNode(Node):
         self.create_timer(min(0.02, self.timeout / 4), self.watchdog, clock=STEADY)
         self.create_timer(1.0, self.publish_diagnostics, clock=STEADY)
         self.get_logger().info(f"PD kp={robot.kp} kd={robot.kd} tau_max={robot.tau_max} at {1 / self.h:g} Hz "
-                               f"on {', '.join(lay.actuated)} ({lay.robot})")
+                               f"({lay.robot})")
 
     def _drop(self, what, exc):
         self.dropped += 1
         self.drop_log(f"dropped {what}: {exc}")
 
-    def _mismatch(self, msg, topic: str) -> bool:
-        """Another robot's message: not answered, one line (once), counted."""
-        line = self.layout.mismatch(msg.name, topic)
-        if line is None:
-            return False
-        self.mismatched += 1
-        if self.mismatch_line is None:
-            self.mismatch_line = line
-            self.get_logger().error(f"{line}: not answering (another robot's graph or params file?)")
-        return True
-
     def on_state(self, msg):
-        if self._mismatch(msg, "joint_states"):
+        if self.mismatch.refuses(msg.name, "joint_states"):
             return
         try:
             k, x = cv.step_index(msg.header.stamp, self.h), cv.state_from_msg(msg, self.layout)
@@ -107,7 +88,7 @@ class ControllerNode(Node):
             self.answer()
 
     def on_reference(self, msg):
-        if self._mismatch(msg, "reference"):
+        if self.mismatch.refuses(msg.name, "reference"):
             return
         try:
             k, (r, rd) = cv.step_index(msg.header.stamp, self.h), cv.reference_from_msg(msg, self.layout)
@@ -124,7 +105,7 @@ class ControllerNode(Node):
         self.pending = None
         r, rd = (self.ref[1], np.zeros(self.pd.n)) if self.hold.holding else (self.ref[1], self.ref[2])
         try:
-            tau = self.pd.compute(r, rd, x[self.act], x[self.act_rate])
+            tau = self.pd.compute(r, rd, *self.layout.actuated_of(x))
         except ControllerError as exc:
             return self._drop("a state", exc)
         if self.pd.saturated.any():
@@ -154,12 +135,9 @@ class ControllerNode(Node):
         holding = self.hold.holding
         values = {"answered": self.answered, "holding": holding, "dropped": self.dropped,
                   "saturations": self.pd.saturation_count,
-                  "last_reference_step": self.ref[0] if self.ref else None,
-                  "mismatched": self.mismatched}
-        level = cv.WARN if holding else cv.OK
-        text = "holding the last reference" if holding else "following"
-        if self.mismatched:
-            level, text = cv.ERROR, self.mismatch_line
+                  "last_reference_step": self.ref[0] if self.ref else None, "mismatched": self.mismatch.count}
+        level, text = self.mismatch.status(cv.WARN if holding else cv.OK,
+                                           "holding the last reference" if holding else "following")
         st = cv.status_msg(self.get_fully_qualified_name(), level, text, values, "pkm_controller")
         self.pub_diag.publish(cv.diagnostics(self.get_clock().now().to_msg(), st))
 

@@ -32,7 +32,8 @@ from pkm_msgs_py.json_values import json_value
 from pkm_msgs_py.param_spec import ParamSpec
 from pkm_msgs_py.protocol import Percentiles
 from pkm_msgs_py.robot import RobotDescription, RobotDescriptionError, from_flat
-from pkm_msgs_py.robot_params import FIVE_BAR_LAYOUT, JointLayout, declare_robot, layout_of
+from pkm_msgs_py.robot_params import (FIVE_BAR_LAYOUT, KIND_SPEC, JointLayout, MismatchWatch, declare_planar,
+                                      layout_of)
 from pkm_msgs_py.topics import WORLD_FRAME
 
 __all__ = ["MessageError", "ParameterError", "DropLog", "Percentiles", "ParamSpec", "stamp_ns", "ns_stamp",
@@ -41,7 +42,7 @@ __all__ = ["MessageError", "ParameterError", "DropLog", "Percentiles", "ParamSpe
            "effort_msg", "effort_from_msg", "point_msg", "vector_msg", "goal_from_msg", "status_msg",
            "status_values", "json_value", "diagnostics", "header", "declare_parameters", "ROBOT_PARAMS",
            "robot_from_parameters", "declare_robot", "JointLayout", "FIVE_BAR_LAYOUT", "layout_of",
-           "pose_msg", "array_msg",
+           "MismatchWatch", "pose_msg", "array_msg",
            "OK", "WARN", "ERROR", "STALE"]
 
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
@@ -347,3 +348,21 @@ def robot_from_parameters(values: Mapping[str, Any], name: str = "ros") -> Robot
         return from_flat({s.name: values[s.name] for s in ROBOT_PARAMS}, name=name)
     except RobotDescriptionError as exc:
         raise ParameterError(str(exc)) from None
+
+
+def declare_robot(node, name: str | None = None):
+    """Declare the robot description's parameters on ``node`` (read-only) and return it:
+    ``robot.kind`` five_bar (default; :data:`ROBOT_PARAMS`, the paper preset's defaults) or planar
+    (pkm_msgs_py.robot_params.declare_planar: ``robot.chains`` from the overrides, then every key
+    of every chain). ``name`` (default: ``five_bar``, or a planar robot's chain type such as
+    ``3rrr`` when every chain is of one type, else ``planar``) is what the lines about another
+    robot's messages call it.
+
+    Raises ParameterError with one line naming the key and the value."""
+    if declare_parameters(node, (KIND_SPEC,))[KIND_SPEC.name] == "planar":
+        robot = declare_planar(node)
+        if name is None:
+            kinds = {c.kinds for c in robot.chains}
+            name = f"{len(robot.chains)}{kinds.pop().lower()}" if len(kinds) == 1 else "planar"
+        return robot.replace(name=name)
+    return robot_from_parameters(declare_parameters(node, ROBOT_PARAMS), name=name or "five_bar")

@@ -1,6 +1,7 @@
 """The robot description from a node's ROS parameters, for any robot, and the joints of its messages.
 
-:func:`declare_robot` is what every node of the graph calls first: it declares ``robot.kind``
+``pkm_msgs_py.convert.declare_robot`` is what every node of the graph calls first (with
+:func:`declare_planar` here for a planar robot): it declares ``robot.kind``
 (``five_bar``, the default, or ``planar``) and then the description's keys, each with its type
 and a description, and returns the description (``pkm_msgs_py.robot.RobotDescription`` or
 ``pkm_msgs_py.planar.PlanarDescription``). A planar robot's chain sections are named by
@@ -23,8 +24,8 @@ from pkm_msgs_py.errors import ParameterError, RobotDescriptionError
 from pkm_msgs_py.param_spec import ParamSpec
 from pkm_msgs_py.topics import ACTUATED_JOINTS, JOINT_NAMES
 
-__all__ = ["KINDS", "KIND_SPEC", "JointLayout", "FIVE_BAR_LAYOUT", "layout_of", "declare_robot",
-           "planar_specs", "planar_parameter_names", "planar_flat_for_ros", "robot_kind"]
+__all__ = ["KINDS", "KIND_SPEC", "JointLayout", "FIVE_BAR_LAYOUT", "layout_of", "declare_planar",
+           "MismatchWatch", "planar_specs", "planar_parameter_names", "planar_flat_for_ros"]
 
 KINDS = ("five_bar", "planar")
 KIND_SPEC = ParamSpec("robot.kind", "five_bar", "the robot's kind: five_bar (robot.L1 ...) or planar "
@@ -54,6 +55,11 @@ class JointLayout:
     def actuated_index(self) -> tuple[int, ...]:
         """Positions of the actuated joints in ``names``."""
         return tuple(self.names.index(a) for a in self.actuated)
+
+    def actuated_of(self, x):
+        """(values, rates) of the actuated joints in a joint state x = [w, w_dot] (2 n,)."""
+        i = list(self.actuated_index)
+        return x[i], x[[self.n + j for j in i]]
 
     def mismatch(self, names, topic: str = "joint_states") -> str | None:
         """One line naming the mismatch when a message's joint names are not this robot's, else None."""
@@ -133,12 +139,6 @@ def planar_flat_for_ros(flat: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def robot_kind(node) -> str:
-    """The ``robot.kind`` a node is given (declared here, default five_bar)."""
-    from pkm_msgs_py.convert import declare_parameters
-    return declare_parameters(node, (KIND_SPEC,))[KIND_SPEC.name]
-
-
 def _type(word_or_default):
     from rclpy.parameter import Parameter
     return {"string_array": Parameter.Type.STRING_ARRAY, "integer": Parameter.Type.INTEGER,
@@ -156,6 +156,12 @@ def _coerce(node, name: str, want) -> None:
     elif want == Parameter.Type.DOUBLE_ARRAY and given.type_ == Parameter.Type.INTEGER_ARRAY:
         node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE_ARRAY,
                                                     [float(v) for v in given.value])
+
+
+def declare_planar(node, name: str = "planar") -> Any:
+    """A planar description from ``node``'s parameters (``robot.chains`` from its overrides,
+    then every chain key declared read-only with its type); ParameterError naming the key."""
+    return _declare_planar(node, name)
 
 
 def _declare_planar(node, name: str) -> Any:
@@ -212,20 +218,27 @@ def _chains(node) -> list[str]:
     return list(v)
 
 
-def declare_robot(node, name: str | None = None):
-    """Declare the robot description's parameters on ``node`` (read-only) and return it:
-    ``robot.kind`` five_bar (default; ``pkm_msgs_py.convert.ROBOT_PARAMS``, the paper preset's
-    defaults) or planar (``robot.chains`` from the overrides, then every key of every chain).
-    ``name`` (default: ``five_bar``, or a planar robot's chain type such as ``3rrr`` when every
-    chain is of one type, else ``planar``) is what the lines about another robot's messages call it.
+class MismatchWatch:
+    """Messages of another robot (joint names that are not the description's), ROS-free: a node
+    does not answer them, logs the first line once and reports the count (``count``) and that
+    line on its status at level ERROR (:meth:`status`)."""
 
-    Raises ParameterError with one line naming the key and the value."""
-    kind = robot_kind(node)
-    if kind == "planar":
-        robot = _declare_planar(node, "planar")
-        if name is None:
-            kinds = {c.kinds for c in robot.chains}
-            name = f"{len(robot.chains)}{kinds.pop().lower()}" if len(kinds) == 1 else "planar"
-        return robot.replace(name=name)
-    from pkm_msgs_py import convert as cv
-    return cv.robot_from_parameters(cv.declare_parameters(node, cv.ROBOT_PARAMS), name=name or "five_bar")
+    def __init__(self, layout: JointLayout, log=None):
+        self.layout, self.log, self.count, self.line = layout, log, 0, None
+
+    def refuses(self, names, topic: str = "joint_states") -> bool:
+        """True for another robot's message (the first one's line goes to ``log``, once)."""
+        line = self.layout.mismatch(names, topic)
+        if line is None:
+            return False
+        self.count += 1
+        if self.line is None:
+            self.line = line
+            if self.log is not None:
+                self.log(f"{line}: not answering (another robot's graph or params file?)")
+        return True
+
+    def status(self, level, text: str) -> tuple:
+        """(level, text) of the node's status: ERROR (2) with the line once a mismatch was seen,
+        else the ones given (a DiagnosticStatus level, int or bytes)."""
+        return (2, self.line) if self.count else (level, text)

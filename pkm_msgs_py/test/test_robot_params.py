@@ -185,3 +185,16 @@ def test_planar_topics_are_named():
     assert tp.PLATFORM_POSE == "platform_pose" and tp.GOAL_POSE == "goal_pose"
     assert tp.PLANAR_TOPICS[tp.PLATFORM_POSE][0] == "geometry_msgs/msg/PoseStamped"
 
+
+
+def test_mismatch_watch_refuses_another_robot_logs_once_and_reports_error():
+    from diagnostic_msgs.msg import DiagnosticStatus
+    logged = []
+    w = cv.MismatchWatch(layout_of(load_preset("3rrr")), logged.append)
+    assert not w.refuses([f"{c}_{k}R" for c in ("c1", "c2", "c3") for k in range(3)])
+    assert w.status(DiagnosticStatus.OK, "following") == (DiagnosticStatus.OK, "following")
+    assert w.refuses(["theta1", "phi1", "theta2", "phi2"]) and w.refuses(["theta1", "theta2"], "reference")
+    assert w.count == 2 and len(logged) == 1 and logged[0].startswith("joint_states: joint names ['theta1'")
+    level, text = w.status(DiagnosticStatus.OK, "following")
+    assert level == 2 and text == w.line
+    cv.status_msg("c", level, text)                     # a level the status message takes

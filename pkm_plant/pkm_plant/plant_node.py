@@ -1,5 +1,4 @@
-"""The plant node: the robot of the params file (the five-bar, or any ``robot.kind: planar``
-description), stepped in lockstep with its peers or on a wall-clock timer.
+"""The plant node: the params file's robot (the five-bar or a planar one), in lockstep or realtime.
 
 A shell around :class:`pkm_plant.plant_loop.PlantLoop` (ROS-free, unit tested: stepping, the
 realtime tick and safe stop, the status figures, the lockstep protocol's plant side through
@@ -21,7 +20,6 @@ from visualization_msgs.msg import MarkerArray
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import markers as mk
 from pkm_msgs_py import topics as tp
-from pkm_plant.health import ERROR, WARN
 from pkm_plant.plant_loop import PlantConfig, PlantLoop
 from pkm_plant.plant_params import parameters
 
@@ -29,26 +27,21 @@ STEADY = Clock(clock_type=ClockType.STEADY_TIME)
 
 
 class PlantNode(Node):
-    """The plant: publishes joint_states (and E, λ, /clock, markers; a planar robot's platform_pose
-    and constraint_multipliers), integrates one control period per effort_command (lockstep) or
-    per timer period (realtime)."""
+    """The plant: publishes joint_states (and E, λ, /clock, markers; a planar robot's platform_pose),
+    integrates one control period per effort_command (lockstep) or per timer period (realtime)."""
 
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
         robot = self.robot = cv.declare_robot(self)
-        self.planar = robot.kind == "planar" if hasattr(robot, "kind") else False
+        self.planar = getattr(robot, "kind", "five_bar") == "planar"
         self.cfg = cfg = PlantConfig.from_values(robot, cv.declare_parameters(self, parameters(robot)))
         self.loop, self.msg = PlantLoop(robot, cfg, time.monotonic()), None
-        self.layout = self.loop.layout
-        self.drop_log = cv.DropLog(self.get_logger())
-        pub = self.create_publisher
+        pub, self.drop_log = self.create_publisher, cv.DropLog(self.get_logger())
         self.pub_state = pub(JointState, tp.JOINT_STATES, tp.STREAM_QOS)
         self.pub_ee = pub(PointStamped, tp.END_EFFECTOR, tp.STREAM_QOS)
-        if self.planar:
-            self.pub_pose = pub(PoseStamped, tp.PLATFORM_POSE, tp.STREAM_QOS)
-            self.pub_lam = pub(Float64MultiArray, tp.CONSTRAINT_MULTIPLIERS, tp.STREAM_QOS)
-        else:
-            self.pub_lam = pub(Vector3Stamped, tp.CONSTRAINT_FORCES, tp.STREAM_QOS)
+        self.pub_pose = pub(PoseStamped, tp.PLATFORM_POSE, tp.STREAM_QOS) if self.planar else None
+        self.pub_lam = pub(*((Float64MultiArray, tp.CONSTRAINT_MULTIPLIERS) if self.planar else
+                             (Vector3Stamped, tp.CONSTRAINT_FORCES)), tp.STREAM_QOS)
         self.pub_clock = pub(ClockMsg, tp.CLOCK, tp.STREAM_QOS)
         self.pub_event = pub(DiagnosticStatus, tp.SINGULARITY, tp.EVENTS_QOS)
         self.pub_status = pub(DiagnosticStatus, tp.PLANT_STATUS, tp.LATCHED_QOS)
@@ -68,17 +61,15 @@ class PlantNode(Node):
     def publish_state(self):
         loop = self.loop
         k, x, tau, stamp = loop.k, loop.plant.x, loop.tau, cv.step_stamp(loop.k, self.cfg.h)
-        self.msg = cv.joint_state_msg(stamp, loop.reading(), loop.joint_efforts(), self.msg, self.layout)
+        self.msg = cv.joint_state_msg(stamp, loop.reading(), loop.joint_efforts(), self.msg, loop.layout)
         self.pub_state.publish(self.msg)
         loop.sent(time.monotonic())
         if k % self.cfg.publish_every == 0:
-            body = loop.body
+            body, lam = loop.body, loop.body.constraint_forces(tau)
             self.pub_ee.publish(cv.point_msg(stamp, body.end_effector()))
             if self.planar:
                 self.pub_pose.publish(cv.pose_msg(stamp, body.pose()))
-                self.pub_lam.publish(cv.array_msg(body.constraint_forces(tau)))
-            else:
-                self.pub_lam.publish(cv.vector_msg(stamp, body.constraint_forces(tau)))
+            self.pub_lam.publish(cv.array_msg(lam) if self.planar else cv.vector_msg(stamp, lam))
             self.pub_clock.publish(ClockMsg(clock=stamp))
         every = self.cfg.markers_every
         if every and not self.planar and k % every == 0 and self.pub_markers.get_subscription_count():
@@ -88,12 +79,7 @@ class PlantNode(Node):
         """Log the loop's lines, publish its singularity events and, when due, the status."""
         lines, events, status_due = self.loop.drain()
         for level, text in lines:
-            if level == ERROR:
-                self.get_logger().error(text)
-            elif level == WARN:
-                self.get_logger().warn(text)
-            else:
-                self.get_logger().info(text)
+            cv.log_at(self.get_logger(), level, text)
         for ev in events:
             self.pub_event.publish(cv.status_msg("plant/singularity", cv.WARN, ev.kind, ev.to_dict()))
         for t in self.timers_[1:] if self.loop.fault else ():
@@ -103,7 +89,7 @@ class PlantNode(Node):
 
     def on_effort(self, msg):
         try:
-            k, tau = cv.step_index(msg.header.stamp, self.cfg.h), cv.effort_from_msg(msg, self.layout)
+            k, tau = cv.step_index(msg.header.stamp, self.cfg.h), cv.effort_from_msg(msg, self.loop.layout)
         except cv.MessageError as exc:
             return self.drop_log(f"dropped a message: {exc}")
         self.loop.command(k, tau, time.monotonic())
