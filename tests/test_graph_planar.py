@@ -203,3 +203,38 @@ def test_pkm_up_checks_a_planar_params_file_by_its_chain_keys(tmp_path):
     bad.write_text(text.replace("        working_mode: 1\n      c2:", "        working_mod: 1\n      c2:", 1))
     with pytest.raises(ValueError, match="robot.c1.working_mod"):
         read_params_file(bad)
+
+
+@pytest.mark.slow   # realtime: wall-clock paced (~30 s); the lockstep graphs above are in make test
+def test_3rrr_realtime_graph_moves_then_brakes_when_its_controller_is_gone(tmp_path):
+    """A realtime 3-RRR graph (plant, controller, shaper): a goal_pose moves the platform, plant/status
+    carries the singularity measures; the controller killed, the plant brakes (safe stop, WARN)."""
+    import time
+
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from geometry_msgs.msg import PoseStamped
+
+    from pkm_msgs_py import convert as cv
+    from pkm_msgs_py import topics as tp
+    from rosutil import GraphProbe, last_step, start_graph
+    rt = ["-p", "plant.mode:=realtime"]
+    with Graph(tmp_path) as g, GraphProbe(g) as pr:
+        status = pr.record(tp.PLANT_STATUS, DiagnosticStatus, tp.LATCHED_QOS)
+        procs = start_graph(g, plant=rt, controller=rt, shaper=rt, params=preset_path("3rrr"))
+        pr.wait_running()
+        pub = pr.publisher(tp.GOAL_POSE, PoseStamped, tp.GOAL_QOS)
+        pr.wait_matched(pub)
+        stamp = time.time_ns()
+        pub.publish(_goal_pose(0.03, 0.02, 0.1, stamp))
+        pr.answer(stamp, "started", timeout=60)
+        pr.wait_step(last_step(pr.states) + 1500)
+        w = np.array(pr.states[-1][1].position)
+        assert np.abs(w - np.array(pr.states[0][1].position)).max() > 0.01, "the platform did not move"
+        procs["controller"].popen.kill()
+        procs["controller"].wait(5)
+        wait_for(lambda: "safe stop (brake)" in procs["plant"].log(), 10, what="the safe-stop log line")
+        wait_for(lambda: any(cv.status_values(m).get("safe_stop") == "brake" for _, m in list(status)), 10,
+                 what="plant/status with the safe stop")
+        last = cv.status_values(status[-1][1])
+        assert last["mode"] == "realtime" and 0 < last["singularity_measures"]["type2_ratio"] <= 1
+        assert procs["plant"].alive() and procs["shaper"].alive()
