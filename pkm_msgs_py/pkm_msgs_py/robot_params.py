@@ -161,10 +161,6 @@ def _coerce(node, name: str, want) -> None:
 def declare_planar(node, name: str = "planar") -> Any:
     """A planar description from ``node``'s parameters (``robot.chains`` from its overrides,
     then every chain key declared read-only with its type); ParameterError naming the key."""
-    return _declare_planar(node, name)
-
-
-def _declare_planar(node, name: str) -> Any:
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.exceptions import InvalidParameterTypeException, ParameterException
     from rclpy.parameter import Parameter
