@@ -111,7 +111,7 @@ def _detect_namespace(topics: dict[str, str], custom: dict[str, Any]) -> str:
     raise ReportError(f"no joint_states topic (sensor_msgs/msg/JointState) among {sorted(topics)}")
 
 
-def load_recording(path, namespace: str | None = None) -> Recording:
+def load_recording(path, namespace: str | None = None, any_joints: bool = False) -> Recording:
     """Read the graph's topics of a recording (any rosbag2 MCAP with them).
 
     Parameters
@@ -121,6 +121,10 @@ def load_recording(path, namespace: str | None = None) -> Recording:
     namespace : str, optional
         The graph's namespace in the recording (default: from custom_data, else the
         namespace of its joint_states topic).
+    any_joints : bool
+        Take joint_states of any joint count (the report's robot is a planar one given with
+        ``--params``, which checks its own count: reports.planar_report); else four (the
+        five-bar's) unless custom_data's robot is a planar one.
 
     Raises
     ------
@@ -196,8 +200,13 @@ def load_recording(path, namespace: str | None = None) -> Recording:
         return _series(got)
 
     js = series("joint_states")
-    if js is None or js.data["position"].ndim != 2 or js.data["position"].shape[1] != 4:
-        raise ReportError(f"{path}: {name('joint_states')} has no messages with four joint positions")
+    robot = custom.get("robot")
+    planar = isinstance(robot, dict) and isinstance(robot.get("params"), dict) and \
+        robot["params"].get("robot.kind") == "planar"
+    four = not (planar or any_joints)   # a planar robot's count: checked against its description
+    if js is None or js.data["position"].ndim != 2 or (four and js.data["position"].shape[1] != 4):
+        raise ReportError(f"{path}: {name('joint_states')} has no messages with "
+                          + ("four joint positions" if four else "joint positions"))
     return Recording(
         path=Path(path),
         namespace=ns,
@@ -218,12 +227,17 @@ def load_recording(path, namespace: str | None = None) -> Recording:
 
 # ----------------------------------------------------------------------------- the robot
 def robot_of(rec: Recording, override=None):
-    """The robot of a recording: ``override`` if given, else custom_data's, else the paper preset."""
+    """The robot of a recording: ``override`` if given, else custom_data's (a five-bar's
+    RobotDescription or a planar robot's PlanarDescription), else the paper preset."""
+    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
     from pkm_msgs_py.robot import from_flat, load_preset
 
     if override is not None:
         return override
     desc = rec.custom.get("robot")
+    planar = planar_robot_of_custom(desc)
+    if planar is not None:
+        return planar
     if isinstance(desc, dict) and isinstance(desc.get("params"), dict):
         return from_flat(desc["params"], name=str(desc.get("preset", "recording")))
     return load_preset("paper")
