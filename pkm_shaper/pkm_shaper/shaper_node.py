@@ -6,8 +6,8 @@ joint_states message k is answered with the reference for t_k = k h; the Trigger
 The robot is the description of the params file (the five-bar or any ``robot.kind: planar``):
 joint_states carries every joint of it (a planar robot's chain by chain, named as
 :attr:`pkm_msgs_py.planar.PlanarDescription.joint_names`; ``pkm_msgs_py.convert.layout_of``), the
-reference its actuated joints. A joint_states of another robot is not answered: one line naming
-both joint lists (once), counted as ``mismatched`` in the status (ERROR).
+reference its actuated joints. A joint_states of another robot is not answered: dropped with the
+line naming both joint lists, counted as ``mismatched`` in the status (ERROR, that line).
 A ``goal_pose`` (PoseStamped) on a robot of dof 3 is (x, y, yaw of the quaternion): a
 quaternion that is not a unit rotation about z is refused with the reason ``orientation``; a
 ``goal`` (PointStamped), or a goal_pose on a robot without an orientation, is (x, y)."""
@@ -111,12 +111,9 @@ class ShaperNode(Node):
 
     def on_state(self, msg):
         line = self.layout.mismatch(msg.name)
-        if line is not None:                 # another robot's joint_states: not answered, one line
-            self.mismatched += 1
-            if self.mismatch_line is None:
-                self.mismatch_line = line
-                self.get_logger().error(f"{line}: not answering (another robot's graph or params file?)")
-            return
+        if line is not None:           # another robot's joint_states: dropped below (the line names
+            self.mismatched += 1       # both joint lists), counted, the status ERROR with it
+            self.mismatch_line = self.mismatch_line or line
         try:
             k, x = cv.step_index(msg.header.stamp, self.core.h), cv.state_from_msg(msg, self.layout)
         except cv.MessageError as exc:
