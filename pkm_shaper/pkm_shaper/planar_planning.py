@@ -55,7 +55,9 @@ def refine_planar(problem, settings=None):
     measured state with the runner's own step: it is kept as it is when its predicted PRE is
     under the target (two sampled predictions), else adjusted impulse by impulse on the sampled
     loop within what is left of the budget. The result reports both passes (``evaluations`` and
-    ``design_ms`` summed, ``pre_seed_pct`` the linear seed's by the continuous loop)."""
+    ``design_ms`` summed, ``pre_seed_pct`` the linear seed's by the continuous loop). A seed that
+    meets the target on both loops as it is is ``refined`` (reason ``seed_at_target``), not a
+    fallback: the shaper's ``designed`` answer is then OK, not WARN."""
     s = settings or RefineSettings()
     if problem.control_rate is None:
         return refine(problem, s)
@@ -77,6 +79,9 @@ def refine_planar(problem, settings=None):
         ok = fine.pre_pct <= s.target_pre_pct
         status = coarse.status if ok else ("partial" if fine.pre_pct < coarse.pre_seed_pct else "fallback")
         reason = (coarse.reason if ok else "sampled_check") + "; checked on the sampled loop"
+        if ok and coarse.reason == "no_improvement" and coarse.pre_seed_pct <= s.target_pre_pct:
+            # the mean seed already meets the target on both loops: a design, not a fallback
+            status, reason = "refined", "seed_at_target; checked on the sampled loop"
         return DesignResult(fine.sequence, status, reason, n, ms, fine.pre_pct, coarse.pre_seed_pct,
                             fine.residual_energy_J, coarse.seed)
     return DesignResult(fine.sequence, fine.status, fine.reason + " (second pass, sampled loop)", n, ms,

@@ -126,9 +126,9 @@ def test_a_goal_with_an_orientation_is_designed_and_its_reference_ends_at_the_ik
     acc, started, designed, done = (e for _, e in events)
     assert acc.answer()["phi"] == pytest.approx(MOVE[2]) and acc.answer()["goal"] == pytest.approx(list(MOVE))
     d = designed.values["design"]
-    # refined, or the mean design kept because it already met the target (reported as a fallback)
-    assert d["status"] in ("refined", "partial") or (d["reason"].startswith("no_improvement")
-                                                      and d["pre_seed_pct"] <= 0.05), d
+    # refined (or the mean design kept because it already met the target: seed_at_target), at OK
+    assert d["status"] in ("refined", "partial") and designed.level == 0, d
+    assert not d["reason"].startswith("seed_at_target") or d["pre_seed_pct"] <= 0.05, d
     assert designed.values["pre_predicted_pct"] <= 0.1 and 0 < designed.values["design_ms"] < 2e3
     m = core.kin.model
     q_goal = m.ik(MOVE, near=run.q_start)
