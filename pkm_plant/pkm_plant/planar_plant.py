@@ -31,7 +31,7 @@ def joint_state(model: PlanarModel, x) -> np.ndarray:
     chain by chain: what joint_states carries."""
     x = np.asarray(x, float)
     n = model.n
-    return np.concatenate([model.joint_values(x[:n]), x[n:] @ model.T.T])
+    return np.concatenate([model.joint_values(x[:n]), model.T @ x[n:]])
 
 
 def state_of_joints(model: PlanarModel, xw) -> np.ndarray:
@@ -307,6 +307,10 @@ class PlanarNodeBody:
     def joints(self) -> np.ndarray:
         """[w, w_dot] of the state (joint_states' positions and velocities)."""
         return joint_state(self.model, self.plant.x)
+
+    def configuration(self) -> np.ndarray:
+        """What the mechanism markers draw: every joint's value w (nj,)."""
+        return self.model.joint_values(self.plant.q)
 
     def pose(self) -> np.ndarray:
         """Platform pose (x, y, phi) (m, rad; phi 0 for dof 2)."""

@@ -78,6 +78,10 @@ class FiveBarBody:
     def joints(self) -> np.ndarray:
         return self.plant.x
 
+    def configuration(self) -> np.ndarray:
+        """What the mechanism markers draw: q = [theta1, phi1, theta2, phi2]."""
+        return self.plant.x[:4]
+
     def end_effector(self) -> np.ndarray:
         return self.plant.end_effector()
 
@@ -130,10 +134,6 @@ class PlantConfig:
                 check_configuration(robot, x0[:4], "the initial position")
         except ValueError as exc:
             raise ParameterError(f"plant.initial_position = {list(at)}: {exc}") from None
-        if _planar(robot) and sensor_settings(p).enabled:
-            raise ParameterError("sensor.*: the joint sensor model is the five-bar's (four joints); a "
-                                 "planar robot's plant reports its joints ideally (set "
-                                 "sensor.position_noise_std and sensor.encoder_resolution to 0)")
         rate = p["plant.markers_rate"]
         return cls(h, p["plant.mode"], settings, x0, at, p["plant.publish_every"], p["plant.command_timeout"],
                    p["plant.on_timeout"], p["plant.brake_damping"], p["plant.lockstep_timeout"],
@@ -190,7 +190,7 @@ class PlantLoop:
         self.lock = pr.Lockstep(config.lockstep_timeout, recorder_timeout=config.recorder_timeout)
         self.clock, self.latency = pr.TickClock(self.h), pr.LatencyLog()
         self.health = Health(self.body.modes(), config.command_timeout, modes_fn=self.body.modes)
-        self.sensor = SensorModel(config.sensor)   # what joint_states reports of the state
+        self.sensor = SensorModel(config.sensor, n_joints=self.layout.n)   # what joint_states reports
         n = self.body.n_act
         self.k, self.tau, self.fault, self.skipped = 0, np.zeros(n), None, 0
         self.tau_cmd, self.cmd_at, self.last_tick = np.zeros(n), None, None
@@ -248,9 +248,7 @@ class PlantLoop:
     def reading(self) -> np.ndarray:
         """The joint state as the sensors report it at t_k (pkm_plant.sensor; the state itself
         when the sensors are ideal): [w, w_dot] of every joint of the layout."""
-        if _planar(self.robot):
-            return self.body.joints()
-        return self.sensor.measure_state(self.k * self.h, self.plant.x)
+        return self.sensor.measure_state(self.k * self.h, self.body.joints())
 
     def joint_efforts(self) -> np.ndarray:
         """The efforts in force per joint of the layout (the actuated ones' slots)."""

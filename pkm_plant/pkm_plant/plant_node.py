@@ -60,7 +60,7 @@ class PlantNode(Node):
 
     def publish_state(self):
         loop = self.loop
-        k, x, tau, stamp = loop.k, loop.plant.x, loop.tau, cv.step_stamp(loop.k, self.cfg.h)
+        k, tau, stamp = loop.k, loop.tau, cv.step_stamp(loop.k, self.cfg.h)
         self.msg = cv.joint_state_msg(stamp, loop.reading(), loop.joint_efforts(), self.msg, loop.layout)
         self.pub_state.publish(self.msg)
         loop.sent(time.monotonic())
@@ -71,9 +71,9 @@ class PlantNode(Node):
                 self.pub_pose.publish(cv.pose_msg(stamp, body.pose()))
             self.pub_lam.publish(cv.array_msg(lam) if self.planar else cv.vector_msg(stamp, lam))
             self.pub_clock.publish(ClockMsg(clock=stamp))
-        every = self.cfg.markers_every
-        if every and not self.planar and k % every == 0 and self.pub_markers.get_subscription_count():
-            self.pub_markers.publish(mk.mechanism_markers(self.robot, x[:4], stamp))
+        if (every := self.cfg.markers_every) and k % every == 0 and self.pub_markers.get_subscription_count():
+            draw = mk.planar_mechanism_markers if self.planar else mk.mechanism_markers
+            self.pub_markers.publish(draw(self.robot, loop.body.configuration(), stamp))
 
     def flush(self):
         """Log the loop's lines, publish its singularity events and, when due, the status."""

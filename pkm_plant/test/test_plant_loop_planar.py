@@ -63,14 +63,35 @@ def test_loop_with_the_pd_on_joint_states_is_the_runner_sampled(preset, start, g
     assert lp.body.constraint_forces(lp.tau).shape == (4,)
 
 
+def test_loop_with_joint_sensors_is_the_runner_with_the_same_sensors():
+    """Noise and quantisation on joint_states (pkm_plant.sensor, every joint): the PD on the
+    readings is run_planar's with the same sensor settings, state and readings."""
+    from bringup_scripts.simulation.planar_runner import PlanarScenario, run_planar
+    from pkm_plant.sensor import SensorSettings
+    robot = load_preset("3rrr")
+    start, goal, n = (0.0, 0.0, 0.0), (0.02, 0.01, 0.05), 200
+    sens = {"sensor.position_noise_std": 2e-5, "sensor.encoder_resolution": 1e-5, "sensor.seed": 7}
+    lp = PlantLoop(robot, PlantConfig.from_values(robot, dict(values(robot), **sens)))
+    m = PlanarModel(robot)
+    r = m.actuated(m.ik(goal, near=lp.plant.q))
+    got = [lp.reading()]
+    for _ in range(n):
+        assert lp.step(efforts(robot, lp.layout.actuated_index, got[-1], r, np.zeros(3)))
+        got.append(lp.reading())
+    sc = PlanarScenario(start, goal, duration=n * 1e-3, control_rate=1000.0, goal_time=0.0)
+    run = run_planar(robot, sc, sensor=SensorSettings(2e-5, 1e-5, 7))
+    got = np.array(got)
+    assert 1e-7 < np.abs(got[-1, :9] - joint_state(m, lp.plant.x)[:9]).max() < 1e-4   # read, not the state
+    np.testing.assert_allclose(lp.plant.x, run.x[n], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[:, :9], run.measured_w[:n + 1], rtol=0, atol=1e-12)
+
+
 def test_bad_initial_pose_names_the_parameter():
     robot = load_preset("3rrr")
     with pytest.raises(ParameterError, match=r"plant.initial_position = \[0.5, 0.5, 0.0\]: .*out of reach"):
         PlantConfig.from_values(robot, values(robot, plant__initial_position=[0.5, 0.5, 0.0]))
     cfg = PlantConfig.from_values(robot, values(robot, plant__initial_position=[0.01, 0.02]))
     assert cfg.x0.shape == (14,)      # x, y given: phi of home
-    with pytest.raises(ParameterError, match="sensor"):
-        PlantConfig.from_values(robot, values(robot, sensor__position_noise_std=1e-5))
 
 
 def test_realtime_safe_stop_brakes_the_actuated_joints():
