@@ -238,3 +238,31 @@ def test_3rrr_realtime_graph_moves_then_brakes_when_its_controller_is_gone(tmp_p
         last = cv.status_values(status[-1][1])
         assert last["mode"] == "realtime" and 0 < last["singularity_measures"]["type2_ratio"] <= 1
         assert procs["plant"].alive() and procs["shaper"].alive()
+
+
+@pytest.mark.slow   # the whole command line on a 3-PRR (~30 s); the graphs above are in make test
+def test_pkm_up_preset_3prr_runs_the_graph_and_pkm_goal_moves_it(tmp_path):
+    """`pkm up --preset 3prr --initial-position X,Y,PHI` (PHI in degrees) starts the three nodes on
+    the preset, `pkm goal X Y --phi DEG --wait --json` moves the platform there, SIGINT stops all."""
+    import json
+    import signal
+    import subprocess
+
+    from rosutil import ROOT
+    pkm = str(Path(sys.executable).parent / "pkm")
+    g = Graph(tmp_path)
+    up = g.spawn("pkm_up", [pkm, "up", "--preset", "3prr", "--namespace", g.ns, "--initial-position=0.01,0,2",
+                            "--status-period", "2"])
+    try:
+        wait_for(lambda: "lockstep: peers found" in up.log(), 120, what="the 3-PRR graph")
+        argv = [pkm, "goal", "0.02", "0.01", "--phi", "-3", "--wait", "--json", "--preset", "3prr",
+                "--namespace", g.ns, "--timeout", "120"]
+        res = subprocess.run(argv, env=g.env, capture_output=True, text=True, timeout=150, cwd=ROOT)
+        assert res.returncode == 0, (res.stdout[-2000:], res.stderr[-2000:], up.log()[-3000:])
+        doc = json.loads(res.stdout)
+        assert doc["start"] == pytest.approx([0.01, 0.0, np.radians(2)], abs=1e-9)
+        assert doc["task_space"]["ok"] and doc["offline"]["max_abs_dq_rad"] <= TOL, doc["offline"]
+        assert "the 3prr platform at rest at (0.01, 0.0, 0.0349" in up.log()
+    finally:
+        rc = up.stop(signal.SIGINT, timeout=15)
+    assert rc == 0 and "stopped: plant 0, controller 0, shaper 0" in up.log(), up.log()[-3000:]
