@@ -3,7 +3,9 @@
 * **Modes.** The assembly mode (sign of sin(phi1 - phi2)) and the working mode (sign of
   sin(theta_j - phi_j) per chain) of the state against those of the initial state: the
   mechanism at rest in another branch (it coasted through a singularity) is an ERROR for as
-  long as it lasts; a crossing at speed is reported as a singularity event only.
+  long as it lasts; a crossing at speed is reported as a singularity event only. A planar
+  robot's modes are the signs of det A and of each chain's b_i (``Health.modes_fn``:
+  pkm_plant.planar_plant.PlanarNodeBody.modes).
 * **Safe stop.** In realtime, no effort_command for ``plant.command_timeout`` engages the
   configured safe stop (``plant.on_timeout``: ``brake``, a damping brake on the actuated
   joints as a drive's dynamic braking, the default; ``zero`` torque; ``hold`` the last
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -59,12 +62,15 @@ class Health:
     _stall_at: float = -math.inf
     _missed: tuple[int, int, float] = (0, 0, -math.inf)      # missed, periods, when
     _window: list = field(default_factory=lambda: [0, 0])     # missed, periods since the last status
+    #: the modes of a configuration: the five-bar's :func:`modes_of` or a planar robot's
+    #: (pkm_plant.planar_plant.PlanarNodeBody.modes: sign of det A, then each chain's b_i)
+    modes_fn: Callable = modes_of
 
     def state(self, q, t: float, qd=None) -> bool:
         """Check the modes of a new state; True when the mode fault changed. A crossing at
         speed (a transient through a singularity, |q_dot| > REST_SPEED) is not yet a fault:
         the robot at rest in other modes is."""
-        m = modes_of(q)
+        m = tuple(self.modes_fn(q))
         fault = self.mode_fault if m != self.modes_configured else None
         moving = qd is not None and float(np.max(np.abs(qd))) > REST_SPEED
         if m != self.modes_configured and self.mode_fault is None and not moving:
