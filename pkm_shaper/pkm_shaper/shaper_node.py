@@ -1,7 +1,16 @@
 """The shaper node: a thin rclpy shell around :class:`pkm_shaper.shaper_core.ShaperCore`
 (ROS-free, unit tested). Every goal message gets an id and its answers on goal/status; each
 joint_states message k is answered with the reference for t_k = k h; the Trigger services
-``stop`` and ``recover`` call the core's; the refined design runs on a worker thread."""
+``stop`` and ``recover`` call the core's; the refined design runs on a worker thread.
+
+The robot is the description of the params file (the five-bar or any ``robot.kind: planar``):
+joint_states carries every joint of it (a planar robot's chain by chain, named as
+:attr:`pkm_msgs_py.planar.PlanarDescription.joint_names`; ``pkm_msgs_py.convert.layout_of``), the
+reference its actuated joints. A joint_states of another robot is not answered: dropped with the
+line naming both joint lists, counted as ``mismatched`` in the status (ERROR, that line).
+A ``goal_pose`` (PoseStamped) on a robot of dof 3 is (x, y, yaw of the quaternion): a
+quaternion that is not a unit rotation about z is refused with the reason ``orientation``; a
+``goal`` (PointStamped), or a goal_pose on a robot without an orientation, is (x, y)."""
 
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -18,7 +27,7 @@ from std_srvs.srv import Trigger
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py import topics as tp
 from pkm_shaper.planning import GoalRejected
-from pkm_shaper.shaper_core import ShaperCore
+from pkm_shaper.shaper_core import ShaperCore, pose_from_quaternion
 from pkm_shaper.shaper_params import SETTINGS, ShaperSettings, describe, parameters
 
 STEADY = Clock(clock_type=ClockType.STEADY_TIME)
@@ -31,7 +40,9 @@ class ShaperNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__("shaper", **kwargs)
-        robot = cv.robot_from_parameters(cv.declare_parameters(self, cv.ROBOT_PARAMS))
+        robot = cv.declare_robot(self)
+        self.layout = cv.layout_of(robot)
+        self.mismatched, self.mismatch_line = 0, None
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="design")
         settings = ShaperSettings.from_values(robot, cv.declare_parameters(self, parameters(robot)))
         self.core = ShaperCore(robot, settings, submit=self.pool.submit)
@@ -74,11 +85,18 @@ class ShaperNode(Node):
 
     def on_goal(self, msg):
         stamp, frame = cv.stamp_ns(msg.header.stamp), msg.header.frame_id
-        note = cv.POSE_NOTE if isinstance(msg, PoseStamped) else None
+        pose = isinstance(msg, PoseStamped)
+        turns = pose and self.core.kin.pose_size == 3          # a goal_pose's yaw is the platform's
+        note = cv.POSE_NOTE if pose and not turns else None
+        point = list(cv.goal_position(msg)[:2])
         try:
-            events = self.core.receive(cv.goal_from_msg(msg), stamp, frame, note)
-        except cv.MessageError as exc:
-            events = self.core.receive(cv.goal_position(msg), stamp, frame, note, (exc.reason, str(exc)))
+            point = list(cv.goal_from_msg(msg))
+            if turns:
+                o = msg.pose.orientation
+                point.append(pose_from_quaternion(o.x, o.y, o.z, o.w))
+            events = self.core.receive(point, stamp, frame, note)
+        except (cv.MessageError, GoalRejected) as exc:
+            events = self.core.receive(point, stamp, frame, note, (exc.reason, str(exc)))
         list(map(self.publish_event, events))
 
     def on_plant(self, msg):                 # a stop during the realtime plant's safe stop is not fought
@@ -92,8 +110,12 @@ class ShaperNode(Node):
         return response
 
     def on_state(self, msg):
+        line = self.layout.mismatch(msg.name)
+        if line is not None:           # another robot's joint_states: dropped below (the line names
+            self.mismatched += 1       # both joint lists), counted, the status ERROR with it
+            self.mismatch_line = self.mismatch_line or line
         try:
-            k, x = cv.step_index(msg.header.stamp, self.core.h), cv.state_from_msg(msg)
+            k, x = cv.step_index(msg.header.stamp, self.core.h), cv.state_from_msg(msg, self.layout)
         except cv.MessageError as exc:
             self.core.stats["dropped"] = self.core.stats.get("dropped", 0) + 1
             return self.drop_log(f"dropped a message: {exc}")
@@ -107,7 +129,7 @@ class ShaperNode(Node):
         except GoalRejected as exc:           # scheduled design at a measured singular state
             self.get_logger().error(f"step {k}: {exc}; holding the reference", throttle_duration_sec=1.0)
             return
-        self.k, self.cache = k, cv.reference_msg(msg.header.stamp, r, rd, self.cache)
+        self.k, self.cache = k, cv.reference_msg(msg.header.stamp, r, rd, self.cache, self.layout)
         self.pub_ref.publish(self.cache)
         list(map(self.publish_event, events))
         if changed:
@@ -123,7 +145,12 @@ class ShaperNode(Node):
 
     def status(self):
         name = self.get_fully_qualified_name()
-        return cv.status_msg(name, *self.core.level(), self.core.status(), "pkm_shaper")
+        level, text = self.core.level()
+        values = self.core.status()
+        values["mismatched"] = self.mismatched
+        if self.mismatched:
+            level, text = cv.ERROR, self.mismatch_line
+        return cv.status_msg(name, level, text, values, "pkm_shaper")
 
     def publish_diagnostics(self):
         list(map(self.publish_event, self.core.expire()))   # goals that waited in vain for joint_states
