@@ -155,6 +155,9 @@ def test_shaper_modes_are_plottable_by_label():
     assert doc["f_hz"] == {"low": 2.5, "high": 7.1} and doc["zeta"]["high"] == 0.02
     assert doc["moving"] and doc["design"]["pre_pct"] == 1.2
     assert vm.on_shaper_status({})["modes"] == []
+    rest = vm.on_shaper_status({"goal_modes": [{"label": "low", "f_hz": 2.4, "zeta": 0.04}],
+                                "poles": [["low", 9, 9]]})
+    assert rest["f_hz"] == {"low": 2.4}                # where the reference rests, first
     assert vm.on_shaper_status({"poles": [["given", None, None]]})["modes"] == []    # a given shaper
 
 

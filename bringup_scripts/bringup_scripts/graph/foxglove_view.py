@@ -264,12 +264,13 @@ class ViewModel:
         return {"level": level, "message": f"goal {gid}{where} {state}" + (f": {reason}" if reason else "")}
 
     def on_shaper_status(self, values: Mapping[str, Any]) -> dict:
-        """The shaper's status (its ``poles``: the last move's modes, ``[label, f_hz, zeta, ...]``
-        each): ``{"modes": [{"label", "f_hz", "zeta"}], "f_hz": {label: v}, "zeta": {...},
-        "moving", "design": {...}}`` (a Plot panel plots ``.f_hz.low`` ...)."""
+        """The shaper's status (its ``goal_modes``, else ``poles``: the last move's modes,
+        ``[label, f_hz, zeta, ...]`` each): ``{"modes": [{"label", "f_hz", "zeta"}], "f_hz":
+        {label: v}, "zeta": {...}, "moving", "design": {...}}`` (a Plot panel plots ``.f_hz.low``)."""
         modes = []
-        for i, m in enumerate(values.get("poles") or []):
-            # the last move's poles: [label, f_hz, zeta, ...] each (a swept design adds its f range)
+        # goal_modes: [{label, f_hz, zeta}] where the reference rests; else the last move's poles,
+        # [label, f_hz, zeta, ...] each (a swept design adds its f range)
+        for i, m in enumerate(values.get("goal_modes") or values.get("poles") or []):
             if isinstance(m, Mapping):
                 m = [m.get("label", i), m.get("f_hz"), m.get("zeta")]
             if (isinstance(m, (list, tuple)) and len(m) >= 3 and isinstance(m[1], (int, float))
