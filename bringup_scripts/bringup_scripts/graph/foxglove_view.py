@@ -547,7 +547,21 @@ def robot_from_graph(context, namespace: str, timeout_s: float, node_names=("pla
                 got = _call(ex, getter, GetParameters.Request(names=names), deadline)
                 if got is None:
                     continue
-                flat = {n: parameter_value_to_python(v) for n, v in zip(names, got.values)}
+                values = list(got.values)
+                if len(values) != len(names):
+                    # rclpy answers nothing at all when one name has no value (a planar robot's
+                    # optional friction, tau_max, travel): ask one by one, leave those out
+                    values = []
+                    for n in names:
+                        one = _call(ex, getter, GetParameters.Request(names=[n]), deadline)
+                        if one is None:
+                            break
+                        values.append(one.values[0] if one.values else None)
+                    if len(values) != len(names):
+                        continue
+                flat = {n: parameter_value_to_python(v) for n, v in zip(names, values) if v is not None}
+                if not any(k.startswith("robot.") for k in flat):
+                    continue
                 flat = {k: (list(v) if isinstance(v, (list, tuple, np.ndarray)) else v)
                         for k, v in flat.items()}
                 return from_flat(flat, name=f"{base} parameters")
