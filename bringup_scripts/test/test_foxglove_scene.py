@@ -71,6 +71,23 @@ def test_planar_scene_follows_planar_mechanism_points():
     assert s["measure"] is None
 
 
+def test_planar_links_are_coloured_by_the_type2_ratio_of_pkm_plant():
+    from pkm_plant.planar_model import PlanarModel
+    desc = load_preset("3rrr")
+    model = PlanarModel(desc)
+    q = model.rest_state(desc.home)[:model.n]
+    w = model.joint_values(q)
+    pm = fv.PlanarMeasure(desc)
+    assert pm(w) == pytest.approx(model.measures(q)["A_sigma_ratio"], rel=1e-9)
+    s = fv.scene_entities(desc, w, planar_measure=pm)
+    assert s["measure"] == pm(w) and s["margin"] == desc.min_type2_ratio
+    cols = {c for ln in s["entities"][0]["lines"] for c in ln["colours"]}
+    assert s["measure"] >= 2 * s["margin"] and len(cols) == 6     # home: far from it, the chains' shades
+    pm.margin = 2 * s["measure"]                     # the same pose against a margin above it: red
+    red = fv.scene_entities(desc, w, planar_measure=pm)
+    assert {c for ln in red["entities"][0]["lines"] for c in ln["colours"]} == {(0.85, 0.1, 0.1, 1.0)}
+
+
 def test_plot_channels_are_decimated_to_100_hz_of_graph_time():
     vm = fv.ViewModel(PAPER, clock=Clock())
     q = q_at(0.7, 1.15)

@@ -87,7 +87,23 @@ def margin_colour(measure: float, margin: float) -> tuple[float, float, float, f
     return None if measure >= WARN_FACTOR * margin else warning_colour(measure, margin)
 
 
-def scene_entities(robot, joints, goal=None, path=()) -> dict[str, Any]:
+class PlanarMeasure:
+    """A planar robot's type-2 measure from its joint values: sigma_min / sigma_max of the
+    homogenised platform matrix A (pkm_plant's ``PlanarModel.measures``, ``A_sigma_ratio``), the
+    coordinates q recovered from the joint values w = T q + w0 by least squares."""
+
+    def __init__(self, desc):
+        from pkm_plant.planar_model import PlanarModel
+        self.model = PlanarModel(desc)
+        self.pinv = np.linalg.pinv(self.model.T)
+        self.margin = float(desc.min_type2_ratio)
+
+    def __call__(self, joints) -> float:
+        q = self.pinv @ (np.asarray(joints, float) - self.model.w0)
+        return float(self.model.measures(q)["A_sigma_ratio"])
+
+
+def scene_entities(robot, joints, goal=None, path=(), planar_measure=None) -> dict[str, Any]:
     """The mechanism at its joint values as plain data, one entity per part.
 
     ``robot``: the five-bar's RobotDescription (joints = [theta1, phi1, theta2, phi2]) or a
@@ -95,7 +111,9 @@ def scene_entities(robot, joints, goal=None, path=()) -> dict[str, Any]:
     [{"points": (n, 2) array, "colours": [rgba per segment], "thickness"}], "spheres": [{"p",
     "d", "rgba"}]}], "measure": the singularity measure or None, "margin": its limit or None,
     "platform": (x, y)}``. The five-bar's measure is |sin(phi1 - phi2)| against
-    ``min_parallel_sin``; links turn orange then red as it nears the margin.
+    ``min_parallel_sin``, a planar robot's its type-2 ratio against ``min_type2_ratio`` when
+    ``planar_measure`` (a :class:`PlanarMeasure`) is given; links turn orange then red as it
+    nears the margin.
     """
     from pkm_msgs_py.markers import mechanism_points, planar_mechanism_points
     from pkm_msgs_py.planar import PlanarDescription
@@ -104,9 +122,13 @@ def scene_entities(robot, joints, goal=None, path=()) -> dict[str, Any]:
     links, spheres = [], []
     if isinstance(robot, PlanarDescription):
         pts = planar_mechanism_points(robot, joints)
+        warn = None
+        if planar_measure is not None:
+            measure, margin = planar_measure(joints), planar_measure.margin
+            warn = margin_colour(measure, margin)
         for ci, line in enumerate(pts["chains"]):
             shade = _CHAIN_RGBA[ci % len(_CHAIN_RGBA)]
-            cols = [shade if k == 0 else _light(shade) for k in range(len(line) - 1)]
+            cols = [warn or (shade if k == 0 else _light(shade)) for k in range(len(line) - 1)]
             links.append({"points": np.asarray(line), "colours": cols, "thickness": _LINK_M})
             for k, p in enumerate(line[:-1] if robot.dof == 2 else line):
                 spheres.append({"p": p, "d": _JOINT_M,
@@ -184,7 +206,7 @@ class ViewModel:
         self.path: deque = deque(maxlen=PATH_POINTS)
         self._dec = {k: _Decimator(PLOT_HZ) for k in ("joints", "reference", "effort", "energy")}
         self._scene_t, self._full_t, self._dirty, self._goal_changed = None, None, False, False
-        self._energy = None
+        self._energy = self._measure = None
         self.counts = {"joint_states": 0, "scene": 0}
 
     # ---------------------------------------------------------------- inputs
@@ -299,7 +321,9 @@ class ViewModel:
         self._take_state()
         if self.joints is None:
             return None
-        out = scene_entities(self.robot, self.joints, self.goal, ())
+        if self.planar and self._measure is None:
+            self._measure = PlanarMeasure(self.robot)
+        out = scene_entities(self.robot, self.joints, self.goal, (), self._measure)
         p = np.asarray(out["platform"])
         grew = not self.path or np.hypot(*(p - self.path[-1])) >= PATH_STEP_M
         if grew:
