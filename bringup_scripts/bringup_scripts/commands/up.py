@@ -50,12 +50,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the shaper also takes goals from RViz's /clicked_point (Publish Point) and "
                         "/goal_pose "
                         "(2D Goal Pose); frame world (shaper.rviz_topics)")
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", default=None, type=host_port,
+                   metavar="HOST:PORT",
+                   help="also serve the graph live to Foxglove (`pkm view` as a child process, stopped with "
+                        "the graph; default 127.0.0.1:8765; 0.0.0.0:PORT exposes it to every network)")
     p.add_argument("--record", metavar="DIR", default=None,
                    help="also record the graph to a rosbag2/MCAP DIR")
     p.add_argument("--status-period", type=positive, default=5.0, metavar="S",
                    help="print the state every S s")
     p.add_argument("--duration", type=positive, default=None, metavar="S", help="stop after S s (wall clock)")
     p.add_argument("--quiet", action="store_true", help="print only start and stop")
+
+
+def host_port(text: str) -> tuple[str, int]:
+    """'HOST:PORT' (or ':PORT', HOST 127.0.0.1) of --foxglove."""
+    host, sep, port = text.rpartition(":")
+    try:
+        if not sep:
+            raise ValueError
+        value = int(port)
+        if not 0 <= value <= 65535:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not HOST:PORT (a port 0..65535)") from None
+    return (host or "127.0.0.1", value)
 
 
 def _overrides(args: argparse.Namespace) -> dict:
@@ -89,4 +107,5 @@ def run(args: argparse.Namespace) -> int:
     return bring_up(_params_file(args), _overrides(args), namespace=args.namespace,
                     domain_id=args.domain_id, executor=args.executor, single_process=args.single_process,
                     plant_params=args.plant_params, record=args.record, duration=args.duration,
-                    status_period=args.status_period, quiet=args.quiet, mode=args.mode)
+                    status_period=args.status_period, quiet=args.quiet, mode=args.mode,
+                    foxglove=getattr(args, "foxglove", None))

@@ -40,4 +40,6 @@ def run(args: argparse.Namespace) -> int:
              else None)
     if args.domain_id is not None:
         os.environ["ROS_DOMAIN_ID"] = str(args.domain_id)
-    return serve(args.namespace, robot, host=args.host, port=args.port, robot_timeout_s=args.robot_timeout)
+    source = f"--params {args.params}" if args.params else f"--preset {args.preset}"
+    return serve(args.namespace, robot, host=args.host, port=args.port, robot_timeout_s=args.robot_timeout,
+                 source=source)

@@ -228,11 +228,12 @@ def _stop_children(children: dict) -> dict:
 def bring_up(params_file, overrides: dict | None = None, *, namespace: str = "/pkm",
              domain_id: int | None = None, executor: str = "events", single_process: bool = False,
              plant_params=None, record=None, duration: float | None = None, status_period: float = 5.0,
-             quiet: bool = False, mode: str | None = None) -> int:
+             quiet: bool = False, mode: str | None = None, foxglove: tuple[str, int] | None = None) -> int:
     """``pkm up``: start the graph (three processes, or composed in this one) on ``params_file``
     with ``overrides`` (``-p name:=value``); the plant on ``plant_params`` if given (a robot the
-    model does not know); ``record`` a recording DIR. Runs until SIGINT/SIGTERM or ``duration``
-    s; prints its state every ``status_period`` s. Returns the exit status."""
+    model does not know); ``record`` a recording DIR; ``foxglove`` (host, port): `pkm view` as a
+    child process like the nodes' (the plant's robot, stopped with them). Runs until SIGINT/SIGTERM
+    or ``duration`` s; prints its state every ``status_period`` s. Returns the exit status."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -279,6 +280,15 @@ def bring_up(params_file, overrides: dict | None = None, *, namespace: str = "/p
         ctx, nodes = Context(), []
         rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
         ex = tp.make_executor("single", context=ctx)
+    if foxglove is not None:
+        env = {**os.environ, **({"ROS_DOMAIN_ID": str(domain_id)} if domain_id is not None else {})}
+        argv = [sys.executable, "-m", "bringup_scripts.cli", "view", "--namespace", namespace,
+                "--host", foxglove[0], "--port", str(foxglove[1]),
+                "--params", str(plant_params or params_file)]          # the robot the plant runs
+        children["foxglove"] = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL,
+                                                start_new_session=True, preexec_fn=die_with_parent)
+        print(f"[pkm up] started the Foxglove view (pid {children['foxglove'].pid}) on "
+              f"ws://{foxglove[0]}:{foxglove[1]}", flush=True)
     rc, recorder = 0, None
     try:
         mon = Monitor(ctx, namespace, status_period, quiet)

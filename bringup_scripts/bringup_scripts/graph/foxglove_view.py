@@ -604,9 +604,10 @@ def _call(ex, client, request, deadline):
 
 
 def serve(namespace: str, robot, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-          robot_timeout_s: float = 5.0, out=print) -> int:
+          robot_timeout_s: float = 5.0, out=print, source: str = "the command line") -> int:
     """Attach to the graph in ``namespace`` and serve it on ws://host:port until SIGINT/SIGTERM.
-    ``robot`` None: read it from the running graph (else the paper preset). Exit status 0."""
+    ``robot`` None: read it from the running graph (else the paper preset); ``source`` says where a
+    given one comes from. Exit status 0."""
     import foxglove
 
     from bringup_scripts.graph.process_session import ProcessSession
@@ -618,7 +619,6 @@ def serve(namespace: str, robot, host: str = DEFAULT_HOST, port: int = DEFAULT_P
     server = None
     try:
         context = session.ros_context()
-        source = "the command line"
         if robot is None:
             robot = robot_from_graph(context, namespace, robot_timeout_s)
             source = f"{namespace.rstrip('/')}/plant's parameters"
@@ -626,8 +626,12 @@ def serve(namespace: str, robot, host: str = DEFAULT_HOST, port: int = DEFAULT_P
                 robot, source = load_preset("paper"), "the paper preset (no plant answered)"
         if session.requests:
             return 0
-        server = foxglove.start_server(name=f"pkm view {namespace}", host=host, port=port,
-                                       message_backlog_size=BACKLOG)
+        try:
+            server = foxglove.start_server(name=f"pkm view {namespace}", host=host, port=port,
+                                           message_backlog_size=BACKLOG)
+        except RuntimeError as exc:        # FoxgloveError: the address is taken, not this machine's
+            why = str(exc).replace("FoxgloveError: ", "")
+            raise OSError(f"cannot serve on {host}:{port}: {why}") from None
         channels = open_channels(namespace)
         view = ViewNode(context, namespace, robot, channels)
         ex = tp.make_executor("events", context=context)
