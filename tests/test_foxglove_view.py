@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from rosutil import Graph, GraphProbe, last_step, start_graph, wait_for  # noqa: E402
+from rosutil import Graph, GraphProbe, last_step, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.ros
 websockets = pytest.importorskip("websockets")
@@ -127,13 +127,13 @@ def scene_x(payload: bytes) -> float:
 
 def test_a_foxglove_client_sees_the_move_and_a_client_that_never_reads_slows_nothing(tmp_path):
     with Graph(tmp_path) as g, GraphProbe(g) as probe:
-        start_graph(g)
-        probe.wait_running()
-        view = g.spawn("view", [PKM, "view", "--namespace", g.ns, "--port", "0"])
-        line = wait_for(lambda: re.search(r"on ws://127\.0\.0\.1:(\d+) \(robot from (.*?)\);", view.log()),
-                        30, what=f"pkm view's address; log:\n{view.log()}")
+        up = g.spawn("pkm_up", [PKM, "up", "--namespace", g.ns, "--foxglove", "127.0.0.1:0"])
+        served = r"pkm view: \S+ on ws://127\.0\.0\.1:(\d+) \(robot from (.*?)\);"
+        line = wait_for(lambda: re.search(served, up.log()), 60, what="pkm up --foxglove's view address")
         port, source = int(line.group(1)), line.group(2)
-        assert source == f"{g.ns}/plant's parameters"
+        view_pid = int(re.search(r"started the Foxglove view \(pid (\d+)\)", up.log()).group(1))
+        assert source.startswith("--params ") and source.endswith("paper.yaml")
+        probe.wait_running()
         c = Client(port)
         topics = {k: f"{g.ns}/{k}" for k in ("scene", "plot/joints", "plot/energy", "goals")}
         assert set(topics.values()) <= set(c.channels), c.channels
@@ -168,17 +168,17 @@ def test_a_foxglove_client_sees_the_move_and_a_client_that_never_reads_slows_not
         # plant's step rate and the scenes the reading client gets, with it connected against
         # the windows just before and after (the machine's load drifts; one window is noise)
         def rates(window: float):
-            t0, k0, n0, cpu0 = time.monotonic(), last_step(probe.states), len(c.of(SCENE)), cpu_s(view.pid)
+            t0, k0, n0, cpu0 = time.monotonic(), last_step(probe.states), len(c.of(SCENE)), cpu_s(view_pid)
             time.sleep(window)
             dt = time.monotonic() - t0
             return ((last_step(probe.states) - k0) / dt, (len(c.of(SCENE)) - n0) / dt,
-                    (cpu_s(view.pid) - cpu0) / dt)
+                    (cpu_s(view_pid) - cpu0) / dt)
         before = rates(1.5)
         stuck = stuck_client(port, [ch["id"] for ch in c.channels.values()])
         try:
             time.sleep(1.0)                                              # its buffers fill
             during = rates(2.0)
-            assert view.alive()
+            assert up.alive() and Path(f"/proc/{view_pid}").exists()
             backlog = send_queue(port, stuck.getsockname()[1])
             # the server's socket to it is full: its writes to that client wait, nothing else does
             assert backlog is not None and backlog > 0, backlog
@@ -202,6 +202,16 @@ def test_a_foxglove_client_sees_the_move_and_a_client_that_never_reads_slows_not
         time.sleep(1.0)
         assert not any(c.of(s, since=quiet) for s in (SCENE, JOINTS, ENERGY, GOALS))
         c.close()
-        rc = view.stop()
-        assert rc == 0, view.log()
+
+        # -- pkm view on its own, without --params: the robot from the running plant's parameters
+        view = g.spawn("view", [PKM, "view", "--namespace", g.ns, "--port", "0"])
+        line = wait_for(lambda: re.search(r"on ws://127\.0\.0\.1:(\d+) \(robot from (.*?)\);", view.log()),
+                        30, what=f"pkm view's address; log:\n{view.log()}")
+        assert line.group(2) == f"{g.ns}/plant's parameters"
+        assert view.stop() == 0, view.log()
         assert "pkm view: stopped (SIGINT)" in view.log()
+        # pkm up stops its view with the graph
+        assert up.stop() == 0, up.log()
+        assert re.search(r"stopped: .*foxglove 0", up.log()), up.log()
+        gone = not Path(f"/proc/{view_pid}").exists()
+        assert gone or "zombie" in Path(f"/proc/{view_pid}/status").read_text()
