@@ -225,3 +225,23 @@ def test_the_live_layout_plots_fields_the_channels_carry():
         for f in fields:
             value = value[f]
         assert isinstance(value, float), path
+
+
+def test_the_docs_picture_is_drawn_from_the_scene_bytes(tmp_path):
+    pytest.importorskip("foxglove")
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    q = q_at(0.7, 1.15)
+    payload = fv.scene_update(fv.scene_entities(PAPER, q, goal=(0.6, 1.1)), 0).encode()
+    spheres = fv.scene_spheres(payload)
+    assert spheres["goal"][0][:3] == pytest.approx((0.6, 1.1, 0.06))
+    np.testing.assert_allclose(spheres["platform"][0][:2], (0.7, 1.15), atol=1e-9)
+    fig, ax = plt.subplots()
+    fv.draw_scene(payload, ax)
+    assert len(ax.lines) == 4                        # two chains x (proximal, distal)
+    np.testing.assert_allclose(ax.lines[1].get_xydata()[-1], (0.7, 1.15), atol=1e-9)     # chain 1's tip: E
+    assert len(ax.patches) == sum(len(v) for v in spheres.values())
+    plt.close(fig)
+    fv.picture(tmp_path / "scene.png")
+    assert (tmp_path / "scene.png").stat().st_size > 10_000

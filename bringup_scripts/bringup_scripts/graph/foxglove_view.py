@@ -44,7 +44,8 @@ import numpy as np
 
 __all__ = ["SCENE_HZ", "PLOT_HZ", "PATH_POINTS", "PATH_STEP_M", "FULL_EVERY_S", "CHANNELS", "ViewModel",
            "scene_entities", "channel_topics", "scene_update", "log_message", "decode_protobuf",
-           "scene_lines", "ViewNode", "serve", "DEFAULT_HOST", "DEFAULT_PORT", "BACKLOG"]
+           "scene_lines", "scene_spheres", "draw_scene", "picture", "ViewNode", "serve", "DEFAULT_HOST",
+           "DEFAULT_PORT", "BACKLOG"]
 
 SCENE_HZ = 30.0
 PLOT_HZ = 100.0
@@ -445,6 +446,94 @@ def scene_lines(payload: bytes) -> dict[str, list[np.ndarray]]:
             lines.append(np.array([[p.get(1, [0.0])[0], p.get(2, [0.0])[0]] for p in pts]).reshape(-1, 2))
         out[eid] = lines
     return out
+
+
+def scene_spheres(payload: bytes) -> dict[str, list[tuple[float, float, float, tuple]]]:
+    """Entity id -> (x, y, diameter, rgba) of each sphere, from an encoded SceneUpdate
+    (SpherePrimitive.pose = 1, .size = 2, .color = 3; Color r, g, b, a = 1..4)."""
+    out: dict[str, list] = {}
+    for ent in decode_protobuf(payload).get(2, []):
+        e = decode_protobuf(ent)
+        eid = e.get(3, [b""])[0].decode()
+        for sp in e.get(9, []):
+            f = decode_protobuf(sp)
+            pos = decode_protobuf(decode_protobuf(f[1][0]).get(1, [b""])[0]) if 1 in f else {}
+            size = decode_protobuf(f[2][0]) if 2 in f else {}
+            col = decode_protobuf(f[3][0]) if 3 in f else {}
+            out.setdefault(eid, []).append((pos.get(1, [0.0])[0], pos.get(2, [0.0])[0], size.get(1, [0.0])[0],
+                                            tuple(col.get(k, [0.0])[0] for k in (1, 2, 3, 4))))
+    return out
+
+
+def draw_scene(payload: bytes, ax) -> None:
+    """Draw an encoded SceneUpdate on a matplotlib Axes, from its bytes alone (the lines by
+    their vertices, the spheres as discs): what a Foxglove 3D panel shows, seen from above."""
+    from matplotlib.patches import Circle
+
+    def rgba(buf):
+        c = decode_protobuf(buf)
+        return tuple(c.get(k, [0.0])[0] for k in (1, 2, 3, 4))
+    for ent in decode_protobuf(payload).get(2, []):
+        for ln in decode_protobuf(ent).get(11, []):   # LinePrimitive: type 1, points 5, color 6, colors 7
+            f = decode_protobuf(ln)
+            pts = np.array([[d.get(1, [0.0])[0], d.get(2, [0.0])[0]]
+                            for d in map(decode_protobuf, f.get(5, []))])
+            cols = [rgba(c) for c in f.get(7, [])]
+            width = 1.5 if len(pts) > 8 else 4
+            if f.get(1, [0])[0] == 2 and len(pts) >= 2:       # LINE_LIST: one segment per two vertices
+                for k in range(0, len(pts) - 1, 2):
+                    ax.plot(pts[k:k + 2, 0], pts[k:k + 2, 1], "-", lw=width, zorder=1,
+                            color=cols[k][:3] if cols else rgba(f[6][0])[:3])
+            elif len(pts) >= 2:
+                ax.plot(pts[:, 0], pts[:, 1], "-", lw=width, zorder=1,
+                        color=rgba(f[6][0])[:3] if 6 in f else "k")
+    for eid, spheres in scene_spheres(payload).items():
+        for x, y, d, rgba in spheres:
+            ax.add_patch(Circle((x, y), d / 2, color=rgba[:3], alpha=rgba[3], zorder=2))
+    ax.set_aspect("equal")
+
+
+def picture(path) -> None:
+    """docs/img/foxglove_scene.png: the scene channel's bytes drawn by :func:`draw_scene` — the
+    five-bar on its way from (0.6, 1.15) to the goal (0.7, 1.15) with its path (states from the
+    inverse kinematics, through a :class:`ViewModel`), and the 3-RRR at home with its platform."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pkm_msgs_py.robot import load_preset
+    from pkm_plant.kinematics import inverse_kinematics
+    from pkm_plant.planar_model import PlanarModel
+
+    clock = [0.0]
+    paper = load_preset("paper")
+    vm = ViewModel(paper, clock=lambda: clock[0])
+    vm.on_goal_status({"state": "accepted", "goal_id": 1, "x": 0.7, "y": 1.15})
+    names = ["theta1", "phi1", "theta2", "phi2"]
+    for k in range(61):                                  # E along a bowed line, 70 % of the way
+        s = 0.7 * k / 60
+        clock[0] = k / SCENE_HZ + (FULL_EVERY_S if k == 60 else 0.0)     # the last one is full
+        vm.on_joint_state(k / SCENE_HZ, names,
+                          inverse_kinematics(paper, (0.6 + 0.1 * s, 1.15 + 0.03 * math.sin(math.pi * s))))
+        scene = vm.scene()
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.2))
+    draw_scene(scene_update(scene, 0).encode(), axes[0])
+    axes[0].set_title("five-bar on its way to the goal (path so far, goal)", fontsize=10)
+    desc = load_preset("3rrr")
+    model = PlanarModel(desc)
+    vm3 = ViewModel(desc)
+    vm3.on_joint_state(0.0, desc.joint_names, model.joint_values(model.rest_state(desc.home)[:model.n]))
+    draw_scene(scene_update(vm3.scene(), 0).encode(), axes[1])
+    axes[1].set_title("3-RRR at home (platform outline)", fontsize=10)
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+    fig.suptitle("pkm view's scene channel, drawn from its SceneUpdate bytes (foxglove_view.draw_scene)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
 
 
 # ------------------------------------------------------------------- the node and the server
