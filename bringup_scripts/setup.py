@@ -37,6 +37,8 @@ setup(
         # scheduler; imported only when a campaign or study runs.
         'dask[distributed]>=2024.8',
         'tqdm>=4.66',
+        # `pkm view` / `pkm up --foxglove`: the Foxglove SDK's WebSocket server (imported only then).
+        'foxglove-sdk>=0.30',
     ],
     zip_safe=True,
     maintainer='PKM maintainers',
