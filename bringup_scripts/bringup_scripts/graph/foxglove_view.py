@@ -28,7 +28,7 @@ topic                schema / encoding            what
 
 The energy is E = 1/2 qd^T M(q) qd + 1/2 sum Kp (r - theta)^2 with r the current reference
 (the runner's ``energy_series`` with the reference for the goal): once the shaped command has
-ended, r is the goal and E is the residual energy the shaper minimises.
+ended, r is the goal and E is the move's residual energy.
 """
 
 from __future__ import annotations
@@ -44,8 +44,9 @@ import numpy as np
 
 __all__ = ["SCENE_HZ", "PLOT_HZ", "PATH_POINTS", "PATH_STEP_M", "FULL_EVERY_S", "CHANNELS", "ViewModel",
            "scene_entities", "channel_topics", "scene_update", "log_message", "decode_protobuf",
-           "scene_lines", "scene_spheres", "draw_scene", "picture", "ViewNode", "serve", "DEFAULT_HOST",
-           "DEFAULT_PORT", "BACKLOG"]
+           "scene_lines", "scene_spheres", "draw_scene", "picture", "PlanarMeasure", "margin_colour",
+           "ViewNode", "open_channels", "robot_from_graph", "serve", "DEFAULT_HOST", "DEFAULT_PORT",
+           "BACKLOG"]
 
 SCENE_HZ = 30.0
 PLOT_HZ = 100.0
@@ -631,53 +632,60 @@ def open_channels(namespace: str, context=None) -> dict[str, Any]:
 def robot_from_graph(context, namespace: str, timeout_s: float, node_names=("plant", "shaper")):
     """The robot description the running graph's plant (else shaper) declares (its ``robot.*``,
     ``control.*`` and ``limits.*`` parameters), read through its parameter services within
-    ``timeout_s`` s; None if no node answers."""
+    ``timeout_s`` s: (robot, the node's name), or None if no node answers."""
     import rclpy
     from rcl_interfaces.srv import GetParameters, ListParameters
     from rclpy.parameter import parameter_value_to_python
 
     from pkm_msgs_py.robot import from_flat
+    from pkm_msgs_py.topics import make_executor
 
     node = rclpy.create_node("pkm_view_params", namespace=namespace, context=context)
-    ex = __import__("pkm_msgs_py.topics", fromlist=["make_executor"]).make_executor("single", context=context)
+    ex = make_executor("single", context=context)
     ex.add_node(node)
     deadline = time.monotonic() + timeout_s
+    clients = {}
+    for name in node_names:
+        base = f"{namespace.rstrip('/')}/{name}"
+        clients[base] = (node.create_client(ListParameters, f"{base}/list_parameters"),
+                         node.create_client(GetParameters, f"{base}/get_parameters"))
+    tried: set[str] = set()
+
+    def read(base, lister, getter):
+        req = ListParameters.Request(prefixes=["robot", "control", "limits"], depth=0)
+        listed = _call(ex, lister, req, deadline)
+        if listed is None:
+            return None
+        names = list(listed.result.names)
+        got = _call(ex, getter, GetParameters.Request(names=names), deadline)
+        if got is None:
+            return None
+        values = list(got.values)
+        if len(values) != len(names):
+            # rclpy answers nothing at all when one name has no value (a planar robot's optional
+            # friction, tau_max, travel): ask one by one, leave those out
+            values = []
+            for n in names:
+                one = _call(ex, getter, GetParameters.Request(names=[n]), deadline)
+                if one is None:
+                    return None
+                values.append(one.values[0] if one.values else None)
+        flat = {n: parameter_value_to_python(v) for n, v in zip(names, values) if v is not None}
+        if not any(k.startswith("robot.") for k in flat):
+            return None
+        flat = {k: (list(v) if isinstance(v, (list, tuple, np.ndarray)) else v) for k, v in flat.items()}
+        return from_flat(flat, name=f"{base} parameters")
     try:
-        for name in node_names:
-            base = f"{namespace.rstrip('/')}/{name}"
-            lister = node.create_client(ListParameters, f"{base}/list_parameters")
-            getter = node.create_client(GetParameters, f"{base}/get_parameters")
-            while not (lister.service_is_ready() and getter.service_is_ready()):
-                if time.monotonic() > deadline:
+        while time.monotonic() < deadline and len(tried) < len(clients):
+            for base, (lister, getter) in clients.items():       # the plant first, once it is there
+                if base not in tried and lister.service_is_ready() and getter.service_is_ready():
+                    tried.add(base)
+                    robot = read(base, lister, getter)
+                    if robot is not None:
+                        return robot, base
                     break
-                ex.spin_once(timeout_sec=0.05)
             else:
-                req = ListParameters.Request(prefixes=["robot", "control", "limits"], depth=0)
-                listed = _call(ex, lister, req, deadline)
-                if listed is None:
-                    continue
-                names = list(listed.result.names)
-                got = _call(ex, getter, GetParameters.Request(names=names), deadline)
-                if got is None:
-                    continue
-                values = list(got.values)
-                if len(values) != len(names):
-                    # rclpy answers nothing at all when one name has no value (a planar robot's
-                    # optional friction, tau_max, travel): ask one by one, leave those out
-                    values = []
-                    for n in names:
-                        one = _call(ex, getter, GetParameters.Request(names=[n]), deadline)
-                        if one is None:
-                            break
-                        values.append(one.values[0] if one.values else None)
-                    if len(values) != len(names):
-                        continue
-                flat = {n: parameter_value_to_python(v) for n, v in zip(names, values) if v is not None}
-                if not any(k.startswith("robot.") for k in flat):
-                    continue
-                flat = {k: (list(v) if isinstance(v, (list, tuple, np.ndarray)) else v)
-                        for k, v in flat.items()}
-                return from_flat(flat, name=f"{base} parameters")
+                ex.spin_once(timeout_sec=0.05)
         return None
     finally:
         node.destroy_node()
@@ -709,10 +717,12 @@ def serve(namespace: str, robot, host: str = DEFAULT_HOST, port: int = DEFAULT_P
     try:
         context = session.ros_context()
         if robot is None:
-            robot = robot_from_graph(context, namespace, robot_timeout_s)
-            source = f"{namespace.rstrip('/')}/plant's parameters"
-            if robot is None:
-                robot, source = load_preset("paper"), "the paper preset (no plant answered)"
+            found = robot_from_graph(context, namespace, robot_timeout_s)
+            if found is None:
+                robot, source = load_preset("paper"), (f"the paper preset (no plant or shaper answered "
+                                                       f"within {robot_timeout_s:g} s)")
+            else:
+                robot, source = found[0], f"{found[1]}'s parameters"
         if session.requests:
             return 0
         try:
