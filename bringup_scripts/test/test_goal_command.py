@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from bringup_scripts import cli
-from bringup_scripts.graph.goal_client import move_report, pose_msg
+from bringup_scripts.graph.goal_client import move_report
+from pkm_msgs_py.convert import pose_msg
 from bringup_scripts.simulation.planar_runner import PlanarScenario, simulate_planar_move
 from pkm_msgs_py import convert as cv
 from pkm_msgs_py.robot import load_preset

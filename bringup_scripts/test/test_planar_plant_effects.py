@@ -90,7 +90,7 @@ def _true_file(tmp_path):
 def test_simulate_plant_params_and_sensors_into_the_recording(tmp_path, capsys):
     from bringup_scripts.recording import BagReader
     from bringup_scripts.recording.metadata import custom_of
-    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
+    from bringup_scripts.recording.metadata import planar_robot_of_custom
     from pkm_msgs_py.robot import load_params_file
 
     true = _true_file(tmp_path)

@@ -44,7 +44,7 @@ def _messages(bag, topic):
 def test_the_recording_carries_the_description_and_every_joint(runs):
     from bringup_scripts.recording import BagReader
     from bringup_scripts.recording.metadata import custom_of
-    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
+    from bringup_scripts.recording.metadata import planar_robot_of_custom
 
     bag, run, desc = runs["shaped_bag"], runs["shaped"].main, runs["model"].desc
     custom = custom_of(BagReader(bag).metadata)

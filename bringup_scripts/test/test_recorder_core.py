@@ -119,7 +119,7 @@ def test_a_live_recording_carries_the_graphs_robot_when_given(tmp_path):
     a live recording; without it, no robot entry (as before)."""
     from bringup_scripts.recording.metadata import custom_of
     from bringup_scripts.recording.recorder_core import open_writer, robot_doc
-    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
+    from bringup_scripts.recording.metadata import planar_robot_of_custom
     from pkm_msgs_py.robot import from_flat, load_preset
 
     for name in ("3rpr", "paper"):

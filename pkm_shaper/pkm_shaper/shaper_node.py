@@ -1,16 +1,8 @@
-"""The shaper node: a thin rclpy shell around :class:`pkm_shaper.shaper_core.ShaperCore`
-(ROS-free, unit tested). Every goal message gets an id and its answers on goal/status; each
-joint_states message k is answered with the reference for t_k = k h; the Trigger services
-``stop`` and ``recover`` call the core's; the refined design runs on a worker thread.
-
-The robot is the description of the params file (the five-bar or any ``robot.kind: planar``):
-joint_states carries every joint of it (a planar robot's chain by chain, named as
-:attr:`pkm_msgs_py.planar.PlanarDescription.joint_names`; ``pkm_msgs_py.convert.layout_of``), the
-reference its actuated joints. A joint_states of another robot is not answered: dropped with the
-line naming both joint lists, counted as ``mismatched`` in the status (ERROR, that line).
-A ``goal_pose`` (PoseStamped) on a robot of dof 3 is (x, y, yaw of the quaternion): a
-quaternion that is not a unit rotation about z is refused with the reason ``orientation``; a
-``goal`` (PointStamped), or a goal_pose on a robot without an orientation, is (x, y)."""
+"""The shaper node: a thin rclpy shell around :class:`pkm_shaper.shaper_core.ShaperCore` (ROS-free,
+unit tested) for the params file's robot (``cv.declare_robot``, joints ``cv.layout_of``). Goals get
+ids and answers on goal/status (a dof-3 goal_pose: x, y, yaw; ``pose_from_quaternion``); joint_states
+k is answered with the reference of t_k = k h, another robot's dropped and counted (ERROR); Trigger
+``stop`` / ``recover`` call the core's; the refined design runs on a worker thread (docs/graph.md)."""
 
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -30,19 +22,14 @@ from pkm_shaper.planning import GoalRejected
 from pkm_shaper.shaper_core import ShaperCore, pose_from_quaternion
 from pkm_shaper.shaper_params import SETTINGS, ShaperSettings, describe, parameters
 
-STEADY = Clock(clock_type=ClockType.STEADY_TIME)
-
-
 class ShaperNode(Node):
-    """Reads goal, goal_pose (and RViz's topics with shaper.rviz_topics), joint_states and
-    plant/status; publishes reference, goal/status, shaper/status, /diagnostics; serves stop
-    and recover. Parameters: graph.control_rate, plant.mode, the shaper.* of :func:`parameters`."""
+    """Reads goal, goal_pose (RViz's with shaper.rviz_topics), joint_states, plant/status; publishes
+    reference, goal/status, shaper/status, /diagnostics; serves stop, recover (:func:`parameters`)."""
 
     def __init__(self, **kwargs):
         super().__init__("shaper", **kwargs)
-        robot = cv.declare_robot(self)
-        self.layout = cv.layout_of(robot)
-        self.mismatched, self.mismatch_line = 0, None
+        self.layout = cv.layout_of(robot := cv.declare_robot(self))
+        self.mismatch = cv.MismatchWatch(self.layout)     # dropped with the drop line below, counted
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="design")
         settings = ShaperSettings.from_values(robot, cv.declare_parameters(self, parameters(robot)))
         self.core = ShaperCore(robot, settings, submit=self.pool.submit)
@@ -55,18 +42,16 @@ class ShaperNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, tp.DIAGNOSTICS, tp.EVENTS_QOS)
         self.create_subscription(JointState, tp.JOINT_STATES, self.on_state, tp.STREAM_QOS)
         self.create_subscription(DiagnosticStatus, tp.PLANT_STATUS, self.on_plant, tp.LATCHED_QOS)
-        # one volatile keep-all reader per goal topic (topics.GOAL_QOS): a sample arrives once
-        inputs = [(PointStamped, tp.GOAL), (PoseStamped, tp.GOAL_POSE)]
-        if self.core.settings.rviz_topics:
-            inputs += list(zip((PointStamped, PoseStamped), tp.RVIZ_GOALS))
+        inputs = [(PointStamped, tp.GOAL), (PoseStamped, tp.GOAL_POSE)] + (
+            list(zip((PointStamped, PoseStamped), tp.RVIZ_GOALS)) if self.core.settings.rviz_topics else [])
         self.goal_topics = {self.resolve_topic_name(t): ty for ty, t in inputs}   # one reader per name
-        for name, ty in self.goal_topics.items():
+        for name, ty in self.goal_topics.items():      # volatile keep-all readers (tp.GOAL_QOS)
             self.create_subscription(ty, name, self.on_goal, tp.GOAL_QOS)
         for name, call in ((tp.STOP_SERVICE, self.core.stop), (tp.RECOVER_SERVICE, self.core.recover)):
             self.create_service(Trigger, name, lambda rq, rs, call=call: self.serve(rs, *call()))
         self.add_on_set_parameters_callback(self.check_settings)
         self.add_post_set_parameters_callback(self.apply_settings)
-        self.create_timer(1.0, self.publish_diagnostics, clock=STEADY)
+        self.create_timer(1.0, self.publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"{describe(self.core.config)} at {1 / self.core.h:g} Hz, goals on "
                                + ", ".join(self.goal_topics))
 
@@ -84,22 +69,20 @@ class ShaperNode(Node):
             self.get_logger().info(f"new settings ({describe(self.core.pending[0])}): from the next goal")
 
     def on_goal(self, msg):
-        stamp, frame = cv.stamp_ns(msg.header.stamp), msg.header.frame_id
         pose = isinstance(msg, PoseStamped)
         turns = pose and self.core.kin.pose_size == 3          # a goal_pose's yaw is the platform's
-        note = cv.POSE_NOTE if pose and not turns else None
-        point = list(cv.goal_position(msg)[:2])
+        args = (cv.stamp_ns(msg.header.stamp), msg.header.frame_id,
+                cv.POSE_NOTE if pose and not turns else None)
+        point, o = list(cv.goal_position(msg)[:2]), msg.pose.orientation if turns else None
         try:
-            point = list(cv.goal_from_msg(msg))
-            if turns:
-                o = msg.pose.orientation
-                point.append(pose_from_quaternion(o.x, o.y, o.z, o.w))
-            events = self.core.receive(point, stamp, frame, note)
+            yaw = [pose_from_quaternion(o.x, o.y, o.z, o.w)] if turns else []
+            point = list(cv.goal_from_msg(msg)) + yaw
+            events = self.core.receive(point, *args)
         except (cv.MessageError, GoalRejected) as exc:
-            events = self.core.receive(point, stamp, frame, note, (exc.reason, str(exc)))
+            events = self.core.receive(point, *args, (exc.reason, str(exc)))
         list(map(self.publish_event, events))
 
-    def on_plant(self, msg):                 # a stop during the realtime plant's safe stop is not fought
+    def on_plant(self, msg):  # a stop during the realtime plant's safe stop is not fought
         self.core.safe_stop = cv.status_values(msg).get("safe_stop") or None
 
     def serve(self, response, success, message, events=()):
@@ -110,10 +93,7 @@ class ShaperNode(Node):
         return response
 
     def on_state(self, msg):
-        line = self.layout.mismatch(msg.name)
-        if line is not None:           # another robot's joint_states: dropped below (the line names
-            self.mismatched += 1       # both joint lists), counted, the status ERROR with it
-            self.mismatch_line = self.mismatch_line or line
+        self.mismatch.refuses(msg.name)
         try:
             k, x = cv.step_index(msg.header.stamp, self.core.h), cv.state_from_msg(msg, self.layout)
         except cv.MessageError as exc:
@@ -127,8 +107,8 @@ class ShaperNode(Node):
         try:
             r, rd, events, changed = self.core.step(k, x)
         except GoalRejected as exc:           # scheduled design at a measured singular state
-            self.get_logger().error(f"step {k}: {exc}; holding the reference", throttle_duration_sec=1.0)
-            return
+            return self.get_logger().error(f"step {k}: {exc}; holding the reference",
+                                           throttle_duration_sec=1.0)
         self.k, self.cache = k, cv.reference_msg(msg.header.stamp, r, rd, self.cache, self.layout)
         self.pub_ref.publish(self.cache)
         list(map(self.publish_event, events))
@@ -144,13 +124,9 @@ class ShaperNode(Node):
         self.pub_goal.publish(cv.status_msg("goal", ev.level, ev.text, ev.answer()))
 
     def status(self):
-        name = self.get_fully_qualified_name()
-        level, text = self.core.level()
-        values = self.core.status()
-        values["mismatched"] = self.mismatched
-        if self.mismatched:
-            level, text = cv.ERROR, self.mismatch_line
-        return cv.status_msg(name, level, text, values, "pkm_shaper")
+        level, text = self.mismatch.status(*self.core.level())
+        values = {**self.core.status(), "mismatched": self.mismatch.count}
+        return cv.status_msg(self.get_fully_qualified_name(), level, text, values, "pkm_shaper")
 
     def publish_diagnostics(self):
         list(map(self.publish_event, self.core.expire()))   # goals that waited in vain for joint_states

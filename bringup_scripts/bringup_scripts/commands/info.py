@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
 def _planar_robot_line(custom) -> str | None:
     """``  robot: 3rrr (planar, dof 3; joints ..; actuated ..)`` for a planar robot's recording."""
     from bringup_scripts.recording.metadata import from_custom_data
-    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
+    from bringup_scripts.recording.metadata import planar_robot_of_custom
 
     try:
         desc = planar_robot_of_custom(from_custom_data(custom).get("robot"))

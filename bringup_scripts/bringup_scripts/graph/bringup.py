@@ -285,8 +285,9 @@ def bring_up(params_file, overrides: dict | None = None, *, namespace: str = "/p
         ex.add_node(mon.node)
         if record:
             from bringup_scripts.graph.recorder_process import start_recorder
+            simulated = read_params_file(plant_params or params_file, check_names=False).robot
             recorder = start_recorder(record, namespace=namespace, executor=ex, context=ctx,
-                                      process=not single_process,
+                                      process=not single_process, robot=simulated,
                                       env={**os.environ, **({"ROS_DOMAIN_ID": str(domain_id)}
                                                            if domain_id is not None else {})})
             print(f"[pkm up] recording to {record}", flush=True)

@@ -106,7 +106,7 @@ class GoalClient:
     def send(self, p, frame: str, stamp: int | None = None) -> int:
         stamp = time.time_ns() if stamp is None else stamp
         self.sent = True
-        self.pub.publish(pose_msg(self.cv.ns_stamp(stamp), p, frame) if self.pose else
+        self.pub.publish(self.cv.pose_msg(self.cv.ns_stamp(stamp), p, frame) if self.pose else
                          self.cv.point_msg(self.cv.ns_stamp(stamp), p, frame))
         return stamp
 
@@ -133,18 +133,6 @@ class GoalClient:
             self.pub.wait_for_all_acked(Duration(seconds=3.0))
         self.node.destroy_node()
         self.ctx.try_shutdown()
-
-
-def pose_msg(stamp, p, frame: str = "world"):
-    """A goal_pose: PoseStamped at (x, y), turned by phi = p[2] (rad) about z."""
-    from geometry_msgs.msg import PoseStamped
-
-    from pkm_msgs_py import convert as cv
-    msg = PoseStamped(header=cv.header(stamp, frame))
-    msg.pose.position.x, msg.pose.position.y = float(p[0]), float(p[1])
-    phi = float(p[2]) if len(p) > 2 else 0.0
-    msg.pose.orientation.z, msg.pose.orientation.w = math.sin(phi / 2), math.cos(phi / 2)
-    return msg
 
 
 def _planar(robot) -> bool:

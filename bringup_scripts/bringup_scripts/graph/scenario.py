@@ -9,7 +9,8 @@ import time
 from pathlib import Path
 
 from bringup_scripts.graph.bringup import compose, ros_arguments
-from bringup_scripts.graph.goal_client import graph_run_result, move_report, shaper_listens, states_arrays
+from bringup_scripts.graph.goal_client import (graph_run_result, move_report, planar_graph_run,
+                                               shaper_listens, states_arrays)
 from bringup_scripts.params_yaml import robot_params_text
 
 
@@ -28,10 +29,12 @@ def run_scenario(robot, start, goal, family: str = "zv", design: str = "mean", d
 
     The goal is sent once the graph runs; the result starts (t = 0) at the sample where the
     shaper applied it and lasts ``duration`` s. ``record_dir``: also record the graph
-    (bringup_scripts.graph.recorder_node), if given.
+    (bringup_scripts.graph.recorder_node), if given. A planar robot (``robot.kind: planar``):
+    start and goal are poses (x, y[, phi], m and rad), the goal goes out on goal_pose and the
+    result is a planar_runner.PlanarRunResult.
     """
     from diagnostic_msgs.msg import DiagnosticStatus
-    from geometry_msgs.msg import PointStamped
+    from geometry_msgs.msg import PointStamped, PoseStamped
     from sensor_msgs.msg import JointState
 
     from pkm_msgs_py import convert as cv
@@ -53,13 +56,15 @@ def run_scenario(robot, start, goal, family: str = "zv", design: str = "mean", d
     drv.create_subscription(JointState, tp.JOINT_STATES, states.append, tp.STREAM_QOS)
     drv.create_subscription(DiagnosticStatus, tp.GOAL_STATUS, lambda m: answers.append(cv.status_values(m)),
                             tp.GOAL_STATUS_QOS)
-    pub = drv.create_publisher(PointStamped, tp.GOAL, tp.GOAL_QOS)
+    planar = getattr(robot, "kind", "five_bar") == "planar"
+    pub = (drv.create_publisher(PoseStamped, tp.GOAL_POSE, tp.GOAL_QOS) if planar else
+           drv.create_publisher(PointStamped, tp.GOAL, tp.GOAL_QOS))
     ex.add_node(drv)
     deadline = time.monotonic() + timeout
     try:
         if record_dir is not None:
             from bringup_scripts.graph.recorder_process import start_recorder
-            recorder = start_recorder(record_dir, namespace=ns, executor=ex, context=ctx)
+            recorder = start_recorder(record_dir, namespace=ns, executor=ex, context=ctx, robot=robot)
 
         def spin_until(cond, what):
             while not cond():
@@ -67,7 +72,7 @@ def run_scenario(robot, start, goal, family: str = "zv", design: str = "mean", d
                     raise RuntimeError(f"run_scenario: no {what} within {timeout:g} s")
                 ex.spin_once(timeout_sec=0.1)
         spin_until(lambda: states and shaper_listens(drv, pub), "running graph")
-        pub.publish(cv.point_msg(cv.ns_stamp(1), goal))
+        pub.publish(cv.pose_msg(cv.ns_stamp(1), goal) if planar else cv.point_msg(cv.ns_stamp(1), goal))
         spin_until(lambda: any(a["state"] in ("started", "rejected") for a in answers), "answer to the goal")
         started = next(a for a in answers if a["state"] in ("started", "rejected"))
         if started["state"] == "rejected":
@@ -86,12 +91,13 @@ def run_scenario(robot, start, goal, family: str = "zv", design: str = "mean", d
         for n in nodes + [drv]:
             n.destroy_node()
         ctx.try_shutdown()
-    ks, x, eff = states_arrays(states, h)
+    ks, x, eff = states_arrays(states, h, robot)
     sel = ks <= k_end
     shaper = {"family": family, "modes": modes, "design": design, "profile": profile, "options": {}}
     doc = move_report(robot, ks[sel], x[sel], eff[sel], started, goal, h,
                       shaper if family != "none" else None)
-    run = graph_run_result(robot, ks[sel], x[sel], eff[sel], int(started["step"]), h, goal)
+    run = (planar_graph_run if planar else graph_run_result)(robot, ks[sel], x[sel], eff[sel],
+                                                             int(started["step"]), h, goal)
     run.shaper = started.get("plan")
     return run, doc["metrics"]
 

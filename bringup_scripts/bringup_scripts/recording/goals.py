@@ -128,10 +128,8 @@ def goal_message(goal: RecordedGoal):
     """The message that sends ``goal`` again (its stamp, frame and point): a
     geometry_msgs/PointStamped, or for a goal with an angle (``phi``) a PoseStamped whose
     orientation is the yaw phi."""
-    from pkm_msgs_py.convert import ns_stamp, point_msg
+    from pkm_msgs_py.convert import ns_stamp, point_msg, pose_msg
 
     if goal.phi is not None:
-        from bringup_scripts.simulation.planar_recording import pose_msg
-
         return pose_msg(ns_stamp(int(goal.stamp_ns)), (*goal.point, goal.phi), goal.frame_id)
     return point_msg(ns_stamp(int(goal.stamp_ns)), goal.point, goal.frame_id)

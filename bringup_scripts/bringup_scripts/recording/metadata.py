@@ -337,3 +337,23 @@ def custom_of(metadata: Mapping[str, Any] | None) -> CustomData:
     """:func:`from_custom_data` of a recording's metadata (metadata.yaml's information, a
     reader's ``metadata``; None: none)."""
     return from_custom_data((metadata or {}).get("custom_data") if isinstance(metadata, Mapping) else None)
+
+
+# ----------------------------------------------------------------------------- the robot entry
+def planar_robot_doc(desc) -> dict:
+    """custom_data ``robot`` of a planar run: preset name, kind, the flat parameters."""
+    return {"preset": desc.name, "kind": "planar", "params": desc.to_flat()}
+
+
+def planar_robot_of_custom(robot: Any):
+    """The PlanarDescription a recording's custom_data ``robot`` (or ``model``) entry carries,
+    None if it is not a planar one (the five-bar's, none). Raises RobotDescriptionError for a
+    planar entry whose parameters do not make a valid description."""
+    from pkm_msgs_py.planar import planar_from_flat
+
+    if not isinstance(robot, Mapping) or not isinstance(robot.get("params"), Mapping):
+        return None
+    params = robot["params"]
+    if params.get("robot.kind") != "planar":
+        return None
+    return planar_from_flat(dict(params), name=str(robot.get("preset", "recording")))

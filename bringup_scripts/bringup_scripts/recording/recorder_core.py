@@ -93,7 +93,7 @@ def robot_doc(robot) -> dict | None:
     if robot is None:
         return None
     if getattr(robot, "kind", None) == "planar":
-        from bringup_scripts.simulation.planar_recording import planar_robot_doc
+        from bringup_scripts.recording.metadata import planar_robot_doc
 
         return planar_robot_doc(robot)
     return {"preset": robot.name, "params": robot.to_flat()}

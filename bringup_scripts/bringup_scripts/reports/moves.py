@@ -68,7 +68,7 @@ def pick_move(moves_: list[dict], move: int | None, path) -> tuple[int, dict, fl
     return idx, moves_[idx], end
 
 
-def _on(series: Series | None, ns: np.ndarray, key: str, cols: int) -> np.ndarray:
+def series_on(series: Series | None, ns: np.ndarray, key: str, cols: int) -> np.ndarray:
     """Column values of a series at the stamps ns (exact where the stamps match, else linear)."""
     if series is None or len(series) == 0:
         return np.full((len(ns), cols), np.nan)
@@ -127,13 +127,13 @@ def recorded_run(rec: Recording, robot, move: int | None = 0):
     effort = (
         js.data["effort"][sel] if js.data["effort"].ndim == 2 and js.data["effort"].shape[1] == 4 else None
     )
-    tau = effort[:, [0, 2]] if effort is not None else _on(rec.effort_command, ns, "effort", 2)
-    ref = _on(rec.reference, ns, "position", 2)
-    ref_dot = _on(rec.reference, ns, "velocity", 2)
-    lam = _on(rec.constraint_forces, ns, "lam", 2)
+    tau = effort[:, [0, 2]] if effort is not None else series_on(rec.effort_command, ns, "effort", 2)
+    ref = series_on(rec.reference, ns, "position", 2)
+    ref_dot = series_on(rec.reference, ns, "velocity", 2)
+    lam = series_on(rec.constraint_forces, ns, "lam", 2)
     p = robot.params_array()
     if rec.end_effector is not None and np.isin(ns, rec.end_effector.ns).all():
-        ee = _on(rec.end_effector, ns, "p", 2)
+        ee = series_on(rec.end_effector, ns, "p", 2)
     else:
         ee = np.array([platform_position(qi, p) for qi in q])
     q_start = q[0].copy()
@@ -209,12 +209,12 @@ def recorded_run(rec: Recording, robot, move: int | None = 0):
         robot=robot,
         scenario=scenario,
     )
-    run.shaper = _shaper_of(rec, idx, t0, t_end)
+    run.shaper = shaper_of(rec, idx, t0, t_end)
     run.origin = t0  # sim time of the run's t = 0
     return run
 
 
-def _shaper_of(rec: Recording, idx: int, t0: float, t_end: float) -> dict | None:
+def shaper_of(rec: Recording, idx: int, t0: float, t_end: float) -> dict | None:
     if rec.offline and idx == 0 and isinstance(rec.custom.get("shaper"), dict):
         return dict(rec.custom["shaper"])
     if not rec.shaper_status:

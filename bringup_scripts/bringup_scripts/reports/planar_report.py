@@ -7,7 +7,7 @@ From the recording: ``joint_states`` (every joint by name, chain by chain: value
 ``reference`` and ``effort_command`` (the actuated joints); the model coordinates are solved from
 the joint values (w = T q + w0, T of full column rank), the platform pose, loop-closure residual
 and residual energy computed from them with the recording's robot (custom_data ``robot``,
-:func:`~bringup_scripts.simulation.planar_recording.planar_robot_of_custom`, or ``--params``).
+:func:`~bringup_scripts.recording.metadata.planar_robot_of_custom`, or ``--params``).
 The goal pose: the shaper's answer (goal/status ``x``, ``y``, ``phi``), else the scenario's.
 """
 
@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 
 from bringup_scripts.files import write_text_atomic
-from bringup_scripts.reports.moves import _on, _shaper_of, baseline_missing, moves, pick_move, shaper_end
+from bringup_scripts.reports.moves import series_on, shaper_of, baseline_missing, moves, pick_move, shaper_end
 from bringup_scripts.reports.recording import Recording, ReportError
 from bringup_scripts.simulation.baseline import digest_run
-from bringup_scripts.simulation.planar_metrics import _view, planar_move_metrics
+from bringup_scripts.simulation.planar_metrics import metrics_view, planar_move_metrics
 from bringup_scripts.simulation.metrics import comparison_metrics
 from pkm_msgs_py.json_values import json_default
 from pkm_msgs_py.planar import PlanarDescription
@@ -35,7 +35,7 @@ __all__ = ["planar_robot_of", "planar_recorded_run", "planar_recording_metrics",
 def planar_robot_of(rec: Recording, override=None) -> PlanarDescription | None:
     """The planar robot of a recording: ``override`` if it is one, else custom_data's ``robot`` if
     that is a planar one; None for a five-bar recording (or override)."""
-    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
+    from bringup_scripts.recording.metadata import planar_robot_of_custom
 
     if override is not None:
         return override if getattr(override, "kind", None) == "planar" else None
@@ -112,9 +112,9 @@ def planar_recorded_run(rec: Recording, desc: PlanarDescription, move: int | Non
     wd = js.data["velocity"][sel] if js.data["velocity"].shape == pos.shape else np.zeros_like(w)
     q, qd = coordinates_of_joints(m, w, wd, wrap_phi=True)
     dof = m.dof
-    ref = _on(rec.reference, ns, "position", dof)
-    ref_dot = _on(rec.reference, ns, "velocity", dof)
-    eff = _on(rec.effort_command, ns, "effort", dof)
+    ref = series_on(rec.reference, ns, "position", dof)
+    ref_dot = series_on(rec.reference, ns, "velocity", dof)
+    eff = series_on(rec.effort_command, ns, "effort", dof)
     if np.all(np.isnan(eff)):
         eff = js.data["effort"][sel][:, m.act] if js.data["effort"].shape == pos.shape else eff
     pose, residual = _pose_and_residual(m, q)
@@ -140,7 +140,7 @@ def planar_recorded_run(rec: Recording, desc: PlanarDescription, move: int | Non
         residual=residual, energy=energy, q_start=q[0].copy(), q_goal=q_goal, qa_start=qa[0].copy(),
         qa_goal=qa_goal, start=start, goal=goal3, max_drift=float(drift) if isinstance(drift, (int, float))
         else 0.0, min_type2_ratio=float(min(ratios)), model=m, scenario=sc)
-    run.shaper = _shaper_of(rec, idx, t0, t_end)
+    run.shaper = shaper_of(rec, idx, t0, t_end)
     run.origin = t0   # type: ignore[attr-defined]
     return run
 
@@ -157,7 +157,7 @@ def planar_recording_metrics(rec: Recording, desc: PlanarDescription, move: int 
     base_run = None
     if baseline is not None:
         base_run = planar_recorded_run(baseline, baseline_desc or desc, 0)
-        met.update(comparison_metrics(_view(run), _view(base_run), 0.0 if t_s is None else t_s))
+        met.update(comparison_metrics(metrics_view(run), metrics_view(base_run), 0.0 if t_s is None else t_s))
         met["peak_effort_ratio"] = met.pop("peak_torque_ratio")
         met["unshaped"] = planar_move_metrics(base_run)
     elif rec.offline and isinstance(rec.custom.get("baseline"), dict) and t_s is not None:
@@ -165,7 +165,7 @@ def planar_recording_metrics(rec: Recording, desc: PlanarDescription, move: int 
         if abs(float(digest["t_s"]) - t_s) > 1e-12:
             raise ReportError(f"{rec.path}: custom_data baseline is for t_s = {digest['t_s']}, "
                               f"the run's is {t_s}")
-        met.update(comparison_metrics(_view(run), digest_run(digest), t_s))
+        met.update(comparison_metrics(metrics_view(run), digest_run(digest), t_s))
         met["peak_effort_ratio"] = met.pop("peak_torque_ratio")
         met["unshaped"] = digest["metrics"]
     return met, run, base_run

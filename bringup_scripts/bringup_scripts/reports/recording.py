@@ -229,7 +229,7 @@ def load_recording(path, namespace: str | None = None, any_joints: bool = False)
 def robot_of(rec: Recording, override=None):
     """The robot of a recording: ``override`` if given, else custom_data's (a five-bar's
     RobotDescription or a planar robot's PlanarDescription), else the paper preset."""
-    from bringup_scripts.simulation.planar_recording import planar_robot_of_custom
+    from bringup_scripts.recording.metadata import planar_robot_of_custom
     from pkm_msgs_py.robot import from_flat, load_preset
 
     if override is not None:

@@ -59,9 +59,9 @@ def baseline_digest(run, t_s: float, metrics: dict | None = None) -> dict:
 def planar_baseline_digest(run, t_s: float) -> dict:
     """:func:`baseline_digest` of a planar run (a PlanarRunResult): ``ee`` the platform position,
     ``tau`` the actuator efforts (one column per chain), ``metrics`` planar_move_metrics."""
-    from bringup_scripts.simulation.planar_metrics import _view, planar_move_metrics
+    from bringup_scripts.simulation.planar_metrics import metrics_view, planar_move_metrics
 
-    return baseline_digest(_view(run), t_s, metrics=planar_move_metrics(run))
+    return baseline_digest(metrics_view(run), t_s, metrics=planar_move_metrics(run))
 
 
 def digest_run(digest: dict) -> SimpleNamespace:

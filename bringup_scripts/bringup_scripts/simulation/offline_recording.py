@@ -58,11 +58,11 @@ OFFLINE_TOPICS = (
 )
 
 
-def _ns(t: float) -> int:
+def ns_of(t: float) -> int:
     return int(round(float(t) * 1e9))
 
 
-def _scenario_doc(sc) -> dict:
+def scenario_doc(sc) -> dict:
     return {
         "start": list(map(float, sc.start)),
         "goal": list(map(float, sc.goal)),
@@ -74,7 +74,7 @@ def _scenario_doc(sc) -> dict:
     }
 
 
-def _status_events(outcome, run, h: float, t_end: float) -> tuple[list, list]:
+def status_events(outcome, run, h: float, t_end: float) -> tuple[list, list]:
     """(shaper/status, goal/status) messages as (t, text, values) lists, as the shaper node sends them."""
     ref = outcome.reference
     cfg_doc = outcome.result["shaper"]
@@ -157,7 +157,7 @@ def _status_events(outcome, run, h: float, t_end: float) -> tuple[list, list]:
                 mv.pop("amplitudes", None)
                 mv["poles"] = mv["poles"][:1]
     text = f"({goal[0]:.4g}, {goal[1]:.4g})"
-    goal_stamp = _ns(t_goal)
+    goal_stamp = ns_of(t_goal)
     # the goal protocol's keys (goal_id, x, y, frame_id, stamp), and the older ones (id, goal,
     # goal_stamp_ns) that earlier readers take; a planar robot's pose also its phi (rad)
     same = {"goal_id": 1, "x": goal[0], "y": goal[1], "frame_id": "world", "stamp": goal_stamp}
@@ -263,7 +263,7 @@ def record_run(
     custom = {
         "source": "offline",
         "namespace": ns,
-        "scenario": _scenario_doc(sc),
+        "scenario": scenario_doc(sc),
         "robot": {"preset": robot.name, "params": robot.to_flat()},
         "shaper": outcome.result["shaper"],
         "t_s": t_s,
@@ -291,9 +291,9 @@ def record_run(
     def add(t_ns: int, rel: str, msg) -> None:
         msgs.append((t_ns, len(msgs), rel, msg))
 
-    seen = {} if run.measured_x is None else {_ns(t): x for t, x in zip(run.measured_t, run.measured_x)}
+    seen = {} if run.measured_x is None else {ns_of(t): x for t, x in zip(run.measured_t, run.measured_x)}
     for i, t in enumerate(run.t):
-        k_ns = _ns(t)
+        k_ns = ns_of(t)
         stamp = cv.ns_stamp(k_ns)
         x = seen.get(k_ns)
         x = np.concatenate([run.q[i], run.qd[i]]) if x is None else x
@@ -304,15 +304,15 @@ def record_run(
         add(k_ns, "constraint_forces", cv.vector_msg(stamp, run.lam[i]))
         add(k_ns, "energy", Float64(data=float(run.energy[i])))
         add(k_ns, tp.CLOCK, Clock(clock=stamp))
-    g_ns = _ns(sc.goal_time)
+    g_ns = ns_of(sc.goal_time)
     add(g_ns, "goal", cv.point_msg(cv.ns_stamp(g_ns), sc.goal))
-    shaper, goal_status = _status_events(outcome, run, h, t_end)
+    shaper, goal_status = status_events(outcome, run, h, t_end)
     for t, text, values in shaper:
-        add(_ns(t), "shaper/status", cv.status_msg(f"{ns}/shaper", cv.OK, text, values, "pkm_shaper"))
+        add(ns_of(t), "shaper/status", cv.status_msg(f"{ns}/shaper", cv.OK, text, values, "pkm_shaper"))
     for t, text, values in goal_status:
-        add(_ns(t), "goal/status", cv.status_msg("goal", cv.OK, text, values))
+        add(ns_of(t), "goal/status", cv.status_msg("goal", cv.OK, text, values))
     for ev in run.events:
-        add(_ns(ev.time), "singularity", cv.status_msg("plant/singularity", cv.WARN, ev.kind, ev.to_dict()))
+        add(ns_of(ev.time), "singularity", cv.status_msg("plant/singularity", cv.WARN, ev.kind, ev.to_dict()))
     if markers_rate:
         types["markers"] = MarkerArray
         period = 1.0 / float(markers_rate)
@@ -321,9 +321,9 @@ def record_run(
             if t >= last + period - 1e-9 or i == len(run.t) - 1:
                 last = t
                 add(
-                    _ns(t),
+                    ns_of(t),
                     "markers",
-                    mk.mechanism_markers(robot, run.q[i], cv.ns_stamp(_ns(t)), goal=sc.goal),
+                    mk.mechanism_markers(robot, run.q[i], cv.ns_stamp(ns_of(t)), goal=sc.goal),
                 )
     msgs.sort(key=lambda m: (m[0], m[1]))
 

@@ -85,7 +85,7 @@ def planar_move_metrics(run) -> dict:
     return out
 
 
-def _view(run) -> SimpleNamespace:
+def metrics_view(run) -> SimpleNamespace:
     """The fields metrics.comparison_metrics reads, with E the platform position."""
     return SimpleNamespace(t=run.t, energy=run.energy, ee=run.pose[:, :2], goal=run.goal[:2],
                            start=run.start[:2],
@@ -95,6 +95,6 @@ def _view(run) -> SimpleNamespace:
 def planar_comparison_metrics(shaped, unshaped, t_s: float, common_time: float | None = None) -> dict:
     """PRE, PRV (platform position), peak effort ratio, settling time reduction, ... of a shaped
     planar run against the unshaped run of the same move (metrics.comparison_metrics)."""
-    out = comparison_metrics(_view(shaped), _view(unshaped), t_s, common_time)
+    out = comparison_metrics(metrics_view(shaped), metrics_view(unshaped), t_s, common_time)
     out["peak_effort_ratio"] = out.pop("peak_torque_ratio")
     return out

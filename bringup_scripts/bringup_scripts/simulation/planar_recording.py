@@ -24,8 +24,8 @@ nor ``singularity`` (the planar runner tracks the type-2 measure, not crossing e
 ``custom_data``: as the five-bar's (``source`` offline, ``namespace``, ``scenario``, ``shaper``,
 ``t_s``, ``max_drift``, ``metrics``, ``baseline``), ``robot`` = ``{"preset": name, "kind":
 "planar", "params": PlanarDescription.to_flat()}``, the robot the plant simulated, as the
-five-bar's offline recordings carry it (:func:`planar_robot_of_custom` reads it back: the same
-description), ``sensor`` with the sensor settings where they act, and ``model`` (the shaper's
+five-bar's offline recordings carry it (``recording.metadata.planar_robot_of_custom`` reads it
+back: the same description), ``sensor`` with the sensor settings where they act, and ``model`` (the shaper's
 description, in the same form) when the plant ran another one (``--plant-params``).
 """
 
@@ -38,13 +38,12 @@ from typing import Any, Mapping
 import numpy as np
 
 from bringup_scripts.recording.bag import BagWriter
-from bringup_scripts.recording.metadata import to_custom_data
+from bringup_scripts.recording.metadata import planar_robot_doc, to_custom_data
 from bringup_scripts.recording.recorder_core import extra_topics
-from bringup_scripts.simulation.offline_recording import _ns, _scenario_doc, _status_events
-from pkm_msgs_py.planar import PlanarDescription, planar_from_flat
+from bringup_scripts.simulation.offline_recording import ns_of, scenario_doc, status_events
+from pkm_msgs_py.planar import PlanarDescription
 
-__all__ = ["record_planar_run", "PLANAR_OFFLINE_TOPICS", "planar_robot_of_custom", "planar_robot_doc",
-           "yaw_quaternion", "quaternion_yaw"]
+__all__ = ["record_planar_run", "PLANAR_OFFLINE_TOPICS", "quaternion_yaw"]
 
 #: Relative topic names a planar offline recording holds (besides the absolute /clock).
 PLANAR_OFFLINE_TOPICS = ("joint_states", "end_effector", "platform_pose", "reference", "effort_command",
@@ -53,45 +52,9 @@ PLANAR_OFFLINE_TOPICS = ("joint_states", "end_effector", "platform_pose", "refer
 PLATFORM_POSE = "platform_pose"
 
 
-def yaw_quaternion(phi: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation by phi (rad) about z."""
-    return (0.0, 0.0, math.sin(0.5 * phi), math.cos(0.5 * phi))
-
-
 def quaternion_yaw(x: float, y: float, z: float, w: float) -> float:
     """The yaw (rad, in (-pi, pi]) of a quaternion about z (x, y ignored: a planar rotation)."""
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
-
-def planar_robot_doc(desc: PlanarDescription) -> dict:
-    """custom_data ``robot`` of a planar run: preset name, kind, the flat parameters."""
-    return {"preset": desc.name, "kind": "planar", "params": desc.to_flat()}
-
-
-def planar_robot_of_custom(robot: Any) -> PlanarDescription | None:
-    """The PlanarDescription a recording's custom_data ``robot`` (or ``plant``) entry carries,
-    None if it is not a planar one (the five-bar's, none). Raises RobotDescriptionError for a
-    planar entry whose parameters do not make a valid description."""
-    if not isinstance(robot, Mapping) or not isinstance(robot.get("params"), Mapping):
-        return None
-    params = robot["params"]
-    if params.get("robot.kind") != "planar":
-        return None
-    return planar_from_flat(dict(params), name=str(robot.get("preset", "recording")))
-
-
-def pose_msg(stamp, pose, frame: str = "world"):
-    """geometry_msgs/PoseStamped of a platform pose (x, y[, phi]) (m, rad)."""
-    from geometry_msgs.msg import PoseStamped
-
-    m = PoseStamped()
-    m.header.stamp = stamp
-    m.header.frame_id = frame
-    m.pose.position.x, m.pose.position.y = float(pose[0]), float(pose[1])
-    phi = float(pose[2]) if len(pose) > 2 else 0.0
-    q = yaw_quaternion(phi)
-    m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = q
-    return m
 
 
 def _joint_msg(stamp, names, position, velocity, effort):
@@ -157,7 +120,7 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
     custom: dict[str, Any] = {
         "source": "offline",
         "namespace": ns,
-        "scenario": _scenario_doc(sc),
+        "scenario": scenario_doc(sc),
         "robot": planar_robot_doc(desc),
         "shaper": outcome.result["shaper"],
         "t_s": t_s,
@@ -189,7 +152,7 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
     wd = run.qd @ m.T.T                         # every joint's rate
     measured = {}                               # the sensors' readings at the control instants
     if run.measured_t is not None:
-        measured = {_ns(t): (w, v) for t, w, v in zip(run.measured_t, run.measured_w, run.measured_wd)}
+        measured = {ns_of(t): (w, v) for t, w, v in zip(run.measured_t, run.measured_w, run.measured_wd)}
     msgs: list[tuple[int, int, str, object]] = []
 
     def add(t_ns: int, rel: str, msg) -> None:
@@ -199,27 +162,27 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
     effort_full[:, act] = run.efforts
     w_all = m.joint_values(run.q)               # joint_states' values (the trace's are wrapped)
     for i, t in enumerate(run.t):
-        k_ns = _ns(t)
+        k_ns = ns_of(t)
         stamp = cv.ns_stamp(k_ns)
         pos, vel = w_all[i], wd[i]
         if k_ns in measured:
             pos, vel = measured[k_ns]
         add(k_ns, "joint_states", _joint_msg(stamp, names, pos, vel, effort_full[i]))
         add(k_ns, "end_effector", cv.point_msg(stamp, run.pose[i, :2]))
-        add(k_ns, PLATFORM_POSE, pose_msg(stamp, run.pose[i]))
+        add(k_ns, PLATFORM_POSE, cv.pose_msg(stamp, run.pose[i]))
         add(k_ns, "reference", _joint_msg(stamp, act_names, run.ref[i], run.ref_dot[i], []))
         add(k_ns, "effort_command", _joint_msg(stamp, act_names, [], [], run.efforts[i]))
         add(k_ns, "energy", Float64(data=float(run.energy[i])))
         add(k_ns, tp.CLOCK, Clock(clock=stamp))
-    g_ns = _ns(sc.goal_time)
+    g_ns = ns_of(sc.goal_time)
     goal = run.goal if m.dof == 3 else np.asarray(sc.goal, float)
     add(g_ns, "goal", cv.point_msg(cv.ns_stamp(g_ns), goal[:2]))
-    add(g_ns, "goal_pose", pose_msg(cv.ns_stamp(g_ns), goal[:m.dof]))
-    shaper, goal_status = _status_events(outcome, run, h, t_end)
+    add(g_ns, "goal_pose", cv.pose_msg(cv.ns_stamp(g_ns), goal[:m.dof]))
+    shaper, goal_status = status_events(outcome, run, h, t_end)
     for t, text, values in shaper:
-        add(_ns(t), "shaper/status", cv.status_msg(f"{ns}/shaper", cv.OK, text, values, "pkm_shaper"))
+        add(ns_of(t), "shaper/status", cv.status_msg(f"{ns}/shaper", cv.OK, text, values, "pkm_shaper"))
     for t, text, values in goal_status:
-        add(_ns(t), "goal/status", cv.status_msg("goal", cv.OK, text, values))
+        add(ns_of(t), "goal/status", cv.status_msg("goal", cv.OK, text, values))
     if markers_rate:
         types["markers"] = MarkerArray
         period = 1.0 / float(markers_rate)
@@ -227,7 +190,7 @@ def record_planar_run(outcome, directory, *, namespace: str = "/pkm", markers_ra
         for i, t in enumerate(run.t):
             if t >= last + period - 1e-9 or i == len(run.t) - 1:
                 last = t
-                add(_ns(t), "markers", mk.planar_mechanism_markers(desc, w_all[i], cv.ns_stamp(_ns(t)),
+                add(ns_of(t), "markers", mk.planar_mechanism_markers(desc, w_all[i], cv.ns_stamp(ns_of(t)),
                                                                    goal=goal))
     msgs.sort(key=lambda x: (x[0], x[1]))
     table = dict(tp.TOPICS, **extra_topics())
