@@ -118,7 +118,9 @@ def measured(joints: np.ndarray, noise_std: float = 2e-5, resolution: float = 2 
     """Joint readings of the true values (S, nj): white noise of ``noise_std`` (rad or m) then
     quantisation to ``resolution``, as pkm_plant.sensor does for the five-bar's four joints."""
     rng = np.random.default_rng(seed)
-    w = np.asarray(joints, float) + (noise_std * rng.standard_normal(np.shape(joints)) if noise_std > 0 else 0.0)
+    w = np.asarray(joints, float)
+    if noise_std > 0:
+        w = w + noise_std * rng.standard_normal(w.shape)
     return resolution * np.round(w / resolution) if resolution > 0 else w
 
 
@@ -185,6 +187,31 @@ def excitation_plan(desc: PlanarDescription, moves: int = 24, decay_s: float = 2
     return PlanarExcitation(start=tuple(float(v) for v in home), goals=tuple(goals), decay_s=decay_s)
 
 
+class _Steps:
+    """A reference of steps (the runner's reference-source interface, ``sample`` and ``segment``):
+    ``initial`` before the first knot, ``values[k]`` from ``knots[k]`` on; the same values as a
+    PiecewiseLinear of zero slopes, without its per-call cost (a thousand calls per second of a
+    sampled run)."""
+
+    def __init__(self, knots, values, initial):
+        self.knots = [float(t) for t in knots]
+        self.values = [np.asarray(initial, float)] + [np.asarray(v, float) for v in values]
+        self.zero = np.zeros(self.values[0].size)
+
+    def _at(self, t: float) -> int:
+        import bisect
+
+        return bisect.bisect_right(self.knots, t)
+
+    def sample(self, t, x):
+        return self.values[self._at(t)].copy(), self.zero.copy()
+
+    def segment(self, t, x):
+        k = self._at(t)
+        t_next = self.knots[k] if k < len(self.knots) else math.inf
+        return t, self.values[k].copy(), self.zero.copy(), t_next
+
+
 def run_excitation(plan: PlanarExcitation, true: PlanarDescription, nominal: PlanarDescription | None = None,
                    control_rate: float | None = 1000.0, noise_std: float = 2e-5,
                    resolution: float = 2 * math.pi / 2**18, seed: int = 0):
@@ -192,8 +219,6 @@ def run_excitation(plan: PlanarExcitation, true: PlanarDescription, nominal: Pla
     the actuated joint values of the nominal model's IK at each goal (the geometry is the
     same), the sensors :func:`measured`."""
     from bringup_scripts.simulation.planar_runner import PlanarScenario, run_planar
-    from bringup_scripts.simulation.runner import SignalReference
-    from pkm_shaper.signals import PiecewiseLinear
 
     nom = PlanarModel(nominal or true)
     q = nom.ik(plan.start)
@@ -203,9 +228,9 @@ def run_excitation(plan: PlanarExcitation, true: PlanarDescription, nominal: Pla
         knots.append(tk)
         vals.append(nom.actuated(q))
     qa0 = nom.actuated(nom.ik(plan.start))
-    ref = SignalReference(PiecewiseLinear(np.array(knots), np.array(vals), np.zeros((len(knots), nom.dof)),
-                                          qa0))
-    sc = PlanarScenario(start=plan.start, goal=plan.start, duration=plan.duration_s, control_rate=control_rate)
+    ref = _Steps(knots, vals, qa0)
+    sc = PlanarScenario(start=plan.start, goal=plan.start, duration=plan.duration_s,
+                        control_rate=control_rate)
     run = run_planar(true, sc, ref)
     w = measured(run.joints, noise_std, resolution, seed)
     series = PlanarSeries(t=run.t, joints=w, effort=run.efforts,
@@ -242,11 +267,12 @@ class PlanarIdentification:
                 for i in range(self.base.rank)]
 
     def lines(self) -> list[str]:
-        out = [f"identified {self.tuned.name} from {self.duration_s:.1f} s ({self.samples} samples, position noise "
-               f"{self.noise:.2g}, low-pass " + (f"{self.cutoff_hz:g} Hz" if self.cutoff_hz else "none")
-               + f") in {self.seconds:.2f} s",
+        lp = f"{self.cutoff_hz:g} Hz" if self.cutoff_hz else "none"
+        out = [f"identified {self.tuned.name} from {self.duration_s:.1f} s ({self.samples} samples, "
+               f"position noise {self.noise:.2g}, low-pass {lp}) in {self.seconds:.2f} s",
                f"  fit residual {self.residual_rms:.3g} of {self.effort_rms:.3g} rms "
-               f"({100 * self.residual_rms / max(self.effort_rms, 1e-300):.2f} %), condition {self.condition:.3g}",
+               f"({100 * self.residual_rms / max(self.effort_rms, 1e-300):.2f} %), "
+               f"condition {self.condition:.3g}",
                f"  {self.base.rank} identifiable combinations of {len(self.base.names)} parameters:"]
         for r in self.rows():
             out.append(f"    {r['estimate']:11.5g} ± {r['ci95']:.2g}  (nominal {r['nominal']:.5g})  "
@@ -255,7 +281,8 @@ class PlanarIdentification:
             out.append("  not identifiable on their own (kept at the model's values): "
                        + ", ".join(self.base.names[j] for j in self.base.dependent))
         if self.base.inert:
-            out.append("  no effect on the motion (kept): " + ", ".join(self.base.names[j] for j in self.base.inert))
+            out.append("  no effect on the motion (kept): "
+                       + ", ".join(self.base.names[j] for j in self.base.inert))
         if self.held_at_zero:
             out.append("  held at 0: " + ", ".join(self.held_at_zero))
         out.append(f"  tuned description: {self.how}")
@@ -352,8 +379,9 @@ def identify_planar(series: list[PlanarSeries], nominal: PlanarDescription, cuto
     y = np.concatenate([p[1] for p in parts])
     r = bs.rank
     if W.shape[0] < 4 * r:
-        raise IdentificationError(f"too short: {W.shape[0] // reg.model.dof} usable samples for {r} combinations "
-                                  f"(need {4 * r // reg.model.dof}; record longer moves away from singularities)")
+        raise IdentificationError(f"too short: {W.shape[0] // reg.model.dof} usable samples for {r} "
+                                  f"combinations (need {4 * r // reg.model.dof}; record longer moves away "
+                                  "from singularities)")
     scale = np.linalg.norm(W, axis=0)
     if (scale <= 1e-12 * scale.max()).any():
         dead = [bs.describe(i) for i in np.flatnonzero(scale <= 1e-12 * scale.max())]
@@ -367,8 +395,9 @@ def identify_planar(series: list[PlanarSeries], nominal: PlanarDescription, cuto
         v = V[:, 0]
         big = np.argsort(-np.abs(v))[:3]
         combo = " ".join(f"{v[i] / abs(v[big[0]]):+.2f} [{bs.describe(i)}]" for i in big if abs(v[i]) > 0.05)
-        raise IdentificationError(f"not exciting enough: the data cannot separate {combo} (condition number "
-                                  f"{cond:.3g} > {condition_limit:.3g}); add moves of other sizes and directions")
+        raise IdentificationError(f"not exciting enough: the data cannot separate {combo} (condition "
+                                  f"number {cond:.3g} > {condition_limit:.3g}); add moves of other sizes "
+                                  "and directions")
     L = np.linalg.cholesky(G)
     z = np.linalg.solve(L, Wsc.T @ y)
     xs = np.linalg.solve(L.T, z)
@@ -387,7 +416,8 @@ def identify_planar(series: list[PlanarSeries], nominal: PlanarDescription, cuto
     std = np.sqrt(np.clip(np.diag(np.linalg.inv(G)) * sigma2, 0, None)) / scale
     tuned, how = tuned_description(reg, bs, beta, nominal, name or f"{nominal.name}-tuned")
     return PlanarIdentification(
-        base=bs, values=beta, std=std, nominal_values=bs.combination @ reg.values(nominal), tuned=tuned, how=how,
+        base=bs, values=beta, std=std, nominal_values=bs.combination @ reg.values(nominal), tuned=tuned,
+        how=how,
         samples=len(y) // reg.model.dof, duration_s=float(sum(s.duration for s in series)), noise=noise,
         cutoff_hz=cutoff, residual_rms=float(np.sqrt(np.mean(res_v ** 2))),
         effort_rms=float(np.sqrt(np.mean(y ** 2))), condition=cond, seconds=time.perf_counter() - t0,
@@ -489,7 +519,8 @@ def refined_pre(design_on: PlanarDescription, true: PlanarDescription, start, go
     sc = PlanarScenario(start=tuple(start), goal=tuple(goal), duration=duration, control_rate=control_rate)
     model = PlanarModel(design_on)
     x0 = model.rest_state(sc.start)
-    ref = PlanarShapedReference(model, ShaperConfig("zv", "all", design), x0[:model.n], control_rate=control_rate)
+    ref = PlanarShapedReference(model, ShaperConfig("zv", "all", design), x0[:model.n],
+                                control_rate=control_rate)
     ref.add_goal(sc.goal_time, sc.goal, x0)
     t_s = ref.last_impulse_time()
     un = run_planar(true, sc)

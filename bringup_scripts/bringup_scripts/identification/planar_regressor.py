@@ -305,8 +305,8 @@ class PlanarRegressor:
         B = self.constraint_jacobian(q)
         if B.shape[1] == 0:
             return np.broadcast_to(np.eye(self.n), (B.shape[0], self.n, self.n)).copy()
-        _, _, Vt = np.linalg.svd(B, full_matrices=True)
-        return np.swapaxes(Vt[:, B.shape[1]:, :], 1, 2)
+        Q, _ = np.linalg.qr(np.swapaxes(B, 1, 2), mode="complete")      # B^T = Q R: Q's last columns
+        return Q[:, :, B.shape[1]:]
 
     def reduced(self, q, qd, qdd, N: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(N^T Y (S, dof, p), N (S, n, dof)): the equations without the multipliers."""
@@ -330,25 +330,23 @@ def random_states(reg: PlanarRegressor, count: int, seed: int = 0, span: float =
     rng = np.random.default_rng(seed)
     home = np.array(d.home, float)
     reach = min(max(c.lengths) for c in d.chains)
-    qs: list[np.ndarray] = []
-    tries = 0
-    while len(qs) < count:
-        tries += 1
-        if tries > 200 * count:
-            raise ValueError(f"random_states: found {len(qs)} of {count} regular poses near home")
-        p = home.copy()
-        p[:2] += rng.uniform(-1, 1, 2) * span * reach
+    qs = np.zeros((0, m.n))
+    for _ in range(50):
+        p = np.tile(home, (4 * count, 1))
+        p[:, :2] += rng.uniform(-1, 1, (4 * count, 2)) * span * reach
         if d.dof == 3:
-            p[2] += rng.uniform(-1, 1) * span * 0.5
-        try:
-            q = m.ik(p)
-        except ValueError:
-            continue
-        ms = m.measures(q)
-        if ms["A_sigma_ratio"] > max(d.min_type2_ratio, 0.1) and ms["B_min_abs_normalised"] > max(d.min_type1,
-                                                                                                   0.1):
-            qs.append(q)
-    q = np.array(qs)
+            p[:, 2] += rng.uniform(-1, 1, 4 * count) * span * 0.5
+        q, ok = m.ik_many(p)
+        ms = m.measures_many(q)
+        with np.errstate(invalid="ignore"):
+            ok &= (ms["A_sigma_ratio"] > max(d.min_type2_ratio, 0.1)) & \
+                (ms["B_min_abs_normalised"] > max(d.min_type1, 0.1))
+        qs = np.vstack([qs, q[ok]])
+        if len(qs) >= count:
+            break
+    else:
+        raise ValueError(f"random_states: found {len(qs)} of {count} regular poses near home")
+    q = qs[:count]
     N = reg.nullspace(q)
     qd = np.einsum("sia,sa->si", N, rng.normal(0, speed, (count, N.shape[2])))
     B = reg.constraint_jacobian(q)
