@@ -1,4 +1,5 @@
-"""``pkm identify RECORDING... --out TUNED.yaml``: masses, inertias and friction from recordings."""
+"""``pkm identify RECORDING... --out TUNED.yaml``: masses, inertias and friction from recordings
+(the five-bar), or from ``pkm simulate --trace`` CSVs of any planar description."""
 
 from __future__ import annotations
 
@@ -12,12 +13,16 @@ PARSER = {
     "description": "Estimate the robot's inertial parameters and joint friction from recordings "
     "(joint_states with position and effort) by linear least squares on the constrained dynamics, "
     "fit the modes of each move's free decay, and write a params file with the tuned values "
-    "(the nominal file's keys; geometry and gains stay nominal). docs/identification.md."
+    "(the nominal file's keys; geometry and gains stay nominal). A planar robot (robot.kind: planar, "
+    "e.g. --preset 3rrr) is identified from trace CSVs of `pkm simulate --trace` (columns t, every "
+    "joint by name, ..., ref_<joint>, effort_<joint>): its identifiable combinations are found "
+    "numerically and printed by name. docs/identification.md."
 }
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("recordings", nargs="+", metavar="RECORDING", help="recordings (bag directories or .mcap)")
+    p.add_argument("recordings", nargs="+", metavar="RECORDING",
+                   help="recordings (bag directories or .mcap); for a planar robot trace CSVs")
     p.add_argument("--out", required=True, metavar="TUNED.yaml", help="params file to write (atomically)")
     add_robot_args(p)
     p.add_argument("--namespace", default=None, metavar="NS",
@@ -27,7 +32,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cutoff", type=positive, default=None, metavar="HZ",
                    help="low-pass of the differentiation (default: none for noise-free positions, "
                    "else 25 Hz)")
+    p.add_argument("--effort-timing", choices=("held", "sampled"), default=None,
+                   help="planar traces: 'held' (each row's effort held over the period ending at it: a "
+                   "run with --control-rate) or 'sampled' (the effort at the row: continuous PD, the "
+                   "default of pkm simulate); default: sampled")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _planar(args: argparse.Namespace, nominal) -> int:
+    """A planar description identified from trace CSVs."""
+    from pathlib import Path
+
+    from bringup_scripts.commands.common import emit
+    from bringup_scripts.files import atomic_path
+    from bringup_scripts.identification import planar_identify as pid
+    from bringup_scripts.identification.regressor import IdentificationError
+    from pkm_msgs_py.json_values import finite_or_none
+
+    paths = [Path(r) for r in args.recordings]
+    not_csv = [p for p in paths if p.suffix.lower() != ".csv"]
+    if not_csv:
+        raise IdentificationError(
+            f"{not_csv[0]}: identifying a planar robot from a recording is not yet supported (the "
+            "recordings' joint_states reader of any description is still being built); give trace "
+            "CSVs of `pkm simulate --trace` for now")
+    timing = args.effort_timing or "sampled"
+    series = [pid.series_from_trace(p, nominal, effort_timing=timing) for p in paths]
+    ident = pid.identify_planar(series, nominal, cutoff_hz=args.cutoff, name=f"{nominal.name}-tuned")
+    sections = {}
+    if args.params:
+        from bringup_scripts.identification.params_file import nominal_sections
+
+        sections = {k: v for k, v in nominal_sections(args.params).items()
+                    if k not in ("robot", "control", "limits")}
+    out = Path(args.out)
+    with atomic_path(out) as tmp:
+        Path(tmp).write_text(pid.planar_params_text(ident, sections, args.params or f"preset {args.preset}"))
+    files = [str(out)]
+    doc = ident.to_dict()
+    doc["files"] = files
+    if args.report:
+        import json
+
+        rep = Path(args.report)
+        rep.mkdir(parents=True, exist_ok=True)
+        (rep / "report.json").write_text(json.dumps(finite_or_none(doc), indent=1))
+        (rep / "report.md").write_text("# Identification\n\n```\n" + "\n".join(ident.lines()) + "\n```\n")
+        files += [str(rep / "report.json"), str(rep / "report.md")]
+    emit(args, finite_or_none(doc), "\n".join(ident.lines() + [f"  wrote {f}" for f in files]))
+    return 0
 
 
 def summary_lines(ident, files) -> list[str]:
@@ -56,6 +109,12 @@ def run(args: argparse.Namespace) -> int:
     from bringup_scripts.commands.common import load_robot
 
     nominal = load_robot(args)
+    if getattr(nominal, "kind", "five_bar") == "planar":
+        return _planar(args, nominal)
+    csvs = [r for r in args.recordings if str(r).lower().endswith(".csv")]
+    if csvs:
+        raise ValueError(f"{csvs[0]}: a trace CSV is identified with a planar description (robot.kind: "
+                         "planar, e.g. --preset 3rrr); the five-bar's identification reads recordings")
     ident, doc = identify_recordings(args.recordings, nominal, args.out, nominal_path=args.params,
                                      report_dir=args.report, namespace=args.namespace,
                                      settings=IdentificationSettings(cutoff_hz=args.cutoff))
