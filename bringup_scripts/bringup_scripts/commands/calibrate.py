@@ -13,7 +13,11 @@ PARSER = {
     "directions over the workspace, each left to decay), record it, run `pkm identify` on the "
     "recording and print the nominal vs the tuned model: poles at the visited points and the PRE "
     "of the default design on A, B and C. --offline --plant-params TRUE.yaml plays the robot "
-    "with the offline runner instead. docs/identification.md."
+    "with the offline runner instead. A planar robot (robot.kind: planar, e.g. --preset 3rrr): "
+    "--offline only for now (the live graph of any description is being built); the excitation "
+    "keeps every chain away from its singularities, the tuned file has the description's keys, "
+    "and the refined design's PRE on the true robot is shown for the nominal and the tuned model. "
+    "docs/identification.md."
 }
 
 
@@ -62,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--offline needs --plant-params TRUE.yaml: the robot the offline runner plays")
     nominal = load_robot(args)
     stream = sys.stderr if args.json else sys.stdout
+    if getattr(nominal, "kind", "five_bar") == "planar":
+        return _planar_offline(args, nominal, record, stream)
 
     def progress(i, n, goal):
         print(f"[pkm calibrate] move {i + 1}/{n}: unshaped step to ({goal[0]:.4f}, {goal[1]:.4f}), "
@@ -99,4 +105,90 @@ def run(args: argparse.Namespace) -> int:
     from pkm_msgs_py.json_values import finite_or_none
 
     emit(args, finite_or_none(doc), "\n".join(lines))
+    return 0
+
+
+#: The moves the planar before/after measures the refined design's PRE on (start, goal; m, m,
+#: rad) relative to the robot's home: a small and a large one (the public reference's).
+PLANAR_COMPARE_MOVES = (((0.0, 0.0, 0.0), (0.02, -0.01, 0.05235987755982989)),
+                        ((-0.05, -0.05, -0.12217304763960307), (0.05, 0.05, 0.12217304763960307)))
+
+
+def _pose_text(p) -> str:
+    import math
+
+    xy = f"{p[0]:.3g}, {p[1]:.3g}"
+    return f"({xy}, {math.degrees(p[2]):.3g} deg)" if len(p) == 3 else f"({xy})"
+
+
+def _planar_offline(args: argparse.Namespace, nominal, record, stream) -> int:
+    """`pkm calibrate --offline --plant-params TRUE.yaml` of a planar description."""
+    from pathlib import Path
+
+    from bringup_scripts.files import atomic_path
+    from bringup_scripts.identification import planar_identify as pid
+    from pkm_msgs_py.json_values import finite_or_none
+    from pkm_msgs_py.robot import load_params_file
+    from pkm_plant.sensor import load_sensor_settings
+
+    if not args.offline:
+        raise ValueError("pkm calibrate of a planar robot: --offline --plant-params TRUE.yaml only for now "
+                         "(the live graph of any description is not there yet)")
+    true = load_params_file(args.plant_params)
+    if getattr(true, "kind", "five_bar") != "planar" or true.joint_names != nominal.joint_names:
+        raise ValueError(f"--plant-params {args.plant_params}: not the same robot as the model (joints "
+                         f"{getattr(true, 'joint_names', 'of a five-bar')} vs {nominal.joint_names})")
+    sensor = load_sensor_settings(args.plant_params)
+    plan = pid.excitation_plan(nominal, moves=args.moves, decay_s=args.decay, seed=args.seed)
+    print(f"[pkm calibrate] {len(plan.goals)} unshaped steps of {nominal.name}, {args.decay:g} s each, on "
+          f"{true.name} (sensor noise {sensor.position_noise_std:g}, resolution "
+          f"{sensor.encoder_resolution:.3g}) ...", file=stream, flush=True)
+    series, run = pid.run_excitation(plan, true, nominal, control_rate=1000.0,
+                                     noise_std=sensor.position_noise_std,
+                                     resolution=sensor.encoder_resolution, seed=sensor.seed)
+    record = Path(record)
+    record.mkdir(parents=True, exist_ok=True)
+    trace = record / "excitation.csv"
+    pid.write_series_csv(series, nominal, trace)
+    print(f"[pkm calibrate] recorded {plan.duration_s:g} s of excitation to {trace}; identifying ...",
+          file=stream, flush=True)
+    ident = pid.identify_planar([series], nominal, name=f"{nominal.name}-tuned")
+    sections = {}
+    if args.params:
+        from bringup_scripts.identification.params_file import nominal_sections
+
+        sections = {k: v for k, v in nominal_sections(args.params).items()
+                    if k not in ("robot", "control", "limits")}
+    out = Path(args.out)
+    with atomic_path(out) as tmp:
+        Path(tmp).write_text(pid.planar_params_text(ident, sections, args.params or f"preset {args.preset}"))
+    poses = pid.spread_poses(nominal, 6)
+    before, after = pid.pole_errors(nominal, true, poses), pid.pole_errors(ident.tuned, true, poses)
+    lines = ident.lines() + [
+        f"poles at {len(poses)} poses, against the true robot's: nominal model f "
+        f"{100 * before['max_df']:.3g} %, zeta {100 * before['max_dzeta']:.3g} %; tuned model f "
+        f"{100 * after['max_df']:.3g} %, "
+        f"zeta {100 * after['max_dzeta']:.3g} % (largest relative errors)"]
+    compare = []
+    if not args.no_compare:
+        home = nominal.home
+        for a, b in PLANAR_COMPARE_MOVES:
+            start = tuple(h + v for h, v in zip(home, a[:nominal.dof]))
+            goal = tuple(h + v for h, v in zip(home, b[:nominal.dof]))
+            row = {"start": start, "goal": goal}
+            for key, model in (("nominal", nominal), ("tuned", ident.tuned), ("true", true)):
+                row[f"pre_pct_{key}"] = pid.refined_pre(model, true, start, goal)["pre_pct"]
+            compare.append(row)
+            lines.append(f"  refined design on the true robot, move {_pose_text(start)} -> "
+                         f"{_pose_text(goal)}: PRE designed on the nominal model "
+                         f"{row['pre_pct_nominal']:.3g} %, on the tuned model {row['pre_pct_tuned']:.3g} % "
+                         f"(on the true robot's own description {row['pre_pct_true']:.3g} %)")
+    lines += [f"  wrote {out}", f"next: pkm simulate --params {out} ..."]
+    doc = ident.to_dict()
+    doc.update({"files": [str(out), str(trace)], "plan": {"start": plan.start, "goals": plan.goals,
+                                                           "decay_s": plan.decay_s},
+                "poles": {"poses": poses, "nominal": before, "tuned": after}, "compare": compare})
+    from bringup_scripts.commands.common import emit as _emit
+
+    _emit(args, finite_or_none(doc), "\n".join(lines))
     return 0

@@ -32,6 +32,7 @@ from pkm_msgs_py.planar import PlanarDescription
 from pkm_plant.planar_model import PlanarModel
 
 __all__ = ["PlanarSeries", "PlanarIdentification", "coordinates_from_joints", "series_from_trace",
+           "write_series_csv",
            "excitation_plan", "run_excitation", "measured", "identify_planar", "tuned_description",
            "planar_params_text", "pole_errors", "refined_pre", "spread_poses", "perturbed"]
 
@@ -104,13 +105,33 @@ def series_from_trace(path, desc: PlanarDescription, effort_timing: str = "held"
                                   + ", ".join(need) + "): is it a trace of this robot?")
     refs = [f"ref_{a}" for a in desc.actuated_names]
     starts: tuple[float, ...] = ()
-    if all(r in col for r in refs):
+    if "move" in col:
+        starts = tuple(float(v) for v in data[data[:, col["move"]] > 0.5, col["t"]])
+    elif all(r in col for r in refs):
         R = data[:, [col[r] for r in refs]]
         jump = np.flatnonzero(np.any(np.abs(np.diff(R, axis=0)) > 1e-9, axis=1))
         starts = tuple(float(data[k + 1, col["t"]]) for k in jump)
     return PlanarSeries(t=data[:, col["t"]], joints=data[:, [col[j] for j in desc.joint_names]],
                         effort=data[:, [col[f"effort_{a}"] for a in desc.actuated_names]],
                         effort_timing=effort_timing, move_starts=starts, source=str(path))
+
+
+def write_series_csv(series: PlanarSeries, desc: PlanarDescription, path) -> Path:
+    """The series as a trace CSV that :func:`series_from_trace` reads back: ``t``, every joint by
+    name, ``effort_<joint>`` of the actuated ones, ``move`` (1 at a reference step)."""
+    from bringup_scripts.files import atomic_path
+
+    path = Path(path)
+    starts = np.zeros(len(series.t))
+    for t0 in series.move_starts:
+        starts[min(int(np.searchsorted(series.t, t0 - 1e-9)), len(series.t) - 1)] = 1.0
+    cols = np.column_stack([series.t, series.joints, series.effort, starts])
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", *desc.joint_names, *(f"effort_{a}" for a in desc.actuated_names), "move"])
+        for row in cols:
+            w.writerow([f"{v:.17g}" for v in row])
+    return path
 
 
 def measured(joints: np.ndarray, noise_std: float = 2e-5, resolution: float = 2 * math.pi / 2**18,
