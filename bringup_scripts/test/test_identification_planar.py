@@ -170,3 +170,35 @@ def test_a_trace_of_another_robot_is_refused_naming_the_column(noisy_3rrr, tmp_p
     with pytest.raises(IdentificationError, match="too short"):
         s = noisy_3rrr[3]
         pid.identify_planar([pid.PlanarSeries(s.t[:200], s.joints[:200], s.effort[:200])], noisy_3rrr[0])
+
+
+def test_a_planar_recording_reads_back_and_names_another_robots_joints(noisy_3rrr, tmp_path, capsys):
+    from bringup_scripts.identification.recordings import (planar_robot_of, planar_series_from_recording,
+                                                           recording_custom)
+
+    nominal, true, plan, series, run, _ = noisy_3rrr
+    k = 1500                                                  # 1.5 s: the first move and its start
+    part = pid.PlanarSeries(series.t[:k], series.joints[:k], series.effort[:k], effort_timing="sampled",
+                            move_starts=series.move_starts[:1])
+    rec = pid.write_planar_recording(part, tmp_path / "rec", true, goals=plan.goals[:1])
+    (back,) = planar_series_from_recording(rec, nominal)
+    assert np.array_equal(back.t, part.t) and np.array_equal(back.joints, part.joints)
+    assert np.array_equal(back.effort, part.effort) and back.effort_timing == "sampled"
+    assert back.move_starts == pytest.approx(part.move_starts, abs=1e-9)
+    assert planar_robot_of(recording_custom(rec)) == true                 # custom_data robot, planar
+    assert main(["identify", str(rec), "--preset", "3prr", "--out", str(tmp_path / "t.yaml")]) == 2
+    assert "a recording of another robot" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_pkm_identify_on_a_planar_recording_takes_its_description(noisy_3rrr, tmp_path, capsys):
+    """Slow (the recording of 10.8 s is written message by message: ~5 s): `pkm identify REC`
+    with no robot named identifies on the recording's own description."""
+    nominal, true, plan, series, run, _ = noisy_3rrr
+    rec = pid.write_planar_recording(series, tmp_path / "rec", nominal, goals=plan.goals)
+    out = tmp_path / "tuned.yaml"
+    assert main(["identify", str(rec), "--out", str(out)]) == 0
+    assert "28 identifiable combinations" in capsys.readouterr().out
+    poses = pid.spread_poses(nominal, 6)
+    err = pid.pole_errors(load_params_file(out), true, poses)
+    assert err["max_df"] < 0.01 and err["max_dzeta"] < 0.10

@@ -15,8 +15,9 @@ PARSER = {
     "fit the modes of each move's free decay, and write a params file with the tuned values "
     "(the nominal file's keys; geometry and gains stay nominal). A planar robot (robot.kind: planar, "
     "e.g. --preset 3rrr) is identified from trace CSVs of `pkm simulate --trace` (columns t, every "
-    "joint by name, ..., ref_<joint>, effort_<joint>): its identifiable combinations are found "
-    "numerically and printed by name. docs/identification.md."
+    "joint by name, ..., ref_<joint>, effort_<joint>) or its recordings (joint_states with every "
+    "joint by name; without --params/--preset the model is the recording's own description): its "
+    "identifiable combinations are found numerically and printed by name. docs/identification.md."
 }
 
 
@@ -39,6 +40,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+def _recorded_planar_model(paths):
+    """The planar description a recording carries (custom_data ``model``: the shaper's, else
+    ``robot``: the plant's) when no robot was named on the command line; None if none does."""
+    from bringup_scripts.identification.recordings import planar_robot_of, recording_custom
+
+    for p in paths:
+        if str(p).lower().endswith(".csv"):
+            continue
+        try:
+            custom = recording_custom(p)
+        except (ValueError, OSError):
+            return None                 # the five-bar's reader says what is wrong with it
+        return planar_robot_of(custom, "model") or planar_robot_of(custom, "robot")
+    return None
+
+
 def _planar(args: argparse.Namespace, nominal) -> int:
     """A planar description identified from trace CSVs."""
     from pathlib import Path
@@ -49,15 +66,18 @@ def _planar(args: argparse.Namespace, nominal) -> int:
     from bringup_scripts.identification.regressor import IdentificationError
     from pkm_msgs_py.json_values import finite_or_none
 
+    from bringup_scripts.identification.recordings import planar_series_from_recording
+
     paths = [Path(r) for r in args.recordings]
-    not_csv = [p for p in paths if p.suffix.lower() != ".csv"]
-    if not_csv:
-        raise IdentificationError(
-            f"{not_csv[0]}: identifying a planar robot from a recording is not yet supported (the "
-            "recordings' joint_states reader of any description is still being built); give trace "
-            "CSVs of `pkm simulate --trace` for now")
     timing = args.effort_timing or "sampled"
-    series = [pid.series_from_trace(p, nominal, effort_timing=timing) for p in paths]
+    series = []
+    for p in paths:
+        if p.suffix.lower() == ".csv":
+            series.append(pid.series_from_trace(p, nominal, effort_timing=timing))
+        else:
+            series += planar_series_from_recording(p, nominal, args.namespace)
+    if not series:
+        raise IdentificationError("no joint series in " + ", ".join(map(str, paths)))
     ident = pid.identify_planar(series, nominal, cutoff_hz=args.cutoff, name=f"{nominal.name}-tuned")
     sections = {}
     if args.params:
@@ -67,7 +87,9 @@ def _planar(args: argparse.Namespace, nominal) -> int:
                     if k not in ("robot", "control", "limits")}
     out = Path(args.out)
     with atomic_path(out) as tmp:
-        Path(tmp).write_text(pid.planar_params_text(ident, sections, args.params or f"preset {args.preset}"))
+        source = args.params or (f"preset {args.preset}" if nominal.name == args.preset else
+                                 f"{nominal.name}, the recording's description")
+        Path(tmp).write_text(pid.planar_params_text(ident, sections, source))
     files = [str(out)]
     doc = ident.to_dict()
     doc["files"] = files
@@ -109,6 +131,10 @@ def run(args: argparse.Namespace) -> int:
     from bringup_scripts.commands.common import load_robot
 
     nominal = load_robot(args)
+    if getattr(nominal, "kind", "five_bar") != "planar" and not args.params and args.preset == "paper":
+        recorded = _recorded_planar_model(args.recordings)
+        if recorded is not None:
+            nominal = recorded
     if getattr(nominal, "kind", "five_bar") == "planar":
         return _planar(args, nominal)
     csvs = [r for r in args.recordings if str(r).lower().endswith(".csv")]

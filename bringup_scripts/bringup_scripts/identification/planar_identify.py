@@ -32,7 +32,7 @@ from pkm_msgs_py.planar import PlanarDescription
 from pkm_plant.planar_model import PlanarModel
 
 __all__ = ["PlanarSeries", "PlanarIdentification", "coordinates_from_joints", "series_from_trace",
-           "write_series_csv",
+           "write_series_csv", "write_planar_recording",
            "excitation_plan", "run_excitation", "measured", "identify_planar", "tuned_description",
            "planar_params_text", "pole_errors", "refined_pre", "spread_poses", "perturbed"]
 
@@ -132,6 +132,68 @@ def write_series_csv(series: PlanarSeries, desc: PlanarDescription, path) -> Pat
         for row in cols:
             w.writerow([f"{v:.17g}" for v in row])
     return path
+
+
+def write_planar_recording(series: PlanarSeries, directory, desc: PlanarDescription, goals=(),
+                           namespace: str = "/pkm", sensor=None) -> Path:
+    """The series as a rosbag2/MCAP recording of a planar robot's topics: ``joint_states`` with
+    every joint by name (position, velocity by central differences, the actuators' efforts on the
+    actuated joints and 0 elsewhere), ``goal`` (PointStamped: the platform's x, y) at each move
+    start, ``/clock``; custom_data as a planar offline recording's (``robot`` the simulated
+    robot ``{"preset", "kind": "planar", "params"}``, ``sensor``, ``scenario.control_rate`` from
+    the effort timing)."""
+    from geometry_msgs.msg import Point, PointStamped
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Header
+
+    from bringup_scripts.recording.bag import BagWriter
+    from bringup_scripts.recording.metadata import to_custom_data
+    from pkm_msgs_py import convert as cv
+    from pkm_msgs_py import topics as tp
+
+    ns = "/" + namespace.strip("/") if namespace.strip("/") else ""
+    h = float(np.median(np.diff(series.t)))
+    rate = None if series.effort_timing == "sampled" else 1.0 / h
+
+    def doc(d):
+        return {"preset": d.name, "kind": "planar", "params": d.to_flat()}
+
+    custom = {"source": "offline", "namespace": ns, "calibration": True,
+              "scenario": {"control_rate": rate, "trace_rate": 1.0 / h, "start": None, "goal": None},
+              "robot": doc(desc)}
+    if sensor is not None:
+        custom["sensor"] = sensor.to_flat()
+    names = list(desc.joint_names)
+    act = [names.index(a) for a in desc.actuated_names]
+    vel = np.gradient(series.joints, series.t, axis=0)
+    eff = np.zeros_like(series.joints)
+    eff[:, act] = series.effort
+    topics = {"joint_states": JointState, "goal": PointStamped, tp.CLOCK: Clock}
+    full = {rel: (rel if rel.startswith("/") else f"{ns}/{rel}") for rel in topics}
+    qos = dict(tp.TOPICS)
+    with BagWriter(directory, checkpoint_period_s=3600.0, checkpoint_messages=10**9,
+                   custom_data=to_custom_data(custom)) as bag:
+        for rel, cls in topics.items():
+            entry = qos.get(rel)
+            bag.add_topic(full[rel], f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}",
+                          entry[1] if entry else None)
+        starts = list(zip(series.move_starts, goals)) if goals else []
+        k = 0
+        for i, t in enumerate(series.t):
+            t_ns = int(round(float(t) * 1e9))
+            stamp = cv.ns_stamp(t_ns)
+            while k < len(starts) and int(round(starts[k][0] * 1e9)) <= t_ns:
+                s_ns = int(round(starts[k][0] * 1e9))
+                g = starts[k][1]
+                bag.write(full["goal"], PointStamped(header=Header(stamp=cv.ns_stamp(s_ns), frame_id="world"),
+                                                     point=Point(x=float(g[0]), y=float(g[1]))), s_ns)
+                k += 1
+            msg = JointState(header=Header(stamp=stamp), name=names, position=series.joints[i].tolist(),
+                             velocity=vel[i].tolist(), effort=eff[i].tolist())
+            bag.write(full["joint_states"], msg, t_ns)
+            bag.write(full[tp.CLOCK], Clock(clock=stamp), t_ns)
+    return Path(directory)
 
 
 def measured(joints: np.ndarray, noise_std: float = 2e-5, resolution: float = 2 * math.pi / 2**18,

@@ -49,15 +49,16 @@ def _cdr_layout(buf: bytes):
     return arrays, names
 
 
-def _joint_state_arrays(raws: list[bytes]):
-    """(stamp ns (n,), position (n, 4), velocity (n, 4), effort (n, 4)) of raw JointState
-    messages, decoded with numpy: messages of one length share one layout (checked: same names)."""
+def _joint_state_arrays(raws: list[bytes], joints: int = 4, names_out: list | None = None):
+    """(stamp ns (n,), position (n, J), velocity (n, J), effort (n, J)) of raw JointState
+    messages of ``joints`` = J joints, decoded with numpy: messages of one length share one
+    layout (checked: same names). ``names_out`` (a list) receives the first layout's names."""
     by_len: dict[int, list[int]] = {}
     for i, b in enumerate(raws):
         by_len.setdefault(len(b), []).append(i)
     n = len(raws)
     ns = np.zeros(n, np.int64)
-    cols = {k: np.full((n, 4), np.nan) for k in ("position", "velocity", "effort")}
+    cols = {k: np.full((n, joints), np.nan) for k in ("position", "velocity", "effort")}
     ok = np.zeros(n, bool)
     for length, idx in by_len.items():
         block = np.frombuffer(b"".join(raws[i] for i in idx), np.uint8).reshape(len(idx), length)
@@ -66,19 +67,21 @@ def _joint_state_arrays(raws: list[bytes]):
         except struct.error:
             raise IdentificationError(f"joint_states: a message of {length} bytes is not a JointState "
                                       "(cut CDR)") from None
+        if names_out is not None and not names_out:
+            names_out.extend(names)
         head = arrays[0][0] - 8 if arrays[0][1] else length
         same = (block[:, 12:head] == block[0, 12:head]).all(axis=1)       # frame_id, names: the same bytes
         sec = block[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
         nsec = block[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
         ns[idx] = sec * 1_000_000_000 + nsec
         for key, (off, cnt) in zip(("position", "velocity", "effort"), arrays):
-            if cnt == 4:
-                cols[key][idx] = block[:, off:off + 32].copy().view("<f8")
-        ok[idx] = same & (arrays[0][1] == 4)
+            if cnt == joints:
+                cols[key][idx] = block[:, off:off + 8 * joints].copy().view("<f8")
+        ok[idx] = same & (arrays[0][1] == joints)
     return ns[ok], cols["position"][ok], cols["velocity"][ok], cols["effort"][ok]
 
 
-def _read_recording(path, namespace: str | None):
+def _read_recording(path, namespace: str | None, joints: int = 4, names_out: list | None = None):
     """(namespace, custom, joint_states arrays, moves) of a recording, in one pass over it.
 
     The integrity check every report makes (recording.integrity.check: each chunk's CRC, the
@@ -134,7 +137,8 @@ def _read_recording(path, namespace: str | None):
     if types[js_topic] != "sensor_msgs/msg/JointState":
         raise ReportError(f"{path}: {js_topic} is a {types[js_topic] or 'schema-less'} topic, "
                           "not sensor_msgs/msg/JointState")
-    stamps, pos, vel, eff = _joint_state_arrays([bytes(m.data) for m in by_topic[js_topic]])
+    raws = [bytes(m.data) for m in by_topic[js_topic]]
+    stamps, pos, vel, eff = _joint_state_arrays(raws, joints, names_out)
     order = np.argsort(stamps, kind="stable")
     stamps, pos, vel, eff = stamps[order], pos[order], vel[order], eff[order]
     keep = np.r_[np.diff(stamps) != 0, True] if len(stamps) else np.zeros(0, bool)
@@ -186,4 +190,64 @@ def series_from_recording(path, namespace: str | None = None) -> list[JointSerie
                                qd=v.copy() if np.isfinite(v).all() else None, effort_timing=timing,
                                move_starts=tuple(float(m["t0"]) for m in inside),
                                goals=tuple(tuple(m["goal"]) for m in inside), source=str(path)))
+    return out
+
+
+# ----------------------------------------------------------------------------- planar recordings
+def recording_custom(path) -> dict:
+    """A recording's decoded ``pkm.`` custom_data entries (recording.metadata.custom_of)."""
+    from bringup_scripts.recording.integrity import check
+    from bringup_scripts.recording.metadata import custom_of
+
+    return dict(custom_of(check(path, keep_messages=False).metadata))
+
+
+def planar_robot_of(custom: dict, key: str = "robot"):
+    """The planar description in custom_data ``key`` (``robot``: the plant's, ``model``: the
+    shaper's when the plant ran another one): ``{"preset", "kind": "planar", "params": flat}``,
+    read with pkm_msgs_py.planar.planar_from_flat; None if there is none or it is the five-bar's."""
+    from pkm_msgs_py.planar import planar_from_flat
+
+    doc = custom.get(key)
+    if not isinstance(doc, dict) or not isinstance(doc.get("params"), dict):
+        return None
+    if doc["params"].get("robot.kind") != "planar":
+        return None
+    return planar_from_flat(dict(doc["params"]), name=str(doc.get("preset", "recording")))
+
+
+def planar_series_from_recording(path, desc, namespace: str | None = None):
+    """The joint series (planar_identify.PlanarSeries, split at gaps) of a planar robot's
+    recording: joint_states with every joint of ``desc`` by name (chain by chain), the actuated
+    joints' efforts; the moves and the effort timing as :func:`series_from_recording`'s.
+    IdentificationError if the recording's joints are not ``desc``'s."""
+    from bringup_scripts.identification.planar_identify import PlanarSeries
+
+    names: list[str] = []
+    nj = desc.n_joints
+    ns, custom, stamps, pos, vel, eff, mv = _read_recording(path, namespace, nj, names)
+    if names and list(names) != list(desc.joint_names):
+        raise IdentificationError(f"{path}: {ns}/joint_states has the joints {names}, the {desc.name} robot "
+                                  f"{desc.joint_names}: a recording of another robot")
+    if not len(stamps):
+        raise IdentificationError(f"{path}: no {ns}/joint_states message with {nj} joints ("
+                                  f"{', '.join(desc.joint_names)})")
+    act = [desc.joint_names.index(a) for a in desc.actuated_names]
+    good = np.isfinite(pos).all(axis=1) & np.isfinite(eff[:, act]).all(axis=1)
+    t, pos, eff = stamps[good] / 1e9, pos[good], eff[good][:, act]
+    if len(t) < 2:
+        raise IdentificationError(f"{path}: too short: {len(t)} joint_states message(s) with positions "
+                                  "and efforts")
+    sc = custom.get("scenario") if custom.get("source") == "offline" else None
+    timing = "sampled" if isinstance(sc, dict) and sc.get("control_rate") is None else "held"
+    dt = float(np.median(np.diff(t)))
+    cuts = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1
+    out = []
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)]):
+        seg = slice(int(a), int(b))
+        ts = t[seg]
+        inside = [m["t0"] for m in mv if ts[0] - 1e-9 <= m["t0"] <= ts[-1]]
+        out.append(PlanarSeries(t=ts.copy(), joints=pos[seg].copy(), effort=eff[seg].copy(),
+                                effort_timing=timing, move_starts=tuple(float(v) for v in inside),
+                                source=str(path)))
     return out
