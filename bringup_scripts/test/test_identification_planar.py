@@ -202,3 +202,32 @@ def test_pkm_identify_on_a_planar_recording_takes_its_description(noisy_3rrr, tm
     poses = pid.spread_poses(nominal, 6)
     err = pid.pole_errors(load_params_file(out), true, poses)
     assert err["max_df"] < 0.01 and err["max_dzeta"] < 0.10
+
+
+@pytest.mark.slow
+def test_pkm_calibrate_offline_of_a_3rrr_brings_the_refined_design_under_a_quarter_percent(tmp_path, capsys):
+    """Slow (~40 s: 8 excitation moves sampled at 1 kHz, six refined designs and their runs): the
+    true robot differs by up to 20 % with viscous friction, noise and quantisation (Coulomb
+    friction leaves a dead band that no model's design removes: docs/identification.md)."""
+    import json
+    import math
+
+    from bringup_scripts.params_yaml import robot_params_text
+    from pkm_plant.sensor import SensorSettings
+
+    nominal = load_preset("3rrr")
+    true = pid.perturbed(nominal, 2)
+    true = true.replace(friction_coulomb=(0.0,) * true.n_joints)
+    plant = tmp_path / "true.yaml"
+    plant.write_text(robot_params_text(true, SensorSettings(position_noise_std=2e-5,
+                                                            encoder_resolution=2 * math.pi / 2**18, seed=2)))
+    out = tmp_path / "tuned.yaml"
+    args = ["calibrate", "--offline", "--plant-params", str(plant), "--preset", "3rrr", "--out", str(out),
+            "--moves", "8", "--decay", "1.5", "--json"]
+    assert main(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["poles"]["tuned"]["max_df"] < 0.01 and doc["poles"]["tuned"]["max_dzeta"] < 0.10
+    assert all(row["pre_pct_tuned"] <= 0.25 for row in doc["compare"]), doc["compare"]
+    assert (tmp_path / "tuned_recording" / "excitation.csv").is_file()
+    err = pid.pole_errors(load_params_file(out), true, pid.spread_poses(nominal, 6))
+    assert err["max_df"] == pytest.approx(doc["poles"]["tuned"]["max_df"], rel=1e-6)

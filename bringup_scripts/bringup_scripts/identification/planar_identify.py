@@ -595,18 +595,19 @@ def refined_pre(design_on: PlanarDescription, true: PlanarDescription, start, go
     start -> goal (the unshaped step on the true robot the baseline)."""
     from bringup_scripts.simulation.planar_metrics import planar_comparison_metrics
     from bringup_scripts.simulation.planar_runner import PlanarScenario, run_planar
-    from bringup_scripts.simulation.runner import SignalReference
     from pkm_shaper.planar_planning import PlanarShapedReference
     from pkm_shaper.planning import ShaperConfig
 
     sc = PlanarScenario(start=tuple(start), goal=tuple(goal), duration=duration, control_rate=control_rate)
     model = PlanarModel(design_on)
     x0 = model.rest_state(sc.start)
+    # the reference runs live in the loop, as the graph's shaper and simulate_planar_move: the
+    # goal taken at its time, the refined design from the state it reads there
     ref = PlanarShapedReference(model, ShaperConfig("zv", "all", design), x0[:model.n],
                                 control_rate=control_rate)
-    ref.add_goal(sc.goal_time, sc.goal, x0)
+    ref.queue_goal(sc.goal_time, sc.goal)
+    sh = run_planar(true, sc, ref)
     t_s = ref.last_impulse_time()
     un = run_planar(true, sc)
-    sh = run_planar(true, sc, SignalReference(ref.command()))
     met = planar_comparison_metrics(sh, un, t_s)
     return {"pre_pct": float(met["pre_pct"]), "t_s": float(t_s), "design": design}
