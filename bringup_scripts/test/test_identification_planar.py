@@ -231,3 +231,16 @@ def test_pkm_calibrate_offline_of_a_3rrr_brings_the_refined_design_under_a_quart
     assert (tmp_path / "tuned_recording" / "excitation.csv").is_file()
     err = pid.pole_errors(load_params_file(out), true, pid.spread_poses(nominal, 6))
     assert err["max_df"] == pytest.approx(doc["poles"]["tuned"]["max_df"], rel=1e-6)
+
+
+def test_pkm_calibrate_of_a_planar_robot_is_offline_only_for_now(tmp_path, capsys):
+    assert main(["calibrate", "--preset", "3rrr", "--out", str(tmp_path / "t.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "--offline --plant-params TRUE.yaml only for now" in err and len(err.strip().splitlines()) == 1
+    five = tmp_path / "five.yaml"
+    from bringup_scripts.params_yaml import robot_params_text
+
+    five.write_text(robot_params_text(load_preset("paper")))
+    assert main(["calibrate", "--offline", "--plant-params", str(five), "--preset", "3rrr",
+                 "--out", str(tmp_path / "t.yaml")]) == 2
+    assert "not the same robot as the model" in capsys.readouterr().err
