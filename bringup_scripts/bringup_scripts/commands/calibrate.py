@@ -183,11 +183,19 @@ def _planar_offline(args: argparse.Namespace, nominal, record, stream) -> int:
                          f"{_pose_text(goal)}: PRE designed on the nominal model "
                          f"{row['pre_pct_nominal']:.3g} %, on the tuned model {row['pre_pct_tuned']:.3g} % "
                          f"(on the true robot's own description {row['pre_pct_true']:.3g} %)")
-    lines += [f"  wrote {out}", f"next: pkm simulate --params {out} ..."]
     doc = ident.to_dict()
     doc.update({"files": [str(out), str(trace)], "plan": {"start": plan.start, "goals": plan.goals,
                                                            "decay_s": plan.decay_s},
                 "poles": {"poses": poses, "nominal": before, "tuned": after}, "compare": compare})
+    if args.report:
+        import json
+
+        rep = Path(args.report)
+        rep.mkdir(parents=True, exist_ok=True)
+        (rep / "report.json").write_text(json.dumps(finite_or_none(doc), indent=1))
+        (rep / "report.md").write_text("# Calibration\n\n```\n" + "\n".join(lines) + "\n```\n")
+        doc["files"] += [str(rep / "report.json"), str(rep / "report.md")]
+    lines += [f"  wrote {f}" for f in doc["files"]] + [f"next: pkm simulate --params {out} ..."]
     from bringup_scripts.commands.common import emit as _emit
 
     _emit(args, finite_or_none(doc), "\n".join(lines))
