@@ -607,7 +607,7 @@ def refined_pre(design_on: PlanarDescription, true: PlanarDescription, start, go
                                 control_rate=control_rate)
     ref.queue_goal(sc.goal_time, sc.goal)
     sh = run_planar(true, sc, ref)
-    t_s = ref.last_impulse_time()
+    t_s = ref.last_impulse_time()      # after the run: read right after add_goal it was the seed's
     un = run_planar(true, sc)
     met = planar_comparison_metrics(sh, un, t_s)
     return {"pre_pct": float(met["pre_pct"]), "t_s": float(t_s), "design": design}
