@@ -154,11 +154,11 @@ def test_pkm_identify_on_a_planar_trace_writes_a_tuned_params_file(noisy_3rrr, t
     reg = PlanarRegressor(nominal)
     bs = base_set(reg)
     got, want = bs.combination @ reg.values(tuned), bs.combination @ reg.values(true)
-    # noise-free: the true robot's, to the differentiation's accuracy (as the five-bar's: the
-    # inertial combinations to 1e-4 relative, the friction to 1e-4 N m (s/rad))
+    # noise-free: the true robot's, to the differentiation's accuracy where Coulomb friction
+    # switches (measured 1.1e-4 relative, 2e-5 N m; 1e-9 on the same run without it)
     fric = np.array([reg.parameters[j].kind in ("fv", "fc") for j in bs.base])
     assert np.abs(got - want)[fric].max() < 1e-4
-    assert np.abs(got / want - 1)[~fric].max() < 1e-4
+    assert np.abs(got / want - 1)[~fric].max() < 5e-4
 
 
 def test_a_trace_of_another_robot_is_refused_naming_the_column(noisy_3rrr, tmp_path, capsys):

@@ -235,16 +235,23 @@ class PlanarExcitation:
 
 def excitation_plan(desc: PlanarDescription, moves: int = 24, decay_s: float = 2.5, seed: int = 0,
                     step: tuple[float, float] = (0.02, 0.1), turn_deg: tuple[float, float] = (3.0, 15.0),
-                    radius: float = 0.12, margin: float = 0.2) -> PlanarExcitation:
+                    radius: float = 0.12, margin: float = 0.2, simulate: bool = True) -> PlanarExcitation:
     """``moves`` steps of ``step`` m (and for dof 3 ``turn_deg`` of platform turn, either sign)
-    in random directions from home, every pose within ``radius`` m (and 20 deg) of home, every
-    pose and every point of the straight move to it (20 samples, and 30 % beyond: the overshoot)
-    with both singularity measures above ``margin``. Raises IdentificationError if the
-    workspace near home leaves no such move."""
+    in random directions from home, every pose within ``radius`` m (and 20 deg) of home, with
+    both singularity measures above ``margin`` at every pose and along every move: the straight
+    line to the goal in the task space and, since an unshaped step moves the actuated joints
+    rather than the platform in a straight line, the configurations of the actuated joints'
+    straight line (forward kinematics in the assembly mode), both 30 % beyond the goal (the
+    overshoot). With ``simulate`` (the default) each move is also run on the model (an unshaped
+    step from rest, continuous PD, ``decay_s`` long) and kept only if its whole path stays above
+    half the margin: the transient of a step can swing the platform far from both lines (a
+    3-RPR's turns by 25 deg more than its goal's). Raises IdentificationError if the workspace
+    near home leaves no such move."""
     m = PlanarModel(desc)
     rng = np.random.default_rng(seed)
     home = np.array(desc.home, float)
     cur = home.copy()
+    q_cur = m.ik(cur)
     goals: list[tuple[float, ...]] = []
     s = np.linspace(0.0, 1.3, 27)[:, None]
     for _ in range(moves):
@@ -259,15 +266,57 @@ def excitation_plan(desc: PlanarDescription, moves: int = 24, decay_s: float = 2
                     continue
             if np.hypot(*(g[:2] - home[:2])) > radius:
                 continue
-            if _regular(m, cur + s * (g - cur), margin).all():
+            if not _regular(m, cur + s * (g - cur), margin).all():
+                continue
+            q_goal = _joint_path(m, q_cur, g, margin)
+            if q_goal is not None and (not simulate or _simulated_ok(m, cur, g, decay_s, 0.5 * margin)):
                 break
         else:
             raise IdentificationError(f"excitation_plan: no regular move of {step[0]:g}-{step[1]:g} m from "
                                       f"{np.round(cur, 4).tolist()} within {radius:g} m of home (margin "
                                       f"{margin:g}); lower the margin or the step")
         goals.append(tuple(float(v) for v in g))
-        cur = g
+        cur, q_cur = g, q_goal
     return PlanarExcitation(start=tuple(float(v) for v in home), goals=tuple(goals), decay_s=decay_s)
+
+
+def _joint_path(m: PlanarModel, q0: np.ndarray, goal, margin: float, samples: int = 14) -> np.ndarray | None:
+    """The goal's configuration (IK near q0) if every configuration on the actuated joints'
+    straight line from q0 to it, and 30 % beyond, assembles (forward kinematics from the previous
+    one, the assembly mode kept) with both singularity measures above ``margin``; else None."""
+    from pkm_plant.planar_model import PlanarKinematicsError
+
+    try:
+        q1 = m.ik(goal, near=q0)
+    except PlanarKinematicsError:
+        return None
+    a0, a1 = m.actuated(q0), m.actuated(q1)
+    q = q0
+    for s in np.linspace(1.3 / samples, 1.3, samples):
+        try:
+            q = m.fk(a0 + s * (a1 - a0), q)
+        except PlanarKinematicsError:
+            return None
+        ms = m.measures(q)
+        if not (ms["A_sigma_ratio"] > margin and ms["B_min_abs_normalised"] > margin):
+            return None
+    return q1
+
+
+def _simulated_ok(m: PlanarModel, start, goal, duration: float, margin: float) -> bool:
+    """True if the unshaped step start -> goal on the model (from rest, continuous PD) keeps both
+    singularity measures above ``margin`` (every 10 ms)."""
+    from bringup_scripts.simulation.planar_runner import PlanarScenario, run_planar
+    from pkm_plant.plant import PlantFault
+
+    try:
+        run = run_planar(m, PlanarScenario(start=tuple(start), goal=tuple(goal), duration=duration,
+                                           trace_rate=100.0))
+    except (PlantFault, ValueError):
+        return False
+    ms = m.measures_many(run.q)
+    with np.errstate(invalid="ignore"):
+        return bool(np.all(ms["A_sigma_ratio"] > margin) and np.all(ms["B_min_abs_normalised"] > margin))
 
 
 class _Steps:
@@ -379,6 +428,10 @@ class PlanarIdentification:
                 "tuned_how": self.how}
 
 
+#: Half the width of regressor.derivatives' Savitzky-Golay stencil (9 samples), and one more.
+_STENCIL_HALF = 5
+
+
 def _equations(reg: PlanarRegressor, s: PlanarSeries, cols: list[int], cutoff, guard_s, margin: float,
                min_speed: float, chunk: int = 8000):
     """(W (k dof, r), y (k dof,)) of one series on the base columns ``cols``."""
@@ -403,7 +456,10 @@ def _equations(reg: PlanarRegressor, s: PlanarSeries, cols: list[int], cutoff, g
     reg_ok = np.repeat((ms["A_sigma_ratio"] > margin) & (ms["B_min_abs_normalised"] > margin), 10)[:n]
     use &= reg_ok
     if min_speed > 0:
-        use &= (np.abs(qd @ m.T.T) >= min_speed).all(axis=1)
+        # a joint slower than min_speed: Coulomb friction may be switching there, and the
+        # differentiation stencil (9 samples) carries that kink to its neighbours: they go too
+        slow = ~(np.abs(qd @ m.T.T) >= min_speed).all(axis=1)
+        use &= ~(np.convolve(slow.astype(float), np.ones(2 * _STENCIL_HALF + 1), "same") > 0)
     idx = np.flatnonzero(use)
     Ws, ys = [], []
     for a in range(0, idx.size, chunk):
