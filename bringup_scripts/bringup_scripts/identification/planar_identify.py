@@ -243,8 +243,8 @@ def excitation_plan(desc: PlanarDescription, moves: int = 24, decay_s: float = 2
     rather than the platform in a straight line, the configurations of the actuated joints'
     straight line (forward kinematics in the assembly mode), both 30 % beyond the goal (the
     overshoot). With ``simulate`` (the default) each move is also run on the model (an unshaped
-    step from rest, continuous PD, ``decay_s`` long) and kept only if its whole path stays above
-    half the margin: the transient of a step can swing the platform far from both lines (a
+    step from rest, continuous PD, its first 0.6 s: the largest swings) and kept only if its path
+    stays above half the margin: the transient of a step can swing the platform far from both lines (a
     3-RPR's turns by 25 deg more than its goal's). Raises IdentificationError if the workspace
     near home leaves no such move."""
     m = PlanarModel(desc)
@@ -269,7 +269,8 @@ def excitation_plan(desc: PlanarDescription, moves: int = 24, decay_s: float = 2
             if not _regular(m, cur + s * (g - cur), margin).all():
                 continue
             q_goal = _joint_path(m, q_cur, g, margin)
-            if q_goal is not None and (not simulate or _simulated_ok(m, cur, g, decay_s, 0.5 * margin)):
+            if q_goal is not None and (not simulate or _simulated_ok(m, cur, g, min(decay_s, 0.6),
+                                                                   0.5 * margin)):
                 break
         else:
             raise IdentificationError(f"excitation_plan: no regular move of {step[0]:g}-{step[1]:g} m from "
@@ -305,13 +306,13 @@ def _joint_path(m: PlanarModel, q0: np.ndarray, goal, margin: float, samples: in
 
 def _simulated_ok(m: PlanarModel, start, goal, duration: float, margin: float) -> bool:
     """True if the unshaped step start -> goal on the model (from rest, continuous PD) keeps both
-    singularity measures above ``margin`` (every 10 ms)."""
+    singularity measures above ``margin`` (every 20 ms)."""
     from bringup_scripts.simulation.planar_runner import PlanarScenario, run_planar
     from pkm_plant.plant import PlantFault
 
     try:
         run = run_planar(m, PlanarScenario(start=tuple(start), goal=tuple(goal), duration=duration,
-                                           trace_rate=100.0))
+                                           trace_rate=50.0))
     except (PlantFault, ValueError):
         return False
     ms = m.measures_many(run.q)
