@@ -105,7 +105,8 @@ def main(argv=None) -> int:
           f"| {f_w:.3f} s | {f_c:.3f} s | {1e3 * f_w / f_s:.1f} ms |")
     status = "met" if p_w < TARGET_S else "missed"
     print(f"\nratio 3-RRR / five-bar (wall): {p_w / f_w:.2f}x (CPU {p_c / f_c:.2f}x); the 3-RRR's "
-          f"excitation run itself {sim_s:.1f} s wall ({p_s:.0f} s simulated).")
+          f"excitation run itself {sim_s:.1f} s wall ({p_s:.0f} s simulated; smallest type-2 ratio along it "
+          f"{run.min_type2_ratio:.3f}).")
     print(f"tuned 3-RRR poles at {len(poses)} poses against the true robot's: f within "
           f"{100 * err['max_df']:.3g} %, zeta within {100 * err['max_dzeta']:.3g} % (nominal model: "
           f"{100 * err0['max_df']:.3g} %, {100 * err0['max_dzeta']:.3g} %).")
