@@ -39,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write a PNG that draws the mechanism (links, joints, platform, the path) at a few "
                    "instants of the move, one panel per run (unshaped, shaped)")
     p.add_argument("--record", metavar="DIR", help="also write the run as a rosbag2/MCAP recording")
+    p.add_argument("--animate", metavar="FILE.gif",
+                   help="write an animation of the mechanism moving (.gif; .mp4 where ffmpeg is installed): "
+                   "the unshaped and the shaped run side by side with the residual energy (pkm animate)")
     add_budget_args(p)
 
 
@@ -55,6 +58,26 @@ def _write_mechanism(file: str, desc, unshaped, shaped, shaped_label: str, title
     if shaped is not None:
         runs[shaped_label] = series(shaped)
     save_move_mechanisms(file, desc, runs, title=title)
+
+
+def _write_animation(file: str, desc, unshaped, shaped, shaped_label: str, title: str) -> None:
+    """--animate: the unshaped run and the shaped one moving side by side."""
+    from bringup_scripts.studies.animation import animate, run_from_result
+
+    runs = [run_from_result(unshaped, "unshaped", desc)]
+    if shaped is not None:
+        runs.append(run_from_result(shaped, shaped_label, desc))
+    animate(runs, file, title=title)
+
+
+def _check_animation(args: argparse.Namespace) -> None:
+    """--animate's format, before the run (an MP4 without ffmpeg is refused at once)."""
+    if getattr(args, "animate", None):
+        from pathlib import Path
+
+        from bringup_scripts.studies.animation import check_format
+
+        check_format(Path(args.animate))
 
 
 def estimate_steps(args: argparse.Namespace) -> tuple[float, str]:
@@ -76,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
     from pkm_plant.sensor import load_sensor_settings
 
     check_budget(args, *estimate_steps(args))
+    _check_animation(args)
     robot = load_robot(args)
     if getattr(robot, "kind", "five_bar") == "planar":
         return run_planar_command(args, robot)
@@ -84,6 +108,9 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--{name} {','.join(f'{v:g}' for v in getattr(args, name))}: the five-bar's "
                              "point E takes X,Y (m); X,Y,PHI is a planar robot's pose (robot.kind: planar)")
     plant = load_params_file(args.plant_params) if args.plant_params else robot
+    if getattr(plant, "kind", "five_bar") == "planar":
+        raise ValueError(f"--plant-params {args.plant_params}: a planar robot's file (robot.kind: planar); "
+                         f"the model {robot.name} is the five-bar")
     plant_file = args.plant_params or args.params          # the plant's joint sensors: its file's sensor.*
     sensor = load_sensor_settings(plant_file) if plant_file else None
     sc = scenario_from(args, args.start, args.goal)
@@ -108,6 +135,10 @@ def run(args: argparse.Namespace) -> int:
         _write_mechanism(args.mechanism, robot, out.unshaped, out.shaped,
                          f"{cfg.family} ({cfg.modes}, {cfg.design})",
                          f"{args.start} → {args.goal}, preset {robot.name}")
+    if args.animate:
+        _write_animation(args.animate, robot, out.unshaped, out.shaped,
+                         f"{cfg.family} ({cfg.modes}, {cfg.design})",
+                         f"{args.start} → {args.goal}, preset {robot.name}")
     if getattr(args, "record", None):
         from bringup_scripts.simulation.offline_recording import record_run
 
@@ -128,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
             + ", ".join(f"{e['kind']} at {e['t']:.4f} s" for e in m["singularity_crossings"])
         )
     return _finish(args, out, cfg, lines,
-                   (args.trace, args.plot, args.mechanism, getattr(args, "record", None)))
+                   (args.trace, args.plot, args.mechanism, args.animate, getattr(args, "record", None)))
 
 
 def _finish(args: argparse.Namespace, out, cfg, lines: list[str], files) -> int:
@@ -169,21 +200,31 @@ def pose_from_args(values: tuple[float, ...], dof: int, name: str) -> tuple[floa
     return tuple(values[:2]) + ((math.radians(values[2]),) if dof == 3 else ())
 
 
-def _refused(args: argparse.Namespace) -> None:
-    if args.plant_params:
-        raise ValueError("--plant-params: a planar robot is simulated with its own description (--params); "
-                         "a separate plant file is the five-bar's only")
-    if getattr(args, "record", None):
-        raise ValueError("--record: recording a planar robot comes with the graph's planar support")
+def _planar_plant_and_sensor(args: argparse.Namespace, desc):
+    """The robot the plant simulates (--plant-params, a planar file of the same joints; default the
+    model) and its joint sensors (sensor.* of the plant's file, one value or one per joint);
+    one-line ValueErrors for the adaptive integrator, a five-bar plant file, sensors without a
+    control rate."""
+    from pkm_msgs_py.robot import load_params_file
+    from pkm_plant.sensor import load_sensor_settings
+
     if args.integrator == "adaptive":
         raise ValueError("--integrator adaptive: the planar plant has the fixed-step methods "
                          "(ode3, rk4, ode5)")
-    if args.params:
-        from pkm_plant.sensor import load_sensor_settings
-
-        sensor = load_sensor_settings(args.params)
-        if sensor is not None and sensor.enabled:
-            raise ValueError(f"{args.params}: sensor.* effects are the five-bar's only in pkm simulate")
+    plant = None
+    if args.plant_params:
+        plant = load_params_file(args.plant_params)
+        if getattr(plant, "kind", None) != "planar":
+            raise ValueError(f"--plant-params {args.plant_params}: a five-bar's file; the model "
+                             f"{desc.name} is a planar robot (robot.kind: planar)")
+    plant_file = args.plant_params or args.params          # the plant's joint sensors: its file's sensor.*
+    sensor = load_sensor_settings(plant_file) if plant_file else None
+    if sensor is not None and sensor.enabled:
+        sensor.per_joint(desc.n_joints)                    # one value, or one per joint: named if not
+        if args.control_rate is None:
+            raise ValueError(f"{plant_file}: sensor noise/quantisation act on the state a sampled controller "
+                             "reads; continuous PD reads the true state: add --control-rate HZ")
+    return plant, sensor
 
 
 def _pose_text(p, dof: int) -> str:
@@ -199,7 +240,7 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
     from pkm_plant.planar_model import PlanarModel
     from pkm_shaper.planar_prediction import PLANAR_PREDICT_DT
 
-    _refused(args)
+    plant, sensor = _planar_plant_and_sensor(args, desc)
     model = PlanarModel(desc)
     start = pose_from_args(args.start, model.dof, "start")
     goal = pose_from_args(args.goal, model.dof, "goal")
@@ -209,7 +250,7 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
     settings = shaper_settings(args, desc)
     cfg = settings.config
     refine_settings = dataclasses.replace(settings.refine, dt=PLANAR_PREDICT_DT)
-    out = simulate_planar_move(model, sc, cfg, refine_settings=refine_settings)
+    out = simulate_planar_move(model, sc, cfg, refine_settings=refine_settings, plant=plant, sensor=sensor)
     r = out.main
     dof = model.dof
     if args.trace:
@@ -226,6 +267,15 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
         _write_mechanism(args.mechanism, desc, out.unshaped, out.shaped,
                          f"{cfg.family} ({cfg.modes}, {cfg.design})",
                          f"{_pose_text(start, dof)} → {_pose_text(goal, dof)}, {desc.name}")
+    if args.animate:
+        _write_animation(args.animate, desc, out.unshaped, out.shaped,
+                         f"{cfg.family} ({cfg.modes}, {cfg.design})",
+                         f"{_pose_text(start, dof)} → {_pose_text(goal, dof)}, {desc.name}")
+    if getattr(args, "record", None):
+        from bringup_scripts.simulation.planar_recording import record_planar_run
+
+        record_planar_run(out, args.record, robot=desc,
+                          sensor_flat=sensor.to_flat() if sensor is not None and sensor.enabled else None)
     m = out.result["metrics"]
     units = "/".join("N m" if k == "R" else "N" for k in desc.actuated_kinds)
     names = ", ".join(desc.actuated_names)
@@ -242,4 +292,5 @@ def run_planar_command(args: argparse.Namespace, desc) -> int:
         f"  max |C(q)|         {m['max_constraint_residual_m']:.2e} m",
         f"  min type-2 ratio   {m['min_type2_ratio']:.3f} (sigma ratio of A along the run)",
     ]
-    return _finish(args, out, cfg, lines, (args.trace, args.plot, args.mechanism))
+    return _finish(args, out, cfg, lines,
+                   (args.trace, args.plot, args.mechanism, args.animate, getattr(args, "record", None)))
