@@ -141,11 +141,8 @@ def _planar_offline(args: argparse.Namespace, nominal, record, stream) -> int:
     sensor = load_sensor_settings(args.plant_params)
     plan = pid.excitation_plan(nominal, moves=args.moves, decay_s=args.decay, seed=args.seed)
     print(f"[pkm calibrate] {len(plan.goals)} unshaped steps of {nominal.name}, {args.decay:g} s each, on "
-          f"{true.name} (sensor noise {sensor.position_noise_std:g}, resolution "
-          f"{sensor.encoder_resolution:.3g}) ...", file=stream, flush=True)
-    series, run = pid.run_excitation(plan, true, nominal, control_rate=1000.0,
-                                     noise_std=sensor.position_noise_std,
-                                     resolution=sensor.encoder_resolution, seed=sensor.seed)
+          f"{true.name} (its sensor.* settings: {sensor.to_flat()}) ...", file=stream, flush=True)
+    series, run = pid.run_excitation(plan, true, nominal, control_rate=1000.0, sensor=sensor)
     record = Path(record)
     record.mkdir(parents=True, exist_ok=True)
     trace = record / "excitation.csv"

@@ -347,10 +347,13 @@ class _Steps:
 
 def run_excitation(plan: PlanarExcitation, true: PlanarDescription, nominal: PlanarDescription | None = None,
                    control_rate: float | None = 1000.0, noise_std: float = 2e-5,
-                   resolution: float = 2 * math.pi / 2**18, seed: int = 0):
+                   resolution: float = 2 * math.pi / 2**18, seed: int = 0, sensor=None):
     """(PlanarSeries of the readings, the run) of the true robot through the plan: the reference
     the actuated joint values of the nominal model's IK at each goal (the geometry is the
-    same), the sensors :func:`measured`."""
+    same). The readings: with ``sensor`` (pkm_plant.sensor.SensorSettings, a sampled run) the
+    runner's joint sensors, which the PD law reads as the graph's controller does (the series
+    holds the readings at the control instants and the effort held over each period); else
+    noise_std and resolution applied to the true joints afterwards (:func:`measured`)."""
     from bringup_scripts.simulation.planar_runner import PlanarScenario, run_planar
 
     nom = PlanarModel(nominal or true)
@@ -364,12 +367,21 @@ def run_excitation(plan: PlanarExcitation, true: PlanarDescription, nominal: Pla
     ref = _Steps(knots, vals, qa0)
     sc = PlanarScenario(start=plan.start, goal=plan.start, duration=plan.duration_s,
                         control_rate=control_rate)
+    timing = "held" if control_rate is not None else "sampled"
+    starts = tuple(float(t) for t in knots)
+    if sensor is not None and sensor.enabled and control_rate is not None:
+        run = run_planar(true, sc, ref, sensor=sensor)
+        k = np.searchsorted(run.t, run.measured_t - 1e-9)
+        k = np.minimum(k, len(run.t) - 1)
+        if np.abs(run.t[k] - run.measured_t).max() > 1e-9:
+            raise IdentificationError("run_excitation: the sensor readings are not at the output samples")
+        series = PlanarSeries(t=run.measured_t.copy(), joints=run.measured_w.copy(), effort=run.efforts[k],
+                              effort_timing=timing, move_starts=starts, source="excitation run")
+        return series, run
     run = run_planar(true, sc, ref)
     w = measured(run.joints, noise_std, resolution, seed)
-    series = PlanarSeries(t=run.t, joints=w, effort=run.efforts,
-                          effort_timing="held" if control_rate is not None else "sampled",
-                          move_starts=tuple(float(t) for t in knots), source="excitation run")
-    return series, run
+    return PlanarSeries(t=run.t, joints=w, effort=run.efforts, effort_timing=timing, move_starts=starts,
+                        source="excitation run"), run
 
 
 # ----------------------------------------------------------------------------- identification
