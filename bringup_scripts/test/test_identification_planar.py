@@ -206,7 +206,7 @@ def test_pkm_identify_on_a_planar_recording_takes_its_description(noisy_3rrr, tm
 
 @pytest.mark.slow
 def test_pkm_calibrate_offline_of_a_3rrr_brings_the_refined_design_under_a_quarter_percent(tmp_path, capsys):
-    """Slow (~40 s: 8 excitation moves sampled at 1 kHz, six refined designs and their runs): the
+    """Slow (15-60 s: 8 excitation moves sampled at 1 kHz, six refined designs and their runs): the
     true robot differs by up to 20 % with viscous friction, noise and quantisation (Coulomb
     friction leaves a dead band that no model's design removes: docs/identification.md)."""
     import json
