@@ -1,22 +1,50 @@
 """`pkm demo`: the project's main job, end to end.
 
-Starts the graph (lockstep; the three nodes in one process), runs trajectories A, B and C
-unshaped, with mean multi-mode ZV and with the model-based design, records each run to MCAP (rosbag2
-layout), writes the report of every recording and one summary table with plots, and says
-where everything is. ``--offline`` does the same with the offline runner (no ROS), which
-makes the same calls in the same order.
+Starts the graph (lockstep; the three nodes in one process), runs the five-bar's trajectories
+A, B and C and a 3-RRR move (0.14 m and 14 deg across its home) unshaped, with mean multi-mode ZV
+and with the model-based design, records each run to MCAP (rosbag2 layout), writes the report of
+every recording, one summary table with plots and an animation per move, and says where
+everything is. ``--offline`` does the same with the offline runner (no ROS), which makes the same
+calls in the same order.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import time
 from pathlib import Path
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "move_of", "MOVES", "PLANAR_MOVES"]
 
-MOVES = ("A", "B", "C")
+#: A planar robot's demo move: (preset, start pose, goal pose) (m, m, rad).
+PLANAR_MOVES = {
+    "3RRR": ("3rrr", (-0.05, -0.05, math.radians(-7.0)), (0.05, 0.05, math.radians(7.0))),
+}
+MOVES = ("A", "B", "C", "3RRR")
+
+
+def move_of(name: str) -> tuple:
+    """(robot, start, goal) of a demo move: a five-bar trajectory (the paper preset) or a planar one."""
+    from bringup_scripts.simulation.trajectories import TRAJECTORIES
+    from pkm_msgs_py.robot import load_preset
+
+    if name in PLANAR_MOVES:
+        preset, start, goal = PLANAR_MOVES[name]
+        return load_preset(preset), start, goal
+    start, goal = TRAJECTORIES[name]
+    return load_preset("paper"), start, goal
+
+
+def _planar(robot) -> bool:
+    return getattr(robot, "kind", "five_bar") == "planar"
+
+
+def _shown(p) -> str:
+    """A point (x, y) or a pose (x, y, phi in degrees) for the progress lines and titles."""
+    v = (*p[:2], round(math.degrees(p[2]), 2)) if len(p) == 3 else tuple(p)
+    return "(" + ", ".join(f"{c:g}" for c in v) + ")"
 
 
 def _say(msg: str) -> None:
@@ -28,6 +56,14 @@ def _offline_run(robot, name, start, goal, family, design, duration, rec_dir):
     from bringup_scripts.simulation.runner import Scenario
     from pkm_shaper.planning import ShaperConfig
 
+    if _planar(robot):
+        from bringup_scripts.simulation.planar_recording import record_planar_run
+        from bringup_scripts.simulation.planar_runner import PlanarScenario, simulate_planar_move
+
+        out = simulate_planar_move(robot, PlanarScenario(start, goal, duration, control_rate=1000.0),
+                                   ShaperConfig(family, "all", design))
+        record_planar_run(out, rec_dir, robot=robot)
+        return out
     sc = Scenario(start, goal, duration, control_rate=1000.0)
     out = simulate_move(robot, sc, ShaperConfig(family, "all", design))
     try:
@@ -51,11 +87,17 @@ def _fill_reference(run, robot, start, goal, family, design, duration) -> None:
     if not np.isnan(run.ref).all():
         return
     try:
-        off = simulate_move(robot, Scenario(start, goal, duration, control_rate=1000.0),
-                            ShaperConfig(family, "all", design)).main
+        if _planar(robot):
+            from bringup_scripts.simulation.planar_runner import PlanarScenario, simulate_planar_move
+
+            off = simulate_planar_move(robot, PlanarScenario(start, goal, duration, control_rate=1000.0),
+                                       ShaperConfig(family, "all", design)).main
+        else:
+            off = simulate_move(robot, Scenario(start, goal, duration, control_rate=1000.0),
+                                ShaperConfig(family, "all", design)).main
     except ValueError:
         return
-    run.ref = np.column_stack([np.interp(run.t, off.t, off.ref[:, j]) for j in range(2)])
+    run.ref = np.column_stack([np.interp(run.t, off.t, off.ref[:, j]) for j in range(off.ref.shape[1])])
 
 
 def run_demo(
@@ -67,9 +109,7 @@ def run_demo(
     moves=MOVES,
     keep: bool = False,
 ) -> dict:
-    from bringup_scripts.plots import plot_run
-    from bringup_scripts.simulation.trajectories import TRAJECTORIES
-    from pkm_msgs_py.robot import load_preset
+    from bringup_scripts.plots import plot_planar_run, plot_run
 
     out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()):
@@ -77,7 +117,6 @@ def run_demo(
             raise FileExistsError(f"{out_dir} exists and is not empty: pass --out NEW_DIR, or --overwrite")
         shutil.rmtree(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    robot = load_preset("paper")
     graph = None
     if not offline:
         try:
@@ -90,7 +129,7 @@ def run_demo(
     t_all = time.perf_counter()
     rows, plots, animations = [], [], []
     for i, name in enumerate(moves):
-        start, goal = TRAJECTORIES[name]
+        robot, start, goal = move_of(name)
         runs = {}
         # unshaped, the paper's MVS-M (mean multi-mode ZV) and the design asked for (default:
         # the model-based design, the graph's default)
@@ -101,8 +140,9 @@ def run_demo(
             rec = out_dir / "recordings" / f"{name}_{kind}"
             t0 = time.perf_counter()
             _say(
-                f"[demo {len(kinds) * i + j + 1}/{len(kinds) * len(moves)}] trajectory {name} "
-                f"{start} -> {goal}, "
+                f"[demo {len(kinds) * i + j + 1}/{len(kinds) * len(moves)}] "
+                f"{'move' if _planar(robot) else 'trajectory'} {name} "
+                f"{_shown(start)} -> {_shown(goal)}, "
                 f"{'unshaped' if fam == 'none' else f'{fam}/all/{des}'} "
                 f"({'offline' if offline else 'lockstep graph'}) ..."
             )
@@ -125,12 +165,13 @@ def run_demo(
                         for k in (
                             "overshoot_pct",
                             "settling_time_s",
-                            "peak_torque",
                             "pre_pct",
                             "prv_pct",
                             "shaper_duration_s",
                         )
                     },
+                    "peak_torque": metrics.get("peak_torque", metrics.get("peak_effort")),
+                    "robot": robot.name,
                     "outcome": (metrics.get("outcome") or {}).get("verdict"),
                     "final_error_m": (metrics.get("outcome") or {}).get("final_error_m"),
                     "why": (metrics.get("outcome") or {}).get("why"),
@@ -147,15 +188,13 @@ def run_demo(
                 + (f", PRE — (failed: {rows[-1]['why']})" if failed else
                    f", PRE {metrics['pre_pct']:.3g} %" if metrics.get("pre_pct") is not None else "")
             )
-        plots.append(
-            plot_run(
-                runs,
-                out_dir / f"demo_{name}.png",
-                title=f"Trajectory {name}: {start} → {goal}, unshaped vs mean ZV vs {family}/all/{design}",
-            )
-        )
+        what = (f"{robot.name} move {_shown(start)} → {_shown(goal)} (m, m, deg)" if _planar(robot)
+                else f"Trajectory {name}: {start} → {goal}")
+        plots.append((plot_planar_run if _planar(robot) else plot_run)(
+            runs, out_dir / f"demo_{name}.png",
+            title=f"{what}, unshaped vs mean ZV vs {family}/all/{design}"))
         animations.append(_animation(runs, robot, out_dir / f"demo_{name}.gif",
-                                     f"Trajectory {name}: unshaped, mean ZV, {family}/all/{design}"))
+                                     f"{what}: unshaped, mean ZV, {family}/all/{design}"))
     reports = _reports(out_dir, rows)
     table = _table(rows)
     (out_dir / "summary.md").write_text("# pkm demo\n\n" + table + "\n")
@@ -216,7 +255,8 @@ def _reports(out_dir: Path, rows) -> list[str]:
 def _table(rows) -> str:
     f = lambda v, nd=2: "—" if v is None else f"{v:.{nd}f}"  # noqa: E731
     lines = [
-        "| move | reference | Mp θ1, θ2 [%] | Ts (2 %) [s] | peak τ [N m] | PRE [%] | shaper [s] |",
+        "| move | reference | Mp per actuator [%] | Ts (2 %) [s] | peak effort [N m, N] | PRE [%] "
+        "| shaper [s] |",
         "|---|---|---|---|---|---|---|",
     ]
     failed = [r for r in rows if r.get("outcome") == "failed"]
