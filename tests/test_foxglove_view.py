@@ -152,8 +152,7 @@ def test_a_foxglove_client_sees_the_move_and_a_client_that_never_reads_slows_not
         assert probe.reply(stamp)["state"] == "accepted"
         wait_for(lambda: scene_x(c.of(SCENE)[-1][1]) > 0.69, 30, what="E drawn near x = 0.7")
         xs = [scene_x(p) for _, p in c.of(SCENE)]
-        assert min(xs) < 0.601 and max(xs) > 0.69
-        assert any(0.61 < x < 0.69 for x in xs)                         # seen on the way, not jumped
+        assert min(xs) < 0.601 and max(xs) > 0.69                      # the links' points moved
         logs = wait_for(lambda: [decode_protobuf(p) for _, p in c.of(GOALS)], 10, what="a goal log line")
         texts = [d[3][0].decode() for d in logs]
         assert any(t.endswith("(0.7, 1.15) accepted") for t in texts), texts
@@ -162,6 +161,11 @@ def test_a_foxglove_client_sees_the_move_and_a_client_that_never_reads_slows_not
         assert np.all(np.diff(ts) >= 0.01 - 1e-9)                       # <= 100 Hz of graph time
         assert {"theta1", "phi1", "theta2", "phi2"} <= set(samples[-1]["position"])
         assert any(abs(s["velocity"]["theta1"]) > 1e-3 for s in samples)
+        # the way there, 100 samples a second of graph time (the scenes are 30 a wall second: a
+        # fast graph crosses in a few)
+        th = np.array([s["position"]["theta1"] for s in samples])
+        th0, th1 = th[0], th[-1]
+        assert np.sum((th - th0) * (th - th1) < 0) >= 10, th
         assert all(json.loads(p)["energy_J"] >= 0 for _, p in c.of(ENERGY)) and c.of(ENERGY)
 
         # -- a client that subscribes to everything and never reads: nothing slows down. The

@@ -629,6 +629,10 @@ def open_channels(namespace: str, context=None) -> dict[str, Any]:
     return out
 
 
+#: How long the view waits for the plant's parameter services once another node's are there.
+PREFER_S = 1.0
+
+
 def robot_from_graph(context, namespace: str, timeout_s: float, node_names=("plant", "shaper")):
     """The robot description the running graph's plant (else shaper) declares (its ``robot.*``,
     ``control.*`` and ``limits.*`` parameters), read through its parameter services within
@@ -675,17 +679,24 @@ def robot_from_graph(context, namespace: str, timeout_s: float, node_names=("pla
             return None
         flat = {k: (list(v) if isinstance(v, (list, tuple, np.ndarray)) else v) for k, v in flat.items()}
         return from_flat(flat, name=f"{base} parameters")
+    first_ready = None
     try:
         while time.monotonic() < deadline and len(tried) < len(clients):
-            for base, (lister, getter) in clients.items():       # the plant first, once it is there
-                if base not in tried and lister.service_is_ready() and getter.service_is_ready():
-                    tried.add(base)
-                    robot = read(base, lister, getter)
-                    if robot is not None:
-                        return robot, base
-                    break
-            else:
+            # the plant's (the robot the joint states are of) first: another node's only once the
+            # plant's services have not shown up PREFER_S after it (discovery comes in any order)
+            ready = [b for b, (lst, get) in clients.items()
+                     if b not in tried and lst.service_is_ready() and get.service_is_ready()]
+            first_ready = first_ready if first_ready is not None or not ready else time.monotonic()
+            pick = next((b for b in clients if b not in tried), None)
+            if pick not in ready:
+                pick = ready[0] if ready and time.monotonic() - first_ready > PREFER_S else None
+            if pick is None:
                 ex.spin_once(timeout_sec=0.05)
+                continue
+            tried.add(pick)
+            robot = read(pick, *clients[pick])
+            if robot is not None:
+                return robot, pick
         return None
     finally:
         node.destroy_node()
