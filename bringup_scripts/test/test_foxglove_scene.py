@@ -245,3 +245,22 @@ def test_the_docs_picture_is_drawn_from_the_scene_bytes(tmp_path):
     plt.close(fig)
     fv.picture(tmp_path / "scene.png")
     assert (tmp_path / "scene.png").stat().st_size > 10_000
+
+
+def test_pkm_up_foxglove_and_pkm_view_addresses_parse_or_fail_in_one_line(capsys):
+    from bringup_scripts import cli
+    ap = cli.build_parser("up")
+    assert ap.parse_args(["up", "--foxglove"]).foxglove == ("127.0.0.1", 8765)
+    assert ap.parse_args(["up", "--foxglove", "0.0.0.0:9000"]).foxglove == ("0.0.0.0", 9000)
+    assert ap.parse_args(["up", "--foxglove", ":0"]).foxglove == ("127.0.0.1", 0)
+    assert ap.parse_args(["up"]).foxglove is None
+    for bad in ("8765", "host:port", "127.0.0.1:70000"):
+        with pytest.raises(SystemExit):
+            ap.parse_args(["up", "--foxglove", bad])
+        assert f"{bad!r} is not HOST:PORT" in capsys.readouterr().err
+    view = cli.build_parser("view")
+    args = view.parse_args(["view"])
+    assert (args.host, args.port, args.preset, args.params) == ("127.0.0.1", 8765, None, None)
+    with pytest.raises(SystemExit):
+        view.parse_args(["view", "--port", "70000"])
+    assert "a TCP port is 0..65535" in capsys.readouterr().err
