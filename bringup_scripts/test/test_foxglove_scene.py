@@ -117,6 +117,25 @@ def test_energy_is_kinetic_plus_the_gains_potential_against_the_reference():
     assert vm.energy(0.02)["kinetic_J"] > 0
 
 
+def test_planar_energy_uses_the_model_coordinates_behind_the_joint_values():
+    from pkm_plant.planar_model import PlanarModel
+    desc = load_preset("3rrr")
+    model = PlanarModel(desc)
+    q = model.rest_state(desc.home)[:model.n]
+    qd = np.linspace(0.1, 0.3, model.n)
+    w, wd = model.joint_values(q), model.T @ qd
+    vm = fv.ViewModel(desc, clock=Clock())
+    vm.on_joint_state(0.0, desc.joint_names, w, wd)
+    r = model.actuated(q) + np.array([0.01, -0.02, 0.03])
+    vm.on_reference(0.0, [desc.joint_names[i] for i in model.act], r)
+    e = vm.energy(0.0)
+    kinetic = 0.5 * qd @ model.mass_matrix(q) @ qd
+    assert e["kinetic_J"] == pytest.approx(kinetic, rel=1e-9) and kinetic > 0
+    kp = np.asarray(desc.kp, float)
+    potential = 0.5 * float(kp @ np.array([0.01, 0.02, 0.03]) ** 2)
+    assert e["energy_J"] == pytest.approx(kinetic + potential, rel=1e-9)
+
+
 def test_scene_rate_is_bounded_and_the_path_grows_with_the_platform():
     clock = Clock()
     vm = fv.ViewModel(PAPER, clock=clock)

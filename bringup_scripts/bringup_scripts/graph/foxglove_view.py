@@ -21,7 +21,7 @@ topic                schema / encoding            what
 ``NS/plot/joints``   JSON                         every joint's position, velocity, effort
 ``NS/plot/reference`` JSON                        the actuated joints' reference r, r_dot
 ``NS/plot/effort``   JSON                         the controller's effort command
-``NS/plot/energy``   JSON                         residual energy (five-bar; see below)
+``NS/plot/energy``   JSON                         the energy against the reference (see below)
 ``NS/plot/modes``    JSON                         the shaper's modes (f_hz, zeta), its design
 ``NS/goals``         foxglove.Log (pb)            every goal answer, one line each
 ===================  ===========================  ==============================================
@@ -257,19 +257,32 @@ class ViewModel:
         return {"t": t, "tau": {n: float(v) for n, v in zip(names, effort)}}
 
     def energy(self, t: float):
-        """The energy payload ``{"t", "energy_J", "kinetic_J"}`` when due (five-bar, a state and a
-        reference seen), else None."""
-        if self.planar or self._ref_latest is None or not self._dec["energy"].due(t):
+        """The energy payload ``{"t", "energy_J", "kinetic_J"}`` when due (a state and a
+        reference seen), else None: 1/2 qd^T M(q) qd + 1/2 sum Kp (r - theta_actuated)^2; a
+        planar robot's q, qd from its joint values and rates (w = T q + w0, least squares) and
+        pkm_plant's mass matrix, as the shaper's planar prediction computes it."""
+        if self._ref_latest is None or not self._dec["energy"].due(t):
             return None
         self._take_state()
         if self.joints is None:
             return None
-        if self._energy is None:
-            from pkm_plant.dynamics import kinetic_energy
-            self._energy = (kinetic_energy, self.robot.params_array(), np.asarray(self.robot.kp, float))
-        kin, p, kp = self._energy
-        kinetic = float(kin(self.joints, self.velocities, p))
-        e = np.asarray(self._ref_latest, float)[:2] - self.joints[[0, 2]]
+        r = np.asarray(self._ref_latest, float)
+        if self.planar:
+            if self._measure is None:
+                self._measure = PlanarMeasure(self.robot)
+            pm = self._measure
+            q = pm.pinv @ (self.joints - pm.model.w0)
+            qd = pm.pinv @ self.velocities
+            kinetic = 0.5 * float(qd @ pm.model.mass_matrix(q) @ qd)
+            e = r[:len(pm.model.kp)] - self.joints[pm.model.act]
+            kp = pm.model.kp
+        else:
+            if self._energy is None:
+                from pkm_plant.dynamics import kinetic_energy
+                self._energy = (kinetic_energy, self.robot.params_array(), np.asarray(self.robot.kp, float))
+            kin, p, kp = self._energy
+            kinetic = float(kin(self.joints, self.velocities, p))
+            e = r[:2] - self.joints[[0, 2]]
         return {"t": t, "energy_J": kinetic + 0.5 * float((kp * e * e).sum()), "kinetic_J": kinetic}
 
     def on_goal_status(self, values: Mapping[str, Any]) -> dict:
