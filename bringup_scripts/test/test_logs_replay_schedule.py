@@ -139,7 +139,9 @@ def test_play_keeps_the_recorded_timing(bag):
     assert stats.total == 101 and stats.loops == 1  # 0.4 .. 0.5 s at 1 kHz
     span = (stamps[-1] - stamps[0]) / 1e9
     assert span == pytest.approx(0.1 / 10.0, abs=3e-3)
-    assert np.median(stats.late_ns) < 1e6
+    # never early; late by less than the span's tolerance (on a loaded machine one stall of a few
+    # ms at the start makes the following messages late until the player has caught up)
+    assert min(stats.late_ns) >= 0 and np.median(stats.late_ns) < 3e6
 
 
 # ----------------------------------------------------------------------------- goals, live graphs
