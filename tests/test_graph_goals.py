@@ -172,11 +172,17 @@ def test_an_alternating_burst_of_100_goals_in_1_s_every_answer_true(graph):
 def test_a_goal_where_the_robot_rests_is_done_already_there_no_move(graph):
     g, pr = graph
     _at_rest(pr)                                     # the module's earlier goals ended in their band
+    # ... and the last of them answered: a robot still for 0.2 s can be a goal still in its 0.2 s
+    # settle time, which makes the next goal a move (the race one run in the whole suite lost)
+    last = _last_id(pr)
+    wait_for(lambda: any(a["state"] in ("done", "failed", "cancelled", "superseded", "rejected")
+                         for a in _trails(pr, last - 1).get(last, [])), 30, what=f"goal {last}'s end")
     e = _e_now(pr)
     res = _pkm(g, "goal", f"{e[0]:.6f}", f"{e[1]:.6f}", "--wait", "--json", "--namespace", g.ns)
     assert res.returncode == 0, res.stdout + res.stderr
     doc = json.loads(res.stdout)
-    assert (doc["state"], doc["reason"]) == ("done", "already_there") and "pre_pct" not in json.dumps(doc)
+    assert (doc.get("state"), doc.get("reason")) == ("done", "already_there"), doc
+    assert "pre_pct" not in json.dumps(doc)
     trail = _trails(pr, doc["goal_id"] - 1)[doc["goal_id"]]
     assert [a["state"] for a in trail] == ["accepted", "done"]
 
