@@ -18,7 +18,7 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
 
 # ---------------------------------------------------------------------------- serial tests
 #: Test files that run alone in `make test`'s second pass (the first runs the rest on two
-#: workers): everything in tests/ (node graphs, the colcon build, the MuJoCo references), the
+#: workers): everything in tests/ but PARALLEL_FILES (node graphs and processes), the
 #: `ros`-marked tests, and these files of the package tests, which start nodes or processes and
 #: measure timing or signals (a busy neighbour would make them slow or flaky).
 SERIAL_FILES = frozenset({
@@ -27,11 +27,19 @@ SERIAL_FILES = frozenset({
 })
 
 
+#: The files of tests/ that start no node and time nothing (the MuJoCo references, the import
+#: structure, message conversion, the colcon build): they run in the first pass.
+PARALLEL_FILES = frozenset({
+    "test_mujoco_crosscheck.py", "test_planar_mujoco_reference.py", "test_structure.py",
+    "test_graph_convert.py", "test_colcon_layout.py",
+})
+
+
 def pytest_collection_modifyitems(config, items):
     import pytest
 
     for item in items:
         path = item.path
-        if (path.parent.name == "tests" or path.name in SERIAL_FILES
+        if ((path.parent.name == "tests" and path.name not in PARALLEL_FILES) or path.name in SERIAL_FILES
                 or item.get_closest_marker("ros") is not None):
             item.add_marker(pytest.mark.serial)
