@@ -125,7 +125,6 @@ def _planar_offline(args: argparse.Namespace, nominal, record, stream) -> int:
     """`pkm calibrate --offline --plant-params TRUE.yaml` of a planar description."""
     from pathlib import Path
 
-    from bringup_scripts.files import atomic_path
     from bringup_scripts.identification import planar_identify as pid
     from pkm_msgs_py.json_values import finite_or_none
     from pkm_msgs_py.robot import load_params_file
@@ -150,15 +149,7 @@ def _planar_offline(args: argparse.Namespace, nominal, record, stream) -> int:
     print(f"[pkm calibrate] recorded {plan.duration_s:g} s of excitation to {trace}; identifying ...",
           file=stream, flush=True)
     ident = pid.identify_planar([series], nominal, name=f"{nominal.name}-tuned")
-    sections = {}
-    if args.params:
-        from bringup_scripts.identification.params_file import nominal_sections
-
-        sections = {k: v for k, v in nominal_sections(args.params).items()
-                    if k not in ("robot", "control", "limits")}
-    out = Path(args.out)
-    with atomic_path(out) as tmp:
-        Path(tmp).write_text(pid.planar_params_text(ident, sections, args.params or f"preset {args.preset}"))
+    out = pid.write_planar_params(ident, args.out, args.params, args.params or f"preset {args.preset}")
     poses = pid.spread_poses(nominal, 6)
     before, after = pid.pole_errors(nominal, true, poses), pid.pole_errors(ident.tuned, true, poses)
     lines = ident.lines() + [
@@ -185,13 +176,7 @@ def _planar_offline(args: argparse.Namespace, nominal, record, stream) -> int:
                                                            "decay_s": plan.decay_s},
                 "poles": {"poses": poses, "nominal": before, "tuned": after}, "compare": compare})
     if args.report:
-        import json
-
-        rep = Path(args.report)
-        rep.mkdir(parents=True, exist_ok=True)
-        (rep / "report.json").write_text(json.dumps(finite_or_none(doc), indent=1))
-        (rep / "report.md").write_text("# Calibration\n\n```\n" + "\n".join(lines) + "\n```\n")
-        doc["files"] += [str(rep / "report.json"), str(rep / "report.md")]
+        doc["files"] += pid.write_report_folder(args.report, finite_or_none(doc), "Calibration", lines)
     lines += [f"  wrote {f}" for f in doc["files"]] + [f"next: pkm simulate --params {out} ..."]
     from bringup_scripts.commands.common import emit as _emit
 

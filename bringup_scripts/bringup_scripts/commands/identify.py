@@ -61,7 +61,6 @@ def _planar(args: argparse.Namespace, nominal) -> int:
     from pathlib import Path
 
     from bringup_scripts.commands.common import emit
-    from bringup_scripts.files import atomic_path
     from bringup_scripts.identification import planar_identify as pid
     from bringup_scripts.identification.regressor import IdentificationError
     from pkm_msgs_py.json_values import finite_or_none
@@ -79,28 +78,14 @@ def _planar(args: argparse.Namespace, nominal) -> int:
     if not series:
         raise IdentificationError("no joint series in " + ", ".join(map(str, paths)))
     ident = pid.identify_planar(series, nominal, cutoff_hz=args.cutoff, name=f"{nominal.name}-tuned")
-    sections = {}
-    if args.params:
-        from bringup_scripts.identification.params_file import nominal_sections
-
-        sections = {k: v for k, v in nominal_sections(args.params).items()
-                    if k not in ("robot", "control", "limits")}
-    out = Path(args.out)
-    with atomic_path(out) as tmp:
-        source = args.params or (f"preset {args.preset}" if nominal.name == args.preset else
-                                 f"{nominal.name}, the recording's description")
-        Path(tmp).write_text(pid.planar_params_text(ident, sections, source))
+    source = args.params or (f"preset {args.preset}" if nominal.name == args.preset else
+                             f"{nominal.name}, the recording's description")
+    out = pid.write_planar_params(ident, args.out, args.params, source)
     files = [str(out)]
     doc = ident.to_dict()
     doc["files"] = files
     if args.report:
-        import json
-
-        rep = Path(args.report)
-        rep.mkdir(parents=True, exist_ok=True)
-        (rep / "report.json").write_text(json.dumps(finite_or_none(doc), indent=1))
-        (rep / "report.md").write_text("# Identification\n\n```\n" + "\n".join(ident.lines()) + "\n```\n")
-        files += [str(rep / "report.json"), str(rep / "report.md")]
+        files += pid.write_report_folder(args.report, finite_or_none(doc), "Identification", ident.lines())
     emit(args, finite_or_none(doc), "\n".join(ident.lines() + [f"  wrote {f}" for f in files]))
     return 0
 

@@ -595,6 +595,36 @@ def planar_params_text(ident: PlanarIdentification, nominal_sections: dict | Non
     return params_text(sections, header=header)
 
 
+def write_planar_params(ident: PlanarIdentification, out, nominal_file=None, source: str = ""):
+    """:func:`planar_params_text` into ``out`` (atomic), keeping the node settings of the nominal
+    params file ``nominal_file`` (``params_file.nominal_sections``) if there is one; the path."""
+    from pathlib import Path
+
+    from bringup_scripts.files import atomic_path
+    from bringup_scripts.identification.params_file import nominal_sections
+
+    sections = nominal_sections(nominal_file) if nominal_file else {}
+    out = Path(out)
+    with atomic_path(out) as tmp:
+        Path(tmp).write_text(planar_params_text(ident, sections, source))
+    return out
+
+
+def write_report_folder(folder, doc: dict, title: str, lines) -> list[str]:
+    """``folder``/report.json (``doc``) and report.md (``title``, the text ``lines``), each written
+    atomically (the folder created); their paths."""
+    import json
+    from pathlib import Path
+
+    from bringup_scripts.files import write_text_atomic
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    js = write_text_atomic(folder / "report.json", json.dumps(doc, indent=1))
+    md = write_text_atomic(folder / "report.md", f"# {title}\n\n```\n" + "\n".join(lines) + "\n```\n")
+    return [str(js), str(md)]
+
+
 # ----------------------------------------------------------------------------- checks
 def perturbed(desc: PlanarDescription, seed: int, spread: float = 0.2, friction: float = 0.03,
               com: bool = True) -> PlanarDescription:
