@@ -11,6 +11,20 @@ from bringup_scripts.identification.regressor import IdentificationError, JointS
 
 
 # ----------------------------------------------------------------------------- recordings
+
+def _effort_timing(custom: dict) -> str:
+    """How a recording's efforts relate to its states: ``sampled`` for an offline run of the
+    continuous PD (no control rate), ``held`` (zero-order hold of the graph) otherwise."""
+    sc = custom.get("scenario") if custom.get("source") == "offline" else None
+    return "sampled" if isinstance(sc, dict) and sc.get("control_rate") is None else "held"
+
+
+def _contiguous(t: np.ndarray) -> list[slice]:
+    """The runs of ``t`` without a gap wider than 1.5 median steps (a recording's moves apart)."""
+    dt = float(np.median(np.diff(t)))
+    cuts = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1
+    return [slice(int(a), int(b)) for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)])]
+
 def _cdr_layout(buf: bytes):
     """Offsets of a sensor_msgs/JointState in CDR (little-endian, XCDR1 as rosbag2 stores it):
     ([(offset, count) of position, velocity, effort], names)."""
@@ -176,13 +190,9 @@ def series_from_recording(path, namespace: str | None = None) -> list[JointSerie
     if len(t) < 2:
         raise IdentificationError(f"{path}: too short: {len(t)} joint_states message(s) with positions "
                                   "and efforts")
-    sc = custom.get("scenario") if custom.get("source") == "offline" else None
-    timing = "sampled" if isinstance(sc, dict) and sc.get("control_rate") is None else "held"
-    dt = float(np.median(np.diff(t)))
-    cuts = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1
+    timing = _effort_timing(custom)
     out = []
-    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)]):
-        seg = slice(int(a), int(b))
+    for seg in _contiguous(t):
         ts = t[seg]
         inside = [m for m in mv if ts[0] - 1e-9 <= m["t0"] <= ts[-1]]
         v = vel[seg]
@@ -238,13 +248,9 @@ def planar_series_from_recording(path, desc, namespace: str | None = None):
     if len(t) < 2:
         raise IdentificationError(f"{path}: too short: {len(t)} joint_states message(s) with positions "
                                   "and efforts")
-    sc = custom.get("scenario") if custom.get("source") == "offline" else None
-    timing = "sampled" if isinstance(sc, dict) and sc.get("control_rate") is None else "held"
-    dt = float(np.median(np.diff(t)))
-    cuts = np.flatnonzero(np.diff(t) > 1.5 * dt) + 1
+    timing = _effort_timing(custom)
     out = []
-    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t)]):
-        seg = slice(int(a), int(b))
+    for seg in _contiguous(t):
         ts = t[seg]
         inside = [m["t0"] for m in mv if ts[0] - 1e-9 <= m["t0"] <= ts[-1]]
         out.append(PlanarSeries(t=ts.copy(), joints=pos[seg].copy(), effort=eff[seg].copy(),
