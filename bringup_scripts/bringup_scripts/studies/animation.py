@@ -283,12 +283,13 @@ class _MechanismArtists:
         self.links = [ax.plot([], [], "-", color=color, lw=2.5, solid_capstyle="round")[0] for _ in chains]
         self.revolutes = ax.plot([], [], "o", ms=6, mfc="white", mec="k", ls="none", zorder=3)[0]
         self.prismatics = ax.plot([], [], "s", ms=6, mfc="white", mec="k", ls="none", zorder=3)[0]
-        for c, pts in zip(self.desc.chains, chains):
+        slid = ([model.drawing(q)[0] for q in run.q[:: max(len(run.q) // 50, 1)]]
+                if any(c.joints[0] == "P" for c in self.desc.chains) else [])
+        for ci, (c, pts) in enumerate(zip(self.desc.chains, chains)):
             ax.plot(*pts[0], marker="^", ms=9, color="k", zorder=2)
             if c.joints[0] == "P":                        # the rail, over the run's whole travel
                 u = np.array([math.cos(c.base_angle), math.sin(c.base_angle)])
-                s = [float(np.dot(model.drawing(q)[0][self.desc.chains.index(c)][1] - np.array(c.base), u))
-                     for q in run.q[:: max(len(run.q) // 50, 1)]]
+                s = [float(np.dot(d[ci][1] - np.array(c.base), u)) for d in slid]
                 ends = np.array([np.array(c.base) + (min(min(s), 0.0) - 0.15) * u,
                                  np.array(c.base) + (max(s) + 0.15) * u])
                 ax.plot(ends[:, 0], ends[:, 1], color="0.6", lw=1, ls="--")
