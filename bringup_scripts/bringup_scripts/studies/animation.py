@@ -352,8 +352,9 @@ def animate(runs: Sequence[AnimatedRun], out, *, layout: str = "side", fps: floa
     times = frame_times(runs, fps, speed, duration)
     xlim, ylim = _limits(runs, models, times)
     panels = len(runs) if layout == "side" else 1
-    fig = plt.figure(figsize=(3.6 * panels + 0.6, 5.2), dpi=dpi)
-    grid = fig.add_gridspec(2, panels, height_ratios=(3.2, 1.0), hspace=0.35)
+    fig = plt.figure(figsize=(max(3.6 * panels + 0.6, 5.0), 5.2), dpi=dpi)
+    grid = fig.add_gridspec(2, panels, height_ratios=(3.2, 1.0), hspace=0.35,
+                            left=0.16 if panels == 1 else 0.1)
     axes = [fig.add_subplot(grid[0, k]) for k in range(panels)]
     ax_e = fig.add_subplot(grid[1, :])
     colors = [f"C{k}" for k in range(len(runs))]
